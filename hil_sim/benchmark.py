@@ -1,0 +1,145 @@
+"""The benchmark protocol: run a policy on seeds x episodes per shape, score, tabulate.
+
+A policy is anything with reset(world) and act(world) -> (E, N, 2) actions; the protocol is the
+same for the spring teacher, a trained actor and the compiled C policy.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from .config import DEFAULT, SensorNoise, WorldConfig, episodes_for, horizon_for
+from .scoring import METRICS, EpisodeScore, mean_row, score_episode, summarize
+from .templates import Template
+from .world import World
+
+# Tables 4.2-4.4 of the thesis: (succ@0.4d, succ@0.25d, agent match, match_d, coll/N)
+THESIS = {
+    (10, "triangular"): (0.997, 0.997, 0.972, 0.092, 0.871),
+    (10, "hexagonal"): (1.000, 0.997, 0.968, 0.095, 1.816),
+    (10, "circular"): (0.997, 0.991, 0.990, 0.081, 0.861),
+    (10, "rectangular"): (1.000, 0.963, 0.850, 0.146, 0.981),
+    (21, "triangular"): (0.975, 0.822, 0.674, 0.225, 6.60),
+    (21, "hexagonal"): (0.997, 0.584, 0.593, 0.235, 5.83),
+    (21, "rectangular"): (0.922, 0.444, 0.533, 0.284, 8.36),
+    (21, "circular"): (0.037, 0.000, 0.071, 1.628, 4.25),
+    (28, "triangular"): (0.388, 0.188, 0.312, 0.573, 5.10),
+    (28, "hexagonal"): (0.688, 0.225, 0.364, 0.428, 4.39),
+    (28, "rectangular"): (0.500, 0.350, 0.378, 0.550, 4.58),
+    (28, "circular"): (0.000, 0.000, 0.020, 3.356, 4.59),
+}
+
+EVAL_SEED_BASE = 0  # evaluation seeds are 0..seeds-1; training draws from 1_000_000 on
+
+
+class Policy(Protocol):
+    def reset(self, world: World) -> None: ...
+    def act(self, world: World) -> torch.Tensor: ...
+
+
+def thesis_row(n: int, shape: str) -> dict[str, float] | None:
+    ref = THESIS.get((n, shape))
+    return None if ref is None else dict(zip(METRICS, ref, strict=True))
+
+
+@dataclass
+class ShapeResult:
+    template: Template
+    metrics: dict[str, float]
+    finals: np.ndarray  # (episodes, N, 2)
+    scores: list[EpisodeScore] = field(repr=False)
+
+
+@dataclass
+class EvalSpec:
+    n: int
+    seeds: int = 5
+    episodes: int | None = None  # per seed; BENCHMARK default by N
+    horizon: int | None = None  # BENCHMARK default by N
+    noise: SensorNoise | None = None
+    cfg: WorldConfig = DEFAULT
+
+    def __post_init__(self):
+        self.episodes = self.episodes or episodes_for(self.n)
+        self.horizon = self.horizon or horizon_for(self.n)
+
+
+def run_shape(policy: Policy, template: Template, proto: EvalSpec, progress: bool = True,
+              desc: str = "") -> ShapeResult:
+    world = World(proto.n, proto.cfg, proto.noise)
+    finals, collisions = [], []
+    bar = tqdm(total=proto.seeds * proto.horizon, desc=desc or template.label, unit="step",
+               disable=None if progress else True, leave=False)
+    with torch.no_grad():
+        for s in range(proto.seeds):
+            world.reset(template, seed=EVAL_SEED_BASE + s, episodes=proto.episodes)
+            policy.reset(world)
+            for _ in range(proto.horizon):
+                world.step(policy.act(world))
+                bar.update(1)
+            finals.append(world.positions())
+            collisions.append(world.collisions.cpu().numpy())
+    bar.close()
+    finals = np.concatenate(finals)
+    scores = [score_episode(f, template.points, proto.cfg.d) for f in finals]
+    metrics = summarize(scores, np.concatenate(collisions), proto.n)
+    return ShapeResult(template, metrics, finals, scores)
+
+
+def run_protocol(policy: Policy, templates: list[Template], proto: EvalSpec,
+                 progress: bool = True) -> list[ShapeResult]:
+    return [run_shape(policy, t, proto, progress) for t in templates]
+
+
+# ---- reporting ----------------------------------------------------------------------------------
+_HEAD = ("succ@0.4d", "succ@0.25d", "agent match", "match_d", "coll/N")
+
+
+def _fmt(row: dict[str, float] | None) -> str:
+    if row is None:
+        return "".join(f"{'-':>12}" for _ in METRICS)
+    return "".join(f"{row[m]:>12.3f}" for m in METRICS)
+
+
+def format_table(n: int, results: list[ShapeResult], proto: EvalSpec,
+                 label: str = "teacher", extra: dict[str, list[dict[str, float]]] | None = None) -> str:
+    """One row per shape (plus any `extra` rows, e.g. the teacher beside a model), the thesis row
+    beside each, then the mean."""
+    lines = [f"N = {n}: {proto.seeds} seeds x {proto.episodes} episodes, horizon {proto.horizon}",
+             f"{'shape':<16}{'policy':<10}" + "".join(f"{h:>12}" for h in _HEAD)]
+    extra = extra or {}
+    for k, r in enumerate(results):
+        lab = r.template.label
+        lines.append(f"{lab:<16}{label:<10}" + _fmt(r.metrics))
+        for name, rows in extra.items():
+            lines.append(f"{'':<16}{name:<10}" + _fmt(rows[k]))
+        lines.append(f"{'':<16}{'thesis':<10}" + _fmt(thesis_row(n, r.template.name)))
+    lines.append(f"{'mean':<16}{label:<10}" + _fmt(mean_row([r.metrics for r in results])))
+    for name, rows in extra.items():
+        lines.append(f"{'':<16}{name:<10}" + _fmt(mean_row(rows)))
+    refs = [thesis_row(n, r.template.name) for r in results]
+    if all(refs):
+        lines.append(f"{'':<16}{'thesis':<10}" + _fmt(mean_row(refs)))
+    return "\n".join(lines)
+
+
+def write_json(path: str | Path, n: int, results: list[ShapeResult]) -> None:
+    rows = [{"shape": r.template.label, **r.metrics} for r in results]
+    doc = {"n": n, "rows": rows, "mean": mean_row([r.metrics for r in results])}
+    Path(path).write_text(json.dumps(doc, indent=2) + "\n")
+
+
+def write_dump(path: str | Path, n: int, results: list[ShapeResult]) -> None:
+    """One JSON object per line and shape; 'template' (metres) lets anyone re-score user shapes."""
+    with open(path, "w") as fh:
+        for r in results:
+            fh.write(json.dumps({"n": n, "shape": r.template.name,
+                                 "episodes": np.round(r.finals, 7).tolist(),
+                                 "template": np.round(r.template.points, 7).tolist()}) + "\n")

@@ -1,0 +1,61 @@
+"""Command handlers that need the world only."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import numpy as np
+
+from .benchmark import EvalSpec, ShapeResult, format_table, write_json
+from .config import SensorNoise
+from .scoring import score_episode, summarize
+from .templates import ShapeError, Template, builtin, validate_points
+
+
+def spec_from_args(args) -> EvalSpec:
+    noise = SensorNoise(*args.noise) if getattr(args, "noise", None) else None
+    return EvalSpec(args.n, seeds=args.seeds, episodes=args.episodes, horizon=args.horizon, noise=noise)
+
+
+def report(args, results: list[ShapeResult], spec: EvalSpec, label: str, extra=None) -> None:
+    from .benchmark import write_dump
+
+    print(format_table(args.n, results, spec, label, extra))
+    if args.json:
+        write_json(args.json, args.n, results)
+    if args.dump_final:
+        write_dump(args.dump_final, args.n, results)
+    if args.plot:
+        from .plot import plot_finals
+        plot_finals(args.plot, results, title=f"{label}, N = {args.n}")
+
+
+def cmd_score(args) -> int:
+    """Re-score final positions written by --dump-final (collisions are not in a dump: coll/N = nan)."""
+    results = []
+    with open(args.dump) as fh:
+        for lineno, line in enumerate(fh, 1):
+            where = f"{args.dump}:{lineno}"
+            try:
+                doc = json.loads(line)
+                n, name, eps = int(doc["n"]), doc["shape"], np.asarray(doc["episodes"], dtype=float)
+            except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+                raise ShapeError(f"{where}: not a final-position record ({exc})") from None
+            if "template" in doc:
+                tpl = Template(name, validate_points(doc["template"], where, n))
+            else:
+                tpl = builtin(name, n)
+            if eps.ndim != 3 or eps.shape[1:] != (n, 2):
+                raise ShapeError(f"{where}: 'episodes' must be [episodes][{n}][2], got {eps.shape}")
+            scores = [score_episode(e, tpl.points) for e in eps]
+            m = summarize(scores, np.full(len(eps), np.nan), n)
+            results.append(ShapeResult(tpl, m, eps, scores))
+    if not results:
+        print(f"swarmform score: error: {args.dump}: no records", file=sys.stderr)
+        return 2
+    spec = EvalSpec(results[0].finals.shape[1], seeds=1, episodes=len(results[0].finals), horizon=0)
+    print(format_table(spec.n, results, spec, "dump"))
+    if args.json:
+        write_json(args.json, spec.n, results)
+    return 0

@@ -1,0 +1,60 @@
+"""What each robot can measure: the communication graph and neighbours' relative pose.
+
+Everything here is dense (E, N, N) with [e, i, j] meaning "robot i's view of robot j"; entries
+for non-neighbours are exactly zero, so nothing outside r_comm can leak into a policy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from .config import DEFAULT, SensorNoise, WorldConfig
+from .physics import wrap
+
+
+@dataclass
+class Sensing:
+    mask: torch.Tensor  # (E, N, N) bool: j is a neighbour of i (||p_i - p_j|| < r_comm, j != i)
+    rel_pos: torch.Tensor  # (E, N, N, 2) p_j - p_i in i's body frame (x forward, y left)
+    rel_heading: torch.Tensor  # (E, N, N) wrap(theta_j - theta_i)
+    range: torch.Tensor  # (E, N, N) ||rel_pos|| as measured
+
+    @property
+    def bearing(self) -> torch.Tensor:
+        return torch.atan2(self.rel_pos[..., 1], self.rel_pos[..., 0]) * self.mask
+
+
+def comm_graph(pos: torch.Tensor, cfg: WorldConfig = DEFAULT) -> torch.Tensor:
+    diff = pos[:, None, :, :] - pos[:, :, None, :]
+    d2 = (diff**2).sum(-1)
+    eye = torch.eye(pos.shape[1], dtype=torch.bool, device=pos.device)
+    return (d2 < cfg.r_comm**2) & ~eye
+
+
+def sense(pos: torch.Tensor, heading: torch.Tensor, cfg: WorldConfig = DEFAULT,
+          noise: SensorNoise | None = None, generator: torch.Generator | None = None) -> Sensing:
+    diff = pos[:, None, :, :] - pos[:, :, None, :]  # [e, i, j] = p_j - p_i
+    eye = torch.eye(pos.shape[1], dtype=torch.bool, device=pos.device)
+    mask = ((diff**2).sum(-1) < cfg.r_comm**2) & ~eye
+    c = torch.cos(heading).unsqueeze(-1)
+    s = torch.sin(heading).unsqueeze(-1)
+    bx = c * diff[..., 0] + s * diff[..., 1]
+    by = -s * diff[..., 0] + c * diff[..., 1]
+    rel_heading = wrap(heading[:, None, :] - heading[:, :, None])
+    if noise is not None and noise.enabled:
+        rng = torch.sqrt(bx**2 + by**2)
+        bearing = torch.atan2(by, bx)
+
+        def gauss(std):
+            return std * torch.randn(rng.shape, generator=generator, dtype=pos.dtype, device=pos.device)
+
+        rng = (rng + gauss(noise.range_std)).clamp(min=0.0)
+        bearing = bearing + gauss(noise.bearing_std)
+        rel_heading = wrap(rel_heading + gauss(noise.heading_std))
+        bx, by = rng * torch.cos(bearing), rng * torch.sin(bearing)
+    m = mask.to(pos.dtype)
+    rel_pos = torch.stack([bx * m, by * m], dim=-1)
+    rel_heading = rel_heading * m
+    return Sensing(mask, rel_pos, rel_heading, torch.sqrt(bx**2 + by**2) * m)

@@ -1,0 +1,104 @@
+"""The batched world: E episodes x N robots stepping in lockstep.
+
+This is the one simulator of the project: the trainer rolls it out, the benchmark scores it, and the
+runtime's world server steps it for boards.  It holds physical state and what each robot may know
+of itself (z_i, slot rho_i, the shape's distance matrix); policies read it only through `sense()`
+and the per-robot fields documented below.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+
+from .config import DEFAULT, SensorNoise, WorldConfig
+from .physics import contacts, pair_distances, pair_index, push_apart, unicycle
+from .sensing import Sensing, sense
+from .start import EpisodeStart, sample_batch
+from .templates import Template
+
+
+class World:
+    def __init__(self, n: int, cfg: WorldConfig = DEFAULT, noise: SensorNoise | None = None,
+                 device: str | torch.device = "cpu", dtype: torch.dtype = torch.float64):
+        if n < 3:
+            raise ValueError(f"team size N={n}: the world needs N >= 3")
+        self.n, self.cfg, self.noise = n, cfg, noise
+        self.device, self.dtype = torch.device(device), dtype
+        self._pi, self._pj = pair_index(n, self.device)
+        self.episodes = 0
+
+    # ---- episodes -------------------------------------------------------------------------------
+    def reset(self, templates: Template | Sequence[Template], seed: int, episodes: int,
+              first_episode: int = 0) -> None:
+        """Episodes first_episode.. of `seed` (see hil_sim.start); one template, or one per episode."""
+        self.load(sample_batch(self.n, seed, episodes, self.cfg, first_episode), templates,
+                  noise_seed=seed * 1_000_003 + first_episode)
+
+    def load(self, start: EpisodeStart, templates: Template | Sequence[Template],
+             noise_seed: int = 0) -> None:
+        """Start from given positions, headings and latents (stacked over episodes)."""
+        e = start.pos.shape[0]
+        if isinstance(templates, Template):
+            templates = [templates] * e
+        if len(templates) != e:
+            raise ValueError(f"{len(templates)} templates for {e} episodes")
+        for t in templates:
+            if t.n != self.n:
+                raise ValueError(f"shape {t.name!r} has {t.n} points but the team has N={self.n}")
+        self.episodes = e
+        self.templates = list(templates)
+        t = lambda a: torch.as_tensor(np.asarray(a), dtype=self.dtype, device=self.device)  # noqa: E731
+        self.pos = t(start.pos)
+        self.heading = t(start.heading)
+        self.z = t(start.z)
+        self.slot = torch.as_tensor(np.asarray(start.slot), dtype=torch.long, device=self.device)
+        #: (E, N, N) template distances indexed by slot: the shape as the robots know it
+        self.d_slot = torch.stack([t(tp.distances) for tp in templates])
+        #: (E, N, N) desired distance between robots i and j: D[rho_i, rho_j]
+        self.d_pair = torch.gather(
+            torch.gather(self.d_slot, 1, self.slot[:, :, None].expand(-1, -1, self.n)),
+            2, self.slot[:, None, :].expand(-1, self.n, -1))
+        self.vel = torch.zeros_like(self.pos)  # world-frame displacement of the last step / dt
+        self.last_action = torch.zeros_like(self.pos)
+        self.contact = torch.zeros(e, len(self._pi), dtype=torch.bool, device=self.device)
+        self.collisions = torch.zeros(e, dtype=torch.long, device=self.device)
+        self.t = 0
+        self._gen = torch.Generator(device=self.device)
+        self._gen.manual_seed(noise_seed)
+        self._sensed: Sensing | None = None
+
+    # ---- one tick -------------------------------------------------------------------------------
+    def sense(self) -> Sensing:
+        """What every robot measures now (cached until the next step, so noise is drawn once)."""
+        if self._sensed is None:
+            self._sensed = sense(self.pos, self.heading, self.cfg, self.noise, self._gen)
+        return self._sensed
+
+    def step(self, action: torch.Tensor) -> torch.Tensor:
+        """Apply (E, N, 2) actions (u, w); return contact onsets of this step per episode."""
+        action = torch.as_tensor(action, dtype=self.dtype, device=self.device)
+        if action.shape != self.pos.shape:
+            raise ValueError(f"action shape {tuple(action.shape)}, expected {tuple(self.pos.shape)}")
+        if not bool(torch.isfinite(action).all()):
+            bad = torch.nonzero(~torch.isfinite(action))[0].tolist()
+            raise ValueError(f"non-finite action at [episode, robot, component] = {bad}, t={self.t}")
+        old = self.pos
+        moved, self.heading = unicycle(self.pos, self.heading, action, self.cfg)
+        pre = pair_distances(moved, self._pi, self._pj)
+        touching = contacts(pre, self.cfg)
+        onsets = (touching & ~self.contact).sum(1)
+        self.contact = touching
+        self.collisions += onsets
+        self.pos = push_apart(moved, self.cfg, pre_dist=pre)
+        self.vel = (self.pos - old) / self.cfg.dt
+        self.last_action = action.clamp(-1.0, 1.0)
+        self.t += 1
+        self._sensed = None
+        return onsets
+
+    # ---- read-outs ------------------------------------------------------------------------------
+    def positions(self) -> np.ndarray:
+        return self.pos.detach().cpu().numpy().astype(np.float64)

@@ -1,0 +1,54 @@
+"""The `swarmform` command: one door, each subcommand handled by the room that owns it.
+
+Rooms are imported only when their subcommand runs, so `runtime` never loads `trainer` and a
+machine without a toolchain can still run the commands that do not need one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from hil_sim.templates import ShapeError
+
+
+def _add_eval_args(p: argparse.ArgumentParser, shape_default: str = "all") -> None:
+    p.add_argument("--n", type=int, default=10, help="team size (any N >= 3)")
+    p.add_argument("--shape", default=shape_default,
+                   help="triangular|hexagonal|circular|rectangular|all, or a JSON shape file")
+    p.add_argument("--seeds", type=int, default=5)
+    p.add_argument("--episodes", type=int, default=None, help="per seed (default: BENCHMARK's)")
+    p.add_argument("--horizon", type=int, default=None, help="steps (default: BENCHMARK's)")
+    p.add_argument("--noise", type=float, nargs=3, metavar=("RANGE_M", "BEARING_RAD", "HEADING_RAD"),
+                   default=None, help="Gaussian sensing noise (off by default)")
+    p.add_argument("--json", default=None, help="write the table as JSON")
+    p.add_argument("--plot", default=None, help="draw final configurations to this PNG")
+    p.add_argument("--dump-final", default=None, help="write final positions, one JSON line per shape")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="swarmform", description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("teacher", help="run the BENCHMARK protocol with the spring teacher")
+    _add_eval_args(p)
+
+    p = sub.add_parser("score", help="re-score a --dump-final file")
+    p.add_argument("dump")
+    p.add_argument("--json", default=None)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.command == "teacher":
+            from trainer.commands import cmd_teacher
+            return cmd_teacher(args)
+        if args.command == "score":
+            from hil_sim.commands import cmd_score
+            return cmd_score(args)
+    except ShapeError as exc:
+        print(f"swarmform {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    raise AssertionError(args.command)  # pragma: no cover

@@ -1,0 +1,66 @@
+"""The local spring controller of the thesis (eqs. 3.4-3.8), the teacher of behaviour cloning.
+
+Robot i reads only what it may know: the sensed relative positions of its neighbours (in its own
+body frame), their slots (received by message) and its own, and the shape's distance matrix.
+Working in the body frame means theta_des - theta_i is simply the bearing of the force.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from hil_sim.config import DEFAULT, WorldConfig
+from hil_sim.sensing import Sensing
+
+SPRING_K = 1.0  # k of eq. 3.5
+F_NORM_FACTOR = 0.05  # F_norm = 0.05 d in eq. 3.8
+
+
+def spring_action(sensed: Sensing, d_pair: torch.Tensor, cfg: WorldConfig = DEFAULT,
+                  k: float = SPRING_K) -> torch.Tensor:
+    """(E, N, 2) teacher actions (u, w) from (E, N, N) sensing and desired distances D[rho_i, rho_j]."""
+    m = sensed.mask.to(sensed.rel_pos.dtype)
+    r = sensed.range
+    err = k * (r - d_pair) * m  # eq. 3.5: pull when too far, push when too close
+    unit = sensed.rel_pos / r.clamp(min=1e-12).unsqueeze(-1)
+    force = (err.unsqueeze(-1) * unit).sum(2)  # body frame
+    return force_to_action(force, cfg)
+
+
+def force_to_action(force_body: torch.Tensor, cfg: WorldConfig = DEFAULT) -> torch.Tensor:
+    """Eqs. 3.6-3.8 with the force already in the robot's body frame."""
+    angle = torch.atan2(force_body[..., 1], force_body[..., 0])  # wrap(theta_des - theta_i)
+    w = (angle / cfg.dtheta_max).clamp(-1.0, 1.0)
+    mag = torch.sqrt((force_body**2).sum(-1))
+    u = (mag / (F_NORM_FACTOR * cfg.d)).clamp(0.0, 1.0) * torch.cos(angle).clamp(min=0.0)
+    return torch.stack([u, w], dim=-1)
+
+
+def spring_action_one(neighbours: list[tuple[float, float, float]], cfg: WorldConfig = DEFAULT,
+                      k: float = SPRING_K) -> tuple[float, float]:
+    """Reference for one robot: neighbours as (x_body, y_body, desired distance), plain floats."""
+    fx = fy = 0.0
+    for x, y, want in neighbours:
+        r = math.sqrt(x * x + y * y)
+        if r <= 0:
+            continue
+        fx += k * (r - want) * x / r
+        fy += k * (r - want) * y / r
+    angle = math.atan2(fy, fx)
+    w = min(1.0, max(-1.0, angle / cfg.dtheta_max))
+    u = min(1.0, max(0.0, math.sqrt(fx * fx + fy * fy) / (F_NORM_FACTOR * cfg.d))) * max(0.0, math.cos(angle))
+    return u, w
+
+
+class SpringTeacher:
+    """The teacher as a policy of the benchmark protocol: act(world) -> (E, N, 2)."""
+
+    name = "teacher"
+
+    def reset(self, world) -> None:  # stateless
+        pass
+
+    def act(self, world) -> torch.Tensor:
+        return spring_action(world.sense(), world.d_pair, world.cfg)
