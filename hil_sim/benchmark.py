@@ -65,10 +65,11 @@ class EvalSpec:
     horizon: int | None = None  # BENCHMARK default by N
     noise: SensorNoise | None = None
     cfg: WorldConfig = DEFAULT
+    seed_base: int = EVAL_SEED_BASE  # trainers validate on other seeds than the benchmark's
 
     def __post_init__(self):
-        self.episodes = self.episodes or episodes_for(self.n)
-        self.horizon = self.horizon or horizon_for(self.n)
+        self.episodes = episodes_for(self.n) if self.episodes is None else self.episodes
+        self.horizon = horizon_for(self.n) if self.horizon is None else self.horizon
 
 
 def run_shape(policy: Policy, template: Template, proto: EvalSpec, progress: bool = True,
@@ -79,7 +80,7 @@ def run_shape(policy: Policy, template: Template, proto: EvalSpec, progress: boo
                disable=None if progress else True, leave=False)
     with torch.no_grad():
         for s in range(proto.seeds):
-            world.reset(template, seed=EVAL_SEED_BASE + s, episodes=proto.episodes)
+            world.reset(template, seed=proto.seed_base + s, episodes=proto.episodes)
             policy.reset(world)
             for _ in range(proto.horizon):
                 world.step(policy.act(world))
@@ -113,26 +114,29 @@ def format_table(n: int, results: list[ShapeResult], proto: EvalSpec,
     """One row per shape (plus any `extra` rows, e.g. the teacher beside a model), the thesis row
     beside each, then the mean."""
     lines = [f"N = {n}: {proto.seeds} seeds x {proto.episodes} episodes, horizon {proto.horizon}",
-             f"{'shape':<16}{'policy':<10}" + "".join(f"{h:>12}" for h in _HEAD)]
+             f"{'shape':<16}{'policy':<18}" + "".join(f"{h:>12}" for h in _HEAD)]
     extra = extra or {}
     for k, r in enumerate(results):
         lab = r.template.label
-        lines.append(f"{lab:<16}{label:<10}" + _fmt(r.metrics))
+        lines.append(f"{lab:<16}{label:<18}" + _fmt(r.metrics))
         for name, rows in extra.items():
-            lines.append(f"{'':<16}{name:<10}" + _fmt(rows[k]))
-        lines.append(f"{'':<16}{'thesis':<10}" + _fmt(thesis_row(n, r.template.name)))
-    lines.append(f"{'mean':<16}{label:<10}" + _fmt(mean_row([r.metrics for r in results])))
+            lines.append(f"{'':<16}{name:<18}" + _fmt(rows[k]))
+        lines.append(f"{'':<16}{'thesis':<18}" + _fmt(thesis_row(n, r.template.name)))
+    lines.append(f"{'mean':<16}{label:<18}" + _fmt(mean_row([r.metrics for r in results])))
     for name, rows in extra.items():
-        lines.append(f"{'':<16}{name:<10}" + _fmt(mean_row(rows)))
+        lines.append(f"{'':<16}{name:<18}" + _fmt(mean_row(rows)))
     refs = [thesis_row(n, r.template.name) for r in results]
     if all(refs):
-        lines.append(f"{'':<16}{'thesis':<10}" + _fmt(mean_row(refs)))
+        lines.append(f"{'':<16}{'thesis':<18}" + _fmt(mean_row(refs)))
     return "\n".join(lines)
 
 
 def write_json(path: str | Path, n: int, results: list[ShapeResult]) -> None:
-    rows = [{"shape": r.template.label, **r.metrics} for r in results]
-    doc = {"n": n, "rows": rows, "mean": mean_row([r.metrics for r in results])}
+    def clean(m):  # a metric that was not measured (coll/N of a re-scored dump) is null, not NaN
+        return {k: (None if v != v else v) for k, v in m.items()}
+
+    rows = [{"shape": r.template.label, **clean(r.metrics)} for r in results]
+    doc = {"n": n, "rows": rows, "mean": clean(mean_row([r.metrics for r in results]))}
     Path(path).write_text(json.dumps(doc, indent=2) + "\n")
 
 

@@ -34,23 +34,26 @@ def report(args, results: list[ShapeResult], spec: EvalSpec, label: str, extra=N
 def cmd_score(args) -> int:
     """Re-score final positions written by --dump-final (collisions are not in a dump: coll/N = nan)."""
     results = []
-    with open(args.dump) as fh:
-        for lineno, line in enumerate(fh, 1):
-            where = f"{args.dump}:{lineno}"
-            try:
-                doc = json.loads(line)
-                n, name, eps = int(doc["n"]), doc["shape"], np.asarray(doc["episodes"], dtype=float)
-            except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
-                raise ShapeError(f"{where}: not a final-position record ({exc})") from None
-            if "template" in doc:
-                tpl = Template(name, validate_points(doc["template"], where, n))
-            else:
-                tpl = builtin(name, n)
-            if eps.ndim != 3 or eps.shape[1:] != (n, 2):
-                raise ShapeError(f"{where}: 'episodes' must be [episodes][{n}][2], got {eps.shape}")
-            scores = [score_episode(e, tpl.points) for e in eps]
-            m = summarize(scores, np.full(len(eps), np.nan), n)
-            results.append(ShapeResult(tpl, m, eps, scores))
+    try:
+        lines = open(args.dump).read().splitlines()
+    except OSError as exc:
+        raise ShapeError(f"{args.dump}: cannot read the dump ({exc.strerror})") from None
+    for lineno, line in enumerate(lines, 1):
+        where = f"{args.dump}:{lineno}"
+        try:
+            doc = json.loads(line)
+            n, name, eps = int(doc["n"]), doc["shape"], np.asarray(doc["episodes"], dtype=float)
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+            raise ShapeError(f"{where}: not a final-position record ({exc})") from None
+        if "template" in doc:
+            tpl = Template(name, validate_points(doc["template"], where, n))
+        else:
+            tpl = builtin(name, n)
+        if eps.ndim != 3 or eps.shape[1:] != (n, 2):
+            raise ShapeError(f"{where}: 'episodes' must be [episodes][{n}][2], got {eps.shape}")
+        scores = [score_episode(e, tpl.points) for e in eps]
+        m = summarize(scores, np.full(len(eps), np.nan), n)
+        results.append(ShapeResult(tpl, m, eps, scores))
     if not results:
         print(f"swarmform score: error: {args.dump}: no records", file=sys.stderr)
         return 2

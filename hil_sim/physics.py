@@ -15,7 +15,8 @@ from .config import DEFAULT, WorldConfig
 def wrap(angle: torch.Tensor) -> torch.Tensor:
     """Wrap to (-pi, pi] (pi stays pi, -pi becomes pi)."""
     two_pi = 2 * math.pi
-    return angle - two_pi * torch.ceil((angle - math.pi) / two_pi)
+    out = math.pi - torch.remainder(math.pi - angle, two_pi)
+    return torch.where(out <= -math.pi, out + two_pi, out)  # remainder may round up to 2 pi
 
 
 def unicycle(pos: torch.Tensor, heading: torch.Tensor, action: torch.Tensor,

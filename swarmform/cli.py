@@ -32,6 +32,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("teacher", help="run the BENCHMARK protocol with the spring teacher")
     _add_eval_args(p)
+    p.add_argument("--variant", default="thesis", choices=["thesis", "weighted"],
+                   help="thesis: eqs. 3.4-3.8 exactly; weighted: springs scaled by (d/D)^2")
 
     p = sub.add_parser("score", help="re-score a --dump-final file")
     p.add_argument("dump")

@@ -12,6 +12,7 @@ from .teacher import SpringTeacher
 def cmd_teacher(args) -> int:
     templates = resolve(args.shape, args.n)
     spec = spec_from_args(args)
-    results = run_protocol(SpringTeacher(), templates, spec)
-    report(args, results, spec, "teacher")
+    teacher = SpringTeacher(args.variant)
+    results = run_protocol(teacher, templates, spec)
+    report(args, results, spec, teacher.name)
     return 0

@@ -19,10 +19,16 @@ F_NORM_FACTOR = 0.05  # F_norm = 0.05 d in eq. 3.8
 
 
 def spring_action(sensed: Sensing, d_pair: torch.Tensor, cfg: WorldConfig = DEFAULT,
-                  k: float = SPRING_K) -> torch.Tensor:
-    """(E, N, 2) teacher actions (u, w) from (E, N, N) sensing and desired distances D[rho_i, rho_j]."""
+                  k: float = SPRING_K, weight_power: float = 0.0) -> torch.Tensor:
+    """(E, N, 2) teacher actions (u, w) from (E, N, N) sensing and desired distances D[rho_i, rho_j].
+
+    weight_power p > 0 scales each spring by (d / max(D_ij, d))^p, so the short edges of the target
+    lattice dominate the long ones (p = 0 is the thesis' controller exactly).
+    """
     m = sensed.mask.to(sensed.rel_pos.dtype)
     r = sensed.range
+    if weight_power:
+        m = m * (cfg.d / d_pair.clamp(min=cfg.d)) ** weight_power
     err = k * (r - d_pair) * m  # eq. 3.5: pull when too far, push when too close
     unit = sensed.rel_pos / r.clamp(min=1e-12).unsqueeze(-1)
     force = (err.unsqueeze(-1) * unit).sum(2)  # body frame
@@ -39,28 +45,37 @@ def force_to_action(force_body: torch.Tensor, cfg: WorldConfig = DEFAULT) -> tor
 
 
 def spring_action_one(neighbours: list[tuple[float, float, float]], cfg: WorldConfig = DEFAULT,
-                      k: float = SPRING_K) -> tuple[float, float]:
+                      k: float = SPRING_K, weight_power: float = 0.0) -> tuple[float, float]:
     """Reference for one robot: neighbours as (x_body, y_body, desired distance), plain floats."""
     fx = fy = 0.0
     for x, y, want in neighbours:
         r = math.sqrt(x * x + y * y)
         if r <= 0:
             continue
-        fx += k * (r - want) * x / r
-        fy += k * (r - want) * y / r
+        g = k * (cfg.d / max(want, cfg.d)) ** weight_power
+        fx += g * (r - want) * x / r
+        fy += g * (r - want) * y / r
     angle = math.atan2(fy, fx)
     w = min(1.0, max(-1.0, angle / cfg.dtheta_max))
     u = min(1.0, max(0.0, math.sqrt(fx * fx + fy * fy) / (F_NORM_FACTOR * cfg.d))) * max(0.0, math.cos(angle))
     return u, w
 
 
+#: teacher variants by name: the thesis' springs, and the edge-weighted springs the actor learns from
+VARIANTS = {"thesis": 0.0, "weighted": 2.0}
+
+
 class SpringTeacher:
     """The teacher as a policy of the benchmark protocol: act(world) -> (E, N, 2)."""
 
-    name = "teacher"
+    def __init__(self, variant: str = "thesis"):
+        if variant not in VARIANTS:
+            raise ValueError(f"unknown teacher variant {variant!r}: expected one of {sorted(VARIANTS)}")
+        self.variant, self.weight_power = variant, VARIANTS[variant]
+        self.name = "teacher" if variant == "thesis" else f"teacher-{variant}"
 
     def reset(self, world) -> None:  # stateless
         pass
 
     def act(self, world) -> torch.Tensor:
-        return spring_action(world.sense(), world.d_pair, world.cfg)
+        return spring_action(world.sense(), world.d_pair, world.cfg, weight_power=self.weight_power)

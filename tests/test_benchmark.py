@@ -1,0 +1,102 @@
+"""World constants and the benchmark protocol (seeds x episodes per shape, table, JSON, dump)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from hil_sim.benchmark import (
+    EvalSpec,
+    format_table,
+    run_protocol,
+    run_shape,
+    thesis_row,
+    write_dump,
+    write_json,
+)
+from hil_sim.config import DEFAULT, SensorNoise, episodes_for, horizon_for
+from hil_sim.scoring import METRICS, score_episode
+from hil_sim.start import sample_batch
+from hil_sim.templates import builtin
+
+
+def test_world_constants_are_benchmark_md():
+    assert DEFAULT.dt == 0.1
+    assert DEFAULT.v_max == 0.05
+    assert DEFAULT.dtheta_max == pytest.approx(math.pi / 6)
+    assert DEFAULT.contact_dist == pytest.approx(0.030)
+    assert DEFAULT.step_len == pytest.approx(0.005)
+    assert DEFAULT.r_comm == 0.180
+    assert DEFAULT.d == 0.045
+    assert DEFAULT.start_min_gap == 0.040
+    assert DEFAULT.start_side(25) == pytest.approx(1.6 * 0.045 * 5)
+    assert not SensorNoise().enabled
+    assert SensorNoise(heading_std=0.01).enabled
+
+
+def test_protocol_sizes():
+    assert [horizon_for(n) for n in (10, 21, 28)] == [300, 600, 600]
+    assert [episodes_for(n) for n in (10, 21, 28)] == [64, 64, 16]
+    spec = EvalSpec(28)
+    assert (spec.seeds, spec.episodes, spec.horizon) == (5, 16, 600)
+    spec = EvalSpec(10, seeds=2, episodes=3, horizon=7)
+    assert (spec.seeds, spec.episodes, spec.horizon) == (2, 3, 7)
+
+
+def test_thesis_rows():
+    row = thesis_row(21, "circular")
+    assert list(row) == list(METRICS)
+    assert row["match_d"] == 1.628 and row["succ@0.4d"] == 0.037
+    assert thesis_row(10, "hexagonal")["coll_per_n"] == 1.816
+    assert thesis_row(12, "hexagonal") is None
+
+
+class StandStill:
+    def reset(self, world):
+        self.worlds = getattr(self, "worlds", 0) + 1
+
+    def act(self, world):
+        return torch.zeros_like(world.pos)
+
+
+def test_run_shape_with_a_still_policy_scores_the_starts():
+    tpl = builtin("circular", 21)
+    spec = EvalSpec(21, seeds=2, episodes=3, horizon=2)
+    policy = StandStill()
+    res = run_shape(policy, tpl, spec, progress=False)
+    assert policy.worlds == 2  # reset once per seed
+    starts = np.concatenate([sample_batch(21, s, 3).pos for s in range(2)])
+    # starts are >= 0.040 apart, so standing still leaves them untouched
+    np.testing.assert_array_equal(res.finals, starts)
+    want = [score_episode(p, tpl.points).match_d for p in starts]
+    np.testing.assert_allclose([s.match_d for s in res.scores], want)
+    assert res.metrics["match_d"] == pytest.approx(np.mean(want))
+    assert res.metrics["coll_per_n"] == 0.0
+    assert res.metrics["succ@0.4d"] == 0.0  # a random start is no formation
+
+    table = format_table(21, [res], spec, label="still")
+    assert "N = 21: 2 seeds x 3 episodes, horizon 2" in table
+    assert "large circular" in table
+    assert "1.628" in table  # the thesis row beside it
+
+
+def test_json_and_dump_outputs(tmp_path):
+    tpls = [builtin("triangular", 6), builtin("rectangular", 6)]
+    spec = EvalSpec(6, seeds=1, episodes=2, horizon=1)
+    results = run_protocol(StandStill(), tpls, spec, progress=False)
+    write_json(tmp_path / "t.json", 6, results)
+    doc = json.loads((tmp_path / "t.json").read_text())
+    assert [r["shape"] for r in doc["rows"]] == ["triangular", "rectangular"]
+    for m in METRICS:
+        assert doc["mean"][m] == pytest.approx(np.mean([r.metrics[m] for r in results]))
+    write_dump(tmp_path / "d.jsonl", 6, results)
+    lines = (tmp_path / "d.jsonl").read_text().splitlines()
+    assert len(lines) == 2
+    rec = json.loads(lines[1])
+    assert rec["shape"] == "rectangular" and rec["n"] == 6
+    np.testing.assert_allclose(rec["episodes"], results[1].finals, atol=5e-8)
+    np.testing.assert_allclose(rec["template"], tpls[1].points, atol=5e-8)

@@ -1,0 +1,56 @@
+"""What both training stages share: mixed-shape batches, validation, the run folder's log."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from hil_sim.benchmark import EvalSpec, format_table, run_protocol
+from hil_sim.scoring import mean_row
+from hil_sim.templates import Template
+
+from .actor import Actor
+from .policy import ActorPolicy
+
+TRAIN_SEED_BASE = 1_000_000  # rollout k of a stage uses seed TRAIN_SEED_BASE + k
+VALID_SEED_BASE = 500_000  # checkpoint selection; the benchmark itself uses seeds 0..4
+
+
+def mixed_templates(templates: list[Template], episodes: int) -> list[Template]:
+    """Episode e trains on shape e mod len(shapes), so every batch holds every shape."""
+    return [templates[e % len(templates)] for e in range(episodes)]
+
+
+def selection_score(metrics: dict[str, float]) -> float:
+    """Checkpoint order: strict success first, then mean match distance, then collisions."""
+    return metrics["succ@0.25d"] - 0.1 * metrics["match_d"] - 0.01 * metrics["coll_per_n"]
+
+
+def validate(actor: Actor, templates: list[Template], n: int, episodes: int,
+             horizon: int | None = None) -> tuple[dict[str, float], str]:
+    spec = EvalSpec(n, seeds=1, episodes=episodes, horizon=horizon, seed_base=VALID_SEED_BASE)
+    actor.eval()
+    results = run_protocol(ActorPolicy(actor), templates, spec, progress=False)
+    actor.train()
+    return mean_row([r.metrics for r in results]), format_table(n, results, spec, "model")
+
+
+class RunLog:
+    """train.log (human) and history.jsonl (one record per evaluation, for `swarmform plot`)."""
+
+    def __init__(self, out: Path):
+        self.out = Path(out)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.t0 = time.time()
+
+    def text(self, msg: str) -> None:
+        with open(self.out / "train.log", "a") as fh:
+            fh.write(f"[{time.strftime('%H:%M:%S')}] {msg}\n")
+
+    def record(self, **fields) -> None:
+        clean = {k: (float(v) if isinstance(v, (np.floating, float)) else v) for k, v in fields.items()}
+        with open(self.out / "history.jsonl", "a") as fh:
+            fh.write(json.dumps(clean) + "\n")

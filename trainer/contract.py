@@ -1,0 +1,133 @@
+"""The observation contract: what robot i's policy sees, defined once, as a table.
+
+Every feature is something robot i measures itself (odometry, its previous command, its latent
+code and slot) or senses of / receives from a neighbour j inside r_comm; nothing global.  The
+exporter writes these tables into `policy_model.h`, the firmware's C observation builder is tested
+against `build_node` / `build_edges` below, and a checkpoint records CONTRACT_VERSION: change a
+row and bump the version.
+
+Shapes: node inputs have a leading batch shape B (E x N in training, () on a board); neighbour
+inputs have an extra neighbour axis K before their feature axis.  Features are divided by their
+scale, so every entry is O(1).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from hil_sim.config import DEFAULT
+
+CONTRACT_VERSION = 1
+N_MAX = 32  # largest team one model serves: the role code is a one-hot over N_MAX slots
+K_MAX = 16  # most neighbours a board processes; beyond it the nearest K_MAX are kept
+
+_V, _D, _R = DEFAULT.v_max, DEFAULT.d, DEFAULT.r_comm
+NEAR_DIST = 1.5 * DEFAULT.contact_dist  # "about to touch": within half a body diameter of contact
+
+
+@dataclass(frozen=True)
+class Feature:
+    name: str
+    size: int
+    scale: float  # the raw value is divided by this
+    doc: str
+
+
+NODE_FEATURES: tuple[Feature, ...] = (
+    Feature("vel_body", 2, _V, "own velocity over the last step in the body frame (x forward, y left)"),
+    Feature("nn_dist", 1, _D, "distance to the nearest neighbour; r_comm when alone"),
+    Feature("risk_near", 1, 4.0, "neighbours closer than 1.5 x contact distance, capped at 4"),
+    Feature("risk_front", 1, 1.0, "max over neighbours ahead (x > 0) of clip((1.5c - r) / 0.5c, 0, 1)"),
+    Feature("stuck", 1, 1.0, "clip(|u_prev| - |v| / v_max, 0, 1): commanded but not moving"),
+    Feature("prev_action", 2, 1.0, "own previous command (u, w), clipped to [-1, 1]"),
+    Feature("degree", 1, float(K_MAX), "neighbours processed (at most K_MAX)"),
+    Feature("z", 4, 1.0, "own latent code z_i ~ N(0, I)"),
+    Feature("role", N_MAX, 1.0, "one-hot of own slot rho_i"),
+)
+
+EDGE_FEATURES: tuple[Feature, ...] = (
+    Feature("rel_pos", 2, _R, "p_j - p_i in i's body frame"),
+    Feature("dist", 1, _D, "||p_j - p_i||"),
+    Feature("bearing", 2, 1.0, "(sin, cos) of the bearing of j in i's body frame"),
+    Feature("rel_heading", 2, 1.0, "(sin, cos) of theta_j - theta_i"),
+    Feature("rel_vel", 2, _V, "v_j - v_i in i's body frame (v_j received from j, rotated by rel_heading)"),
+    Feature("z_src", 4, 1.0, "neighbour's latent code z_j (received)"),
+    Feature("d_des", 1, _D, "desired distance D[rho_j, rho_i]"),
+    Feature("dist_err", 1, _D, "dist - d_des, the spring error"),
+)
+
+NODE_DIM = sum(f.size for f in NODE_FEATURES)
+EDGE_DIM = sum(f.size for f in EDGE_FEATURES)
+
+
+def _assemble(table, values: dict[str, torch.Tensor]) -> torch.Tensor:
+    parts = []
+    for f in table:
+        v = values[f.name]
+        if v.shape[-1] != f.size:
+            raise ValueError(f"feature {f.name!r}: size {v.shape[-1]}, contract says {f.size}")
+        parts.append(v / f.scale)
+    return torch.cat(parts, dim=-1)
+
+
+def keep_nearest(mask: torch.Tensor, dist: torch.Tensor, k_max: int = K_MAX) -> torch.Tensor:
+    """Restrict a neighbour mask (..., K) to its k_max nearest entries (ties by index)."""
+    if mask.shape[-1] <= k_max:
+        return mask
+    key = torch.where(mask, dist, torch.full_like(dist, math.inf))
+    idx = torch.argsort(key, dim=-1, stable=True)[..., :k_max]
+    keep = torch.zeros_like(mask).scatter(-1, idx, True)
+    return mask & keep
+
+
+def build_node(vel_body, prev_action, z, slot, mask, dist, rel_pos) -> torch.Tensor:
+    """Node features (B, NODE_DIM).
+
+    vel_body (B, 2) m/s; prev_action (B, 2); z (B, 4); slot (B,) long; and over the K processed
+    neighbours: mask (B, K) bool, dist (B, K) m, rel_pos (B, K, 2) m in the body frame.
+    """
+    m = mask.to(dist.dtype)
+    far = torch.full_like(dist, _R)
+    nn = torch.where(mask, dist, far).min(-1).values.clamp(max=_R)
+    near = ((dist < NEAR_DIST) & mask).to(dist.dtype).sum(-1).clamp(max=4.0)
+    c = DEFAULT.contact_dist
+    ahead = mask & (rel_pos[..., 0] > 0)
+    front = torch.where(ahead, ((NEAR_DIST - dist) / (0.5 * c)).clamp(0, 1), torch.zeros_like(dist))
+    speed = torch.sqrt((vel_body**2).sum(-1))
+    stuck = (prev_action[..., 0].abs() - speed / _V).clamp(0, 1)
+    role = torch.nn.functional.one_hot(slot, N_MAX).to(dist.dtype)
+    return _assemble(NODE_FEATURES, {
+        "vel_body": vel_body, "nn_dist": nn.unsqueeze(-1), "risk_near": near.unsqueeze(-1),
+        "risk_front": front.max(-1).values.unsqueeze(-1), "stuck": stuck.unsqueeze(-1),
+        "prev_action": prev_action, "degree": m.sum(-1, keepdim=True), "z": z, "role": role})
+
+
+def build_edges(mask, rel_pos, rel_heading, vel_body, nbr_vel_body, nbr_z, d_des) -> torch.Tensor:
+    """Edge features (B, K, EDGE_DIM) of j -> i, zero where mask is False.
+
+    rel_pos (B, K, 2) and rel_heading (B, K) as sensed by i; vel_body (B, 2) own; nbr_vel_body
+    (B, K, 2) and nbr_z (B, K, 4) as received from j (in j's body frame); d_des (B, K) metres.
+    """
+    dist = torch.sqrt((rel_pos**2).sum(-1))
+    safe = dist.clamp(min=1e-9)
+    bearing = torch.stack([rel_pos[..., 1] / safe, rel_pos[..., 0] / safe], -1)
+    ch, sh = torch.cos(rel_heading), torch.sin(rel_heading)
+    vj = torch.stack([ch * nbr_vel_body[..., 0] - sh * nbr_vel_body[..., 1],
+                      sh * nbr_vel_body[..., 0] + ch * nbr_vel_body[..., 1]], -1)
+    e = _assemble(EDGE_FEATURES, {
+        "rel_pos": rel_pos, "dist": dist.unsqueeze(-1), "bearing": bearing,
+        "rel_heading": torch.stack([sh, ch], -1), "rel_vel": vj - vel_body.unsqueeze(-2),
+        "z_src": nbr_z, "d_des": d_des.unsqueeze(-1), "dist_err": (dist - d_des).unsqueeze(-1)})
+    return e * mask.unsqueeze(-1).to(e.dtype)
+
+
+def table_rows(table) -> list[tuple[str, int, int, float, str]]:
+    """(name, offset, size, scale, doc) rows, the form the exporter writes into C."""
+    rows, off = [], 0
+    for f in table:
+        rows.append((f.name, off, f.size, f.scale, f.doc))
+        off += f.size
+    return rows
