@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import DEFAULT
+from .errors import InputError
 
 BUILTIN = ("triangular", "hexagonal", "circular", "rectangular")
 
@@ -34,7 +35,7 @@ _HEX_FIXED = {
 }
 
 
-class ShapeError(ValueError):
+class ShapeError(InputError):
     """A shape name or shape file that cannot be used; the message names the file and the problem."""
 
 

@@ -64,6 +64,7 @@ class World:
         self.vel = torch.zeros_like(self.pos)  # world-frame displacement of the last step / dt
         self.last_action = torch.zeros_like(self.pos)
         self.contact = torch.zeros(e, len(self._pi), dtype=torch.bool, device=self.device)
+        self.onset_pairs = self.contact.clone()
         self.collisions = torch.zeros(e, dtype=torch.long, device=self.device)
         self.t = 0
         self._gen = torch.Generator(device=self.device)
@@ -89,7 +90,8 @@ class World:
         moved, self.heading = unicycle(self.pos, self.heading, action, self.cfg)
         pre = pair_distances(moved, self._pi, self._pj)
         touching = contacts(pre, self.cfg)
-        onsets = (touching & ~self.contact).sum(1)
+        self.onset_pairs = touching & ~self.contact  # (E, P) pairs that touched this step
+        onsets = self.onset_pairs.sum(1)
         self.contact = touching
         self.collisions += onsets
         self.pos = push_apart(moved, self.cfg, pre_dist=pre)
@@ -100,5 +102,13 @@ class World:
         return onsets
 
     # ---- read-outs ------------------------------------------------------------------------------
+    def robot_onsets(self) -> torch.Tensor:
+        """(E, N) contact onsets of the last step that robot i took part in."""
+        per = torch.zeros(self.episodes, self.n, dtype=torch.long, device=self.device)
+        on = self.onset_pairs.long()
+        per.index_add_(1, self._pi, on)
+        per.index_add_(1, self._pj, on)
+        return per
+
     def positions(self) -> np.ndarray:
         return self.pos.detach().cpu().numpy().astype(np.float64)

@@ -9,12 +9,13 @@ from __future__ import annotations
 import argparse
 import sys
 
-from hil_sim.templates import ShapeError
+from hil_sim.errors import InputError
 
 
-def _add_eval_args(p: argparse.ArgumentParser, shape_default: str = "all") -> None:
-    p.add_argument("--n", type=int, default=10, help="team size (any N >= 3)")
-    p.add_argument("--shape", default=shape_default,
+def _add_eval_args(p: argparse.ArgumentParser, n_default: int | None = 10) -> None:
+    p.add_argument("--n", type=int, default=n_default,
+                   help="team size (any N >= 3)" if n_default else "team size (default: the model's)")
+    p.add_argument("--shape", default="all",
                    help="triangular|hexagonal|circular|rectangular|all, or a JSON shape file")
     p.add_argument("--seeds", type=int, default=5)
     p.add_argument("--episodes", type=int, default=None, help="per seed (default: BENCHMARK's)")
@@ -35,6 +36,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--variant", default="thesis", choices=["thesis", "weighted"],
                    help="thesis: eqs. 3.4-3.8 exactly; weighted: springs scaled by (d/D)^2")
 
+    p = sub.add_parser("train", help="DAgger behaviour cloning, then MAPPO with a frozen-BC anchor")
+    p.add_argument("--n", type=int, required=True)
+    p.add_argument("--shapes", default="all", help="comma-separated shapes or JSON files, or 'all'")
+    p.add_argument("--out", required=True, help="run folder (logs, checkpoints)")
+    p.add_argument("--stage", default="all", choices=["bc", "ppo", "all"])
+    p.add_argument("--resume", action="store_true", help="continue from the folder's last checkpoint")
+    p.add_argument("--bc-iterations", type=int, default=None)
+    p.add_argument("--ppo-iterations", type=int, default=None)
+    p.add_argument("--envs", type=int, default=None, help="parallel episodes per rollout")
+    p.add_argument("--horizon", type=int, default=None, help="rollout length (default: BENCHMARK's)")
+    p.add_argument("--eval-episodes", type=int, default=None)
+    p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+
+    p = sub.add_parser("eval", help="run the BENCHMARK protocol with a trained model")
+    p.add_argument("--model", required=True)
+    _add_eval_args(p, n_default=None)
+
+    p = sub.add_parser("plot", help="draw a run folder's training curves to PNG")
+    p.add_argument("run")
+    p.add_argument("--out", default=None, help="PNG path (default: RUN/curves.png)")
+
     p = sub.add_parser("score", help="re-score a --dump-final file")
     p.add_argument("dump")
     p.add_argument("--json", default=None)
@@ -47,10 +69,13 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "teacher":
             from trainer.commands import cmd_teacher
             return cmd_teacher(args)
+        if args.command in ("train", "eval", "plot"):
+            from trainer import commands
+            return getattr(commands, f"cmd_{args.command}")(args)
         if args.command == "score":
             from hil_sim.commands import cmd_score
             return cmd_score(args)
-    except ShapeError as exc:
+    except InputError as exc:
         print(f"swarmform {args.command}: error: {exc}", file=sys.stderr)
         return 2
     raise AssertionError(args.command)  # pragma: no cover

@@ -13,6 +13,8 @@ from pathlib import Path
 
 import torch
 
+from hil_sim.errors import InputError
+
 from .actor import ARCH, Actor
 from .contract import CONTRACT_VERSION, EDGE_DIM, K_MAX, N_MAX, NODE_DIM
 
@@ -20,7 +22,7 @@ FORMAT = "swarmform-model"
 FORMAT_VERSION = 1
 
 
-class ModelFileError(ValueError):
+class ModelFileError(InputError):
     """A model file that cannot be used; the message names the file and the field."""
 
 

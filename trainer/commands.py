@@ -1,11 +1,21 @@
-"""Command handlers of the learning room."""
+"""Command handlers of the learning room: teacher, train, eval, plot."""
 
 from __future__ import annotations
 
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import torch
+
 from hil_sim.benchmark import run_protocol
 from hil_sim.commands import report, spec_from_args
-from hil_sim.templates import resolve
+from hil_sim.templates import Template, resolve
 
+from .checkpoint import load_model
+from .policy import ActorPolicy
 from .teacher import SpringTeacher
 
 
@@ -15,4 +25,106 @@ def cmd_teacher(args) -> int:
     teacher = SpringTeacher(args.variant)
     results = run_protocol(teacher, templates, spec)
     report(args, results, spec, teacher.name)
+    return 0
+
+
+def resolve_many(spec: str, n: int) -> list[Template]:
+    out: list[Template] = []
+    for part in spec.split(","):
+        out += resolve(part.strip(), n)
+    return out
+
+
+def cmd_train(args) -> int:
+    from .dagger import BCConfig, run_bc
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    out = Path(args.out)
+    templates = resolve_many(args.shapes, args.n)
+    command = "swarmform " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0] else "swarmform train"
+    t0 = time.time()
+    bc_best = out / "bc_best.pt"
+    if args.stage in ("bc", "all"):
+        cfg = BCConfig()
+        for field, value in (("iterations", args.bc_iterations), ("envs", args.envs),
+                             ("horizon", args.horizon), ("eval_episodes", args.eval_episodes)):
+            if value is not None:
+                setattr(cfg, field, value)
+        run_bc(out, args.n, templates, cfg, resume=args.resume, meta={"command": command})
+    if args.stage in ("ppo", "all"):
+        from .mappo import PPOConfig, run_ppo
+
+        if not bc_best.exists():
+            print(f"swarmform train: error: {bc_best}: no BC checkpoint to refine (run --stage bc)",
+                  file=sys.stderr)
+            return 2
+        cfg = PPOConfig()
+        for field, value in (("iterations", args.ppo_iterations), ("envs", args.envs),
+                             ("horizon", args.horizon), ("eval_episodes", args.eval_episodes)):
+            if value is not None:
+                setattr(cfg, field, value)
+        run_ppo(out, args.n, templates, bc_best, cfg, resume=args.resume, meta={"command": command})
+    # the shipped model is the better of the two stages on validation
+    best = bc_best
+    ppo_best = out / "ppo_best.pt"
+    if ppo_best.exists():
+        from .common import selection_score
+
+        score = {p: selection_score(load_model(p)[1]["valid"]) for p in (bc_best, ppo_best)}
+        best = max(score, key=score.get)
+    if best.exists():
+        shutil.copyfile(best, out / "model.pt")
+        print(f"model: {out / 'model.pt'} (from {best.name}); this call took {time.time() - t0:.0f} s")
+    return 0
+
+
+def cmd_eval(args) -> int:
+    actor, meta = load_model(args.model)
+    n = args.n or int(meta["n_train"])
+    args.n = n
+    templates = resolve(args.shape, n)
+    spec = spec_from_args(args)
+    model = run_protocol(ActorPolicy(actor), templates, spec)
+    teacher = SpringTeacher(meta.get("teacher", "thesis"))
+    ref = run_protocol(teacher, templates, spec)
+    report(args, model, spec, "model", extra={teacher.name: [r.metrics for r in ref]})
+    return 0
+
+
+def cmd_plot(args) -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    run = Path(args.run)
+    hist = run / "history.jsonl"
+    try:
+        recs = [json.loads(line) for line in hist.read_text().splitlines() if line.strip()]
+    except OSError as exc:
+        print(f"swarmform plot: error: {hist}: {exc.strerror}", file=sys.stderr)
+        return 2
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    for stage, colour in (("bc", "tab:blue"), ("ppo", "tab:orange")):
+        rs = [r for r in recs if r.get("stage") == stage]
+        if not rs:
+            continue
+        t = [r["time"] / 60 for r in rs]
+        key = "loss" if stage == "bc" else "return"
+        axes[0].plot(t, [r.get(key, float("nan")) for r in rs], color=colour, label=f"{stage} {key}")
+        ev = [r for r in rs if "succ@0.25d" in r]
+        te = [r["time"] / 60 for r in ev]
+        axes[1].plot(te, [r["succ@0.25d"] for r in ev], "o-", color=colour, label=f"{stage} succ@0.25d")
+        axes[1].plot(te, [r["succ@0.4d"] for r in ev], "x--", color=colour, label=f"{stage} succ@0.4d")
+        axes[2].plot(te, [r["match_d"] for r in ev], "o-", color=colour, label=f"{stage} match_d")
+    for ax, title in zip(axes, ("training signal", "validation success", "validation match_d"),
+                         strict=True):
+        ax.set_xlabel("wall time [min]")
+        ax.set_title(title)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    dest = Path(args.out) if args.out else run / "curves.png"
+    fig.savefig(dest, dpi=110)
+    print(dest)
     return 0

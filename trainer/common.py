@@ -46,6 +46,9 @@ class RunLog:
         self.out.mkdir(parents=True, exist_ok=True)
         self.t0 = time.time()
 
+    def elapsed(self) -> float:
+        return time.time() - self.t0
+
     def text(self, msg: str) -> None:
         with open(self.out / "train.log", "a") as fh:
             fh.write(f"[{time.strftime('%H:%M:%S')}] {msg}\n")

@@ -57,6 +57,8 @@ EDGE_FEATURES: tuple[Feature, ...] = (
     Feature("z_src", 4, 1.0, "neighbour's latent code z_j (received)"),
     Feature("d_des", 1, _D, "desired distance D[rho_j, rho_i]"),
     Feature("dist_err", 1, _D, "dist - d_des, the spring error"),
+    Feature("spring", 2, _D, "(dist - d_des) x unit vector to j: the thesis' spring term"),
+    Feature("spring_w", 2, _D, "spring x (d / max(d_des, d))^2: short target edges weigh more"),
 )
 
 NODE_DIM = sum(f.size for f in NODE_FEATURES)
@@ -115,12 +117,16 @@ def build_edges(mask, rel_pos, rel_heading, vel_body, nbr_vel_body, nbr_z, d_des
     safe = dist.clamp(min=1e-9)
     bearing = torch.stack([rel_pos[..., 1] / safe, rel_pos[..., 0] / safe], -1)
     ch, sh = torch.cos(rel_heading), torch.sin(rel_heading)
+    err = (dist - d_des).unsqueeze(-1)
+    spring = err * rel_pos / safe.unsqueeze(-1)
+    weight = (_D / d_des.clamp(min=_D)) ** 2
     vj = torch.stack([ch * nbr_vel_body[..., 0] - sh * nbr_vel_body[..., 1],
                       sh * nbr_vel_body[..., 0] + ch * nbr_vel_body[..., 1]], -1)
     e = _assemble(EDGE_FEATURES, {
         "rel_pos": rel_pos, "dist": dist.unsqueeze(-1), "bearing": bearing,
         "rel_heading": torch.stack([sh, ch], -1), "rel_vel": vj - vel_body.unsqueeze(-2),
-        "z_src": nbr_z, "d_des": d_des.unsqueeze(-1), "dist_err": (dist - d_des).unsqueeze(-1)})
+        "z_src": nbr_z, "d_des": d_des.unsqueeze(-1), "dist_err": (dist - d_des).unsqueeze(-1),
+        "spring": spring, "spring_w": spring * weight.unsqueeze(-1)})
     return e * mask.unsqueeze(-1).to(e.dtype)
 
 

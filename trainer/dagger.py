@@ -1,0 +1,159 @@
+"""Stage 1: DAgger behaviour cloning of the spring teacher (thesis section 3.4), top to bottom.
+
+Each iteration
+  1. rolls out E episodes (every shape in the batch) executing a = beta a_teacher + (1-beta) a_actor,
+     beta annealed from 1 to 0, while the teacher labels every state the team visits;
+  2. appends the rollout (observations, labels, the actor's hidden state at every step) to a
+     small FIFO of recent rollouts;
+  3. trains on chunks of `chunk` steps, each unrolled from the hidden state recorded at its start
+     (chunked backpropagation through time), with the weighted MSE + direction-cosine loss (3.12);
+  4. every `eval_every` iterations scores the deterministic actor on validation seeds, all shapes,
+     and keeps the best checkpoint.
+A run folder holds bc_last.pt (resume point, written atomically every iteration) and bc_best.pt.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+from tqdm import tqdm
+
+from hil_sim.config import horizon_for
+from hil_sim.templates import Template
+from hil_sim.world import World
+
+from .actor import Actor
+from .checkpoint import atomic_save, save_model
+from .common import TRAIN_SEED_BASE, RunLog, mixed_templates, selection_score, validate
+from .observe import observe
+from .teacher import VARIANTS, spring_action
+
+
+@dataclass
+class BCConfig:
+    envs: int = 64  # parallel episodes per rollout
+    horizon: int | None = None  # steps per rollout (BENCHMARK's horizon by default)
+    iterations: int = 30
+    beta_warmup: int = 10  # beta goes 1 -> 0 linearly over these iterations, then stays 0
+    chunk: int = 20  # BPTT chunk length
+    batch_episodes: int = 16  # episodes per gradient step (all their robots)
+    epochs: int = 2  # passes over the FIFO per iteration
+    fifo: int = 3  # rollouts kept
+    lr: float = 1e-3
+    alpha_cos: float = 0.2
+    eval_every: int = 2
+    eval_episodes: int = 16
+    teacher: str = "weighted"
+    seed: int = 0
+
+
+def beta_at(it: int, cfg: BCConfig) -> float:
+    return max(0.0, 1.0 - it / cfg.beta_warmup) if cfg.beta_warmup > 0 else 0.0
+
+
+@torch.no_grad()
+def collect(actor: Actor, world: World, templates: list[Template], cfg: BCConfig, it: int,
+            beta: float) -> dict[str, torch.Tensor]:
+    """One rollout of the mixed policy; returns time-major tensors (T, E, N, ...)."""
+    horizon = cfg.horizon or horizon_for(world.n)
+    world.reset(mixed_templates(templates, cfg.envs), seed=TRAIN_SEED_BASE + it, episodes=cfg.envs)
+    h = actor.initial_state(cfg.envs, world.n)
+    rec = {k: [] for k in ("node", "edge", "mask", "h", "target")}
+    for _ in range(horizon):
+        obs = observe(world)
+        target = spring_action(world.sense(), world.d_pair, world.cfg,
+                               weight_power=VARIANTS[cfg.teacher]).float()
+        rec["node"].append(obs.node)
+        rec["edge"].append(obs.edge)
+        rec["mask"].append(obs.mask)
+        rec["h"].append(h)
+        rec["target"].append(target)
+        mu, h = actor(obs.node, obs.edge, obs.mask, h)
+        world.step(beta * target + (1 - beta) * torch.tanh(mu))
+    return {k: torch.stack(v) for k, v in rec.items()}
+
+
+def bc_loss(pred: torch.Tensor, target: torch.Tensor, alpha_cos: float) -> torch.Tensor:
+    """Eq. 3.12: MSE weighted down for slow labels, plus 1 - cos where the teacher moves clearly."""
+    speed = target.norm(dim=-1)
+    weight = 0.25 + 0.75 * (speed / 0.25).clamp(max=1.0)
+    mse = (weight * ((pred - target) ** 2).sum(-1)).mean()
+    moving = (speed > 0.1).float()
+    cos = torch.nn.functional.cosine_similarity(pred, target, dim=-1, eps=1e-6)
+    cos_loss = ((1 - cos) * moving).sum() / moving.sum().clamp(min=1.0)
+    return mse + alpha_cos * cos_loss
+
+
+def train_epoch(actor: Actor, opt: torch.optim.Optimizer, fifo: list[dict], cfg: BCConfig,
+                gen: torch.Generator) -> float:
+    """One pass over every (rollout, chunk, episode batch) of the FIFO, in random order."""
+    jobs = []
+    for r, roll in enumerate(fifo):
+        t_len, e_count = roll["target"].shape[:2]
+        for t0 in range(0, t_len - cfg.chunk + 1, cfg.chunk):
+            perm = torch.randperm(e_count, generator=gen)
+            for b in range(0, e_count, cfg.batch_episodes):
+                jobs.append((r, t0, perm[b:b + cfg.batch_episodes]))
+    order = torch.randperm(len(jobs), generator=gen).tolist()
+    total = 0.0
+    for k in order:
+        r, t0, eps = jobs[k]
+        roll = fifo[r]
+        h = roll["h"][t0][eps]
+        loss = 0.0
+        for t in range(t0, t0 + cfg.chunk):
+            mu, h = actor(roll["node"][t][eps], roll["edge"][t][eps], roll["mask"][t][eps], h)
+            loss = loss + bc_loss(torch.tanh(mu), roll["target"][t][eps], cfg.alpha_cos)
+        loss = loss / cfg.chunk
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(actor.parameters(), 1.0)
+        opt.step()
+        total += float(loss.detach())
+    return total / max(1, len(order))
+
+
+def run_bc(out: Path, n: int, templates: list[Template], cfg: BCConfig, resume: bool = False,
+           meta: dict | None = None) -> Path:
+    out = Path(out)
+    log = RunLog(out)
+    torch.manual_seed(cfg.seed)
+    actor = Actor()
+    opt = torch.optim.Adam(actor.parameters(), lr=cfg.lr)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    start, best, fifo = 0, -1e9, []
+    last = out / "bc_last.pt"
+    if resume and last.exists():
+        st = torch.load(last, map_location="cpu", weights_only=False)
+        actor.load_state_dict(st["actor"])
+        opt.load_state_dict(st["opt"])
+        gen.set_state(st["gen"])
+        start, best = st["iteration"] + 1, st["best"]
+        log.text(f"bc: resumed after iteration {st['iteration']} (best {best:.4f})")
+    else:
+        log.text(f"bc: start N={n} shapes={[t.name for t in templates]} config={asdict(cfg)}")
+    world = World(n)
+    meta = {**(meta or {}), "n_train": n, "shapes": [t.name for t in templates], "teacher": cfg.teacher}
+    for it in tqdm(range(start, cfg.iterations), desc="bc", initial=start, total=cfg.iterations,
+                   disable=None):
+        beta = beta_at(it, cfg)
+        # a resumed run starts with an empty FIFO; the first rollout refills it
+        fifo = (fifo + [collect(actor, world, templates, cfg, it, beta)])[-cfg.fifo:]
+        loss = sum(train_epoch(actor, opt, fifo, cfg, gen) for _ in range(cfg.epochs)) / cfg.epochs
+        rec = {"stage": "bc", "iteration": it, "beta": beta, "loss": loss, "time": log.elapsed()}
+        if (it + 1) % cfg.eval_every == 0 or it + 1 == cfg.iterations:
+            metrics, table = validate(actor, templates, n, cfg.eval_episodes)
+            score = selection_score(metrics)
+            rec.update(metrics)
+            log.text(f"bc iteration {it}: beta {beta:.2f} loss {loss:.4f} score {score:.4f}\n{table}")
+            if score > best:
+                best = score
+                save_model(out / "bc_best.pt", actor, stage="bc", iteration=it, valid=metrics, **meta)
+        else:
+            log.text(f"bc iteration {it}: beta {beta:.2f} loss {loss:.4f}")
+        log.record(**rec)
+        atomic_save({"actor": actor.state_dict(), "opt": opt.state_dict(), "gen": gen.get_state(),
+                     "iteration": it, "best": best, "config": asdict(cfg)}, last)
+    return out / "bc_best.pt"
