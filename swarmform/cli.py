@@ -52,6 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("eval", help="run the BENCHMARK protocol with a trained model")
     p.add_argument("--model", required=True)
     _add_eval_args(p, n_default=None)
+    p.add_argument("--card", default=None, help="write a Markdown model card with the measured table")
 
     p = sub.add_parser("plot", help="draw a run folder's training curves to PNG")
     p.add_argument("run")

@@ -99,7 +99,8 @@ class Actor(nn.Module):
         """Multiply-accumulates of one robot's tick with k neighbours."""
         h, fn, fe = self.hidden, self.node_dim, self.edge_dim
         enc = fn * h + h * h
-        layer = h * h + h + k * (fe * h + 2 * h)  # message; own score; per edge: U e, a_src.m, a_edge.q
+        # message; own score; per edge: U e, a_src.m, a_edge.q, and the attention-weighted sum
+        layer = h * h + h + k * (fe * h + 3 * h)
         gru = 3 * (h * h + h * h)
         return enc + 2 * layer + gru + 2 * h
 

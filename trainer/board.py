@@ -47,6 +47,10 @@ def _pad(x: torch.Tensor, k: int) -> torch.Tensor:
     return torch.cat([x, pad]) if x.shape[0] < k else x
 
 
+def _stack_pad(rows: list[torch.Tensor], shape: tuple, k: int, dtype) -> torch.Tensor:
+    return _pad(torch.stack(rows), k) if rows else torch.zeros((k, *shape), dtype=dtype)
+
+
 @torch.no_grad()
 def board_tick(actor: Actor, world: World, e: int, h: torch.Tensor, k_max: int = K_MAX,
                dtype=torch.float32) -> tuple[torch.Tensor, torch.Tensor]:
@@ -62,15 +66,15 @@ def board_tick(actor: Actor, world: World, e: int, h: torch.Tensor, k_max: int =
     for i, b in enumerate(inp):
         k = len(b.nbr)
         mask[i, :k] = True
-        # what i received from each neighbour j in its layer-0 message
-        nbr_v = torch.stack([inp[j].vel_body for j in b.nbr]) if k else torch.zeros(0, 2)
-        nbr_z = torch.stack([inp[j].z for j in b.nbr]) if k else torch.zeros(0, 4)
-        d_des = b.d_row[[inp[j].slot for j in b.nbr]] if k else torch.zeros(0)
-        edge = build_edges(mask[i, :k], b.rel_pos, b.rel_heading, b.vel_body, nbr_v, nbr_z, d_des)
-        edges.append(_pad(edge, k_max))
-        dist = torch.sqrt((b.rel_pos**2).sum(-1))
-        nodes.append(build_node(b.vel_body, b.prev_action, b.z, torch.tensor(b.slot), mask[i, :k],
-                                dist, b.rel_pos))
+        # what i received from each neighbour j in its layer-0 message, padded to k_max as on a board
+        dt = b.rel_pos.dtype
+        nbr_v = _stack_pad([inp[j].vel_body for j in b.nbr], (2,), k_max, dt)
+        nbr_z = _stack_pad([inp[j].z for j in b.nbr], (4,), k_max, dt)
+        d_des = _stack_pad([b.d_row[inp[j].slot] for j in b.nbr], (), k_max, dt)
+        rel_pos, rel_heading = _pad(b.rel_pos, k_max), _pad(b.rel_heading, k_max)
+        edges.append(build_edges(mask[i], rel_pos, rel_heading, b.vel_body, nbr_v, nbr_z, d_des))
+        dist = torch.sqrt((rel_pos**2).sum(-1))
+        nodes.append(build_node(b.vel_body, b.prev_action, b.z, torch.tensor(b.slot), mask[i], dist, rel_pos))
     m0 = [actor.stage_a(nodes[i].to(dtype)) for i in range(n)]  # (a) each board alone
     m1 = []
     for i, b in enumerate(inp):  # (b) after the first exchange

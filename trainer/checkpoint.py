@@ -73,14 +73,17 @@ def load_model(path: str | Path) -> tuple[Actor, dict]:
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         got = doc.get("format") if isinstance(doc, dict) else type(doc).__name__
         raise ModelFileError(f"{path}: field 'format' is {got!r}, expected {FORMAT!r}")
-    actor = Actor(hidden=int(doc.get("hidden", 0)) or 1)
+    hidden = doc.get("hidden")
+    if not isinstance(hidden, int) or isinstance(hidden, bool) or not 1 <= hidden <= 4096:
+        raise ModelFileError(f"{path}: field 'hidden' is {hidden!r}, expected a positive layer width")
+    actor = Actor(hidden=hidden)
     for field, want in expected_fields(actor).items():
         if doc.get(field) != want:
             raise ModelFileError(f"{path}: field {field!r} is {doc.get(field)!r}, this swarmform "
                                  f"reads {want!r}")
     try:
         actor.load_state_dict(doc["state_dict"])
-    except (KeyError, RuntimeError) as exc:
+    except (KeyError, RuntimeError, TypeError, AttributeError) as exc:
         raise ModelFileError(f"{path}: field 'state_dict' does not fit the {ARCH} actor: {exc}") from None
     for name, t in actor.state_dict().items():
         if not bool(torch.isfinite(t).all()):

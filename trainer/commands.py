@@ -10,7 +10,7 @@ from pathlib import Path
 
 import torch
 
-from hil_sim.benchmark import run_protocol
+from hil_sim.benchmark import format_table, run_protocol
 from hil_sim.commands import report, spec_from_args
 from hil_sim.templates import Template, resolve
 
@@ -88,8 +88,27 @@ def cmd_eval(args) -> int:
     model = run_protocol(ActorPolicy(actor), templates, spec)
     teacher = SpringTeacher(meta.get("teacher", "thesis"))
     ref = run_protocol(teacher, templates, spec)
-    report(args, model, spec, "model", extra={teacher.name: [r.metrics for r in ref]})
+    extra = {teacher.name: [r.metrics for r in ref]}
+    report(args, model, spec, "model", extra=extra)
+    if args.card:
+        write_card(args.card, args.model, meta, format_table(n, model, spec, "model", extra))
     return 0
+
+
+def write_card(path, model_path, meta: dict, table: str) -> None:
+    wall = meta.get("train_wall_s")
+    lines = [f"# Model card: {Path(model_path).name}", "",
+             f"- trained for N = {meta['n_train']} on {', '.join(meta['shapes'])}; stage {meta['stage']}"
+             f" (best validation checkpoint, iteration {meta['iteration']}); teacher {meta['teacher']}",
+             f"- command: `{meta.get('command', '?')}`",
+             f"- training wall time on this machine (2 CPU cores): "
+             f"{'?' if wall is None else f'{wall / 60:.1f} min'}",
+             f"- architecture {meta['arch']}, hidden {meta['hidden']}, observation contract "
+             f"v{meta['contract_version']} (N_max {meta['n_max']}, K_max {meta['k_max']})",
+             f"- weights sha256 {meta['hash']}", "",
+             "Measured with `swarmform eval` (full BENCHMARK protocol, deterministic policy):", "",
+             "```", table, "```", ""]
+    Path(path).write_text("\n".join(lines))
 
 
 def cmd_plot(args) -> int:

@@ -41,7 +41,8 @@ class BCConfig:
     batch_episodes: int = 16  # episodes per gradient step (all their robots)
     epochs: int = 2  # passes over the FIFO per iteration
     fifo: int = 3  # rollouts kept
-    lr: float = 1e-3
+    lr: float = 1e-3  # decays linearly to lr_final_frac * lr over the run
+    lr_final_frac: float = 0.1
     alpha_cos: float = 0.2
     eval_every: int = 2
     eval_episodes: int = 16
@@ -123,14 +124,14 @@ def run_bc(out: Path, n: int, templates: list[Template], cfg: BCConfig, resume: 
     actor = Actor()
     opt = torch.optim.Adam(actor.parameters(), lr=cfg.lr)
     gen = torch.Generator().manual_seed(cfg.seed)
-    start, best, fifo = 0, -1e9, []
+    start, best, fifo, wall0 = 0, -1e9, [], 0.0
     last = out / "bc_last.pt"
     if resume and last.exists():
         st = torch.load(last, map_location="cpu", weights_only=False)
         actor.load_state_dict(st["actor"])
         opt.load_state_dict(st["opt"])
         gen.set_state(st["gen"])
-        start, best = st["iteration"] + 1, st["best"]
+        start, best, wall0 = st["iteration"] + 1, st["best"], st.get("wall", 0.0)
         log.text(f"bc: resumed after iteration {st['iteration']} (best {best:.4f})")
     else:
         log.text(f"bc: start N={n} shapes={[t.name for t in templates]} config={asdict(cfg)}")
@@ -139,10 +140,13 @@ def run_bc(out: Path, n: int, templates: list[Template], cfg: BCConfig, resume: 
     for it in tqdm(range(start, cfg.iterations), desc="bc", initial=start, total=cfg.iterations,
                    disable=None):
         beta = beta_at(it, cfg)
+        for group in opt.param_groups:
+            group["lr"] = cfg.lr * (1 - (1 - cfg.lr_final_frac) * it / max(1, cfg.iterations - 1))
         # a resumed run starts with an empty FIFO; the first rollout refills it
         fifo = (fifo + [collect(actor, world, templates, cfg, it, beta)])[-cfg.fifo:]
         loss = sum(train_epoch(actor, opt, fifo, cfg, gen) for _ in range(cfg.epochs)) / cfg.epochs
-        rec = {"stage": "bc", "iteration": it, "beta": beta, "loss": loss, "time": log.elapsed()}
+        wall = wall0 + log.elapsed()  # training seconds, summed over resumed runs
+        rec = {"stage": "bc", "iteration": it, "beta": beta, "loss": loss, "time": wall}
         if (it + 1) % cfg.eval_every == 0 or it + 1 == cfg.iterations:
             metrics, table = validate(actor, templates, n, cfg.eval_episodes)
             score = selection_score(metrics)
@@ -150,10 +154,11 @@ def run_bc(out: Path, n: int, templates: list[Template], cfg: BCConfig, resume: 
             log.text(f"bc iteration {it}: beta {beta:.2f} loss {loss:.4f} score {score:.4f}\n{table}")
             if score > best:
                 best = score
-                save_model(out / "bc_best.pt", actor, stage="bc", iteration=it, valid=metrics, **meta)
+                save_model(out / "bc_best.pt", actor, stage="bc", iteration=it, valid=metrics,
+                           train_wall_s=wall, **meta)
         else:
             log.text(f"bc iteration {it}: beta {beta:.2f} loss {loss:.4f}")
         log.record(**rec)
         atomic_save({"actor": actor.state_dict(), "opt": opt.state_dict(), "gen": gen.get_state(),
-                     "iteration": it, "best": best, "config": asdict(cfg)}, last)
+                     "iteration": it, "best": best, "wall": wall, "config": asdict(cfg)}, last)
     return out / "bc_best.pt"

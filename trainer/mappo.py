@@ -167,6 +167,7 @@ def run_ppo(out: Path, n: int, templates: list[Template], bc_path: Path, cfg: PP
     opt_c = torch.optim.Adam(critic.parameters(), lr=cfg.lr_critic)
     gen = torch.Generator().manual_seed(cfg.seed)
     start, best = 0, selection_score(bc_meta["valid"])  # PPO must beat the BC it starts from
+    wall0 = float(bc_meta.get("train_wall_s", 0.0))  # the shipped model's wall time includes BC
     last = out / "ppo_last.pt"
     if resume and last.exists():
         st = torch.load(last, map_location="cpu", weights_only=False)
@@ -176,20 +177,21 @@ def run_ppo(out: Path, n: int, templates: list[Template], bc_path: Path, cfg: PP
         opt_c.load_state_dict(st["opt_c"])
         gen.set_state(st["gen"])
         torch.set_rng_state(st["torch_rng"])
-        start, best = st["iteration"] + 1, st["best"]
+        start, best, wall0 = st["iteration"] + 1, st["best"], st.get("wall", wall0)
         log.text(f"ppo: resumed after iteration {st['iteration']} (best {best:.4f})")
     else:
         log.text(f"ppo: start from {bc_path} (valid score {best:.4f}) config={asdict(cfg)}")
     world = World(n)
     meta = {**bc_meta, **(meta or {}), "bc_hash": bc_meta["hash"]}
-    for k in ("hash", "stage", "iteration", "valid", "format", "format_version"):
+    for k in ("hash", "stage", "iteration", "valid", "format", "format_version", "train_wall_s"):
         meta.pop(k, None)
     for it in tqdm(range(start, cfg.iterations), desc="ppo", initial=start, total=cfg.iterations,
                    disable=None):
         roll = rollout(actor, bc, critic, world, templates, cfg, it)
         stats = update(actor, critic, opt_a, opt_c, roll, cfg, gen, train_actor=it >= cfg.critic_warmup)
         ret = float(roll["reward"].sum(0).mean())
-        rec = {"stage": "ppo", "iteration": it, "return": ret, **stats, "time": log.elapsed(),
+        wall = wall0 + log.elapsed()
+        rec = {"stage": "ppo", "iteration": it, "return": ret, **stats, "time": wall,
                "log_std": actor.log_std.detach().tolist()}
         msg = (f"ppo iteration {it}: return {ret:.2f} pg {stats['pg']:.4f} anchor {stats['anchor']:.4f} "
                f"vloss {stats['vloss']:.4f} clipfrac {stats['clipfrac']:.3f}")
@@ -200,12 +202,13 @@ def run_ppo(out: Path, n: int, templates: list[Template], bc_path: Path, cfg: PP
             log.text(f"{msg} score {score:.4f}\n{table}")
             if score > best:
                 best = score
-                save_model(out / "ppo_best.pt", actor, stage="ppo", iteration=it, valid=metrics, **meta)
+                save_model(out / "ppo_best.pt", actor, stage="ppo", iteration=it, valid=metrics,
+                           train_wall_s=wall, **meta)
         else:
             log.text(msg)
         log.record(**rec)
         atomic_save({"actor": actor.state_dict(), "critic": critic.state_dict(),
                      "opt_a": opt_a.state_dict(), "opt_c": opt_c.state_dict(), "gen": gen.get_state(),
-                     "torch_rng": torch.get_rng_state(), "iteration": it, "best": best,
+                     "torch_rng": torch.get_rng_state(), "iteration": it, "best": best, "wall": wall,
                      "config": asdict(cfg)}, last)
     return out / "ppo_best.pt"
