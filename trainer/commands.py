@@ -124,14 +124,23 @@ def cmd_plot(args) -> int:
     except OSError as exc:
         print(f"swarmform plot: error: {hist}: {exc.strerror}", file=sys.stderr)
         return 2
+    # runs resumed before wall time was carried across restarts start again at 0: keep time monotonic
+    offset, prev = 0.0, 0.0
+    for r in recs:
+        if r["time"] + offset < prev:
+            offset = prev
+        r["time"] += offset
+        prev = r["time"]
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    signal = {"bc": axes[0], "ppo": axes[0].twinx()}
     for stage, colour in (("bc", "tab:blue"), ("ppo", "tab:orange")):
         rs = [r for r in recs if r.get("stage") == stage]
         if not rs:
             continue
         t = [r["time"] / 60 for r in rs]
         key = "loss" if stage == "bc" else "return"
-        axes[0].plot(t, [r.get(key, float("nan")) for r in rs], color=colour, label=f"{stage} {key}")
+        signal[stage].plot(t, [r.get(key, float("nan")) for r in rs], color=colour, label=f"{stage} {key}")
+        signal[stage].set_ylabel(f"{stage} {key}", color=colour)
         ev = [r for r in rs if "succ@0.25d" in r]
         te = [r["time"] / 60 for r in ev]
         axes[1].plot(te, [r["succ@0.25d"] for r in ev], "o-", color=colour, label=f"{stage} succ@0.25d")

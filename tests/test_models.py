@@ -1,0 +1,50 @@
+"""The shipped models: they load, they are what their cards say, and they still form shapes."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+import torch
+
+from hil_sim.benchmark import EvalSpec, run_protocol
+from hil_sim.templates import resolve
+from trainer.checkpoint import load_model
+from trainer.policy import ActorPolicy
+
+MODELS = sorted((Path(__file__).resolve().parents[1] / "models").glob("n*.pt"))
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
+def test_models_are_shipped():
+    assert {p.stem for p in MODELS} >= {"n10"}
+
+
+@pytest.mark.parametrize("path", MODELS, ids=lambda p: p.stem)
+def test_model_loads_and_matches_its_card(path):
+    assert path.stat().st_size < 5 * 2**20
+    actor, meta = load_model(path)
+    assert f"n{meta['n_train']}" == path.stem
+    assert set(meta["shapes"]) == {"triangular", "hexagonal", "circular", "rectangular"}
+    card = path.with_suffix(".md").read_text()
+    assert meta["hash"] in card
+    assert re.search(r"succ@0\.25d", card)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("path", [p for p in MODELS if p.stem == "n10"], ids=lambda p: p.stem)
+def test_n10_model_still_forms_every_shape(path):
+    """A small, seeded slice of the benchmark: the shipped N = 10 model must still succeed."""
+    actor, _ = load_model(path)
+    spec = EvalSpec(10, seeds=1, episodes=4)
+    results = run_protocol(ActorPolicy(actor), resolve("all", 10), spec, progress=False)
+    for r in results:
+        assert r.metrics["succ@0.25d"] >= 0.75, (r.template.name, r.metrics)
