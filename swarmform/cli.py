@@ -61,6 +61,27 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("score", help="re-score a --dump-final file")
     p.add_argument("dump")
     p.add_argument("--json", default=None)
+
+    p = sub.add_parser("export", help="compile a model into policy_model.{h,c}, ONNX and a manifest")
+    p.add_argument("--model", required=True, help="a model file written by `swarmform train`")
+    p.add_argument("--quant", required=True, choices=["f32", "w8a32", "int8"],
+                   help="f32: float; w8a32: int8 weights, float activations; int8: integer only")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--target", default="host", choices=["host", "rp2040", "rp2350", "esp32", "esp32c3"],
+                   help="checks the model against this board's flash and RAM budget")
+    p.add_argument("--calib", type=int, default=32,
+                   help="closed-loop episodes whose activation ranges calibrate int8 (default 32)")
+    p.add_argument("--force", action="store_true", help="overwrite a folder holding another model")
+
+    p = sub.add_parser("verify", help="parity report of an export folder; exit 1 if a bound breaks")
+    p.add_argument("dir")
+    p.add_argument("--seeds", type=int, default=5, help="closed loop: seeds per shape")
+    p.add_argument("--episodes", type=int, default=None, help="closed loop: per seed (BENCHMARK's)")
+    p.add_argument("--horizon", type=int, default=None, help="closed loop: steps (BENCHMARK's)")
+    p.add_argument("--parity-episodes", type=int, default=8,
+                   help="held-out rollout episodes whose ticks feed the parity checks")
+    p.add_argument("--skip-closed-loop", action="store_true")
+    p.add_argument("--json", default=None, help="write the report as JSON")
     return ap
 
 
@@ -76,6 +97,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "score":
             from hil_sim.commands import cmd_score
             return cmd_score(args)
+        if args.command in ("export", "verify"):
+            from export import commands as export_commands
+            return getattr(export_commands, f"cmd_{args.command}")(args)
     except InputError as exc:
         print(f"swarmform {args.command}: error: {exc}", file=sys.stderr)
         return 2

@@ -25,8 +25,12 @@ def mixed_templates(templates: list[Template], episodes: int) -> list[Template]:
 
 
 def selection_score(metrics: dict[str, float]) -> float:
-    """Checkpoint order: strict success first, then mean match distance, then collisions."""
-    return metrics["succ@0.25d"] - 0.1 * metrics["match_d"] - 0.01 * metrics["coll_per_n"]
+    """Checkpoint order: strict success first, then match distance, then collisions.
+
+    match_d is capped at 1 d: a shape no checkpoint can form (the large circle) must not decide.
+    """
+    return (metrics["succ@0.25d"] - 0.1 * min(metrics["match_d"], 1.0)
+            - 0.01 * metrics["coll_per_n"])
 
 
 def validate(actor: Actor, templates: list[Template], n: int, episodes: int,

@@ -1,0 +1,171 @@
+"""Command handlers of the compiler room: `swarmform export` and `swarmform verify`."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import sys
+import time
+from pathlib import Path
+
+from hil_sim.config import horizon_for
+from hil_sim.templates import BUILTIN, ShapeError, builtin, resolve
+from trainer.actor import ARCH
+from trainer.checkpoint import load_model
+from trainer.contract import CONTRACT_VERSION, EDGE_DIM, K_MAX, N_MAX, NODE_DIM
+
+from . import codegen, footprint, onnx_graph
+from .errors import ExportError, OutputFolderError
+from .quantize import ACT_BITS, HEADROOM, quantize
+from .rollout import CALIB_SEED_BASE, calibrate
+from .verify import arrays_hash
+
+MANIFEST_FORMAT = "swarmform-export"
+MANIFEST_VERSION = 1
+OWN_FILES = ("policy_model.h", "policy_model.c", "manifest.json", "model.pt",
+             *onnx_graph.STAGE_FILES.values())
+
+
+def _sha(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def check_output_folder(out: Path, model_hash: str, force: bool) -> None:
+    """Refuse a folder that holds another model's export (or artefacts of unknown origin)."""
+    if out.exists() and not out.is_dir():
+        raise OutputFolderError(f"{out}: exists and is not a folder")
+    if force or not out.exists():
+        return
+    man = out / "manifest.json"
+    if man.exists():
+        try:
+            old = json.loads(man.read_text())["model"]["hash"]
+        except (json.JSONDecodeError, KeyError, TypeError):
+            raise OutputFolderError(f"{out}: holds a manifest.json that is not a swarmform export; "
+                                    f"use another folder or --force") from None
+        if old != model_hash:
+            raise OutputFolderError(f"{out}: already holds the export of another model ({old[:12]}, "
+                                    f"this one is {model_hash[:12]}); use another folder or --force")
+        return
+    found = [f for f in OWN_FILES if (out / f).exists()]
+    if found:
+        raise OutputFolderError(f"{out}: holds {', '.join(found)} but no manifest.json (an export of "
+                                f"unknown origin); use another folder or --force")
+
+
+def _templates(meta: dict, n: int):
+    """The model's training shapes (user shape files may have moved: fall back to the builtins)."""
+    try:
+        return [t for s in meta.get("shapes") or BUILTIN for t in resolve(str(s), n)]
+    except ShapeError:
+        return [builtin(s, n) for s in BUILTIN]
+
+
+def export(model: str | Path, scheme: str, out: str | Path, target: str = "host", calib: int = 32,
+           force: bool = False, log=print) -> dict:
+    t0 = time.perf_counter()
+    out = Path(out)
+    actor, meta = load_model(model)  # architecture, contract version, NaN/Inf, hash: ModelFileError
+    check_output_folder(out, meta["hash"], force)
+    budget = footprint.check_budget(target, actor.hidden, scheme)  # before anything slow
+    n = int(meta.get("n_train") or 10)
+    templates = _templates(meta, n)
+    quant: dict = {"act_bits": ACT_BITS if scheme == "int8" else None}
+    ranges = None
+    if scheme == "int8":
+        if calib < 1:
+            raise ExportError(f"--calib {calib}: the int8 scheme needs at least one calibration episode")
+        horizon = horizon_for(n)
+        t_cal = time.perf_counter()
+        ranges = calibrate(actor, n, templates, calib, horizon)
+        quant.update(headroom=HEADROOM, calib={"episodes": calib, "seed_base": CALIB_SEED_BASE,
+                                               "horizon": horizon, "n": n,
+                                               "shapes": [t.name for t in templates],
+                                               "seconds": round(time.perf_counter() - t_cal, 2)},
+                     ranges=ranges)
+    qm = quantize(actor, scheme, ranges)
+    if qm.weight_bytes != budget["weight_bytes"]:
+        raise AssertionError(f"footprint.weight_bytes {budget['weight_bytes']} != {qm.weight_bytes}")
+    if scheme == "int8":
+        quant["formats"] = {k: f"Q{v}" for k, v in qm.fracs.items()}
+    quant["arrays_sha256"] = arrays_hash(qm.arrays)
+    macs = footprint.macs_per_tick(actor.hidden)
+    info = {"hash": meta["hash"], "contract_version": CONTRACT_VERSION, "target": target,
+            "hidden": actor.hidden, "macs": macs}
+
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "manifest.json").unlink(missing_ok=True)  # a half-written folder must never look finished
+    (out / "policy_model.h").write_text(codegen.header(qm, info))
+    (out / "policy_model.c").write_text(codegen.source(qm, info))
+    onnx_meta = {"model_hash": meta["hash"], "contract_version": str(CONTRACT_VERSION),
+                 "k_max": str(K_MAX), "arch": ARCH}
+    onnx_graph.save(onnx_graph.build(actor, onnx_meta), out)
+    src = Path(model)
+    if src.resolve() != (out / "model.pt").resolve():
+        shutil.copyfile(src, out / "model.pt")
+    elem = 2 if scheme == "int8" else 4
+    manifest = {
+        "format": MANIFEST_FORMAT, "format_version": MANIFEST_VERSION, "scheme": scheme,
+        "target": target,
+        "model": {"file": "model.pt", "source": str(src.resolve()), "hash": meta["hash"], "arch": ARCH,
+                  "contract_version": CONTRACT_VERSION, "n_train": n,
+                  "shapes": [t.name for t in templates], "stage": meta.get("stage"),
+                  "iteration": meta.get("iteration")},
+        "dims": {"hidden": actor.hidden, "node_dim": NODE_DIM, "edge_dim": EDGE_DIM, "n_max": N_MAX,
+                 "k_max": K_MAX, "act_dim": 2},
+        "messages": {"m0": {"len": actor.hidden, "bytes": actor.hidden * elem},
+                     "m1": {"len": actor.hidden, "bytes": actor.hidden * elem}},
+        "macs_per_tick": macs, "macs_at_k": K_MAX,
+        "sizes": {"weight_bytes": qm.weight_bytes, "working_ram_bytes": budget["working_ram_bytes"],
+                  **({"flash_budget": budget["flash_budget"], "ram_budget": budget["ram_budget"]}
+                     if "flash_budget" in budget else {})},
+        "arrays": {k: {"dtype": str(a.dtype), "shape": list(a.shape), "bytes": int(a.nbytes)}
+                   for k, a in qm.arrays.items()},
+        "quant": quant,
+        "onnx": {"stages": dict(onnx_graph.STAGE_FILES), "weights": "float32 (the checkpoint's)",
+                 "opset": onnx_graph.OPSET},
+        "files": {f: _sha(out / f) for f in OWN_FILES if f != "manifest.json"},
+        "export_seconds": None,
+    }
+    manifest["export_seconds"] = round(time.perf_counter() - t0, 2)
+    tmp = out / "manifest.json.tmp"
+    tmp.write_text(json.dumps(manifest, indent=2) + "\n")
+    os.replace(tmp, out / "manifest.json")
+    log(f"exported {meta['hash'][:16]} as {scheme} for {target} -> {out}")
+    log(f"  weights {qm.weight_bytes} B, working RAM per tick {budget['working_ram_bytes']} B, "
+        f"{macs} MACs per tick at K_MAX = {K_MAX}")
+    if scheme == "int8":
+        log("  formats: " + " ".join(f"{k}=Q{v}" for k, v in qm.fracs.items()))
+    if not footprint.TARGETS[target].fpu and scheme != "int8":
+        log(f"  note: {target} has no FPU; {scheme} runs in software float there (int8 is integer-only)")
+    log(f"  files: {', '.join(OWN_FILES)}; {manifest['export_seconds']:.1f} s")
+    return manifest
+
+
+def _one_thread() -> None:
+    """Export and verify run small batches (one tick of a few boards): torch's thread pool only
+    adds synchronisation there, and on a loaded 2-core machine it costs 20x (measured)."""
+    import torch
+
+    torch.set_num_threads(1)
+
+
+def cmd_export(args) -> int:
+    _one_thread()
+    export(args.model, args.quant, args.out, args.target, args.calib, args.force)
+    return 0
+
+
+def cmd_verify(args) -> int:
+    from .verify import verify
+
+    _one_thread()
+    rep = verify(Path(args.dir), seeds=args.seeds, episodes=args.episodes, horizon=args.horizon,
+                 parity_episodes=args.parity_episodes, closed_loop=not args.skip_closed_loop)
+    print(rep.text())
+    if args.json:
+        Path(args.json).write_text(json.dumps(rep.doc, indent=2) + "\n")
+    sys.stdout.flush()
+    return 0 if rep.ok else 1

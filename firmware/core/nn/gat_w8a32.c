@@ -1,0 +1,47 @@
+/*
+ * gat_w8a32.c - the receiver's half of one edge-aware attention layer: int8 weights with float
+ * scales (per output channel for U, one per attention vector), float activations.
+ */
+#include "nn.h"
+
+static float dot_w8(const int8_t *a, float scale, const float *x, int n)
+{
+    int i;
+    float acc = 0.0f;
+    for (i = 0; i < n; ++i) {
+        acc += (float)a[i] * x[i];
+    }
+    return scale * acc;
+}
+
+void nn_gat_receive_w8a32(const nn_gat_w8a32_params *p, const float *m_own, const float *m_nbr,
+                          const float *edge, const uint8_t *mask, int k_max, float *h,
+                          float *q_buf, float *score_buf)
+{
+    const int H = p->hidden;
+    int j, c;
+    const float s_dst = dot_w8(p->a_dst, p->a_scale[0], m_own, H);
+    for (j = 0; j < k_max; ++j) {
+        float *q = q_buf + (long)j * H;
+        float s;
+        if (!mask[j]) {
+            score_buf[j] = 0.0f;
+            continue;
+        }
+        nn_dense_w8a32(p->u, p->u_scale, 0, H, p->edge_dim, edge + (long)j * p->edge_dim, q);
+        s = s_dst + dot_w8(p->a_src, p->a_scale[1], m_nbr + (long)j * H, H)
+            + dot_w8(p->a_edge, p->a_scale[2], q, H);
+        score_buf[j] = s >= 0.0f ? s : 0.2f * s;
+    }
+    nn_softmax_masked_f32(score_buf, mask, k_max);
+    for (c = 0; c < H; ++c) {
+        float acc = m_own[c];
+        for (j = 0; j < k_max; ++j) {
+            if (mask[j]) {
+                acc += score_buf[j] * (m_nbr[(long)j * H + c] + q_buf[(long)j * H + c]);
+            }
+        }
+        h[c] = acc;
+    }
+    nn_elu_f32(h, H);
+}

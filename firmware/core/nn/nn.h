@@ -1,0 +1,128 @@
+/*
+ * nn.h - the neural-network operations of the per-board policy step, in three schemes.
+ *
+ *   f32    plain float (the reference; cores with an FPU: RP2350, ESP32)
+ *   w8a32  int8 weights, one float scale per output channel; float activations
+ *   int8   integer only (cores without an FPU: RP2040, ESP32-C3): int8 weights, int16 fixed-point
+ *          activations, int32 accumulators, requantization by an integer multiplier and shift
+ *
+ * Every op is a plain loop over caller-owned buffers: no malloc, no recursion, no static state.
+ * Matrices are row-major [out][in], as torch stores nn.Linear weights.  Neighbour inputs are
+ * padded to k_max rows with a mask; a masked-out row is never read.
+ *
+ * The exporter (export/ in the Python package) generates only the data these functions read; the
+ * Python reference of every op (export/reference.py) is held to them by tests/test_export_ops.py.
+ */
+#ifndef NN_H
+#define NN_H
+
+#include <stdint.h>
+
+/* ---- int8 scheme: fixed-point conventions ------------------------------------------------------
+ * A fixed-point tensor holds x_real = x / 2^frac ("Q frac").  Stored activations are int16
+ * saturated to +-32767 (never -32768, so negation is always defined); values that feed a
+ * nonlinearity directly stay int32.  Probabilities and the GRU state are Q15 (32768 = 1.0).   */
+#define NN_Q15_ONE 32768
+#define NN_ACT_MAX 32767
+
+/* ---- activations (act_f32.c: used by the f32 and w8a32 schemes) ---------------------------- */
+void nn_elu_f32(float *x, int n);                       /* in place: x > 0 ? x : expm1(x) */
+float nn_sigmoid_f32(float x);
+float nn_tanh_f32(float x);
+/* softmax over the masked entries of s[0..k); masked-out entries (and all, when none is set) get 0 */
+void nn_softmax_masked_f32(float *s, const uint8_t *mask, int k);
+
+/* ---- activations (act_int8.c) ---------------------------------------------------------------
+ * x is Q frac (0 <= frac <= 24); results are Q15 unless stated.  Maximum errors, measured over
+ * every int16 input at frac 8..15 by tests/test_export_intmath.py, are in export/README.md.    */
+int32_t nn_exp_q15(int32_t x, int frac);                /* exp(x) for x <= 0; 1.0 for x >= 0 */
+int32_t nn_sigmoid_q15(int32_t x, int frac);
+int32_t nn_tanh_q15(int32_t x, int frac);
+int32_t nn_elu_q(int32_t x, int frac);                  /* elu(x), result in the input's Q frac */
+int32_t nn_leaky_relu_q(int32_t x);                     /* slope 0.2 below zero, same format */
+/* alpha[j] = softmax over masked j of s (Q frac), in Q15; alpha[j] = 0 where mask[j] == 0 */
+void nn_softmax_masked_q15(const int32_t *s, const uint8_t *mask, int k, int frac, int32_t *alpha);
+
+/* ---- dense: y = W x + b  (dense_*.c) ---------------------------------------------------------- */
+void nn_dense_f32(const float *w, const float *b, int n_out, int n_in, const float *x, float *y);
+/* y[o] = scale[o] * sum_i w[o][i] x[i] + b[o]; b may be NULL */
+void nn_dense_w8a32(const int8_t *w, const float *scale, const float *b, int n_out, int n_in,
+                    const float *x, float *y);
+/* acc = b[o] + sum_i w[o][i] x[i] (int32; the exporter proved it cannot overflow), then
+ * y[o] = round(acc * mult[o] / 2^shift[o]) in the output Q format; b may be NULL */
+void nn_dense_int8(const int8_t *w, const int32_t *b, const int32_t *mult, const uint8_t *shift,
+                   int n_out, int n_in, const int16_t *x, int32_t *y);
+
+/* ---- graph attention: the receiver's half of one EdgeGAT layer (gat_*.c) -----------------------
+ * h = elu(m_own + sum_j alpha_j (m_nbr[j] + U e[j])),
+ * alpha = softmax_j over masked j of leaky_relu(a_dst.m_own + a_src.m_nbr[j] + a_edge.(U e[j]), 0.2).
+ * m_nbr is [k_max][hidden], edge is [k_max][edge_dim]; q_buf ([k_max][hidden]) and
+ * score_buf ([k_max]) are scratch. */
+typedef struct {
+    int hidden, edge_dim;
+    const float *u;                          /* [hidden][edge_dim] edge projection, no bias */
+    const float *a_dst, *a_src, *a_edge;     /* [hidden] */
+} nn_gat_f32_params;
+
+typedef struct {
+    int hidden, edge_dim;
+    const int8_t *u;
+    const float *u_scale;                    /* [hidden] per output channel */
+    const int8_t *a_dst, *a_src, *a_edge;
+    const float *a_scale;                    /* [3] one scale per attention vector: dst, src, edge */
+} nn_gat_w8a32_params;
+
+typedef struct {
+    int hidden, edge_dim;
+    const int8_t *u;
+    const int32_t *u_mult;                   /* U e requantized into the message format */
+    const uint8_t *u_shift;
+    const int8_t *a_dst, *a_src, *a_edge;
+    const int32_t *a_mult;                   /* [3] the three dot products into the score format */
+    const uint8_t *a_shift;                  /* [3] */
+    int msg_frac;                            /* messages and U e: Q msg_frac */
+    int score_frac;                          /* attention scores: Q score_frac */
+    int out_frac;                            /* elu input and output: Q out_frac */
+} nn_gat_int8_params;
+
+void nn_gat_receive_f32(const nn_gat_f32_params *p, const float *m_own, const float *m_nbr,
+                        const float *edge, const uint8_t *mask, int k_max, float *h,
+                        float *q_buf, float *score_buf);
+void nn_gat_receive_w8a32(const nn_gat_w8a32_params *p, const float *m_own, const float *m_nbr,
+                          const float *edge, const uint8_t *mask, int k_max, float *h,
+                          float *q_buf, float *score_buf);
+void nn_gat_receive_int8(const nn_gat_int8_params *p, const int16_t *m_own, const int16_t *m_nbr,
+                         const int16_t *edge, const uint8_t *mask, int k_max, int16_t *h,
+                         int16_t *q_buf, int32_t *score_buf);
+
+/* ---- GRU cell, torch.nn.GRUCell semantics, gate order (r, z, n) (gru_*.c) ------------------------
+ * r = sig(Wir x + bir + Whr h + bhr), z = sig(Wiz x + biz + Whz h + bhz),
+ * n = tanh(Win x + bin + r (Whn h + bhn)), h' = (1 - z) n + z h.
+ * h is updated in place; h_new ([hidden]) is scratch. */
+typedef struct {
+    int hidden, in_dim;
+    const float *w_ih, *w_hh;                /* [3 hidden][in_dim], [3 hidden][hidden] */
+    const float *b_ih, *b_hh;                /* [3 hidden] */
+} nn_gru_f32_params;
+
+typedef struct {
+    int hidden, in_dim;
+    const int8_t *w_ih, *w_hh;
+    const float *s_ih, *s_hh;                /* [3 hidden] per-row scales */
+    const float *b_ih, *b_hh;
+} nn_gru_w8a32_params;
+
+typedef struct {
+    int hidden, in_dim;
+    const int8_t *w_ih, *w_hh;
+    const int32_t *b_ih, *b_hh;              /* at the scale of their accumulators */
+    const int32_t *m_ih, *m_hh;              /* requantization into the gate formats */
+    const uint8_t *s_ih, *s_hh;
+    int gate_frac[3];                        /* pre-activation Q formats of r, z, n */
+} nn_gru_int8_params;                        /* x: any Q format (folded into m_ih); h: Q15 */
+
+void nn_gru_f32(const nn_gru_f32_params *p, const float *x, float *h, float *h_new);
+void nn_gru_w8a32(const nn_gru_w8a32_params *p, const float *x, float *h, float *h_new);
+void nn_gru_int8(const nn_gru_int8_params *p, const int16_t *x, int16_t *h, int16_t *h_new);
+
+#endif /* NN_H */
