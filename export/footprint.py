@@ -46,7 +46,8 @@ TARGETS = {
     "esp32": Target("esp32", 520 * KB, 4096 * KB, True, "xtensa-esp32-elf-gcc", ("-mlongcalls", "-Os"),
                     "xtensa-esp32-elf-size"),
     "esp32c3": Target("esp32c3", 400 * KB, 4096 * KB, False, "riscv64-unknown-elf-gcc",
-                      ("-march=rv32imc", "-mabi=ilp32", "-Os"), "riscv64-unknown-elf-size"),
+                      ("--specs=picolibc.specs", "-march=rv32imc", "-mabi=ilp32", "-Os"),
+                     "riscv64-unknown-elf-size"),
 }
 
 

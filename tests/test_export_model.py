@@ -146,6 +146,24 @@ def test_generated_and_core_c_compile_strict(exports, scheme, tmp_path):
 
 
 @pytest.mark.toolchain
+@pytest.mark.parametrize("target,scheme,compiler", [
+    ("rp2040", "int8", "arm-none-eabi-gcc"), ("rp2350", "f32", "arm-none-eabi-gcc"),
+    ("esp32c3", "int8", "riscv64-unknown-elf-gcc"), ("esp32c3", "w8a32", "riscv64-unknown-elf-gcc")])
+def test_cross_compiles_strict_for_the_boards(exports, target, scheme, compiler):
+    """The core and the generated model build -Werror -pedantic with each board's cross compiler,
+    and the footprint is measured from those objects (not the host stand-in)."""
+    from toolchain import require
+
+    from export import footprint
+
+    require(compiler)
+    sizes = footprint.object_sizes(exports[scheme], scheme, target)
+    assert sizes["weights"] > 10_000  # the const arrays went into the object
+    assert 0 < sizes["code"] < 64 * 1024
+    assert sizes["static_ram"] == 0  # every buffer is the caller's
+
+
+@pytest.mark.toolchain
 def test_int8_path_uses_no_float(exports, tmp_path):
     """Cores without an FPU: the int8 kernels and stages compile with float registers disabled."""
     from export.host import CORE, STRICT
