@@ -34,6 +34,11 @@ def main() -> None:
     if args.threads:
         torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; robot-steps per second")
+    # warm-up: the first autograd pass of a process pays one-off costs that are not throughput
+    warm = BCConfig(envs=4, horizon=20, chunk=10, batch_episodes=4)
+    w_actor = Actor()
+    w_roll = collect(w_actor, World(10), resolve("all", 10), warm, 0, 0.5)
+    train_epoch(w_actor, torch.optim.Adam(w_actor.parameters()), [w_roll], warm, torch.Generator())
     print(f"{'stage':<6}{'N':>4}{'E':>5}{'steps':>7}{'collect':>12}{'update':>12}")
     for n, e, steps in CASES:
         templates = resolve("all", n)

@@ -7,7 +7,7 @@ import sys
 
 import numpy as np
 
-from .benchmark import EvalSpec, ShapeResult, format_table, write_json
+from .benchmark import EvalSpec, ShapeResult, format_table, write_dump, write_json
 from .config import SensorNoise
 from .scoring import score_episode, summarize
 from .templates import ShapeError, Template, builtin, validate_points
@@ -19,8 +19,6 @@ def spec_from_args(args) -> EvalSpec:
 
 
 def report(args, results: list[ShapeResult], spec: EvalSpec, label: str, extra=None) -> None:
-    from .benchmark import write_dump
-
     print(format_table(args.n, results, spec, label, extra))
     if args.json:
         write_json(args.json, args.n, results)

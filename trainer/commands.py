@@ -35,6 +35,19 @@ def resolve_many(spec: str, n: int) -> list[Template]:
     return out
 
 
+def train_command(args) -> str:
+    """The command line that reproduces this run, recorded in the model file and its card."""
+    parts = ["swarmform train", f"--n {args.n}", f"--shapes {args.shapes}", f"--out {args.out}",
+             f"--stage {args.stage}"]
+    for flag in ("bc_iterations", "ppo_iterations", "envs", "horizon", "eval_episodes", "threads"):
+        value = getattr(args, flag)
+        if value is not None:
+            parts.append(f"--{flag.replace('_', '-')} {value}")
+    if args.resume:
+        parts.append("--resume")
+    return " ".join(parts)
+
+
 def cmd_train(args) -> int:
     from .dagger import BCConfig, run_bc
 
@@ -42,7 +55,7 @@ def cmd_train(args) -> int:
         torch.set_num_threads(args.threads)
     out = Path(args.out)
     templates = resolve_many(args.shapes, args.n)
-    command = "swarmform " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0] else "swarmform train"
+    command = train_command(args)
     t0 = time.time()
     bc_best = out / "bc_best.pt"
     if args.stage in ("bc", "all"):
