@@ -25,7 +25,7 @@ def _one_thread():
 
 
 def test_models_are_shipped():
-    assert {p.stem for p in MODELS} >= {"n10"}
+    assert {p.stem for p in MODELS} >= {"n10", "n21", "n28"}
 
 
 @pytest.mark.parametrize("path", MODELS, ids=lambda p: p.stem)
