@@ -91,6 +91,10 @@ def build_node(vel_body, prev_action, z, slot, mask, dist, rel_pos) -> torch.Ten
     vel_body (B, 2) m/s; prev_action (B, 2); z (B, 4); slot (B,) long; and over the K processed
     neighbours: mask (B, K) bool, dist (B, K) m, rel_pos (B, K, 2) m in the body frame.
     """
+    if mask.shape[-1] == 0:  # no neighbour slots at all: one masked slot gives the same features
+        mask, dist = mask.new_zeros(*mask.shape[:-1], 1), dist.new_zeros(*dist.shape[:-1], 1)
+        rel_pos = rel_pos.new_zeros(*rel_pos.shape[:-2], 1, 2)
+    prev_action = prev_action.clamp(-1.0, 1.0)
     m = mask.to(dist.dtype)
     far = torch.full_like(dist, _R)
     nn = torch.where(mask, dist, far).min(-1).values.clamp(max=_R)

@@ -1,0 +1,150 @@
+/*
+ * obs.c - the observation contract in C.  Every formula mirrors trainer/contract.py line for
+ * line (the comment names the feature); the tests hold it to build_node / build_edges.
+ */
+#include "obs.h"
+
+#include <math.h>
+#include <string.h>
+
+static float clampf(float x, float lo, float hi) { return x < lo ? lo : (x > hi ? hi : x); }
+
+static float norm2(const float v[2]) { return sqrtf(v[0] * v[0] + v[1] * v[1]); }
+
+int obs_keep_nearest(const obs_nbr_t *nbr, int n, uint8_t keep[POLICY_K_MAX])
+{
+    /* insertion into a list sorted by (distance, index), at most K_MAX long */
+    float best_d[POLICY_K_MAX];
+    uint8_t best_i[POLICY_K_MAX];
+    int k = 0, i, j, a, b;
+    for (i = 0; i < n; ++i) {
+        float d = norm2(nbr[i].rel_pos);
+        if (!(d < INFINITY)) { /* NaN or inf: a broken sensor reading is not a neighbour */
+            continue;
+        }
+        if (k == POLICY_K_MAX && !(d < best_d[k - 1])) {
+            continue;
+        }
+        j = k < POLICY_K_MAX ? k++ : k - 1;
+        while (j > 0 && d < best_d[j - 1]) { /* strict: an equal distance keeps the lower index first */
+            best_d[j] = best_d[j - 1];
+            best_i[j] = best_i[j - 1];
+            --j;
+        }
+        best_d[j] = d;
+        best_i[j] = (uint8_t)i;
+    }
+    /* ascending index order: rows follow the sensed order, as the contract's mask does */
+    for (a = 0; a < k; ++a) {
+        keep[a] = best_i[a];
+    }
+    for (a = 1; a < k; ++a) {
+        uint8_t v = keep[a];
+        for (b = a; b > 0 && keep[b - 1] > v; --b) {
+            keep[b] = keep[b - 1];
+        }
+        keep[b] = v;
+    }
+    return k;
+}
+
+void obs_node(const float vel_body[2], const float prev_action[2], const float z[4], int slot,
+              const obs_nbr_t *nbr, const uint8_t *keep, int k, float node[POLICY_NODE_DIM])
+{
+    const float near = POLICY_WORLD_NEAR_DIST, c = POLICY_WORLD_CONTACT_DIST;
+    float nn = POLICY_WORLD_R_COMM, risk_near = 0.0f, risk_front = 0.0f, u0, u1, speed;
+    int r;
+    for (r = 0; r < k; ++r) {
+        const obs_nbr_t *n = &nbr[keep[r]];
+        float d = norm2(n->rel_pos);
+        nn = d < nn ? d : nn; /* nn_dist: nearest, r_comm when alone (and capped there) */
+        if (d < near) {
+            risk_near += 1.0f;
+        }
+        if (n->rel_pos[0] > 0.0f) { /* risk_front: ahead only */
+            float f = clampf((near - d) / (0.5f * c), 0.0f, 1.0f);
+            risk_front = f > risk_front ? f : risk_front;
+        }
+    }
+    risk_near = risk_near > 4.0f ? 4.0f : risk_near; /* capped at 4 */
+    u0 = clampf(prev_action[0], -1.0f, 1.0f);
+    u1 = clampf(prev_action[1], -1.0f, 1.0f);
+    speed = norm2(vel_body);
+
+    memset(node, 0, sizeof(float) * POLICY_NODE_DIM);
+    node[POLICY_NODE_VEL_BODY_OFFSET] = vel_body[0] / POLICY_NODE_VEL_BODY_SCALE;
+    node[POLICY_NODE_VEL_BODY_OFFSET + 1] = vel_body[1] / POLICY_NODE_VEL_BODY_SCALE;
+    node[POLICY_NODE_NN_DIST_OFFSET] = nn / POLICY_NODE_NN_DIST_SCALE;
+    node[POLICY_NODE_RISK_NEAR_OFFSET] = risk_near / POLICY_NODE_RISK_NEAR_SCALE;
+    node[POLICY_NODE_RISK_FRONT_OFFSET] = risk_front / POLICY_NODE_RISK_FRONT_SCALE;
+    node[POLICY_NODE_STUCK_OFFSET] =
+        clampf(fabsf(u0) - speed / POLICY_WORLD_V_MAX, 0.0f, 1.0f) / POLICY_NODE_STUCK_SCALE;
+    node[POLICY_NODE_PREV_ACTION_OFFSET] = u0 / POLICY_NODE_PREV_ACTION_SCALE;
+    node[POLICY_NODE_PREV_ACTION_OFFSET + 1] = u1 / POLICY_NODE_PREV_ACTION_SCALE;
+    node[POLICY_NODE_DEGREE_OFFSET] = (float)k / POLICY_NODE_DEGREE_SCALE;
+    for (r = 0; r < POLICY_NODE_Z_SIZE; ++r) {
+        node[POLICY_NODE_Z_OFFSET + r] = z[r] / POLICY_NODE_Z_SCALE;
+    }
+    if (slot >= 0 && slot < POLICY_NODE_ROLE_SIZE) {
+        node[POLICY_NODE_ROLE_OFFSET + slot] = 1.0f / POLICY_NODE_ROLE_SCALE;
+    }
+}
+
+void obs_edges(const float vel_body[2], const obs_nbr_t *nbr, const uint8_t *keep, int k,
+               const obs_msg0_t *msg, const uint8_t *have, const float *d_row, int team_size,
+               float edge[POLICY_K_MAX * POLICY_EDGE_DIM], uint8_t mask[POLICY_K_MAX])
+{
+    int r, q;
+    memset(edge, 0, sizeof(float) * POLICY_K_MAX * POLICY_EDGE_DIM);
+    memset(mask, 0, POLICY_K_MAX);
+    for (r = 0; r < k && r < POLICY_K_MAX; ++r) {
+        const obs_nbr_t *n = &nbr[keep[r]];
+        const obs_msg0_t *m = &msg[r];
+        float *e = edge + r * POLICY_EDGE_DIM;
+        float px = n->rel_pos[0], py = n->rel_pos[1], dist, safe, ch, sh, d_des, err, w, vjx, vjy;
+        if (!have[r] || m->slot >= team_size) {
+            continue;
+        }
+        mask[r] = 1;
+        dist = sqrtf(px * px + py * py);
+        safe = dist > 1e-9f ? dist : 1e-9f;
+        ch = cosf(n->rel_heading);
+        sh = sinf(n->rel_heading);
+        d_des = d_row[m->slot]; /* D[rho_j, rho_i]: own row, the sender's column (D is symmetric) */
+        err = dist - d_des;
+        w = POLICY_WORLD_D / (d_des > POLICY_WORLD_D ? d_des : POLICY_WORLD_D);
+        w = w * w;
+        /* rel_vel: the sender's body-frame velocity rotated into i's frame, minus own */
+        vjx = ch * m->v_body[0] - sh * m->v_body[1];
+        vjy = sh * m->v_body[0] + ch * m->v_body[1];
+        e[POLICY_EDGE_REL_POS_OFFSET] = px / POLICY_EDGE_REL_POS_SCALE;
+        e[POLICY_EDGE_REL_POS_OFFSET + 1] = py / POLICY_EDGE_REL_POS_SCALE;
+        e[POLICY_EDGE_DIST_OFFSET] = dist / POLICY_EDGE_DIST_SCALE;
+        e[POLICY_EDGE_BEARING_OFFSET] = (py / safe) / POLICY_EDGE_BEARING_SCALE;     /* sin */
+        e[POLICY_EDGE_BEARING_OFFSET + 1] = (px / safe) / POLICY_EDGE_BEARING_SCALE; /* cos */
+        e[POLICY_EDGE_REL_HEADING_OFFSET] = sh / POLICY_EDGE_REL_HEADING_SCALE;
+        e[POLICY_EDGE_REL_HEADING_OFFSET + 1] = ch / POLICY_EDGE_REL_HEADING_SCALE;
+        e[POLICY_EDGE_REL_VEL_OFFSET] = (vjx - vel_body[0]) / POLICY_EDGE_REL_VEL_SCALE;
+        e[POLICY_EDGE_REL_VEL_OFFSET + 1] = (vjy - vel_body[1]) / POLICY_EDGE_REL_VEL_SCALE;
+        for (q = 0; q < POLICY_EDGE_Z_SRC_SIZE; ++q) {
+            e[POLICY_EDGE_Z_SRC_OFFSET + q] = m->z[q] / POLICY_EDGE_Z_SRC_SCALE;
+        }
+        e[POLICY_EDGE_D_DES_OFFSET] = d_des / POLICY_EDGE_D_DES_SCALE;
+        e[POLICY_EDGE_DIST_ERR_OFFSET] = err / POLICY_EDGE_DIST_ERR_SCALE;
+        e[POLICY_EDGE_SPRING_OFFSET] = (err * px / safe) / POLICY_EDGE_SPRING_SCALE;
+        e[POLICY_EDGE_SPRING_OFFSET + 1] = (err * py / safe) / POLICY_EDGE_SPRING_SCALE;
+        e[POLICY_EDGE_SPRING_W_OFFSET] = (err * px / safe) * w / POLICY_EDGE_SPRING_W_SCALE;
+        e[POLICY_EDGE_SPRING_W_OFFSET + 1] = (err * py / safe) * w / POLICY_EDGE_SPRING_W_SCALE;
+    }
+}
+
+void obs_quantize(const float *x, int n, int frac, int16_t *q)
+{
+    const float s = ldexpf(1.0f, frac);
+    int i;
+    for (i = 0; i < n; ++i) {
+        float v = x[i] * s;
+        v = v != v ? 0.0f : clampf(v, -32767.0f, 32767.0f); /* NaN -> 0: never a wild actuator */
+        q[i] = (int16_t)lrintf(v);
+    }
+}

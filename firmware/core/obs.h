@@ -1,0 +1,52 @@
+/*
+ * obs.h - the observation builder: what robot i's policy sees, built on the board from what it
+ * senses and receives (trainer/contract.py build_node / build_edges, tested against them).
+ *
+ * A tick: obs_keep_nearest picks the nearest POLICY_K_MAX of the sensed neighbours; obs_node
+ * builds the node features from those (before stage a: only own odometry and sensing); once the
+ * neighbours' layer-0 messages are in, obs_edges builds one edge row per kept neighbour, with
+ * mask 0 for a neighbour whose message did not arrive (it is dropped from the layer, as the
+ * contract's mask drops it).  Feature order and scales are policy_model.h's (generated from the
+ * contract), so a changed contract changes this build, not this file.  Features are float here;
+ * the int8 scheme quantizes them with obs_quantize.
+ */
+#ifndef OBS_H
+#define OBS_H
+
+#include <stdint.h>
+
+#include "policy_model.h"
+
+/* One sensed neighbour (a SENSE record): body frame of the sensing robot. */
+typedef struct {
+    uint8_t id;
+    float rel_pos[2];  /* p_j - p_i, metres */
+    float rel_heading; /* theta_j - theta_i, radians */
+} obs_nbr_t;
+
+/* What a neighbour's layer-0 message adds (besides m0). */
+typedef struct {
+    float v_body[2]; /* its velocity in its own body frame, m/s */
+    float z[4];
+    uint8_t slot;
+} obs_msg0_t;
+
+/* Indices (ascending) of the nearest min(n, POLICY_K_MAX) neighbours, ties to the lower index,
+ * as trainer.contract.keep_nearest; returns how many.  Non-finite positions are never kept. */
+int obs_keep_nearest(const obs_nbr_t *nbr, int n, uint8_t keep[POLICY_K_MAX]);
+
+/* Node features.  prev_action is clipped to [-1, 1]; slot >= POLICY_N_MAX gives an all-zero role. */
+void obs_node(const float vel_body[2], const float prev_action[2], const float z[4], int slot,
+              const obs_nbr_t *nbr, const uint8_t *keep, int k, float node[POLICY_NODE_DIM]);
+
+/* Edge rows r < k for neighbour nbr[keep[r]] with message msg[r] (have[r] = 1 if it arrived);
+ * d_row is own row of the desired-distance matrix, team_size entries.  A row without a message,
+ * or whose sender's slot is not in the team, and every row from k on, is zero with mask 0. */
+void obs_edges(const float vel_body[2], const obs_nbr_t *nbr, const uint8_t *keep, int k,
+               const obs_msg0_t *msg, const uint8_t *have, const float *d_row, int team_size,
+               float edge[POLICY_K_MAX * POLICY_EDGE_DIM], uint8_t mask[POLICY_K_MAX]);
+
+/* int16 fixed point for the int8 scheme: round(x * 2^frac), saturated to +-32767. */
+void obs_quantize(const float *x, int n, int frac, int16_t *q);
+
+#endif /* OBS_H */

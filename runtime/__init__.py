@@ -1,0 +1,1 @@
+"""swarmform runtime: boards in the shared world. Never imports trainer/."""

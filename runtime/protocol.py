@@ -1,0 +1,352 @@
+"""The board wire protocol (firmware/PROTOCOL.md), defined once: the table below and its codec.
+
+`scripts`: `python -m runtime.protocol_header` writes firmware/core/protocol_defs.h from this
+table, and a test checks the committed header equals the generated one, so the C codec and this
+one cannot drift.  A frame on the wire is COBS(body) followed by one 0x00 delimiter, where
+body = version u8 | type u8 | payload | CRC-16/CCITT-FALSE (u16, little-endian) over
+version..payload.  Every multi-byte field is little-endian; floats are IEEE-754 binary32.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+
+VERSION = 1
+N_MAX = 32  # largest team (the observation contract's N_MAX; checked against it in the tests)
+SENSE_MAX_NBR = 32  # neighbours one SENSE frame may list (the board keeps the nearest K_MAX)
+ESPNOW_MAX = 250  # one ESP-NOW frame
+MSG_MAX_ELEMS = 48  # message vector length limit: keeps a layer-0 payload under ESPNOW_MAX
+MODEL_HASH_BYTES = 8  # the first 16 hex digits of the model hash
+
+
+class ProtocolError(ValueError):
+    """A frame that cannot be encoded or decoded; names the frame and the field."""
+
+    def __init__(self, code: str, frame: str, field: str, detail: str):
+        self.code, self.frame, self.field = code, frame, field
+        super().__init__(f"{code}: frame {frame}, field {field}: {detail}")
+
+
+@dataclass(frozen=True)
+class Field:
+    name: str
+    fmt: str  # struct code: B (u8), H (u16), I (u32), f (f32)
+    count: int = 1
+    doc: str = ""
+
+    @property
+    def size(self) -> int:
+        return struct.calcsize("<" + self.fmt) * self.count
+
+
+@dataclass(frozen=True)
+class Frame:
+    """A fixed part, then optionally `count_field` records of `record`, at most `max_count`."""
+
+    name: str
+    code: int
+    fields: tuple[Field, ...]
+    doc: str
+    record: tuple[Field, ...] = ()
+    record_name: str = ""
+    count_field: str = ""
+    max_count: int = 0
+
+    @property
+    def fixed_len(self) -> int:
+        return sum(f.size for f in self.fields)
+
+    @property
+    def record_len(self) -> int:
+        return sum(f.size for f in self.record)
+
+    @property
+    def max_len(self) -> int:
+        return self.fixed_len + self.record_len * self.max_count
+
+
+FRAMES: tuple[Frame, ...] = (
+    Frame("HELLO", 0x01, (
+        Field("board_id", "I", doc="hardware id of the board"),
+        Field("fw_version", "I", doc="firmware version, major << 16 | minor << 8 | patch"),
+        Field("contract_version", "H", doc="observation contract version of the model"),
+        Field("model_hash", "B", MODEL_HASH_BYTES, "first 8 bytes of the model hash"),
+    ), "board -> host at start-up and on request"),
+    Frame("EPISODE", 0x02, (
+        Field("team_size", "B", doc="N, robots in the team (1..N_MAX)"),
+        Field("slot", "B", doc="own slot rho_i (< team_size)"),
+        Field("z", "f", 4, "own latent code z_i"),
+    ), "host -> board at episode start",
+        (Field("d", "f", doc="desired distance D[slot, j], metres"),), "d_row", "team_size", N_MAX),
+    Frame("SENSE", 0x03, (
+        Field("tick", "I", doc="control tick"),
+        Field("vel_body", "f", 2, "own velocity over the last step, body frame, m/s"),
+        Field("n_nbr", "B", doc="neighbours listed"),
+    ), "host -> board each tick: what the robot's sensors report",
+        (Field("id", "B", doc="neighbour's robot id (its slot)"),
+         Field("rel_pos", "f", 2, "p_j - p_i in the body frame, metres"),
+         Field("rel_heading", "f", doc="theta_j - theta_i, radians")), "nbr", "n_nbr", SENSE_MAX_NBR),
+    Frame("NEIGHBOUR_MSG", 0x04, (
+        Field("tick", "I", doc="control tick the message belongs to"),
+        Field("layer", "B", doc="0 (m0, z, v_body, slot) or 1 (m1)"),
+        Field("sender", "B", doc="sender's robot id"),
+        Field("payload_len", "B", doc="bytes of payload (<= 250: one ESP-NOW frame)"),
+    ), "board <-> host/radio: one layer message, payload as in the MSG layouts",
+        (Field("byte", "B", doc="payload byte"),), "payload", "payload_len", ESPNOW_MAX),
+    Frame("ACTION", 0x05, (
+        Field("tick", "I", doc="control tick"),
+        Field("u", "f", doc="forward command in [-1, 1]"),
+        Field("w", "f", doc="turn command in [-1, 1]"),
+    ), "board -> host each tick"),
+    Frame("ERROR", 0x06, (
+        Field("code", "B", doc="an ERRORS code"),
+        Field("about", "B", doc="type of the offending frame, 0 when unknown"),
+        Field("detail", "H", doc="offending field's index (fixed, then record fields); 0xFFFF: none"),
+        Field("count", "I", doc="errors this board has counted since start"),
+    ), "either way: a frame was rejected, never acted on"),
+)
+BY_NAME = {f.name: f for f in FRAMES}
+BY_CODE = {f.code: f for f in FRAMES}
+
+# Layout of a NEIGHBOUR_MSG payload (the same bytes the runtime carries over Zenoh).
+MSG_ENC_F32, MSG_ENC_Q16 = 1, 2  # float32, or int16 fixed point x = q / 2^frac (int8 scheme)
+MSG_HEAD: tuple[Field, ...] = (
+    Field("encoding", "B", doc="MSG_ENC_F32 or MSG_ENC_Q16"),
+    Field("frac", "B", doc="fraction bits for Q16 (0 for f32)"),
+    Field("count", "B", doc="message length (hidden size), <= MSG_MAX_ELEMS"),
+)
+MSG0_EXTRA: tuple[Field, ...] = (  # after the vector, layer 0 only
+    Field("z", "f", 4, "sender's latent code"),
+    Field("v_body", "f", 2, "sender's velocity in its body frame, m/s"),
+    Field("slot", "B", doc="sender's slot"),
+)
+MSG_HEAD_LEN = sum(f.size for f in MSG_HEAD)
+MSG0_EXTRA_LEN = sum(f.size for f in MSG0_EXTRA)
+
+# Rejection reasons, the same codes in C (PROTO_E_*) and in ERROR frames.
+ERRORS: tuple[tuple[str, str], ...] = (
+    ("OK", "no error"),
+    ("COBS", "bad COBS encoding (a zero inside, or a code running past the end)"),
+    ("OVERSIZE", "frame longer than the largest frame of its type (or than BODY_MAX)"),
+    ("SHORT", "body shorter than version + type + CRC, or than the frame's fixed part"),
+    ("CRC", "CRC mismatch"),
+    ("VERSION", "protocol version this codec does not speak"),
+    ("TYPE", "unknown frame type"),
+    ("LENGTH", "payload length does not match the frame's layout"),
+    ("RANGE", "a field's value is out of range"),
+    ("NOSPACE", "output buffer too small"),
+    ("ORDER", "(board) a valid frame out of order: no episode yet, or not this tick's phase"),
+    ("MODEL", "(board) a message whose encoding or length is not this model's"),
+)
+ERROR_CODE = {name: i for i, (name, _) in enumerate(ERRORS)}
+
+HEADER_LEN = 2  # version, type
+CRC_LEN = 2
+BODY_MAX = HEADER_LEN + max(f.max_len for f in FRAMES) + CRC_LEN
+WIRE_MAX = BODY_MAX + BODY_MAX // 254 + 2  # COBS overhead + the 0x00 delimiter
+
+
+def crc16_ccitt_false(data: bytes) -> int:
+    """CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF, no reflection, no final xor ("123456789" -> 0x29B1)."""
+    crc = 0xFFFF
+    for b in data:
+        crc ^= b << 8
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1021) & 0xFFFF if crc & 0x8000 else (crc << 1) & 0xFFFF
+    return crc
+
+
+def cobs_encode(data: bytes) -> bytes:
+    out, block = bytearray(), bytearray()
+    for b in data:
+        if b == 0:
+            out += bytes([len(block) + 1]) + block
+            block = bytearray()
+        else:
+            block.append(b)
+            if len(block) == 254:
+                out += b"\xff" + block
+                block = bytearray()
+    out += bytes([len(block) + 1]) + block
+    return bytes(out)
+
+
+def cobs_decode(data: bytes, frame: str = "?") -> bytes:
+    out, i, n = bytearray(), 0, len(data)
+    while i < n:
+        code = data[i]
+        if code == 0 or i + code > n:
+            raise ProtocolError("COBS", frame, "framing", f"code {code} at byte {i} of {n}")
+        block = data[i + 1:i + code]
+        if 0 in block:
+            raise ProtocolError("COBS", frame, "framing", f"zero byte inside the block at {i}")
+        out += block
+        i += code
+        if code != 0xFF and i < n:
+            out.append(0)
+    return bytes(out)
+
+
+def _check(frame: str, f: Field, v):
+    vals = list(v) if f.count > 1 else [v]
+    if len(vals) != f.count:
+        raise ProtocolError("LENGTH", frame, f.name, f"{len(vals)} values, layout has {f.count}")
+    for x in vals:
+        if f.fmt == "f":
+            if not isinstance(x, (int, float)) or isinstance(x, bool):
+                raise ProtocolError("RANGE", frame, f.name, f"{x!r} is not a number")
+        else:
+            lim = 1 << (8 * struct.calcsize(f.fmt))
+            if not isinstance(x, int) or isinstance(x, bool) or not 0 <= x < lim:
+                raise ProtocolError("RANGE", frame, f.name, f"{x!r} is not an unsigned int < {lim}")
+    return vals
+
+
+def _pack(frame: str, fields, values: dict) -> bytes:
+    out = bytearray()
+    for f in fields:
+        if f.name not in values:
+            raise ProtocolError("LENGTH", frame, f.name, "missing")
+        out += struct.pack(f"<{f.count}{f.fmt}", *_check(frame, f, values[f.name]))
+    return bytes(out)
+
+
+def _unpack(fields, data: bytes, off: int) -> tuple[dict, int]:
+    out = {}
+    for f in fields:
+        vals = struct.unpack_from(f"<{f.count}{f.fmt}", data, off)
+        out[f.name] = vals[0] if f.count == 1 else list(vals)
+        off += f.size
+    return out, off
+
+
+def _ranges(fr: Frame, v: dict):
+    """Semantic limits the layout alone does not express (the C decoder checks the same)."""
+    n = v.get(fr.count_field) if fr.count_field else None
+    if n is not None and n > fr.max_count:
+        raise ProtocolError("RANGE", fr.name, fr.count_field, f"{n} > {fr.max_count}")
+    if fr.name == "EPISODE":
+        if not 1 <= v["team_size"] <= N_MAX:
+            raise ProtocolError("RANGE", fr.name, "team_size", f"{v['team_size']} not in 1..{N_MAX}")
+        if v["slot"] >= v["team_size"]:
+            raise ProtocolError("RANGE", fr.name, "slot", f"{v['slot']} >= team_size {v['team_size']}")
+    if fr.name == "NEIGHBOUR_MSG" and v["layer"] > 1:
+        raise ProtocolError("RANGE", fr.name, "layer", f"{v['layer']} is not 0 or 1")
+    if fr.name == "ERROR" and v["code"] >= len(ERRORS):
+        raise ProtocolError("RANGE", fr.name, "code", f"{v['code']} is not an error code")
+
+
+def encode_body(name: str, values: dict) -> bytes:
+    """The frame body (version, type, payload, CRC) before COBS."""
+    if name not in BY_NAME:
+        raise ProtocolError("TYPE", name, "type", f"unknown frame; known: {', '.join(BY_NAME)}")
+    fr = BY_NAME[name]
+    v = dict(values)
+    records = []
+    if fr.count_field:
+        records = list(v.get(fr.record_name, []))
+        if v.setdefault(fr.count_field, len(records)) != len(records):
+            raise ProtocolError("LENGTH", name, fr.count_field,
+                                f"{v[fr.count_field]} but {len(records)} {fr.record_name} records")
+    _ranges(fr, v)
+    body = bytes([VERSION, fr.code]) + _pack(name, fr.fields, v)
+    for r in records:
+        r = r if isinstance(r, dict) else {fr.record[0].name: r}
+        body += _pack(name, fr.record, r)
+    return body + struct.pack("<H", crc16_ccitt_false(body))
+
+
+def encode(name: str, values: dict) -> bytes:
+    """Wire bytes of one frame: COBS(body) + 0x00."""
+    return cobs_encode(encode_body(name, values)) + b"\x00"
+
+
+def decode_body(body: bytes) -> tuple[str, dict]:
+    if len(body) > BODY_MAX:
+        raise ProtocolError("OVERSIZE", "?", "length", f"{len(body)} bytes > BODY_MAX {BODY_MAX}")
+    if len(body) < HEADER_LEN + CRC_LEN:
+        raise ProtocolError("SHORT", "?", "length", f"{len(body)} bytes < {HEADER_LEN + CRC_LEN}")
+    fr = BY_CODE.get(body[1])
+    fname = fr.name if fr else f"type 0x{body[1]:02x}"
+    (crc,) = struct.unpack_from("<H", body, len(body) - CRC_LEN)
+    if crc != crc16_ccitt_false(body[:-CRC_LEN]):
+        raise ProtocolError("CRC", fname, "crc", f"got 0x{crc:04x}, computed "
+                            f"0x{crc16_ccitt_false(body[:-CRC_LEN]):04x}")
+    if body[0] != VERSION:
+        raise ProtocolError("VERSION", fname, "version", f"{body[0]}, this codec speaks {VERSION}")
+    if fr is None:
+        raise ProtocolError("TYPE", fname, "type", "unknown frame type")
+    payload = body[HEADER_LEN:-CRC_LEN]
+    if len(payload) > fr.max_len:
+        raise ProtocolError("OVERSIZE", fr.name, "length", f"{len(payload)} bytes > {fr.max_len}")
+    if len(payload) < fr.fixed_len:
+        raise ProtocolError("SHORT", fr.name, "length", f"{len(payload)} bytes < fixed part {fr.fixed_len}")
+    v, off = _unpack(fr.fields, payload, 0)
+    n = v[fr.count_field] if fr.count_field else 0
+    if fr.count_field and n > fr.max_count:
+        raise ProtocolError("RANGE", fr.name, fr.count_field, f"{n} > {fr.max_count}")
+    if len(payload) != fr.fixed_len + n * fr.record_len:
+        raise ProtocolError("LENGTH", fr.name, fr.count_field or "length",
+                            f"{len(payload)} bytes, layout needs {fr.fixed_len + n * fr.record_len}")
+    _ranges(fr, v)
+    if fr.count_field:
+        recs = []
+        for _ in range(n):
+            r, off = _unpack(fr.record, payload, off)
+            recs.append(r if len(fr.record) > 1 else r[fr.record[0].name])
+        v[fr.record_name] = recs
+    return fr.name, v
+
+
+def decode(wire: bytes) -> tuple[str, dict]:
+    """One frame's wire bytes (the trailing 0x00 delimiter optional) -> (frame name, values)."""
+    if wire.endswith(b"\x00"):
+        wire = wire[:-1]
+    if len(wire) > WIRE_MAX:
+        raise ProtocolError("OVERSIZE", "?", "length", f"{len(wire)} wire bytes > WIRE_MAX {WIRE_MAX}")
+    return decode_body(cobs_decode(wire))
+
+
+# ---- NEIGHBOUR_MSG payloads -----------------------------------------------------------------------
+def encode_message(layer: int, m, *, frac: int | None = None, z=None, v_body=None, slot=None) -> bytes:
+    """Payload bytes of one layer message: m as float32, or as int16 Q`frac` when frac is given."""
+    m = list(m)
+    name = f"MSG{layer}"
+    if layer not in (0, 1):
+        raise ProtocolError("RANGE", name, "layer", f"{layer} is not 0 or 1")
+    if len(m) > MSG_MAX_ELEMS:
+        raise ProtocolError("OVERSIZE", name, "count", f"{len(m)} > MSG_MAX_ELEMS {MSG_MAX_ELEMS}")
+    enc = MSG_ENC_F32 if frac is None else MSG_ENC_Q16
+    out = _pack(name, MSG_HEAD, {"encoding": enc, "frac": frac or 0, "count": len(m)})
+    if enc == MSG_ENC_Q16:
+        if not all(isinstance(q, int) and -32768 <= q <= 32767 for q in m):
+            raise ProtocolError("RANGE", name, "m", "Q16 messages take int16 values")
+        out += struct.pack(f"<{len(m)}h", *m)
+    else:
+        out += struct.pack(f"<{len(m)}f", *m)
+    if layer == 0:
+        out += _pack(name, MSG0_EXTRA, {"z": z, "v_body": v_body, "slot": slot})
+    return out
+
+
+def decode_message(layer: int, payload: bytes) -> dict:
+    name = f"MSG{layer}"
+    if len(payload) < MSG_HEAD_LEN:
+        raise ProtocolError("SHORT", name, "length", f"{len(payload)} bytes < header {MSG_HEAD_LEN}")
+    head, off = _unpack(MSG_HEAD, payload, 0)
+    if head["encoding"] not in (MSG_ENC_F32, MSG_ENC_Q16):
+        raise ProtocolError("RANGE", name, "encoding", f"{head['encoding']} is not 1 (f32) or 2 (q16)")
+    if head["count"] > MSG_MAX_ELEMS:
+        raise ProtocolError("RANGE", name, "count", f"{head['count']} > {MSG_MAX_ELEMS}")
+    elem = 4 if head["encoding"] == MSG_ENC_F32 else 2
+    need = MSG_HEAD_LEN + elem * head["count"] + (MSG0_EXTRA_LEN if layer == 0 else 0)
+    if len(payload) != need:
+        raise ProtocolError("LENGTH", name, "length", f"{len(payload)} bytes, layout needs {need}")
+    m = list(struct.unpack_from(f"<{head['count']}{'f' if elem == 4 else 'h'}", payload, off))
+    out = {"m": m, "frac": head["frac"] if elem == 2 else None}
+    if layer == 0:
+        extra, _ = _unpack(MSG0_EXTRA, payload, off + elem * head["count"])
+        out.update(extra)
+    return out
+

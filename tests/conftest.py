@@ -1,0 +1,28 @@
+"""Shared fixtures: the shipped n10 model exported once per session and scheme (the firmware
+core tests compile against its generated policy_model.h)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="session")
+def n10_export(tmp_path_factory):
+    """scheme -> folder holding `swarmform export` of models/n10.pt (made on first use)."""
+    made: dict[str, Path] = {}
+
+    def get(scheme: str) -> Path:
+        if scheme not in made:
+            from export.commands import export
+
+            out = tmp_path_factory.mktemp(f"n10_{scheme}") / scheme
+            export(REPO / "models" / "n10.pt", scheme, out, "rp2040" if scheme == "int8" else "host", 1,
+                   False)
+            made[scheme] = out
+        return made[scheme]
+
+    return get

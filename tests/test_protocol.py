@@ -1,0 +1,315 @@
+"""The wire protocol: the generated header is current, the Python codec round-trips, and the C
+codec in firmware/core agrees with it byte for byte on valid frames and on the reason it rejects
+corrupt ones (hypothesis-generated frames, mutations and random bytes)."""
+
+from __future__ import annotations
+
+import ctypes
+import struct
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from runtime import protocol as P
+from runtime.protocol_header import OUT, header
+from trainer import contract
+
+HERE = Path(__file__).resolve().parent
+FAST = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+
+@pytest.fixture(scope="module")
+def clib():
+    from toolchain import require
+
+    require("gcc")
+    from export.host import CORE, compile_shared
+
+    src = [CORE / "protocol.c", CORE / "cobs.c", CORE / "crc16.c", HERE / "native" / "host_protocol.c"]
+    lib = ctypes.CDLL(str(compile_shared(src, [CORE], "protocol")))
+    for fn in ("host_error_name", "host_frame_name", "host_field_name"):
+        getattr(lib, fn).restype = ctypes.c_char_p
+    return lib
+
+
+def c_frame(lib, wire: bytes):
+    """(rc, (code, frame, field), re-encoded bytes or None) from the C codec."""
+    out, n, s = (ctypes.c_uint8 * 1024)(), ctypes.c_size_t(), (ctypes.c_uint8 * 4)()
+    rc = lib.host_frame_roundtrip(wire, ctypes.c_size_t(len(wire)), out, ctypes.c_size_t(1024),
+                                  ctypes.byref(n), s)
+    return rc, (s[0], s[1], s[2] | s[3] << 8), bytes(out[:n.value]) if rc == 0 else None
+
+
+def c_msg(lib, layer: int, payload: bytes):
+    out, n, s = (ctypes.c_uint8 * 512)(), ctypes.c_size_t(), (ctypes.c_uint8 * 4)()
+    rc = lib.host_msg_roundtrip(layer, payload, ctypes.c_size_t(len(payload)), out, ctypes.c_size_t(512),
+                                ctypes.byref(n), s)
+    return rc, bytes(out[:n.value]) if rc == 0 else None
+
+
+def py_status(wire: bytes):
+    """The Python decoder's verdict in the C status form (code, frame type, field index)."""
+    try:
+        P.decode(wire)
+        return None
+    except P.ProtocolError as e:
+        fr = P.BY_NAME.get(e.frame)
+        typ = fr.code if fr else (int(e.frame[7:], 16) if e.frame.startswith("type 0x") else 0)
+        names = [f.name for f in fr.fields] if fr else []
+        return P.ERROR_CODE[e.code], typ, names.index(e.field) if e.field in names else 0xFFFF
+
+
+# ---- hypothesis frames ---------------------------------------------------------------------------
+F32 = st.floats(width=32, allow_nan=False)
+U8, U16, U32 = (st.integers(0, 2**b - 1) for b in (8, 16, 32))
+
+
+def _episode(n):
+    return st.fixed_dictionaries({"team_size": st.just(n), "slot": st.integers(0, n - 1),
+                                  "z": st.lists(F32, min_size=4, max_size=4),
+                                  "d_row": st.lists(F32, min_size=n, max_size=n)})
+
+
+NBR = st.fixed_dictionaries({"id": U8, "rel_pos": st.lists(F32, min_size=2, max_size=2), "rel_heading": F32})
+FRAMES = st.one_of(
+    st.tuples(st.just("HELLO"), st.fixed_dictionaries({
+        "board_id": U32, "fw_version": U32, "contract_version": U16,
+        "model_hash": st.lists(U8, min_size=8, max_size=8)})),
+    st.tuples(st.just("EPISODE"), st.integers(1, P.N_MAX).flatmap(_episode)),
+    st.tuples(st.just("SENSE"), st.fixed_dictionaries({
+        "tick": U32, "vel_body": st.lists(F32, min_size=2, max_size=2),
+        "nbr": st.lists(NBR, max_size=P.SENSE_MAX_NBR)})),
+    st.tuples(st.just("NEIGHBOUR_MSG"), st.fixed_dictionaries({
+        "tick": U32, "layer": st.integers(0, 1), "sender": U8,
+        "payload": st.lists(U8, max_size=P.ESPNOW_MAX)})),
+    st.tuples(st.just("ACTION"), st.fixed_dictionaries({"tick": U32, "u": F32, "w": F32})),
+    st.tuples(st.just("ERROR"), st.fixed_dictionaries({
+        "code": st.integers(0, len(P.ERRORS) - 1), "about": U8, "detail": U16, "count": U32})),
+)
+
+
+def _f32(v):
+    """Values as float32 holds them (what a decode gives back)."""
+    if isinstance(v, float):
+        return struct.unpack("<f", struct.pack("<f", v))[0]
+    if isinstance(v, list):
+        return [_f32(x) for x in v]
+    if isinstance(v, dict):
+        return {k: _f32(x) for k, x in v.items()}
+    return v
+
+
+# ---- the one definition ---------------------------------------------------------------------------
+def test_committed_header_is_the_generated_one():
+    assert OUT.read_text() == header(), "run: python -m runtime.protocol_header"
+
+
+def test_limits_fit_the_contract_and_one_espnow_frame():
+    assert P.N_MAX == contract.N_MAX and P.SENSE_MAX_NBR >= contract.K_MAX
+    assert contract.K_MAX <= 255 and P.N_MAX <= 255  # ids and counts are u8
+    big0 = P.encode_message(0, [1.0] * P.MSG_MAX_ELEMS, z=[0.0] * 4, v_body=[0.0] * 2, slot=0)
+    assert len(big0) <= P.ESPNOW_MAX
+    # the whole serial frame of a hidden-32 layer-0 message fits one ESP-NOW frame too
+    m0 = P.encode_message(0, [1.5] * 32, z=[0.0] * 4, v_body=[0.0] * 2, slot=3)
+    wire = P.encode("NEIGHBOUR_MSG", {"tick": 1, "layer": 0, "sender": 3, "payload": m0})
+    assert len(m0) == 3 + 32 * 4 + 25 and len(wire) <= P.ESPNOW_MAX
+
+
+def test_crc_and_cobs_known_answers(clib):
+    assert P.crc16_ccitt_false(b"123456789") == 0x29B1
+    vectors = {b"\x00": b"\x01\x01", b"\x00\x00": b"\x01\x01\x01",
+               b"\x11\x22\x00\x33": b"\x03\x11\x22\x02\x33", b"\x11\x00\x00\x00": b"\x02\x11\x01\x01\x01",
+               bytes(range(1, 255)): b"\xff" + bytes(range(1, 255)) + b"\x01"}
+    for raw, enc in vectors.items():
+        assert P.cobs_encode(raw) == enc and P.cobs_decode(enc) == raw
+    assert clib.host_wire_max() == P.WIRE_MAX
+
+
+# ---- Python and C codecs --------------------------------------------------------------------------
+@FAST
+@given(FRAMES)
+def test_python_round_trip(frame):
+    name, values = frame
+    wire = P.encode(name, values)
+    assert wire.endswith(b"\x00") and b"\x00" not in wire[:-1] and len(wire) <= P.WIRE_MAX
+    fr = P.BY_NAME[name]
+    expect = _f32(values)
+    if fr.count_field:
+        expect[fr.count_field] = len(values[fr.record_name])
+    assert P.decode(wire) == (name, expect)
+
+
+@FAST
+@given(FRAMES)
+def test_c_codec_matches_python_byte_for_byte(clib, frame):
+    wire = P.encode(*frame)
+    rc, status, again = c_frame(clib, wire)
+    assert rc == 0, status
+    assert again == wire
+
+
+@FAST
+@given(st.integers(0, 1), st.integers(0, P.MSG_MAX_ELEMS), st.booleans(), st.data())
+def test_message_payloads_match(clib, layer, count, q16, data):
+    if q16:
+        m = data.draw(st.lists(st.integers(-32768, 32767), min_size=count, max_size=count))
+        frac = data.draw(st.integers(0, 15))
+    else:
+        m, frac = data.draw(st.lists(F32, min_size=count, max_size=count)), None
+    extra = {} if layer else {"z": data.draw(st.lists(F32, min_size=4, max_size=4)),
+                              "v_body": data.draw(st.lists(F32, min_size=2, max_size=2)),
+                              "slot": data.draw(U8)}
+    payload = P.encode_message(layer, m, frac=frac, **extra)
+    got = P.decode_message(layer, payload)
+    assert got["m"] == _f32(m) and got["frac"] == frac
+    assert c_msg(clib, layer, payload) == (0, payload)
+    with pytest.raises(P.ProtocolError) as e:
+        P.decode_message(layer, payload[:-1])
+    assert e.value.code in ("LENGTH", "SHORT") and e.value.frame == f"MSG{layer}"
+    assert c_msg(clib, layer, payload[:-1])[0] == P.ERROR_CODE[e.value.code]
+
+
+@settings(max_examples=1500, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(FRAMES, st.lists(st.tuples(st.integers(0, 10_000), U8), min_size=1, max_size=4), st.integers(0, 3))
+def test_corrupted_frames_rejected_alike(clib, frame, flips, cut):
+    """Flip bytes and cut the tail of valid frames: C and Python accept or reject together, for the
+    same reason, frame and field; what C accepts it re-encodes to the same bytes."""
+    wire = bytearray(P.encode(*frame)[:-1])
+    for at, val in flips:
+        wire[at % len(wire)] = val
+    wire = bytes(wire[:len(wire) - cut])
+    rc, status, again = c_frame(clib, wire)
+    expect = py_status(wire)
+    if expect is None:
+        assert rc == 0 and again == (wire if wire.endswith(b"\x00") else wire + b"\x00")
+    else:
+        assert (rc, status) == (expect[0], expect), (wire.hex(), P.ERRORS[expect[0]])
+
+
+@settings(max_examples=1500, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(FRAMES, st.lists(st.tuples(st.integers(0, 10_000), U8), max_size=3), st.integers(-3, 3))
+def test_mutated_bodies_with_valid_crc_rejected_alike(clib, frame, flips, resize):
+    """Mutate the body and fix its CRC, so the checks after the CRC (version, type, lengths,
+    counts, ranges) are reached: C and Python still agree."""
+    body = bytearray(P.encode_body(*frame)[:-2])
+    for at, val in flips:
+        body[at % len(body)] = val
+    body = body[:len(body) + resize] if resize < 0 else body + bytes(resize)
+    wire = _wire(_recrc(bytes(body) + b"\0\0"))
+    rc, status, again = c_frame(clib, wire)
+    expect = py_status(wire)
+    if expect is None:
+        assert rc == 0 and again == wire
+    else:
+        assert (rc, status) == (expect[0], expect), (wire.hex(), P.ERRORS[expect[0]])
+
+
+@FAST
+@given(st.binary(max_size=P.WIRE_MAX + 8))
+def test_random_bytes_rejected_alike(clib, wire):
+    rc, status, _ = c_frame(clib, wire)
+    expect = py_status(wire)
+    assert (rc == 0) == (expect is None)
+    if expect is not None:
+        assert status == expect
+
+
+# ---- corrupt input, by name ------------------------------------------------------------------------
+def _body(name, values):
+    return P.encode_body(name, values)
+
+
+def _wire(body: bytes) -> bytes:
+    return P.cobs_encode(body) + b"\x00"
+
+
+def _recrc(body: bytes) -> bytes:
+    return body[:-2] + struct.pack("<H", P.crc16_ccitt_false(body[:-2]))
+
+
+ACTION = {"tick": 7, "u": 0.5, "w": -0.25}
+EPISODE = {"team_size": 3, "slot": 1, "z": [0.0] * 4, "d_row": [1.0, 2.0, 3.0]}
+EPISODE_BODY = P.encode_body("EPISODE", EPISODE)
+
+
+def _set(body: bytes, at: int, value: int) -> bytes:
+    """Wire bytes of body with byte `at` replaced and the CRC made valid again."""
+    return _wire(_recrc(body[:at] + bytes([value]) + body[at + 1:]))
+
+
+CASES = {
+    "bad crc": (_wire(_body("ACTION", ACTION)[:-1] + b"\x99"), "CRC", "ACTION", "crc"),
+    "truncated": (_wire(_recrc(_body("ACTION", ACTION)[:-3] + b"\x00\x00")), "SHORT", "ACTION", "length"),
+    "too short for a header": (_wire(b"\x01\x05\x00"), "SHORT", "?", "length"),
+    "unknown type": (_wire(_recrc(b"\x01\x7f\x00\x00")), "TYPE", "type 0x7f", "type"),
+    "wrong version": (_wire(_recrc(b"\x02" + _body("ACTION", ACTION)[1:])), "VERSION", "ACTION", "version"),
+    "oversize for its type": (_wire(_recrc(_body("ACTION", ACTION)[:-2] + b"\x01\x02\x00\x00")),
+                              "OVERSIZE", "ACTION", "length"),
+    "oversize on the wire": (b"\x05" * (P.WIRE_MAX + 1), "OVERSIZE", "?", "length"),
+    "zero inside cobs": (b"\x05\x01\x00\x03", "COBS", "?", "framing"),
+    "count past its maximum": (_set(EPISODE_BODY, 2, 0x21), "RANGE", "EPISODE", "team_size"),
+    "count against length": (_set(EPISODE_BODY, 2, 0x02), "LENGTH", "EPISODE", "team_size"),
+    "slot outside the team": (_set(EPISODE_BODY, 3, 0x03), "RANGE", "EPISODE", "slot"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_corrupt_input_names_frame_and_field(clib, case):
+    wire, code, frame, field = CASES[case]
+    with pytest.raises(P.ProtocolError) as e:
+        P.decode(wire)
+    assert (e.value.code, e.value.frame, e.value.field) == (code, frame, field)
+    assert f"frame {frame}, field {field}" in str(e.value)
+    rc, status, _ = c_frame(clib, wire)
+    assert rc == P.ERROR_CODE[code] and status == py_status(wire)
+    assert clib.host_error_name(rc).decode() == code
+    fr = P.BY_NAME.get(frame)
+    if fr is not None:
+        assert clib.host_frame_name(status[1]).decode() == frame
+        names = [f.name for f in fr.fields]
+        assert clib.host_field_name(status[1], status[2]).decode() == (field if field in names else "-")
+
+
+def test_encoder_refuses_out_of_range_fields():
+    bad = [("EPISODE", {**EPISODE, "slot": 3}, "slot"), ("EPISODE", {**EPISODE, "d_row": []}, "team_size"),
+           ("EPISODE", {**EPISODE, "team_size": 0, "d_row": []}, "team_size"),
+           ("NEIGHBOUR_MSG", {"tick": 0, "layer": 2, "sender": 0, "payload": []}, "layer"),
+           ("NEIGHBOUR_MSG", {"tick": 0, "layer": 0, "sender": 0, "payload": [0] * 251}, "payload_len"),
+           ("ACTION", {"tick": -1, "u": 0.0, "w": 0.0}, "tick"), ("ACTION", {"tick": 0, "u": 0.0}, "w"),
+           ("SENSE", {"tick": 0, "vel_body": [0.0], "nbr": []}, "vel_body")]
+    for name, values, field in bad:
+        with pytest.raises(P.ProtocolError) as e:
+            P.encode(name, values)
+        assert e.value.frame == name and e.value.field == field, (name, field, str(e.value))
+    with pytest.raises(P.ProtocolError, match="frame BOGUS"):
+        P.encode("BOGUS", {})
+    with pytest.raises(P.ProtocolError, match="MSG0, field count"):
+        P.encode_message(0, [0.0] * (P.MSG_MAX_ELEMS + 1), z=[0.0] * 4, v_body=[0.0] * 2, slot=0)
+
+
+@FAST
+@given(st.lists(st.one_of(FRAMES.map(lambda f: P.encode(*f)), st.binary(max_size=40),
+                          st.just(b"\x07" * (P.WIRE_MAX + 3) + b"\x00")), max_size=6))
+def test_stream_splits_at_delimiters(clib, chunks):
+    """The serial receiver: frames come back at each 0x00, empty ones are skipped, and one longer
+    than WIRE_MAX is dropped (-1) without touching its neighbours."""
+    stream = b"".join(chunks)
+    lens, out = (ctypes.c_int * 4096)(), (ctypes.c_uint8 * len(stream or b"0"))()
+    n = clib.host_rx_split(stream, ctypes.c_size_t(len(stream)), lens, 4096, out)
+    parts = stream.split(b"\x00")[:-1]
+    expect = [-1 if len(p) > P.WIRE_MAX else len(p) for p in parts if p]
+    assert list(lens[:n]) == expect
+    kept = b"".join(p for p in parts if 0 < len(p) <= P.WIRE_MAX)
+    assert bytes(out[:sum(x for x in expect if x > 0)]) == kept
+
+
+def test_runtime_never_imports_trainer():
+    import ast
+
+    for path in (HERE.parent / "runtime").rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            assert not any(n.split(".")[0] == "trainer" for n in names), f"{path.name} imports trainer"
