@@ -99,6 +99,7 @@ def header(qm, info: dict) -> str:
           _define("POLICY_WORLD_D", DEFAULT.d), _define("POLICY_WORLD_R_COMM", DEFAULT.r_comm),
           _define("POLICY_WORLD_CONTACT_DIST", DEFAULT.contact_dist),
           _define("POLICY_WORLD_NEAR_DIST", contract.NEAR_DIST),
+          _define("POLICY_WORLD_RISK_NEAR_CAP", contract.RISK_NEAR_CAP),
           _define("POLICY_WORLD_DTHETA_MAX", DEFAULT.dtheta_max), "",
           "extern const float policy_node_scale[POLICY_NODE_DIM]; /* per element */",
           "extern const float policy_edge_scale[POLICY_EDGE_DIM];", ""]

@@ -26,6 +26,7 @@ K_MAX = 16  # most neighbours a board processes; beyond it the nearest K_MAX are
 
 _V, _D, _R = DEFAULT.v_max, DEFAULT.d, DEFAULT.r_comm
 NEAR_DIST = 1.5 * DEFAULT.contact_dist  # "about to touch": within half a body diameter of contact
+RISK_NEAR_CAP = 4.0  # risk_near counts at most this many close neighbours
 
 
 @dataclass(frozen=True)
@@ -39,7 +40,7 @@ class Feature:
 NODE_FEATURES: tuple[Feature, ...] = (
     Feature("vel_body", 2, _V, "own velocity over the last step in the body frame (x forward, y left)"),
     Feature("nn_dist", 1, _D, "distance to the nearest neighbour; r_comm when alone"),
-    Feature("risk_near", 1, 4.0, "neighbours closer than 1.5 x contact distance, capped at 4"),
+    Feature("risk_near", 1, RISK_NEAR_CAP, "neighbours closer than 1.5 x contact distance, capped at 4"),
     Feature("risk_front", 1, 1.0, "max over neighbours ahead (x > 0) of clip((1.5c - r) / 0.5c, 0, 1)"),
     Feature("stuck", 1, 1.0, "clip(|u_prev| - |v| / v_max, 0, 1): commanded but not moving"),
     Feature("prev_action", 2, 1.0, "own previous command (u, w), clipped to [-1, 1]"),
@@ -98,7 +99,7 @@ def build_node(vel_body, prev_action, z, slot, mask, dist, rel_pos) -> torch.Ten
     m = mask.to(dist.dtype)
     far = torch.full_like(dist, _R)
     nn = torch.where(mask, dist, far).min(-1).values.clamp(max=_R)
-    near = ((dist < NEAR_DIST) & mask).to(dist.dtype).sum(-1).clamp(max=4.0)
+    near = ((dist < NEAR_DIST) & mask).to(dist.dtype).sum(-1).clamp(max=RISK_NEAR_CAP)
     c = DEFAULT.contact_dist
     ahead = mask & (rel_pos[..., 0] > 0)
     front = torch.where(ahead, ((NEAR_DIST - dist) / (0.5 * c)).clamp(0, 1), torch.zeros_like(dist))

@@ -66,7 +66,7 @@ void obs_node(const float vel_body[2], const float prev_action[2], const float z
             risk_front = f > risk_front ? f : risk_front;
         }
     }
-    risk_near = risk_near > 4.0f ? 4.0f : risk_near; /* capped at 4 */
+    risk_near = risk_near > POLICY_WORLD_RISK_NEAR_CAP ? POLICY_WORLD_RISK_NEAR_CAP : risk_near;
     u0 = clampf(prev_action[0], -1.0f, 1.0f);
     u1 = clampf(prev_action[1], -1.0f, 1.0f);
     speed = norm2(vel_body);
