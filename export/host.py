@@ -2,7 +2,8 @@
 
 Two libraries: the policy (firmware/core/policy.c + nn/*.c + a generated policy_model.c +
 export/host_batch.c) for verify and the closed loop, and the bare ops (nn/*.c +
-export/host_ops.c) for the per-layer tests.  Builds go to build/export-host/<key>/ (git-ignored;
+export/host_ops.c) for the per-layer tests; and the ports (firmware/ports/host as a program,
+firmware/ports/qemu as an mps2-an385 image).  Builds go to build/export-host/<key>/ (git-ignored;
 SWARMFORM_BUILD_DIR overrides), keyed by the compiler flags and the bytes of every source and
 header, so an unchanged build is reused and a changed one can never be.
 """
@@ -49,27 +50,33 @@ def build_root() -> Path:
     return Path(os.environ.get("SWARMFORM_BUILD_DIR", REPO / "build" / "export-host"))
 
 
-def compile_shared(sources: list[Path], include_dirs: list[Path], name: str,
-                   extra: tuple[str, ...] = ()) -> Path:
-    cc = gcc()
-    flags = [*CFLAGS, *extra]
-    h = hashlib.sha256(" ".join([cc, *flags]).encode())
-    for path in sorted({*sources, *(p for d in include_dirs for p in d.rglob("*.h"))}):
+def compile_cached(cc: str, flags: list[str], sources: list[Path], include_dirs: list[Path], name: str,
+                   link: tuple[str, ...] = (), inputs: tuple[Path, ...] = ()) -> Path:
+    """cc flags -I.. sources -o build_root()/<key>/name link, keyed by the compiler, the flags and
+    the bytes of every source, header and extra input (a linker script); reused when unchanged."""
+    h = hashlib.sha256(" ".join([cc, *flags, *link]).encode())
+    for path in sorted({*sources, *inputs, *(p for d in include_dirs for p in d.rglob("*.h"))}):
         h.update(str(path.name).encode())
         h.update(path.read_bytes())
-    out = build_root() / h.hexdigest()[:16] / f"lib{name}.so"
+    out = build_root() / h.hexdigest()[:16] / name
     if out.exists():
         return out
     out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=out.parent) as tmp:
-        tmp_lib = Path(tmp) / out.name
-        cmd = [cc, *flags, "-shared", *(f"-I{d}" for d in include_dirs), *map(str, sources),
-               "-o", str(tmp_lib), "-lm"]
+        tmp_out = Path(tmp) / out.name
+        cmd = [cc, *flags, *(f"-I{d}" for d in include_dirs), *map(str, sources), "-o", str(tmp_out),
+               *link]
         res = subprocess.run(cmd, capture_output=True, text=True)
         if res.returncode != 0:
-            raise RuntimeError(f"host build failed:\n{' '.join(cmd)}\n{res.stderr}")
-        os.replace(tmp_lib, out)
+            raise RuntimeError(f"build failed:\n{' '.join(cmd)}\n{res.stderr}")
+        os.replace(tmp_out, out)
     return out
+
+
+def compile_shared(sources: list[Path], include_dirs: list[Path], name: str,
+                   extra: tuple[str, ...] = ()) -> Path:
+    return compile_cached(gcc(), [*CFLAGS, *extra, "-shared"], sources, include_dirs, f"lib{name}.so",
+                          ("-lm",))
 
 
 def _p(a: np.ndarray):
@@ -273,3 +280,35 @@ class NNLib:
         work = np.zeros_like(h)
         fn(ctypes.byref(params), _p(x), _p(h), _p(work))
         return h
+
+
+# ---- the ports (firmware/ports/): whole programs over the board core ---------------------------
+PORTS = REPO / "firmware" / "ports"
+BOARD_CORE = ("board.c", "obs.c", "protocol.c", "cobs.c", "crc16.c", "policy.c")
+
+
+def board_sources(export_dir: Path) -> list[Path]:
+    """The board core, the policy of one export and the shared port loop."""
+    return [*(CORE / n for n in BOARD_CORE), *nn_sources(), Path(export_dir) / "policy_model.c",
+            PORTS / "common" / "port_loop.c"]
+
+
+def build_host_port(export_dir: Path) -> Path:
+    """firmware/ports/host as a program (what its Makefile builds)."""
+    export_dir = Path(export_dir)
+    return compile_cached(gcc(), [*STRICT, "-O2"], [PORTS / "host" / "main.c", *board_sources(export_dir)],
+                          [CORE, PORTS / "common", export_dir], "swarmform-board", ("-lm",))
+
+
+QEMU_FLAGS = ["-mcpu=cortex-m3", "-mthumb", "-mfloat-abi=soft", "-O2", "-ffunction-sections",
+              "-fdata-sections", *STRICT]
+
+
+def build_qemu_port(export_dir: Path, cc: str = "arm-none-eabi-gcc") -> Path:
+    """firmware/ports/qemu as an ELF image for qemu-system-arm -M mps2-an385."""
+    export_dir, q = Path(export_dir), PORTS / "qemu"
+    ld = q / "mps2_an385.ld"
+    src = [q / "main.c", q / "startup.c", q / "uart.c", *board_sources(export_dir)]
+    return compile_cached(cc, QEMU_FLAGS, src, [CORE, PORTS / "common", q, export_dir], "image.elf",
+                          ("-nostartfiles", "--specs=nano.specs", f"-T{ld}", "-Wl,--gc-sections",
+                           "-lm", "-lc", "-lgcc"), (ld,))

@@ -275,6 +275,11 @@ size_t board_on_frame(board_t *b, const uint8_t *wire, size_t len, uint32_t now_
     }
 }
 
+size_t board_reject(board_t *b, int code, int about, unsigned field, uint8_t *out, size_t cap)
+{
+    return error(b, code, about, field, out, cap);
+}
+
 size_t board_poll(board_t *b, uint32_t now_ms, uint8_t *out, size_t cap)
 {
     /* wrap-safe: the signed difference, so a millisecond counter may roll over */

@@ -66,6 +66,10 @@ size_t board_hello(const board_t *b, uint8_t *out, size_t cap);
 size_t board_on_frame(board_t *b, const uint8_t *wire, size_t len, uint32_t now_ms, uint8_t *out,
                       size_t cap);
 
+/* An ERROR frame (code, about = frame type or 0, field or PROTO_NO_FIELD) for something the port
+ * rejected itself (a frame dropped by proto_rx_push for its size), counted like the board's own. */
+size_t board_reject(board_t *b, int code, int about, unsigned field, uint8_t *out, size_t cap);
+
 /* Call often: past the deadline, a waiting layer goes on without the missing neighbours. */
 size_t board_poll(board_t *b, uint32_t now_ms, uint8_t *out, size_t cap);
 

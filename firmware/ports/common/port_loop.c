@@ -1,0 +1,46 @@
+/* port_loop.c - see port_loop.h. */
+#include "port_loop.h"
+
+static uint32_t wait_for(const board_t *b, uint32_t now)
+{
+    int32_t left;
+    if (b->phase != BOARD_WAIT_M0 && b->phase != BOARD_WAIT_M1) {
+        return PORT_IDLE_WAIT_MS;
+    }
+    left = (int32_t)(b->deadline_ms - now);
+    if (left <= 0) {
+        return 0;
+    }
+    return (uint32_t)left < PORT_IDLE_WAIT_MS ? (uint32_t)left : PORT_IDLE_WAIT_MS;
+}
+
+void port_loop(board_t *b, proto_rx_t *rx, const port_io_t *io)
+{
+    uint8_t out[BOARD_OUT_MAX];
+    uint8_t in[64];
+    size_t n = board_hello(b, out, sizeof out);
+    io->write(io->ctx, out, n);
+    for (;;) {
+        int got = io->read(io->ctx, in, sizeof in, wait_for(b, io->now_ms(io->ctx)));
+        int i;
+        if (got < 0) {
+            return;
+        }
+        for (i = 0; i < got; ++i) {
+            int len = proto_rx_push(rx, in[i]);
+            n = 0;
+            if (len > 0) {
+                n = board_on_frame(b, rx->buf, (size_t)len, io->now_ms(io->ctx), out, sizeof out);
+            } else if (len < 0) { /* longer than any frame: dropped at its delimiter */
+                n = board_reject(b, PROTO_E_OVERSIZE, 0, PROTO_NO_FIELD, out, sizeof out);
+            }
+            if (n > 0) {
+                io->write(io->ctx, out, n);
+            }
+        }
+        n = board_poll(b, io->now_ms(io->ctx), out, sizeof out);
+        if (n > 0) {
+            io->write(io->ctx, out, n);
+        }
+    }
+}

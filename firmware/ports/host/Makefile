@@ -1,0 +1,12 @@
+# make POLICY=<swarmform export dir> [OUT=build/host] [CC=gcc]
+# The tests build the same sources with the same flags through export/host.py (ports.build_host).
+POLICY ?= $(error set POLICY to a `swarmform export` folder (policy_model.h, policy_model.c))
+OUT ?= ../../../build/firmware-host
+CORE := ../../core
+CFLAGS := -std=c99 -Wall -Wextra -Werror -pedantic -O2
+SRC := main.c ../common/port_loop.c $(addprefix $(CORE)/,board.c obs.c protocol.c cobs.c crc16.c policy.c) \
+       $(wildcard $(CORE)/nn/*.c) $(POLICY)/policy_model.c
+
+$(OUT)/swarmform-board: $(SRC)
+	mkdir -p $(OUT)
+	$(CC) $(CFLAGS) -I$(CORE) -I../common -I$(POLICY) $(SRC) -o $@ -lm

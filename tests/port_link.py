@@ -1,0 +1,133 @@
+"""Talking to a port (a process, a pty, QEMU's serial) in wire frames, with a timeout on every
+read, and the 3-robot exchange whose reference is the exported policy on the contract's
+features (as in tests/test_board.py).  Shared by test_host_port.py and test_qemu_port.py."""
+
+from __future__ import annotations
+
+import os
+import select
+import time
+
+import numpy as np
+from test_obs import py_observe
+
+from runtime import protocol as P
+
+H = 32
+
+
+class Link:
+    """Frames from a readable fd, bytes to a writable one."""
+
+    def __init__(self, rfd: int, wfd: int):
+        self.rfd, self.wfd, self.buf = rfd, wfd, b""
+
+    def send(self, name_or_wire, values=None):
+        wire = P.encode(name_or_wire, values) if values is not None else name_or_wire
+        os.write(self.wfd, wire)
+
+    def frame(self, timeout: float = 5.0) -> tuple[str, dict]:
+        end = time.monotonic() + timeout
+        while b"\x00" not in self.buf:
+            left = end - time.monotonic()
+            if left <= 0 or not select.select([self.rfd], [], [], left)[0]:
+                raise TimeoutError(f"no frame within {timeout} s (have {self.buf[:40]!r})")
+            chunk = os.read(self.rfd, 4096)
+            if not chunk:
+                raise EOFError("the port closed its output")
+            self.buf += chunk
+        wire, self.buf = self.buf.split(b"\x00", 1)
+        return P.decode(wire)
+
+
+def scene(seed: int = 0, team: int = 3):
+    """`team` robots within sensing range of each other: positions, headings, velocities, z, D."""
+    rng = np.random.default_rng(seed)
+    pos = rng.uniform(-0.4, 0.4, (team, 2))
+    th = rng.uniform(-np.pi, np.pi, team)
+    vel = rng.normal(0, 0.1, (team, 2))
+    z = rng.normal(0, 1, (team, 4)).astype(np.float32)
+    d = rng.uniform(0.1, 1.0, (team, team)).astype(np.float32)
+    d = (d + d.T) / 2
+    np.fill_diagonal(d, 0)
+
+    def body(i, v):
+        c, s = np.cos(th[i]), np.sin(th[i])
+        return np.array([c * v[0] + s * v[1], -s * v[0] + c * v[1]], np.float32)
+
+    robots = []
+    for i in range(team):
+        others = [j for j in range(team) if j != i]
+        robots.append({
+            "rel_pos": np.array([body(i, pos[j] - pos[i]) for j in others], np.float32).reshape(-1, 2),
+            "rel_heading": np.array([th[j] - th[i] for j in others], np.float32),
+            "vel_body": body(i, vel[i]), "prev_action": np.zeros(2, np.float32), "z": z[i], "slot": i,
+            "msg_slot": np.array(others, np.uint8), "have": np.ones(team - 1, np.uint8),
+            "d_row": d[i], "team_size": team})
+    for r in robots:  # what the neighbours' m0 messages carry
+        r["msg_v"] = np.array([robots[j]["vel_body"] for j in r["msg_slot"]], np.float32).reshape(-1, 2)
+        r["msg_z"] = np.array([robots[j]["z"] for j in r["msg_slot"]], np.float32).reshape(-1, 4)
+    return robots
+
+
+def episode(r) -> dict:
+    return {"team_size": r["team_size"], "slot": r["slot"], "z": r["z"].tolist(),
+            "d_row": r["d_row"].tolist()}
+
+
+def sense(r, tick: int) -> dict:
+    return {"tick": tick, "vel_body": r["vel_body"].tolist(),
+            "nbr": [{"id": int(i), "rel_pos": p.tolist(), "rel_heading": float(h)}
+                    for i, p, h in zip(r["msg_slot"], r["rel_pos"], r["rel_heading"], strict=True)]}
+
+
+def reference_actions(policy, robots) -> np.ndarray:
+    """Every robot's action after one tick (f32 scheme), all neighbours' messages delivered."""
+    k = policy.k_max
+    obs = [py_observe(r) for r in robots]
+    m0 = [policy.stage_a(node[None])[0] for _, _, node, _ in obs]
+    rows = []
+    for r, (kept, valid, _, edge) in zip(robots, obs, strict=True):
+        keep = np.flatnonzero(kept)
+        mask = np.zeros(k, np.uint8)
+        mask[:len(keep)] = valid[keep]
+        e = np.zeros((k, edge.shape[1]), np.float32)
+        e[:len(keep)] = edge[keep]
+        rows.append((keep, mask, e, [int(r["msg_slot"][j]) for j in keep]))
+
+    def gather(ms, slots):
+        nb = np.zeros((k, H), np.float32)
+        for row, s in enumerate(slots):
+            nb[row] = ms[s]
+        return nb
+
+    m1 = [policy.stage_b(m0[i][None], gather(m0, s)[None], e[None], mask[None])[0]
+          for i, (_, mask, e, s) in enumerate(rows)]
+    h0 = np.zeros((1, H), np.float32)
+    acts = [policy.stage_c(m1[i][None], gather(m1, s)[None], e[None], mask[None], h0)[0][0]
+            for i, (_, mask, e, s) in enumerate(rows)]
+    return np.array(acts, np.float32)
+
+
+def one_tick(links: list[Link], robots, tick: int = 1, timeout: float = 5.0) -> np.ndarray:
+    """EPISODE and SENSE to every board, each board's m0 then m1 forwarded to the others (the test
+    is the radio), and every board's ACTION back as (u, w)."""
+    for link, r in zip(links, robots, strict=True):
+        link.send("EPISODE", episode(r))
+        link.send("SENSE", sense(r, tick))
+    for layer in (0, 1):
+        msgs = []
+        for link in links:
+            name, v = link.frame(timeout)
+            assert name == "NEIGHBOUR_MSG" and v["layer"] == layer and v["tick"] == tick, (name, v)
+            msgs.append(v)
+        for i, link in enumerate(links):
+            for j, v in enumerate(msgs):
+                if j != i:
+                    link.send("NEIGHBOUR_MSG", {f: v[f] for f in ("tick", "layer", "sender", "payload")})
+    acts = []
+    for link in links:
+        name, v = link.frame(timeout)
+        assert name == "ACTION" and v["tick"] == tick, (name, v)
+        acts.append([v["u"], v["w"]])
+    return np.array(acts, np.float32)

@@ -1,0 +1,154 @@
+"""firmware/ports/host: the board core as a POSIX program on stdin/stdout or a pty (--port).
+Three instances run one tick of a 3-robot exchange with the test wiring their messages between
+them, and their actions equal the exported policy run on the contract's features; HELLO names the
+model; corrupt input is answered with ERROR frames and the program goes on."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import time
+import tty
+
+import numpy as np
+import pytest
+from port_link import Link, episode, one_tick, reference_actions, scene, sense
+
+from runtime import protocol as P
+from trainer import contract
+
+LAYER_MS = 5000  # long: the test, not the deadline, paces the exchange
+
+
+@pytest.fixture(scope="module")
+def built(n10_export):
+    from toolchain import require
+
+    require("gcc")
+    from export.host import PolicyLib, build_host_port
+
+    d = n10_export("f32")
+    return build_host_port(d), PolicyLib(d)
+
+
+def _start(exe, *args):
+    return subprocess.Popen([str(exe), "--timeout", str(LAYER_MS), *args], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+
+def _stop(procs):
+    for p in procs:
+        if p.poll() is None:
+            p.kill()
+        p.wait(timeout=5)
+        for f in (p.stdin, p.stdout, p.stderr):
+            if f is not None:
+                f.close()
+
+
+def _link(p) -> Link:
+    return Link(p.stdout.fileno(), p.stdin.fileno())
+
+
+def test_hello_names_the_board_and_the_model(built):
+    exe, policy = built
+    procs = [_start(exe, "--id", "0x5A17")]
+    try:
+        name, v = _link(procs[0]).frame()
+        assert name == "HELLO" and v["board_id"] == 0x5A17 and v["fw_version"] == 0x000100
+        assert bytes(v["model_hash"]).hex() == policy.model_hash[:16]
+        assert v["contract_version"] == contract.CONTRACT_VERSION
+    finally:
+        _stop(procs)
+
+
+def test_three_boards_one_tick_equal_the_reference(built):
+    exe, policy = built
+    robots = scene(0)
+    want = reference_actions(policy, robots)
+    procs = [_start(exe, "--id", str(i)) for i in range(3)]
+    try:
+        links = [_link(p) for p in procs]
+        assert all(link.frame()[0] == "HELLO" for link in links)
+        got = one_tick(links, robots)
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+        assert np.abs(got).max() > 1e-3  # a real action, not zeros
+        for p in procs:  # stdin closed: the program ends by itself
+            p.stdin.close()
+            assert p.wait(timeout=5) == 0
+    finally:
+        _stop(procs)
+
+
+def test_corrupt_input_gets_error_frames_not_a_crash(built):
+    exe, _ = built
+    procs = [_start(exe)]
+    try:
+        link = _link(procs[0])
+        assert link.frame()[0] == "HELLO"
+        link.send(b"\x13\x37garbage\x00")
+        name, v = link.frame()
+        assert name == "ERROR" and v["count"] == 1 and v["code"] != 0
+        body = P.encode_body("SENSE", sense(scene(1)[0], 1))
+        link.send(P.cobs_encode(body[:-1] + bytes([body[-1] ^ 0xFF])) + b"\x00")  # bad CRC
+        name, v = link.frame()
+        assert name == "ERROR" and v["code"] == P.ERROR_CODE["CRC"] and v["count"] == 2
+        link.send(b"\x01" * 600 + b"\x00")  # longer than any frame
+        name, v = link.frame()
+        assert name == "ERROR" and v["code"] == P.ERROR_CODE["OVERSIZE"] and v["count"] == 3
+        link.send("SENSE", sense(scene(1)[0], 1))  # before any episode: out of order
+        name, v = link.frame()
+        assert name == "ERROR" and v["code"] == P.ERROR_CODE["ORDER"] and v["count"] == 4
+        alone = scene(2, team=1)[0]  # and it still runs a tick
+        link.send("EPISODE", episode(alone))
+        link.send("SENSE", sense(alone, 9))
+        assert [link.frame()[0] for _ in range(3)] == ["NEIGHBOUR_MSG", "NEIGHBOUR_MSG", "ACTION"]
+        assert procs[0].poll() is None
+    finally:
+        _stop(procs)
+
+
+def test_the_port_option_speaks_over_a_pty(built):
+    exe, policy = built
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    procs = [subprocess.Popen([str(exe), "--port", os.ttyname(slave), "--timeout", str(LAYER_MS)],
+                              stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)]
+    try:
+        link = Link(master, master)
+        name, v = link.frame()
+        assert name == "HELLO" and bytes(v["model_hash"]).hex() == policy.model_hash[:16]
+        alone = scene(3, team=1)[0]
+        link.send("EPISODE", episode(alone))
+        link.send("SENSE", sense(alone, 4))
+        frames = [link.frame() for _ in range(3)]
+        assert [n for n, _ in frames] == ["NEIGHBOUR_MSG", "NEIGHBOUR_MSG", "ACTION"]
+        want = reference_actions(policy, [alone])[0]
+        np.testing.assert_allclose([frames[2][1]["u"], frames[2][1]["w"]], want, rtol=1e-5, atol=1e-5)
+        link.send(b"\xff\xfe\x00")
+        assert link.frame()[0] == "ERROR"
+    finally:
+        _stop(procs)
+        os.close(master)
+        os.close(slave)
+
+
+def test_silent_neighbours_are_dropped_at_the_deadline(built):
+    """No neighbour answers: the monotonic-clock deadline sends m1, then the ACTION, by itself."""
+    exe, _ = built
+    procs = [subprocess.Popen([str(exe), "--timeout", "50"], stdin=subprocess.PIPE,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE)]
+    try:
+        link = _link(procs[0])
+        assert link.frame()[0] == "HELLO"
+        r = scene(4)[0]
+        link.send("EPISODE", episode(r))
+        t = time.monotonic()
+        link.send("SENSE", sense(r, 5))
+        assert link.frame()[1]["layer"] == 0
+        assert link.frame()[1]["layer"] == 1
+        name, v = link.frame()
+        waited = time.monotonic() - t
+        assert name == "ACTION" and v["tick"] == 5 and 0.09 <= waited < 2.0
+    finally:
+        _stop(procs)
