@@ -82,6 +82,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="held-out rollout episodes whose ticks feed the parity checks")
     p.add_argument("--skip-closed-loop", action="store_true")
     p.add_argument("--json", default=None, help="write the report as JSON")
+
+    p = sub.add_parser("firmware", help="build the board firmware for a target")
+    fw = p.add_subparsers(dest="firmware_command", required=True)
+    p = fw.add_parser("build", help="core + exported policy (+ port) for one target; prints sizes")
+    p.add_argument("--target", required=True, choices=["host", "qemu-m3", "rp2040", "rp2350", "esp32c3"],
+                   help="host/qemu-m3: the port program/image; boards: a static library of the core")
+    p.add_argument("--policy", required=True, help="a `swarmform export` folder")
+    p.add_argument("--out", required=True, help="output folder")
     return ap
 
 
@@ -100,6 +108,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.command in ("export", "verify"):
             from export import commands as export_commands
             return getattr(export_commands, f"cmd_{args.command}")(args)
+        if args.command == "firmware":
+            from export.firmware_build import cmd_firmware
+            return cmd_firmware(args)
     except InputError as exc:
         print(f"swarmform {args.command}: error: {exc}", file=sys.stderr)
         return 2

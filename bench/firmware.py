@@ -1,0 +1,245 @@
+"""Instructions of one control tick on each board, counted by emulating the cross-built code.
+
+For each target and scheme the policy (firmware/core/policy.c + nn/ + the generated
+policy_model.c) and bench/firmware_tick.c are cross-compiled with the target's flags
+(export/footprint.py TARGETS) and linked bare-metal with bench/firmware_tick.ld; unicorn loads the
+ELF's segments, and the three stage entry points (policy_stage_a, _b, _c via the harness) run
+with a code hook counting every instruction executed.  Cortex-M0+ (RP2040) and Cortex-M33
+(RP2350, hard float) in Thumb mode, the ESP32-C3 as rv32imc.
+
+Estimated time = instructions / clock (RP2040 133 MHz, RP2350 150 MHz, ESP32-C3 160 MHz), i.e.
+assuming about one instruction per cycle: flash wait states, the M0+'s 2-cycle loads/branches and
+the C3's multi-cycle divide make it a lower bound of the order, not a cycle count.  The M0+ and
+rv32imc have no FPU: every float add/multiply of f32/w8a32 is a soft-float library call of tens
+of instructions, which is why RP2040 runs int8.  MACs: export/footprint.py macs_per_tick, the
+1-MAC-per-cycle floor.  Flash: the linked image's text + rodata + data (only what a tick
+reaches, --gc-sections); static RAM: its data + bss, which here includes the tick's I/O
+buffers and policy_work_t (the harness holds them statically).
+
+    python bench/firmware.py [--model models/n10.pt] [--calib 4] [--json FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+# Run as a script, bench/ comes first on sys.path; the repo root must, for `import export`.
+_BENCH = Path(__file__).resolve().parent
+sys.path[:] = [str(REPO), *(p for p in sys.path if Path(p or ".").resolve() != _BENCH)]
+
+import numpy as np  # noqa: E402
+
+from export.footprint import KB, TARGETS, macs_per_tick  # noqa: E402
+from export.host import CORE, STRICT, compile_cached, nn_sources  # noqa: E402
+from hil_sim.errors import InputError  # noqa: E402
+
+HARNESS = _BENCH / "firmware_tick.c"
+LD = _BENCH / "firmware_tick.ld"
+FLASH_BASE, FLASH_SIZE = 0x10000000, 4 << 20
+RAM_BASE, RAM_SIZE = 0x20000000, 512 << 10
+STOP = FLASH_BASE + FLASH_SIZE - 0x100  # return address: emulation ends when PC gets here
+STACK_TOP = RAM_BASE + RAM_SIZE - 0x1000
+TP_AREA = RAM_BASE + RAM_SIZE - 0x800  # thread pointer (picolibc's errno may be TLS)
+CLOCK_MHZ = {"rp2040": 133, "rp2350": 150, "esp32c3": 160}
+RUNS = (("rp2040", "int8"), ("rp2350", "f32"), ("rp2350", "w8a32"), ("esp32c3", "int8"),
+        ("esp32c3", "w8a32"))
+# RP2040 int8 targets (issue 5): tick at 8 neighbours, flash, static RAM
+TICK_MS_MAX, K_CHECK, FLASH_MAX, RAM_MAX = 2.0, 8, 128 * KB, 16 * KB
+
+
+def header_defines(policy: Path) -> dict[str, str]:
+    text = (Path(policy) / "policy_model.h").read_text()
+    return dict(re.findall(r"^#define (POLICY_\w+) (\S+)", text, flags=re.M))
+
+
+def build_tick(target: str, policy: Path) -> Path:
+    """The harness + policy linked bare-metal for `target` (cached like every export build)."""
+    t = TARGETS[target]
+    if t.cc is None:
+        raise InputError(f"{target}: no cross compiler in export/footprint.py TARGETS")
+    if shutil.which(t.cc) is None:
+        raise InputError(f"{t.cc} not found on PATH: the {target} tick needs it")
+    policy = Path(policy)
+    src = [HARNESS, CORE / "policy.c", *nn_sources(), policy / "policy_model.c"]
+    flags = [*STRICT, *t.flags, "-ffunction-sections", "-fdata-sections"]
+    specs = ("--specs=nano.specs",) if t.cc.startswith("arm-") else ()
+    link = (*specs, "-nostartfiles", f"-T{LD}", "-Wl,--gc-sections", "-Wl,-e,bench_stage_a",
+            "-Wl,-u,bench_stage_b", "-Wl,-u,bench_stage_c", "-lm", "-lc", "-lgcc")
+    return compile_cached(t.cc, flags, src, [CORE, policy], f"tick-{target}.elf", link, (LD,))
+
+
+class Emulated:
+    """One linked tick image in unicorn: write inputs, call a stage, count its instructions."""
+
+    def __init__(self, elf: Path, target: str):
+        import unicorn as uc
+        from elftools.elf.elffile import ELFFile
+
+        self.uc_mod, self.target = uc, target
+        with open(elf, "rb") as f:
+            e = ELFFile(f)
+            segs = [(s["p_vaddr"], s.data()) for s in e.iter_segments() if s["p_type"] == "PT_LOAD"]
+            self.syms = {s.name: (s["st_value"], s["st_size"]) for s in e.get_section_by_name(".symtab")
+                         .iter_symbols() if s.name}
+            self.flash = self.ram = 0
+            for sec in e.iter_sections():
+                if not sec["sh_flags"] & 2 or sec["sh_size"] == 0:  # SHF_ALLOC
+                    continue
+                in_ram = RAM_BASE <= sec["sh_addr"] < RAM_BASE + RAM_SIZE
+                if in_ram:
+                    self.ram += sec["sh_size"]
+                if not in_ram or sec["sh_type"] != "SHT_NOBITS":
+                    self.flash += sec["sh_size"]
+        self.riscv = target == "esp32c3"
+        if self.riscv:
+            from unicorn import riscv_const as rc
+
+            self.mu = uc.Uc(uc.UC_ARCH_RISCV, uc.UC_MODE_RISCV32)
+            self.r = rc
+        else:
+            from unicorn import arm_const as ac
+
+            self.mu = uc.Uc(uc.UC_ARCH_ARM, uc.UC_MODE_THUMB | uc.UC_MODE_MCLASS)
+            self.mu.ctl_set_cpu_model(ac.UC_CPU_ARM_CORTEX_M0 if target == "rp2040"
+                                      else ac.UC_CPU_ARM_CORTEX_M33)
+            self.r = ac
+        self.mu.mem_map(FLASH_BASE, FLASH_SIZE)
+        self.mu.mem_map(RAM_BASE, RAM_SIZE)
+        for addr, data in segs:
+            self.mu.mem_write(addr, data)
+        self.count = 0
+
+        def hook(mu, addr, size, user):
+            self.count += 1
+
+        self.mu.hook_add(uc.UC_HOOK_CODE, hook)
+
+    def _addr(self, name: str) -> tuple[int, int]:
+        if name not in self.syms:
+            raise KeyError(f"{name} not in the tick image")
+        return self.syms[name]
+
+    def write(self, name: str, a: np.ndarray) -> None:
+        addr, size = self._addr(name)
+        data = np.ascontiguousarray(a).tobytes()
+        assert len(data) == size, (name, len(data), size)
+        self.mu.mem_write(addr, data)
+
+    def read(self, name: str, dtype) -> np.ndarray:
+        addr, size = self._addr(name)
+        return np.frombuffer(bytes(self.mu.mem_read(addr, size)), dtype=dtype).copy()
+
+    def call(self, name: str) -> int:
+        """Run one argument-less function to its return; the instructions it executed."""
+        entry = self._addr(name)[0]
+        self.count = 0
+        if self.riscv:
+            r = self.r
+            self.mu.reg_write(r.UC_RISCV_REG_SP, STACK_TOP)
+            self.mu.reg_write(r.UC_RISCV_REG_RA, STOP)
+            self.mu.reg_write(r.UC_RISCV_REG_TP, TP_AREA)
+            if "__global_pointer$" in self.syms:
+                self.mu.reg_write(r.UC_RISCV_REG_GP, self.syms["__global_pointer$"][0])
+            self.mu.emu_start(entry, STOP)
+        else:
+            r = self.r
+            self.mu.reg_write(r.UC_ARM_REG_SP, STACK_TOP)
+            self.mu.reg_write(r.UC_ARM_REG_LR, STOP | 1)
+            self.mu.emu_start(entry | 1, STOP)
+        return self.count
+
+
+def tick_inputs(defs: dict[str, str], k: int, seed: int = 0) -> dict[str, np.ndarray]:
+    """Random inputs of one tick with k neighbours present (values of order 1, in the scheme's
+    element type and fixed-point format)."""
+    rng = np.random.default_rng(seed)
+    hid, node_dim, edge_dim = int(defs["POLICY_HIDDEN"]), int(defs["POLICY_NODE_DIM"]), int(
+        defs["POLICY_EDGE_DIM"])
+    k_max = int(defs["POLICY_K_MAX"])
+    int8 = defs["POLICY_SCHEME_NAME"] == '"int8"'
+
+    def val(n, q):
+        x = rng.uniform(-1.0, 1.0, n)
+        return np.round(x * (1 << int(defs[q]))).astype(np.int16) if int8 else x.astype(np.float32)
+
+    mask = np.zeros(k_max, np.uint8)
+    mask[:k] = 1
+    return {"bench_node": val(node_dim, "POLICY_Q_NODE"),
+            "bench_edge": val(k_max * edge_dim, "POLICY_Q_EDGE"), "bench_mask": mask,
+            "bench_m0_nbr": val(k_max * hid, "POLICY_Q_MSG0"),
+            "bench_m1_nbr": val(k_max * hid, "POLICY_Q_MSG1"),
+            "bench_h": (np.round(rng.uniform(-0.5, 0.5, hid) * 32767).astype(np.int16) if int8
+                        else rng.uniform(-0.5, 0.5, hid).astype(np.float32))}
+
+
+def run_tick(target: str, policy: Path, k: int, seed: int = 0) -> dict:
+    """Emulate one tick: instruction counts per stage, outputs, flash and static RAM."""
+    defs = header_defines(policy)
+    emu = Emulated(build_tick(target, policy), target)
+    inputs = tick_inputs(defs, k, seed)
+    for name, a in inputs.items():
+        emu.write(name, a)
+    counts = [emu.call(f"bench_stage_{s}") for s in "abc"]
+    dt = np.int16 if defs["POLICY_SCHEME_NAME"] == '"int8"' else np.float32
+    outputs = {n: emu.read(f"bench_{n}", dt) for n in ("m0", "m1", "h", "action")}
+    return {"target": target, "scheme": defs["POLICY_SCHEME_NAME"].strip('"'), "neighbours": k,
+            "stages": counts, "instructions": sum(counts),
+            "ms": sum(counts) / (CLOCK_MHZ[target] * 1e3),
+            "macs": macs_per_tick(int(defs["POLICY_HIDDEN"]), k), "flash": emu.flash,
+            "static_ram": emu.ram, "inputs": inputs, "outputs": outputs}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--model", default=str(REPO / "models" / "n10.pt"))
+    ap.add_argument("--calib", type=int, default=4, help="export calibration episodes (int8)")
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args(argv)
+    from export.commands import export
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        exported: dict[tuple[str, str], Path] = {}
+        for target, scheme in RUNS:
+            key = (target if scheme == "int8" else "host", scheme)  # the int8 calibration is per model
+            if key not in exported:
+                exported[key] = Path(tmp) / f"{scheme}"
+                export(args.model, scheme, exported[key], key[0], args.calib, False, log=lambda *a: None)
+            k_max = int(header_defines(exported[key])["POLICY_K_MAX"])
+            for k in sorted({k_max, K_CHECK}, reverse=True):
+                r = run_tick(target, exported[key], k)
+                r.pop("inputs"), r.pop("outputs")
+                rows.append(r)
+    print("one control tick (policy stages a+b+c), unicorn instruction counts; ms assumes ~1 "
+          "instruction/cycle at the chip clock\n(soft float on the M0+ and rv32imc: each float op "
+          "is a library call)")
+    hdr = (f"{'target':<8} {'scheme':<6} {'nbrs':>4} {'instructions':>12} {'a/b/c':>24} {'est ms':>7} "
+           f"{'MACs':>6} {'instr/MAC':>9} {'flash B':>8} {'RAM B':>6}")
+    print(hdr)
+    for r in rows:
+        abc = "/".join(map(str, r["stages"]))
+        print(f"{r['target']:<8} {r['scheme']:<6} {r['neighbours']:>4} {r['instructions']:>12} {abc:>24} "
+              f"{r['ms']:>7.3f} {r['macs']:>6} {r['instructions'] / r['macs']:>9.2f} {r['flash']:>8} "
+              f"{r['static_ram']:>6}")
+    chk = next(r for r in rows if r["target"] == "rp2040" and r["neighbours"] == K_CHECK)
+    ok = True
+    for what, val, lim, unit in (("tick at K=8", chk["ms"], TICK_MS_MAX, "ms"),
+                                 ("flash", chk["flash"] / KB, FLASH_MAX / KB, "KB"),
+                                 ("static RAM", chk["static_ram"] / KB, RAM_MAX / KB, "KB")):
+        verdict = "PASS" if val <= lim else "FAIL"
+        ok &= verdict == "PASS"
+        print(f"RP2040 int8 {what}: {val:.3f} {unit} <= {lim:g} {unit}: {verdict}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=1))
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

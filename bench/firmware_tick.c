@@ -1,0 +1,35 @@
+/*
+ * firmware_tick.c - bare-metal harness for bench/firmware.py (never flashed).
+ *
+ * One control tick is the three stage entry points of firmware/core/policy.h; the buffers are
+ * static so that the emulator writes inputs and reads outputs by symbol, and each stage is one
+ * argument-less call, the emulator's unit of counting.
+ */
+#include "policy.h"
+
+policy_feat_t bench_node[POLICY_NODE_DIM];
+policy_feat_t bench_edge[POLICY_K_MAX * POLICY_EDGE_DIM];
+uint8_t bench_mask[POLICY_K_MAX];
+policy_msg_t bench_m0[POLICY_MSG0_LEN];
+policy_msg_t bench_m0_nbr[POLICY_K_MAX * POLICY_MSG0_LEN];
+policy_msg_t bench_m1[POLICY_MSG1_LEN];
+policy_msg_t bench_m1_nbr[POLICY_K_MAX * POLICY_MSG1_LEN];
+policy_state_t bench_h[POLICY_HIDDEN];
+policy_act_t bench_action[POLICY_ACT_DIM];
+static policy_work_t bench_work;
+
+void bench_stage_a(void);
+void bench_stage_b(void);
+void bench_stage_c(void);
+
+void bench_stage_a(void) { policy_stage_a(bench_node, bench_m0, &bench_work); }
+
+void bench_stage_b(void)
+{
+    policy_stage_b(bench_m0, bench_m0_nbr, bench_edge, bench_mask, bench_m1, &bench_work);
+}
+
+void bench_stage_c(void)
+{
+    policy_stage_c(bench_m1, bench_m1_nbr, bench_edge, bench_mask, bench_h, bench_action, &bench_work);
+}
