@@ -131,3 +131,14 @@ def one_tick(links: list[Link], robots, tick: int = 1, timeout: float = 5.0) -> 
         assert name == "ACTION" and v["tick"] == tick, (name, v)
         acts.append([v["u"], v["w"]])
     return np.array(acts, np.float32)
+
+
+def stop_processes(procs) -> None:
+    """Kill whatever still runs and close its pipes: no board process outlives a test."""
+    for p in procs:
+        if p.poll() is None:
+            p.kill()
+        p.wait(timeout=5)
+        for f in (p.stdin, p.stdout, p.stderr):
+            if f is not None:
+                f.close()

@@ -12,7 +12,7 @@ import tty
 
 import numpy as np
 import pytest
-from port_link import Link, episode, one_tick, reference_actions, scene, sense
+from port_link import Link, episode, one_tick, reference_actions, scene, sense, stop_processes
 
 from runtime import protocol as P
 from trainer import contract
@@ -36,16 +36,6 @@ def _start(exe, *args):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
 
 
-def _stop(procs):
-    for p in procs:
-        if p.poll() is None:
-            p.kill()
-        p.wait(timeout=5)
-        for f in (p.stdin, p.stdout, p.stderr):
-            if f is not None:
-                f.close()
-
-
 def _link(p) -> Link:
     return Link(p.stdout.fileno(), p.stdin.fileno())
 
@@ -59,7 +49,7 @@ def test_hello_names_the_board_and_the_model(built):
         assert bytes(v["model_hash"]).hex() == policy.model_hash[:16]
         assert v["contract_version"] == contract.CONTRACT_VERSION
     finally:
-        _stop(procs)
+        stop_processes(procs)
 
 
 def test_three_boards_one_tick_equal_the_reference(built):
@@ -77,7 +67,7 @@ def test_three_boards_one_tick_equal_the_reference(built):
             p.stdin.close()
             assert p.wait(timeout=5) == 0
     finally:
-        _stop(procs)
+        stop_processes(procs)
 
 
 def test_corrupt_input_gets_error_frames_not_a_crash(built):
@@ -105,7 +95,7 @@ def test_corrupt_input_gets_error_frames_not_a_crash(built):
         assert [link.frame()[0] for _ in range(3)] == ["NEIGHBOUR_MSG", "NEIGHBOUR_MSG", "ACTION"]
         assert procs[0].poll() is None
     finally:
-        _stop(procs)
+        stop_processes(procs)
 
 
 def test_the_port_option_speaks_over_a_pty(built):
@@ -128,7 +118,7 @@ def test_the_port_option_speaks_over_a_pty(built):
         link.send(b"\xff\xfe\x00")
         assert link.frame()[0] == "ERROR"
     finally:
-        _stop(procs)
+        stop_processes(procs)
         os.close(master)
         os.close(slave)
 
@@ -151,4 +141,4 @@ def test_silent_neighbours_are_dropped_at_the_deadline(built):
         waited = time.monotonic() - t
         assert name == "ACTION" and v["tick"] == 5 and 0.09 <= waited < 2.0
     finally:
-        _stop(procs)
+        stop_processes(procs)

@@ -27,7 +27,7 @@ import time
 import numpy as np
 import pytest
 import torch
-from port_link import Link
+from port_link import Link, stop_processes
 
 from hil_sim.templates import builtin
 from hil_sim.world import World
@@ -135,16 +135,6 @@ def _host(exe, i):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
 
 
-def _stop(procs):
-    for p in procs:
-        if p.poll() is None:
-            p.kill()
-        p.wait(timeout=5)
-        for f in (p.stdin, p.stdout, p.stderr):
-            if f is not None:
-                f.close()
-
-
 def test_emulated_board_flies_an_episode_like_the_host(built, tmp_path):
     scheme, qemu, image, host, serial = built
     world = World(N)
@@ -225,4 +215,4 @@ def test_emulated_board_flies_an_episode_like_the_host(built, tmp_path):
     finally:
         if ser is not None:
             ser.close()
-        _stop(procs)
+        stop_processes(procs)

@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 import pytest
-from port_link import Link, one_tick, reference_actions, scene
+from port_link import Link, one_tick, reference_actions, scene, stop_processes
 
 from runtime import protocol as P
 from trainer import contract
@@ -50,16 +50,6 @@ def _link(p) -> Link:
     return Link(p.stdout.fileno(), p.stdin.fileno())
 
 
-def _stop(procs):
-    for p in procs:
-        if p.poll() is None:
-            p.kill()
-        p.wait(timeout=5)
-        for f in (p.stdin, p.stdout, p.stderr):
-            if f is not None:
-                f.close()
-
-
 def _host_reference(exe, scenes) -> list[np.ndarray]:
     """The same ticks on three host-port boards."""
     procs = [_host(exe, i) for i in range(3)]
@@ -68,7 +58,7 @@ def _host_reference(exe, scenes) -> list[np.ndarray]:
         assert all(link.frame()[0] == "HELLO" for link in links)
         return [one_tick(links, robots, tick=t + 1) for t, robots in enumerate(scenes)]
     finally:
-        _stop(procs)
+        stop_processes(procs)
 
 
 def test_image_fits_the_an385(built):
@@ -118,4 +108,4 @@ def test_emulated_board_runs_ticks_like_the_host(built):
         assert name == "ERROR" and v["code"] == P.ERROR_CODE["OVERSIZE"] and v["count"] == 2
         assert procs[0].poll() is None
     finally:
-        _stop(procs)
+        stop_processes(procs)
