@@ -42,6 +42,28 @@ def validate(actor: Actor, templates: list[Template], n: int, episodes: int,
     return mean_row([r.metrics for r in results]), format_table(n, results, spec, "model")
 
 
+def log_and_keep_best(stage: str, actor: Actor, it: int, iterations: int, eval_every: int,
+                      eval_episodes: int, templates: list[Template], n: int, best: float, msg: str,
+                      rec: dict, log: RunLog, wall: float, meta: dict) -> float:
+    """The end of a training iteration, shared by BC and PPO: every `eval_every` iterations (and the
+    last) validate deterministically, keep `<stage>_best.pt` when it beats `best`; log either way."""
+    from .checkpoint import save_model
+
+    if (it + 1) % eval_every == 0 or it + 1 == iterations:
+        metrics, table = validate(actor, templates, n, eval_episodes)
+        score = selection_score(metrics)
+        rec.update(metrics)
+        log.text(f"{msg} score {score:.4f}\n{table}")
+        if score > best:
+            best = score
+            save_model(log.out / f"{stage}_best.pt", actor, stage=stage, iteration=it, valid=metrics,
+                       train_wall_s=wall, **meta)
+    else:
+        log.text(msg)
+    log.record(**rec)
+    return best
+
+
 class RunLog:
     """train.log (human) and history.jsonl (one record per evaluation, for `swarmform plot`)."""
 

@@ -25,8 +25,8 @@ from hil_sim.templates import Template
 from hil_sim.world import World
 
 from .actor import Actor
-from .checkpoint import atomic_save, save_model
-from .common import TRAIN_SEED_BASE, RunLog, mixed_templates, selection_score, validate
+from .checkpoint import atomic_save
+from .common import TRAIN_SEED_BASE, RunLog, log_and_keep_best, mixed_templates
 from .observe import observe
 from .teacher import VARIANTS, spring_action
 
@@ -147,18 +147,9 @@ def run_bc(out: Path, n: int, templates: list[Template], cfg: BCConfig, resume: 
         loss = sum(train_epoch(actor, opt, fifo, cfg, gen) for _ in range(cfg.epochs)) / cfg.epochs
         wall = wall0 + log.elapsed()  # training seconds, summed over resumed runs
         rec = {"stage": "bc", "iteration": it, "beta": beta, "loss": loss, "time": wall}
-        if (it + 1) % cfg.eval_every == 0 or it + 1 == cfg.iterations:
-            metrics, table = validate(actor, templates, n, cfg.eval_episodes)
-            score = selection_score(metrics)
-            rec.update(metrics)
-            log.text(f"bc iteration {it}: beta {beta:.2f} loss {loss:.4f} score {score:.4f}\n{table}")
-            if score > best:
-                best = score
-                save_model(out / "bc_best.pt", actor, stage="bc", iteration=it, valid=metrics,
-                           train_wall_s=wall, **meta)
-        else:
-            log.text(f"bc iteration {it}: beta {beta:.2f} loss {loss:.4f}")
-        log.record(**rec)
+        best = log_and_keep_best("bc", actor, it, cfg.iterations, cfg.eval_every, cfg.eval_episodes,
+                                 templates, n, best, f"bc iteration {it}: beta {beta:.2f} loss {loss:.4f}",
+                                 rec, log, wall, meta)
         atomic_save({"actor": actor.state_dict(), "opt": opt.state_dict(), "gen": gen.get_state(),
                      "iteration": it, "best": best, "wall": wall, "config": asdict(cfg)}, last)
     return out / "bc_best.pt"

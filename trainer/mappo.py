@@ -28,8 +28,8 @@ from hil_sim.templates import Template
 from hil_sim.world import World
 
 from .actor import Actor
-from .checkpoint import atomic_save, load_model, save_model
-from .common import TRAIN_SEED_BASE, RunLog, mixed_templates, selection_score, validate
+from .checkpoint import atomic_save, load_model
+from .common import TRAIN_SEED_BASE, RunLog, log_and_keep_best, mixed_templates, selection_score
 from .critic import Critic, critic_inputs
 from .observe import observe
 from .reward import reward
@@ -195,18 +195,8 @@ def run_ppo(out: Path, n: int, templates: list[Template], bc_path: Path, cfg: PP
                "log_std": actor.log_std.detach().tolist()}
         msg = (f"ppo iteration {it}: return {ret:.2f} pg {stats['pg']:.4f} anchor {stats['anchor']:.4f} "
                f"vloss {stats['vloss']:.4f} clipfrac {stats['clipfrac']:.3f}")
-        if (it + 1) % cfg.eval_every == 0 or it + 1 == cfg.iterations:
-            metrics, table = validate(actor, templates, n, cfg.eval_episodes)
-            score = selection_score(metrics)
-            rec.update(metrics)
-            log.text(f"{msg} score {score:.4f}\n{table}")
-            if score > best:
-                best = score
-                save_model(out / "ppo_best.pt", actor, stage="ppo", iteration=it, valid=metrics,
-                           train_wall_s=wall, **meta)
-        else:
-            log.text(msg)
-        log.record(**rec)
+        best = log_and_keep_best("ppo", actor, it, cfg.iterations, cfg.eval_every, cfg.eval_episodes,
+                                 templates, n, best, msg, rec, log, wall, meta)
         atomic_save({"actor": actor.state_dict(), "critic": critic.state_dict(),
                      "opt_a": opt_a.state_dict(), "opt_c": opt_c.state_dict(), "gen": gen.get_state(),
                      "torch_rng": torch.get_rng_state(), "iteration": it, "best": best, "wall": wall,
