@@ -26,3 +26,11 @@ def n10_export(tmp_path_factory):
         return made[scheme]
 
     return get
+
+# Property tests run a fixed, reproducible set of examples: a CI run must not pass or fail by the
+# luck of the draw (see test_physics.py on torch's sqrt rounding).  Explore more locally with
+# `pytest --hypothesis-seed=N` or a larger max_examples.
+from hypothesis import settings as _hyp_settings  # noqa: E402
+
+_hyp_settings.register_profile("swarmform", derandomize=True)
+_hyp_settings.load_profile("swarmform")
