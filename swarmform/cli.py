@@ -90,6 +90,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="host/qemu-m3: the port program/image; boards: a static library of the core")
     p.add_argument("--policy", required=True, help="a `swarmform export` folder")
     p.add_argument("--out", required=True, help="output folder")
+
+    p = sub.add_parser("flash", help="check an image is for a board, then write it (esptool / UF2 drive)")
+    p.add_argument("--board", required=True, choices=["esp32", "esp32c3", "rp2040", "rp2350"])
+    p.add_argument("--port", default=None,
+                   help="serial port (ESP32: required), or a Pico's mounted BOOTSEL drive folder")
+    p.add_argument("--image", required=True, help=".bin, ESP-IDF build folder, or .uf2")
+    p.add_argument("--baud", type=int, default=460800, help="esptool baud rate (default 460800)")
+    p.add_argument("--offset", default=None, help="ESP32: flash offset (default: 0x10000 app, 0x0 merged)")
+    p.add_argument("--dry-run", action="store_true", help="print the commands/copies; run nothing")
     return ap
 
 
@@ -111,6 +120,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "firmware":
             from export.firmware_build import cmd_firmware
             return cmd_firmware(args)
+        if args.command == "flash":
+            from runtime.flash import cmd_flash
+            return cmd_flash(args)
     except InputError as exc:
         print(f"swarmform {args.command}: error: {exc}", file=sys.stderr)
         return 2
