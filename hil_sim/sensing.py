@@ -26,6 +26,13 @@ class Sensing:
         return torch.atan2(self.rel_pos[..., 1], self.rel_pos[..., 0]) * self.mask
 
 
+def body_velocity(heading: torch.Tensor, vel: torch.Tensor) -> torch.Tensor:
+    """Odometry: the world-frame velocity of the last step in each robot's body frame (x forward)."""
+    c, s = torch.cos(heading), torch.sin(heading)
+    vx, vy = vel[..., 0], vel[..., 1]
+    return torch.stack([c * vx + s * vy, -s * vx + c * vy], -1)
+
+
 def comm_graph(pos: torch.Tensor, cfg: WorldConfig = DEFAULT) -> torch.Tensor:
     diff = pos[:, None, :, :] - pos[:, :, None, :]
     d2 = (diff**2).sum(-1)

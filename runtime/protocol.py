@@ -13,7 +13,8 @@ import struct
 from dataclasses import dataclass
 
 VERSION = 1
-N_MAX = 32  # largest team (the observation contract's N_MAX; checked against it in the tests)
+N_MAX = 128  # largest team on the wire; a model's role code covers the contract's N_MAX (32) slots,
+# and a board whose slot lies beyond them builds an all-zero role (obs.h, contract.build_node)
 SENSE_MAX_NBR = 32  # neighbours one SENSE frame may list (the board keeps the nearest K_MAX)
 ESPNOW_MAX = 250  # one ESP-NOW frame
 MSG_MAX_ELEMS = 48  # message vector length limit: keeps a layer-0 payload under ESPNOW_MAX

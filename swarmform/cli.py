@@ -127,3 +127,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"swarmform {args.command}: error: {exc}", file=sys.stderr)
         return 2
     raise AssertionError(args.command)  # pragma: no cover
+
+
+if __name__ == "__main__":
+    sys.exit(main())

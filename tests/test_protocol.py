@@ -107,7 +107,7 @@ def test_committed_header_is_the_generated_one():
 
 
 def test_limits_fit_the_contract_and_one_espnow_frame():
-    assert P.N_MAX == contract.N_MAX and P.SENSE_MAX_NBR >= contract.K_MAX
+    assert P.N_MAX >= contract.N_MAX and P.SENSE_MAX_NBR >= contract.K_MAX
     assert contract.K_MAX <= 255 and P.N_MAX <= 255  # ids and counts are u8
     big0 = P.encode_message(0, [1.0] * P.MSG_MAX_ELEMS, z=[0.0] * 4, v_body=[0.0] * 2, slot=0)
     assert len(big0) <= P.ESPNOW_MAX
@@ -249,7 +249,7 @@ CASES = {
                               "OVERSIZE", "ACTION", "length"),
     "oversize on the wire": (b"\x05" * (P.WIRE_MAX + 1), "OVERSIZE", "?", "length"),
     "zero inside cobs": (b"\x05\x01\x00\x03", "COBS", "?", "framing"),
-    "count past its maximum": (_set(EPISODE_BODY, 2, 0x21), "RANGE", "EPISODE", "team_size"),
+    "count past its maximum": (_set(EPISODE_BODY, 2, 0x81), "RANGE", "EPISODE", "team_size"),
     "count against length": (_set(EPISODE_BODY, 2, 0x02), "LENGTH", "EPISODE", "team_size"),
     "slot outside the team": (_set(EPISODE_BODY, 3, 0x03), "RANGE", "EPISODE", "slot"),
 }
@@ -305,11 +305,24 @@ def test_stream_splits_at_delimiters(clib, chunks):
     assert bytes(out[:sum(x for x in expect if x > 0)]) == kept
 
 
-def test_runtime_never_imports_trainer():
+def _imports(nodes) -> list[str]:
     import ast
 
+    return [n for node in nodes for n in
+            ([a.name for a in node.names] if isinstance(node, ast.Import)
+             else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])]
+
+
+def test_runtime_never_imports_trainer():
+    """The codec never imports trainer/; no runtime module does at import time.  Only the onnx and
+    torch engine backends import it (trainer.contract, the one definition of the features), lazily
+    inside them; test_engine.py checks the native path never loads trainer."""
+    import ast
+
+    for name in ("protocol.py", "protocol_header.py"):
+        tree = ast.parse((HERE.parent / "runtime" / name).read_text())
+        names = _imports(ast.walk(tree))
+        assert not any(n.split(".")[0] == "trainer" for n in names), f"{name} imports trainer"
     for path in (HERE.parent / "runtime").rglob("*.py"):
-        for node in ast.walk(ast.parse(path.read_text())):
-            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
-                     else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
-            assert not any(n.split(".")[0] == "trainer" for n in names), f"{path.name} imports trainer"
+        top = ast.parse(path.read_text()).body  # module-level statements only
+        assert not any(n.split(".")[0] == "trainer" for n in _imports(top)), f"{path.name} imports trainer"

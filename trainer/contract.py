@@ -105,7 +105,8 @@ def build_node(vel_body, prev_action, z, slot, mask, dist, rel_pos) -> torch.Ten
     front = torch.where(ahead, ((NEAR_DIST - dist) / (0.5 * c)).clamp(0, 1), torch.zeros_like(dist))
     speed = torch.sqrt((vel_body**2).sum(-1))
     stuck = (prev_action[..., 0].abs() - speed / _V).clamp(0, 1)
-    role = torch.nn.functional.one_hot(slot, N_MAX).to(dist.dtype)
+    # a slot beyond N_MAX (a team larger than the model serves) gets an all-zero role, as in obs.c
+    role = torch.nn.functional.one_hot(slot.clamp(max=N_MAX), N_MAX + 1)[..., :N_MAX].to(dist.dtype)
     return _assemble(NODE_FEATURES, {
         "vel_body": vel_body, "nn_dist": nn.unsqueeze(-1), "risk_near": near.unsqueeze(-1),
         "risk_front": front.max(-1).values.unsqueeze(-1), "stuck": stuck.unsqueeze(-1),

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import torch
 
+from hil_sim import sensing
 from hil_sim.world import World
 
 from .contract import K_MAX, build_edges, build_node, keep_nearest
@@ -24,9 +25,7 @@ class Obs:
 
 
 def body_velocity(world: World) -> torch.Tensor:
-    c, s = torch.cos(world.heading), torch.sin(world.heading)
-    vx, vy = world.vel[..., 0], world.vel[..., 1]
-    return torch.stack([c * vx + s * vy, -s * vx + c * vy], -1)
+    return sensing.body_velocity(world.heading, world.vel)
 
 
 def observe(world: World, k_max: int = K_MAX, dtype: torch.dtype = torch.float32) -> Obs:

@@ -170,7 +170,7 @@ static size_t finish_m0(board_t *b, uint32_t now_ms, uint8_t *out, size_t cap)
 
 static size_t on_episode(board_t *b, const proto_episode_t *e, uint8_t *out, size_t cap)
 {
-    if (e->team_size > POLICY_N_MAX) {
+    if (e->team_size > PROTO_N_MAX) {
         return error(b, PROTO_E_RANGE, PROTO_T_EPISODE, PROTO_EPISODE_TEAM_SIZE_F, out, cap);
     }
     b->episode = *e;

@@ -9,9 +9,9 @@
 #define PROTO_VERSION 1
 #define PROTO_HEADER_LEN 2
 #define PROTO_CRC_LEN 2
-#define PROTO_BODY_MAX 433
-#define PROTO_WIRE_MAX 436
-#define PROTO_N_MAX 32
+#define PROTO_BODY_MAX 534
+#define PROTO_WIRE_MAX 538
+#define PROTO_N_MAX 128
 #define PROTO_SENSE_MAX_NBR 32
 #define PROTO_ESPNOW_MAX 250
 #define PROTO_MSG_MAX_ELEMS 48
@@ -57,7 +57,7 @@
 
 /* EPISODE: host -> board at episode start */
 #define PROTO_EPISODE_FIXED_LEN 18
-#define PROTO_EPISODE_MAX_LEN 146
+#define PROTO_EPISODE_MAX_LEN 530
 #define PROTO_EPISODE_TEAM_SIZE_OFF 0  /* Bx1: N, robots in the team (1..N_MAX) */
 #define PROTO_EPISODE_TEAM_SIZE_F 0
 #define PROTO_EPISODE_SLOT_OFF 1  /* Bx1: own slot rho_i (< team_size) */
@@ -66,7 +66,7 @@
 #define PROTO_EPISODE_Z_F 2
 /* then team_size records 'd_row' */
 #define PROTO_EPISODE_REC_LEN 4
-#define PROTO_EPISODE_MAX_COUNT 32
+#define PROTO_EPISODE_MAX_COUNT 128
 #define PROTO_EPISODE_R_D_OFF 0  /* fx1: desired distance D[slot, j], metres */
 #define PROTO_EPISODE_R_D_F 3
 #define PROTO_EPISODE_FIELD_NAMES "team_size", "slot", "z", "d_row.d"

@@ -18,6 +18,7 @@ void port_loop(board_t *b, proto_rx_t *rx, const port_io_t *io)
 {
     uint8_t out[BOARD_OUT_MAX];
     uint8_t in[64];
+    uint8_t radio[PROTO_ESPNOW_MAX];
     size_t n = board_hello(b, out, sizeof out);
     io->write(io->ctx, out, n);
     for (;;) {
@@ -34,6 +35,12 @@ void port_loop(board_t *b, proto_rx_t *rx, const port_io_t *io)
             } else if (len < 0) { /* longer than any frame: dropped at its delimiter */
                 n = board_reject(b, PROTO_E_OVERSIZE, 0, PROTO_NO_FIELD, out, sizeof out);
             }
+            if (n > 0) {
+                io->write(io->ctx, out, n);
+            }
+        }
+        while (io->frame_in != NULL && (got = io->frame_in(io->ctx, radio, sizeof radio)) > 0) {
+            n = board_on_frame(b, radio, (size_t)got, io->now_ms(io->ctx), out, sizeof out);
             if (n > 0) {
                 io->write(io->ctx, out, n);
             }

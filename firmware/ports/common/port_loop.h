@@ -19,6 +19,10 @@ typedef struct {
     int (*read)(void *ctx, uint8_t *buf, size_t cap, uint32_t wait_ms);
     void (*write)(void *ctx, const uint8_t *buf, size_t len);
     uint32_t (*now_ms)(void *ctx); /* may wrap */
+    /* optional (NULL when the port has one link): the next whole frame from a second link, a radio
+     * (COBS bytes, delimiter optional, at most PROTO_ESPNOW_MAX), its length, 0 when none waits;
+     * never blocks.  Such frames go to the board like serial ones; the answers go to write. */
+    int (*frame_in)(void *ctx, uint8_t *buf, size_t cap);
     void *ctx;
 } port_io_t;
 

@@ -136,6 +136,7 @@ int main(int argc, char **argv)
     io.read = link_read;
     io.write = link_write;
     io.now_ms = now_ms;
+    io.frame_in = NULL; /* one link */
     io.ctx = &l;
     port_loop(&board, &rx, &io);
     return 0;

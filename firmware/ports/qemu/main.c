@@ -65,6 +65,7 @@ int main(void)
     io.read = link_read;
     io.write = link_write;
     io.now_ms = now_ms;
+    io.frame_in = NULL; /* one link */
     io.ctx = 0;
     port_loop(&board, &rx, &io);
     return 0;

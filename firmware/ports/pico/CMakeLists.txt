@@ -1,0 +1,61 @@
+# The pico port: the board core + an exported policy as a Pico SDK 2.x application.
+#   cmake -S firmware/ports/pico -B build/pico -DPICO_BOARD=pico|pico2 -DSWARMFORM_POLICY=<export dir>
+#         [-DSWARMFORM_LINK=usb|uart] [-DSWARMFORM_BOARD_ID=N]
+#   cmake --build build/pico        -> build/pico/swarmform_pico.uf2
+cmake_minimum_required(VERSION 3.13)
+
+if(NOT DEFINED PICO_SDK_PATH AND DEFINED ENV{PICO_SDK_PATH})
+  set(PICO_SDK_PATH $ENV{PICO_SDK_PATH})
+endif()
+if(NOT PICO_SDK_PATH OR NOT EXISTS ${PICO_SDK_PATH}/external/pico_sdk_import.cmake)
+  message(FATAL_ERROR "set PICO_SDK_PATH (environment or -D) to a Pico SDK 2.x checkout")
+endif()
+set(PICO_BOARD pico CACHE STRING "pico (RP2040) or pico2 (RP2350)")
+include(${PICO_SDK_PATH}/external/pico_sdk_import.cmake) # must come before project()
+
+project(swarmform_pico C CXX ASM)
+set(CMAKE_C_STANDARD 11) # the SDK headers use C11 static_assert; the core is C99 and builds as C11 too
+pico_sdk_init()
+
+set(SWARMFORM_POLICY "" CACHE PATH "a `swarmform export` folder (policy_model.h, policy_model.c)")
+set(SWARMFORM_LINK usb CACHE STRING "host link: usb (USB CDC) or uart (UART0 on GP0/GP1)")
+set(SWARMFORM_BOARD_ID 1 CACHE STRING "the board id HELLO reports")
+# The scheme must suit the chip: the RP2040 (Cortex-M0+) and the RP2350's RISC-V cores (Hazard3)
+# have no FPU, so only int8; the RP2350's Cortex-M33 (rp2350-arm-s, PICO_BOARD=pico2's default)
+# has a single-precision FPU, so f32 and w8a32 run too.
+include(${CMAKE_CURRENT_LIST_DIR}/../common/swarmform_policy.cmake)
+if(PICO_PLATFORM STREQUAL "rp2040")
+  swarmform_policy("${SWARMFORM_POLICY}" "RP2040" rp2040 OFF)
+elseif(PICO_PLATFORM STREQUAL "rp2350-riscv")
+  swarmform_policy("${SWARMFORM_POLICY}" "RP2350 (RISC-V cores)" rp2350 OFF)
+else()
+  swarmform_policy("${SWARMFORM_POLICY}" "RP2350 (Cortex-M33)" rp2350 ON)
+endif()
+message(STATUS "swarmform: PICO_BOARD=${PICO_BOARD} (${PICO_PLATFORM}), link ${SWARMFORM_LINK}")
+
+set(FW ${CMAKE_CURRENT_LIST_DIR}/../..)
+file(GLOB NN_SRC ${FW}/core/nn/*.c)
+add_executable(swarmform_pico
+  main.c
+  ${FW}/ports/common/port_loop.c ${FW}/ports/common/frame_route.c
+  ${FW}/core/board.c ${FW}/core/obs.c ${FW}/core/protocol.c ${FW}/core/cobs.c ${FW}/core/crc16.c
+  ${FW}/core/policy.c ${FW}/core/mixer.c ${NN_SRC}
+  ${SWARMFORM_POLICY}/policy_model.c)
+target_include_directories(swarmform_pico PRIVATE ${CMAKE_CURRENT_LIST_DIR} ${FW}/core ${FW}/ports/common
+                           ${SWARMFORM_POLICY})
+target_compile_definitions(swarmform_pico PRIVATE SWARMFORM_BOARD_ID=${SWARMFORM_BOARD_ID}u)
+target_link_libraries(swarmform_pico pico_stdlib pico_multicore hardware_pwm hardware_uart m) # m: ldexpf
+
+if(SWARMFORM_LINK STREQUAL "uart")
+  # UART0 carries the protocol, so stdio must stay off it (and off USB: nothing prints).
+  target_compile_definitions(swarmform_pico PRIVATE SWARMFORM_LINK_UART=1)
+  pico_enable_stdio_uart(swarmform_pico 0)
+  pico_enable_stdio_usb(swarmform_pico 0)
+elseif(SWARMFORM_LINK STREQUAL "usb")
+  pico_enable_stdio_usb(swarmform_pico 1)
+  pico_enable_stdio_uart(swarmform_pico 0) # nothing but frames on the link
+else()
+  message(FATAL_ERROR "SWARMFORM_LINK must be usb or uart, not '${SWARMFORM_LINK}'")
+endif()
+
+pico_add_extra_outputs(swarmform_pico) # .uf2 (drag onto RPI-RP2 / RP2350), .bin, .hex, .dis, .map

@@ -1,0 +1,177 @@
+/*
+ * pico/main.c - the board core on a Raspberry Pi Pico (RP2040) or Pico 2 (RP2350), Pico SDK 2.x:
+ * the shared port loop over USB CDC (default) or UART0 (-DSWARMFORM_LINK_UART), a millisecond
+ * clock from the SDK timer, and each ACTION driven to two wheel PWM outputs through core/mixer.
+ *
+ * The loop runs on core 1 with a stack of its own: a tick's deepest call chain (port_loop's
+ * output buffer, a decoded frame, the policy's scratch) needs more than the stack the SDK gives core 0
+ * (PICO_STACK_SIZE, 2 KB by default, in the 4 KB SCRATCH_Y bank).  Core 0 keeps the USB stack's
+ * interrupt and otherwise sleeps.
+ */
+#include <stdint.h>
+
+#include "board_config.h"
+#include "frame_route.h"
+#include "hardware/gpio.h"
+#include "hardware/pwm.h"
+#include "mixer.h"
+#include "pico/multicore.h"
+#include "pico/stdlib.h"
+#include "port_loop.h"
+#ifdef SWARMFORM_LINK_UART
+#include "hardware/uart.h"
+#else
+#include "pico/stdio_usb.h"
+#endif
+
+#define LOOP_STACK_WORDS 4096u /* 16 KB */
+
+static uint32_t loop_stack[LOOP_STACK_WORDS];
+static board_t board;
+static proto_rx_t rx;
+static route_out_t route;
+static mixer_geometry_t geometry;
+
+static uint32_t now_ms(void *ctx)
+{
+    (void)ctx;
+    return to_ms_since_boot(get_absolute_time());
+}
+
+#ifdef SWARMFORM_LINK_UART
+static int link_read(void *ctx, uint8_t *buf, size_t cap, uint32_t wait_ms)
+{
+    size_t n = 0;
+    (void)ctx;
+    if (cap == 0 || !uart_is_readable_within_us(uart0, wait_ms * 1000u)) {
+        return 0;
+    }
+    while (n < cap && uart_is_readable(uart0)) { /* take what the FIFO holds, no more waiting */
+        buf[n++] = (uint8_t)uart_getc(uart0);
+    }
+    return (int)n;
+}
+
+static void serial_write(void *ctx, const uint8_t *buf, size_t len)
+{
+    (void)ctx;
+    uart_write_blocking(uart0, buf, len);
+}
+#else
+static int link_read(void *ctx, uint8_t *buf, size_t cap, uint32_t wait_ms)
+{
+    size_t n = 0;
+    int c;
+    (void)ctx;
+    if (cap == 0) {
+        return 0;
+    }
+    c = getchar_timeout_us(wait_ms * 1000u);
+    while (c != PICO_ERROR_TIMEOUT && c >= 0) { /* then whatever else has already arrived */
+        buf[n++] = (uint8_t)c;
+        if (n == cap) {
+            break;
+        }
+        c = getchar_timeout_us(0);
+    }
+    return (int)n;
+}
+
+static void serial_write(void *ctx, const uint8_t *buf, size_t len)
+{
+    size_t i;
+    (void)ctx;
+    for (i = 0; i < len; ++i) {
+        putchar_raw(buf[i]); /* raw: a 0x0A inside a frame must not become 0x0D 0x0A */
+    }
+    stdio_flush();
+}
+#endif
+
+static void set_wheel(uint pwm_pin, uint dir_pin, int invert, float cmd)
+{
+    int forward = (cmd >= 0.0f) != (invert != 0);
+    float mag = cmd >= 0.0f ? cmd : -cmd;
+    gpio_put(dir_pin, forward);
+    pwm_set_chan_level(pwm_gpio_to_slice_num(pwm_pin), pwm_gpio_to_channel(pwm_pin),
+                       (uint16_t)(mag * (float)PWM_WRAP + 0.5f));
+}
+
+static void on_action(void *ctx, uint32_t tick, float u, float w)
+{
+    float wheels[2];
+    (void)ctx;
+    (void)tick;
+    mixer_mix(&geometry, u, w, wheels); /* clipped to [-1, 1]; NaN stops */
+    set_wheel(LEFT_PWM_PIN, LEFT_DIR_PIN, LEFT_DIR_INVERT, wheels[0]);
+    set_wheel(RIGHT_PWM_PIN, RIGHT_DIR_PIN, RIGHT_DIR_INVERT, wheels[1]);
+}
+
+static void link_write(void *ctx, const uint8_t *buf, size_t len)
+{
+    (void)ctx;
+    route_write(&route, buf, len); /* all to serial; ACTIONs also to the wheels */
+}
+
+static void motor_init(void)
+{
+    const uint pins[2] = {LEFT_PWM_PIN, RIGHT_PWM_PIN}, dirs[2] = {LEFT_DIR_PIN, RIGHT_DIR_PIN};
+    int i;
+    for (i = 0; i < 2; ++i) {
+        uint slice = pwm_gpio_to_slice_num(pins[i]);
+        gpio_set_function(pins[i], GPIO_FUNC_PWM);
+        pwm_set_wrap(slice, PWM_WRAP);
+        pwm_set_chan_level(slice, pwm_gpio_to_channel(pins[i]), 0);
+        pwm_set_enabled(slice, true);
+        gpio_init(dirs[i]);
+        gpio_set_dir(dirs[i], GPIO_OUT);
+        gpio_put(dirs[i], 0);
+    }
+    geometry.wheel_base = ROBOT_WHEEL_BASE;
+    geometry.wheel_radius = ROBOT_WHEEL_RADIUS;
+    geometry.v_max = POLICY_WORLD_V_MAX;
+    geometry.yaw_rate_max = POLICY_WORLD_DTHETA_MAX / POLICY_WORLD_DT;
+    geometry.wheel_omega_max = ROBOT_WHEEL_OMEGA_MAX;
+}
+
+static void run_loop(void)
+{
+    port_io_t io;
+    board_init(&board, SWARMFORM_BOARD_ID, SWARMFORM_LAYER_TIMEOUT_MS);
+    proto_rx_init(&rx);
+    route.serial = serial_write;
+    route.radio = NULL; /* no radio on a Pico: neighbour messages travel over the host link */
+    route.action = on_action;
+    route.ctx = NULL;
+    io.read = link_read;
+    io.write = link_write;
+    io.now_ms = now_ms;
+    io.frame_in = NULL;
+    io.ctx = NULL;
+    port_loop(&board, &rx, &io); /* never returns: a serial link does not close */
+}
+
+int main(void)
+{
+    motor_init();
+    if (mixer_check(&geometry) != MIXER_OK) {
+        for (;;) {
+            tight_loop_contents(); /* bad board_config.h geometry: wheels stay off */
+        }
+    }
+#ifdef SWARMFORM_LINK_UART
+    uart_init(uart0, LINK_UART_BAUD);
+    gpio_set_function(LINK_UART_TX_PIN, GPIO_FUNC_UART);
+    gpio_set_function(LINK_UART_RX_PIN, GPIO_FUNC_UART);
+#else
+    stdio_usb_init();
+    stdio_set_translate_crlf(&stdio_usb, false);
+    while (!stdio_usb_connected()) { /* HELLO goes out once, so wait for the host to open the port */
+        sleep_ms(10);
+    }
+#endif
+    multicore_launch_core1_with_stack(run_loop, loop_stack, sizeof loop_stack);
+    for (;;) {
+        sleep_ms(1000); /* core 0: only the USB interrupt (and the SDK's timer) run here */
+    }
+}

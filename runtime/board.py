@@ -1,0 +1,262 @@
+"""A board on Zenoh: one session per board, relaying wire frames between the world and an engine.
+
+The engine is anything with the board's frame interface (runtime/engine.py: native, onnx, torch;
+runtime/bridge.py: a real or emulated board on a serial line).  This file only moves frames:
+  world/<i>/sense  -> engine            engine NEIGHBOUR_MSG -> radio/<i>/tx
+  radio/<i>/rx     -> engine            engine ACTION, ERROR -> board/<i>/out
+and runs the board's side of the slot handshake (runtime/slots.py) on radio/<i>/flood_*, after
+which it hands the engine its EPISODE frame (team size, own slot, z, the slot's distance row).
+
+A lockstep "close" on rx (runtime/world.py) makes the engine go on past the layer it is waiting
+for, as if its deadline had passed.  Many boards share one worker thread (`serve`): zenoh's
+callbacks only queue events, so each engine is driven by one thread and sees its frames in order.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import struct
+import time
+
+import numpy as np
+import zenoh
+
+from . import protocol as P
+from . import slots as S
+from .keys import Keys, config
+from .world import CLOSE, parse_close
+
+_T_MSG, _T_ACTION, _T_EPISODE = (P.BY_NAME[n].code for n in ("NEIGHBOUR_MSG", "ACTION", "EPISODE"))
+
+
+def now_ms() -> int:
+    return int(time.monotonic() * 1000) & 0xFFFFFFFF
+
+
+def peek(wire: bytes) -> tuple[int, bytes]:
+    """(type, body) of one of our own engine's frames, without the CRC check decode() does."""
+    body = P.cobs_decode(wire[:-1] if wire.endswith(b"\x00") else wire)
+    return body[1], body
+
+
+class BoardPeer:
+    def __init__(self, session: zenoh.Session, keys: Keys, index: int, engine, events: queue.Queue,
+                 layer_timeout_ms: int, flood_round_s: float = 0.5):
+        self.s, self.k, self.i, self.engine = session, keys, index, engine
+        self.layer_timeout_ms, self.flood_round_s = layer_timeout_ms, flood_round_s
+        self.stopped = False
+        self.waiting: tuple[int, int] | None = None  # (tick, layer) the engine waits for
+        self.episode: dict | None = None
+        self.flood: S.SlotFlood | None = None
+        self.flood_t = 0.0
+        self.mode = "lockstep"
+        self.frames_in = self.frames_out = 0
+        # The engine's clock is the wall clock plus `skew`: a lockstep close adds more than a layer
+        # timeout to it, so the engine's deadline for that layer (and every later one) has passed.
+        self.skew = 0
+        self.sensed_tick: int | None = None  # the tick of the last SENSE the engine got
+        self.early: list[bytes] = []  # neighbours' messages of a tick whose SENSE is not here yet
+        put = events.put
+        kinds = {"ctl": keys.ctl(index), "sense": keys.sense(index), "rx": keys.rx(index),
+                 "flood": keys.flood_rx(index)}
+        self._subs = [session.declare_subscriber(
+            key, lambda s, kind=kind: put((self, kind, s.payload.to_bytes(),
+                                           s.attachment.to_bytes() if s.attachment is not None else None)))
+            for kind, key in kinds.items()]
+        opts = dict(reliability=zenoh.Reliability.RELIABLE, congestion_control=zenoh.CongestionControl.BLOCK)
+        self._tx = session.declare_publisher(keys.tx(index), **opts)
+        self._flood_tx = session.declare_publisher(keys.flood_tx(index), **opts)
+        self._out = session.declare_publisher(keys.out(index), **opts)
+        self._status = session.declare_publisher(keys.status(index), **opts)
+        self._token = session.liveliness().declare_token(keys.alive(index))
+        self.announce()
+
+    def now(self) -> int:
+        return (now_ms() + self.skew) & 0xFFFFFFFF
+
+    def announce(self) -> None:
+        """Tell the world this board is ready, with its HELLO (model hash, contract version)."""
+        hello = {}
+        try:
+            name, hello = P.decode(self.engine.hello())
+        except (P.ProtocolError, TypeError):
+            pass
+        if "model_hash" in hello:
+            hello["model_hash"] = bytes(hello["model_hash"]).hex()
+        backend = getattr(self.engine, "backend", "?")
+        self._status.put(json.dumps({"type": "ready", "index": self.i, "backend": backend,
+                                     "hello": hello}).encode())
+
+    # ---- frames out -----------------------------------------------------------------------------
+    def dispatch(self, frames: list[bytes]) -> None:
+        for w in frames:
+            self.frames_out += 1
+            t, body = peek(w)
+            if t == _T_MSG:
+                tick, layer = struct.unpack_from("<IB", body, 2)
+                self.waiting = (tick, layer)
+                self._tx.put(w)
+            else:
+                if t == _T_ACTION:
+                    self.waiting = None
+                self._out.put(w)
+
+    # ---- events ---------------------------------------------------------------------------------
+    def handle(self, kind: str, payload: bytes, attachment: bytes | None) -> None:
+        self.frames_in += 1
+        if kind == "sense":
+            self.waiting = None
+            try:
+                self.sensed_tick = P.decode(payload)[1]["tick"]
+            except P.ProtocolError:
+                pass  # the engine answers it with an ERROR
+            self.dispatch(self.engine.feed(payload, self.now()))
+            held, self.early = self.early, []
+            for w in held:  # a neighbour that was faster than this board's own SENSE
+                if self._tick_of(w) == self.sensed_tick:
+                    self.dispatch(self.engine.feed(w, self.now()))
+        elif kind == "rx":
+            if attachment == CLOSE:
+                if self.waiting == parse_close(payload):
+                    self.skew += self.layer_timeout_ms + 1
+                    self.dispatch(self.engine.poll(self.now()))
+            elif self.episode is not None and (self.sensed_tick is None
+                                               or self._tick_of(payload) > self.sensed_tick):
+                # Its SENSE is still on the way: a board only takes messages of the tick it sensed
+                # (board.c answers ORDER), so hold it until then instead of losing it.
+                self.early.append(payload)
+            else:
+                self.dispatch(self.engine.feed(payload, self.now()))
+        elif kind == "flood":
+            self._on_flood(payload)
+        elif kind == "frames":  # an engine that answers on its own thread (a serial board)
+            self.dispatch([payload])
+        elif kind == "ctl":
+            self._on_ctl(json.loads(payload))
+
+    @staticmethod
+    def _tick_of(wire: bytes) -> int:
+        try:
+            t, body = peek(wire)
+            return struct.unpack_from("<I", body, 2)[0] if t == _T_MSG else -1
+        except (P.ProtocolError, IndexError, struct.error):
+            return -1  # not a message: the engine answers it with an ERROR
+
+    def _on_ctl(self, msg: dict) -> None:
+        t = msg.get("type")
+        if t == "start":
+            self.episode = msg
+            self.mode = msg.get("mode", "lockstep")
+            self.waiting, self.sensed_tick, self.early = None, None, []
+            if "slot" in msg:  # the world's direct assignment
+                self._begin(int(msg["slot"]), rounds=0)
+            else:
+                self.flood = S.SlotFlood(self.i, msg["z"][0], msg["n"], msg["neighbours"])
+                self._flood_send()
+        elif t == "slot" and self.episode is not None and msg.get("episode") == self.episode["episode"]:
+            self._begin(int(msg["slot"]), rounds=-1, claim=False)  # the world overrode a wrong claim
+        elif t == "end":
+            self.episode, self.flood, self.waiting = None, None, None
+        elif t == "stop":
+            self.stopped = True
+
+    def _begin(self, slot: int, rounds: int, claim: bool = True) -> None:
+        e = self.episode
+        d_row = [float(x) for x in np.asarray(e["d"], dtype=np.float64)[slot]]
+        frame = P.encode("EPISODE", {"team_size": e["n"], "slot": slot, "z": e["z"], "d_row": d_row})
+        self.dispatch(self.engine.feed(frame, self.now()))
+        if claim:
+            self._status.put(json.dumps({"type": "slot", "episode": e["episode"], "slot": slot,
+                                         "rounds": rounds}).encode())
+
+    # ---- the slot handshake ---------------------------------------------------------------------
+    def _flood_send(self) -> None:
+        f = self.flood
+        self._flood_tx.put(f.outgoing())
+        self.flood_t = time.monotonic()
+        if f.finished:
+            self._begin(f.slot, rounds=f.round + 1)
+
+    def _on_flood(self, payload: bytes) -> None:
+        f = self.flood
+        if f is None:
+            return
+        try:
+            reply = f.receive(payload)
+        except S.SlotError:
+            return
+        if reply is not None:
+            self._flood_tx.put(reply)
+        elif not f.finished and f.round_complete():
+            f.advance()
+            self._flood_send()
+
+    def timers(self) -> None:
+        """Deadlines that pass without a frame: realtime layer deadlines, flood round timeouts."""
+        if self.waiting is not None and self.mode == "realtime":
+            self.dispatch(self.engine.poll(self.now()))
+        f = self.flood
+        if f is not None and not f.finished and time.monotonic() - self.flood_t > self.flood_round_s:
+            f.advance()
+            self._flood_send()
+
+    def close(self) -> None:
+        for s in self._subs:
+            s.undeclare()
+        self._token.undeclare()
+
+
+def serve(endpoint: str, run: str, boards: list[tuple[int, object]], layer_timeout_ms: int,
+          zenoh_mode: str = "client", max_s: float | None = None, parent: int | None = None) -> None:
+    """Run boards (index, engine) until the world stops them, the parent process is gone, or max_s."""
+    keys = Keys(run)
+    events: queue.Queue = queue.Queue()
+    sessions, peers = [], []
+    for index, engine in boards:
+        s = zenoh.open(config(zenoh_mode, connect=[endpoint]))
+        sessions.append(s)
+        peers.append(BoardPeer(s, keys, index, engine, events, layer_timeout_ms))
+        if hasattr(engine, "attach"):  # a serial engine pushes the board's answers into the queue
+            engine.attach(lambda w, p=peers[-1]: events.put((p, "frames", w, None)))
+    t_end = None if max_s is None else time.monotonic() + max_s
+    try:
+        while not all(p.stopped for p in peers):
+            if t_end is not None and time.monotonic() > t_end:
+                break
+            if parent is not None and os.getppid() != parent:
+                break
+            realtime = any(p.mode == "realtime" and p.waiting is not None for p in peers)
+            try:
+                peer, kind, payload, att = events.get(timeout=0.002 if realtime else 0.05)
+                peer.handle(kind, payload, att)
+            except queue.Empty:
+                pass
+            for p in peers:
+                p.timers()
+    finally:
+        for p in peers:
+            p.close()
+        for s in sessions:
+            s.close()
+        for _, engine in boards:
+            if hasattr(engine, "close"):
+                engine.close()
+
+
+def worker_main(endpoint: str, run: str, indices: list[int], backend: str, model: str,
+                layer_timeout_ms: int, parent: int) -> None:
+    """A worker process's entry (multiprocessing, spawn): its share of the team's boards."""
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    from .engine import open_engine
+
+    if backend == "torch":
+        import torch
+
+        torch.set_num_threads(1)
+    from pathlib import Path
+
+    boards = [(i, open_engine(backend, Path(model), board_id=i, layer_timeout_ms=layer_timeout_ms))
+              for i in indices]
+    serve(endpoint, run, boards, layer_timeout_ms, parent=parent)

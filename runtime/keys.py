@@ -1,0 +1,94 @@
+"""The Zenoh key expressions of a run, defined once (documented in runtime/README.md).
+
+Every key starts with `swarmform/<run>/`, so several runs can share one router.  `<i>` is the
+board's robot index 0..N-1 (its name on Zenoh; on the wire, inside frames, robots are named by
+slot).  Payloads are wire frames of firmware/PROTOCOL.md (COBS + 0x00), except `ctl`, `slot`
+(JSON) and the handshake's `flood` payloads (runtime/slots.py).
+"""
+
+from __future__ import annotations
+
+import zenoh
+
+ROOT = "swarmform"
+
+
+class Keys:
+    def __init__(self, run: str = "default"):
+        if not run or any(c in run for c in "/*$?#"):
+            raise ValueError(f"run name {run!r}: use letters, digits, '-' or '_'")
+        self.base = f"{ROOT}/{run}"
+
+    # world -> board i
+    def ctl(self, i: int) -> str:  # JSON: episode start / end / stop
+        return f"{self.base}/world/{i}/ctl"
+
+    def sense(self, i: int) -> str:  # SENSE frames
+        return f"{self.base}/world/{i}/sense"
+
+    def rx(self, i: int) -> str:  # NEIGHBOUR_MSG frames the radio delivers to i; "close" attachment
+        return f"{self.base}/radio/{i}/rx"
+
+    def flood_rx(self, i: int) -> str:  # handshake broadcasts delivered to i
+        return f"{self.base}/radio/{i}/flood_rx"
+
+    # board i -> world
+    def tx(self, i: int) -> str:  # i's NEIGHBOUR_MSG broadcasts, to the radio
+        return f"{self.base}/radio/{i}/tx"
+
+    def flood_tx(self, i: int) -> str:
+        return f"{self.base}/radio/{i}/flood_tx"
+
+    def out(self, i: int) -> str:  # ACTION, ERROR and HELLO frames
+        return f"{self.base}/board/{i}/out"
+
+    def status(self, i: int) -> str:  # JSON: ready (with HELLO fields), slot claim
+        return f"{self.base}/board/{i}/status"
+
+    def alive(self, i: int) -> str:  # liveliness token
+        return f"{self.base}/board/{i}/alive"
+
+    # the world's wildcards
+    @property
+    def all_tx(self) -> str:
+        return f"{self.base}/radio/*/tx"
+
+    @property
+    def all_flood_tx(self) -> str:
+        return f"{self.base}/radio/*/flood_tx"
+
+    @property
+    def all_out(self) -> str:
+        return f"{self.base}/board/*/out"
+
+    @property
+    def all_status(self) -> str:
+        return f"{self.base}/board/*/status"
+
+    @property
+    def all_alive(self) -> str:
+        return f"{self.base}/board/*/alive"
+
+    def index_of(self, key) -> int:
+        """The <i> of a concrete key."""
+        parts = str(key).split("/")
+        return int(parts[3])
+
+
+def config(mode: str, listen: list[str] | None = None, connect: list[str] | None = None) -> zenoh.Config:
+    """A loopback-friendly config: no multicast scouting (nothing leaves the endpoints named), and
+    for peers no gossip (a board talks to the router, not to every other board)."""
+    import json
+
+    if mode not in ("router", "peer", "client"):
+        raise ValueError(f"zenoh mode {mode!r}: router, peer or client")
+    c = zenoh.Config()
+    c.insert_json5("mode", json.dumps(mode))
+    c.insert_json5("scouting/multicast/enabled", "false")
+    if mode == "peer":
+        c.insert_json5("scouting/gossip/enabled", "false")
+    if listen:
+        c.insert_json5("listen/endpoints", json.dumps(listen))
+    if connect:
+        c.insert_json5("connect/endpoints", json.dumps(connect))
+    return c

@@ -1,0 +1,87 @@
+"""A team of engines in one process, no Zenoh: the lockstep reference the distributed run must equal.
+
+Same world (hil_sim.server.EpisodeServer), same radio bookkeeping (runtime.world.TickRouter), same
+engines and frames as `swarmform run --mode lockstep`, only the transport is a Python queue.  In
+lockstep a board's layer ends when all its neighbours' messages are in or the radio closes the layer,
+and a board combines its neighbours by row, not by arrival order, so the Zenoh run and this one give
+the same actions bit for bit: tests/test_runtime.py holds them to it.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections import deque
+
+import numpy as np
+
+from hil_sim.server import EpisodeResult, EpisodeServer
+
+from . import protocol as P
+from .board import peek
+from .slots import run_in_process
+from .world import TickRouter, sense_frame
+
+_T_MSG, _T_ACTION = P.BY_NAME["NEIGHBOUR_MSG"].code, P.BY_NAME["ACTION"].code
+
+
+def run_local(server: EpisodeServer, engines: list, handshake: bool = True,
+              layer_timeout_ms: int = 5000) -> tuple[EpisodeResult, dict]:
+    """One lockstep episode; engines[i] drives robot i (its layer timeout: layer_timeout_ms)."""
+    n = server.n
+    if handshake:
+        nbrs = [server.start_neighbours(i) for i in range(n)]
+        slots, rounds = run_in_process([server.latent(i)[0] for i in range(n)], nbrs)
+    else:
+        slots, rounds = server.slots.tolist(), 0
+    d = server.shape_distances()
+    for i, eng in enumerate(engines):
+        eng.feed(P.encode("EPISODE", {"team_size": n, "slot": slots[i], "z": server.latent(i),
+                                      "d_row": [float(x) for x in d[slots[i]]]}), 0)
+    slot_of = np.asarray(slots)
+    router = TickRouter(server, set(range(n)))
+    actions = np.zeros((n, 2))
+    log = []
+    # Each board's clock: it only moves when the radio closes a layer, by more than the layer
+    # timeout, so the board's own deadline then lies in the past (a virtual clock, like the Zenoh
+    # board's skew).
+    clock = [0] * n
+    step_ms = layer_timeout_ms + 1
+    work: deque = deque()  # broadcasts not yet through the radio
+    waiting: dict[int, int | None] = {}  # the layer each board waits for
+
+    def take(i: int, frames: list[bytes]) -> None:
+        for w in frames:
+            t, b = peek(w)
+            if t == _T_MSG:
+                waiting[i] = struct.unpack_from("<IB", b, 2)[1]
+                work.append((i, w))
+            elif t == _T_ACTION:
+                waiting[i] = None
+                _, v = P.decode(w)
+                actions[i] = [v["u"], v["w"]]
+
+    while not server.done:
+        tick = server.tick
+        for j, w in router.begin(tick):
+            engines[j].feed(w, clock[j])  # a late message: the board refuses it (ORDER), as on Zenoh
+        for i, s in enumerate(server.sense_all()):
+            take(i, engines[i].feed(sense_frame(tick, s, slot_of), clock[i]))
+        while True:
+            while work:
+                i, w = work.popleft()
+                for j, wj in router.broadcast(i, w):
+                    take(j, engines[j].feed(wj, clock[j]))
+            done = router.newly_complete()
+            if not done:
+                break
+            for layer in done:
+                for i in range(n):
+                    if waiting.get(i) == layer:
+                        clock[i] += step_ms
+                        take(i, engines[i].poll(clock[i]))
+        onsets = server.step(actions)
+        log.append({"tick": tick, "alive": n, "misses": 0, "onsets": onsets, "stale": router.stale,
+                    "delivered": router.delivered})
+    errors = sum(getattr(e, "errors", 0) for e in engines)
+    return server.result(0, log), {"slots_ok": slots == server.slots.tolist(), "flood_rounds": rounds,
+                                   "errors": errors}

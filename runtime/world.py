@@ -1,0 +1,342 @@
+"""The world server on Zenoh: one hil_sim episode at a time, served to boards, with the radio.
+
+Per episode (hil_sim.server.EpisodeServer holds the world, the radio model and the score):
+  1. `ctl` start to every live board: team size, own latent z_i, the shape's distance matrix, the
+     robots it senses at its start position, and (only with slots="world") its slot.
+  2. The slot handshake (runtime/slots.py): boards flood their codes over `flood_tx`; the radio
+     delivers each broadcast to the boards inside r_comm.  Every board then claims a slot on
+     `status`; the world checks the claims against the rank of the latents.
+  3. Each tick: a SENSE frame to every live board (neighbours named by slot), then every
+     NEIGHBOUR_MSG a board broadcasts goes, through the radio (range, loss, latency, jitter), to the
+     boards that can hear it; ACTION frames come back and the world steps.
+
+Timing.  lockstep: the world waits for every live board (or `deadline_s`); when every live board
+has broadcast its layer-L message of the tick, no further one can come, so the radio sends each
+board a "close" for (tick, L) on its rx key, after the deliveries: a board still waiting for a lost
+message goes on without it at once instead of at its own deadline.  With no loss a lockstep
+episode is deterministic: it equals LocalTeam's in-process run (runtime/local.py) exactly.
+realtime: ticks on the wall clock at `rate` Hz; no close, boards use their own layer deadlines; an
+ACTION not in by the end of the tick is a miss and the robot keeps its last action.
+
+Faults.  Liveliness tokens tell the world which boards exist: a board that dies mid-episode stops
+its robot (action 0) and is no longer waited for; a board that (re)appears joins at the next
+episode.  Every wait has a timeout.  The world's log has one row per tick.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import struct
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+
+import numpy as np
+import zenoh
+
+from hil_sim.server import EpisodeResult, EpisodeServer, Sensed
+
+from . import protocol as P
+from . import slots as S
+from .keys import Keys
+
+CLOSE = b"close"  # attachment of a lockstep layer barrier on a board's rx key
+_CLOSE_BODY = struct.Struct("<IB")  # tick, layer
+
+
+def sense_frame(tick: int, s: Sensed, slot_of: np.ndarray) -> bytes:
+    return P.encode("SENSE", {"tick": tick, "vel_body": [float(v) for v in s.vel_body],
+                              "nbr": [{"id": int(slot_of[j]), "rel_pos": [float(x) for x in s.rel_pos[r]],
+                                       "rel_heading": float(s.rel_heading[r])} for r, j in enumerate(s.ids)]})
+
+
+def close_body(tick: int, layer: int) -> bytes:
+    return _CLOSE_BODY.pack(tick, layer)
+
+
+def parse_close(body: bytes) -> tuple[int, int]:
+    return _CLOSE_BODY.unpack(body)
+
+
+def message_head(wire: bytes) -> tuple[int, int, int]:
+    """(tick, layer, sender slot) of a NEIGHBOUR_MSG wire frame; ProtocolError if it is not one."""
+    name, v = P.decode(wire)
+    if name != "NEIGHBOUR_MSG":
+        raise P.ProtocolError("TYPE", name, "type", "the radio carries NEIGHBOUR_MSG frames only")
+    return v["tick"], v["layer"], v["sender"]
+
+
+@dataclass
+class TickRouter:
+    """One tick's radio bookkeeping, shared by the Zenoh world and LocalTeam: who hears a broadcast,
+    what waits for a later tick, and when a layer is complete (every live board has sent it)."""
+
+    server: EpisodeServer
+    alive: set[int]
+    tick: int = 0
+    sent: dict[int, set[int]] = field(default_factory=lambda: {0: set(), 1: set()})
+    closed: set[int] = field(default_factory=set)
+    pending: dict[int, list[tuple[int, bytes]]] = field(default_factory=lambda: defaultdict(list))
+    stale: int = 0  # broadcasts of an earlier tick (a late board): not relayed
+    delivered: int = 0
+
+    def begin(self, tick: int) -> list[tuple[int, bytes]]:
+        """Start a tick; returns the delayed deliveries now due."""
+        self.tick, self.sent, self.closed = tick, {0: set(), 1: set()}, set()
+        return [(j, w) for j, w in self.pending.pop(tick, []) if j in self.alive]
+
+    def broadcast(self, sender: int, wire: bytes) -> list[tuple[int, bytes]]:
+        """A board's NEIGHBOUR_MSG: the (receiver, wire) deliveries due now."""
+        tick, layer, _ = message_head(wire)
+        if tick != self.tick:
+            self.stale += 1
+            return []
+        self.sent[layer].add(sender)
+        now = []
+        for j, delay in self.server.radio.route(sender, layer):
+            if j not in self.alive:
+                continue
+            if delay == 0:
+                now.append((j, wire))
+            else:
+                self.pending[tick + delay].append((j, wire))
+        self.delivered += len(now)
+        return now
+
+    def newly_complete(self) -> list[int]:
+        """Layers every live board has now sent and that were not closed yet."""
+        out = [layer for layer in (0, 1) if layer not in self.closed and self.alive <= self.sent[layer]]
+        self.closed.update(out)
+        return out
+
+
+class WorldPeer:
+    """The world's side of a run, on an open Zenoh session (the router's own, or a client's)."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys, n: int, mode: str = "lockstep",
+                 rate: float = 10.0, deadline_s: float = 10.0, flood_timeout_s: float = 10.0,
+                 slots: str = "handshake", on_tick=None):
+        if mode not in ("lockstep", "realtime"):
+            raise ValueError(f"mode {mode!r}: lockstep or realtime")
+        if slots not in ("handshake", "world"):
+            raise ValueError(f"slots {slots!r}: handshake or world")
+        self.s, self.k, self.n, self.mode, self.rate = session, keys, n, mode, rate
+        self.deadline_s, self.flood_timeout_s, self.slots_mode = deadline_s, flood_timeout_s, slots
+        self.on_tick = on_tick
+        self.q: queue.Queue = queue.Queue()
+        self.alive: set[int] = set()
+        self.hello: dict[int, dict] = {}
+        self.errors: dict[int, int] = defaultdict(int)
+        self._pub = {}
+
+        def queue_as(kind):
+            return lambda s: self.q.put((kind, keys.index_of(s.key_expr), s.payload.to_bytes()))
+
+        self._subs = [session.declare_subscriber(key, queue_as(kind)) for kind, key in
+                      (("tx", keys.all_tx), ("flood", keys.all_flood_tx), ("out", keys.all_out),
+                       ("status", keys.all_status))]
+        self._subs.append(session.liveliness().declare_subscriber(keys.all_alive, self._on_alive,
+                                                                  history=True))
+
+    def _on_alive(self, sample) -> None:
+        i = self.k.index_of(sample.key_expr)
+        self.q.put(("alive" if sample.kind == zenoh.SampleKind.PUT else "dead", i, b""))
+
+    def _put(self, key: str, payload: bytes, attachment: bytes | None = None) -> None:
+        if key not in self._pub:
+            self._pub[key] = self.s.declare_publisher(key, reliability=zenoh.Reliability.RELIABLE,
+                                                      congestion_control=zenoh.CongestionControl.BLOCK)
+        if attachment is None:
+            self._pub[key].put(payload)
+        else:
+            self._pub[key].put(payload, attachment=attachment)
+
+    def _ctl(self, i: int, msg: dict) -> None:
+        self._put(self.k.ctl(i), json.dumps(msg).encode())
+
+    # ---- events -----------------------------------------------------------------------------
+    def _membership(self, kind: str, i: int, payload: bytes) -> bool:
+        """Handle presence and status events every phase shares; True when the event was one."""
+        if kind == "alive":
+            self.alive.add(i)
+        elif kind == "dead":
+            self.alive.discard(i)
+            self.hello.pop(i, None)  # a board that comes back announces itself again
+        elif kind == "status":
+            st = json.loads(payload)
+            if st.get("type") == "ready":
+                self.hello[i] = st
+            return st.get("type") == "ready"
+        else:
+            return False
+        return True
+
+    def wait_for_boards(self, timeout_s: float, count: int | None = None) -> set[int]:
+        """Until `count` (default N) boards are alive and ready, or the timeout; returns them."""
+        want = self.n if count is None else count
+        end = time.monotonic() + timeout_s
+        while True:
+            ready = {i for i in self.alive if i in self.hello and i < self.n}
+            if len(ready) >= want:
+                return ready
+            left = end - time.monotonic()
+            if left <= 0:
+                return ready
+            try:
+                kind, i, payload = self.q.get(timeout=min(left, 0.2))
+            except queue.Empty:
+                continue
+            self._membership(kind, i, payload)
+
+    def _drain(self) -> None:
+        """Apply membership events left in the queue between episodes; drop stale traffic."""
+        while True:
+            try:
+                kind, i, payload = self.q.get_nowait()
+            except queue.Empty:
+                return
+            self._membership(kind, i, payload)
+
+    # ---- an episode -------------------------------------------------------------------------
+    def run_episode(self, server: EpisodeServer) -> tuple[EpisodeResult, dict]:
+        self._drain()
+        team = {i for i in self.alive if i in self.hello and i < self.n}
+        stats = {"episode": server.episode, "shape": server.template.name, "boards": len(team),
+                 "misses": 0, "stale": 0, "errors": 0, "died": [], "slots_ok": None, "flood_s": 0.0}
+        truth = server.slots
+        d = server.shape_distances().tolist()
+        for i in sorted(team):
+            msg = {"type": "start", "episode": server.episode, "n": self.n, "z": server.latent(i), "d": d,
+                   "neighbours": server.start_neighbours(i), "mode": self.mode}
+            if self.slots_mode == "world":
+                msg["slot"] = int(truth[i])
+            self._ctl(i, msg)
+        slot_of = self._handshake(server, team, truth, stats)
+        log = []
+        actions = np.zeros((self.n, 2))
+        router = TickRouter(server, set(team))
+        period = 1.0 / self.rate
+        t_next = time.monotonic()
+        while not server.done:
+            tick = server.tick
+            for j, w in router.begin(tick):
+                self._put(self.k.rx(j), w)
+            senses = server.sense_all()
+            for i in sorted(router.alive):
+                self._put(self.k.sense(i), sense_frame(tick, senses[i], slot_of))
+            end = t_next + period if self.mode == "realtime" else time.monotonic() + self.deadline_s
+            got = self._collect(router, tick, actions, stats, end)
+            misses = len(router.alive - got)
+            stats["misses"] += misses
+            for i in set(range(self.n)) - router.alive:
+                actions[i] = 0.0  # a robot without a live board stops
+            onsets = server.step(actions)
+            row = {"tick": tick, "alive": len(router.alive), "misses": misses, "onsets": onsets,
+                   "stale": router.stale, "delivered": router.delivered}
+            log.append(row)
+            if self.on_tick is not None:
+                self.on_tick(server, row)
+            if self.mode == "realtime":
+                t_next += period
+                time.sleep(max(0.0, t_next - time.monotonic()))
+        stats["stale"] = router.stale
+        for i in sorted(self.alive & team):
+            self._ctl(i, {"type": "end", "episode": server.episode})
+        return server.result(stats["misses"], log), stats
+
+    def _handshake(self, server: EpisodeServer, team: set[int], truth: np.ndarray, stats: dict) -> np.ndarray:
+        """Relay the flood until every board of the team has claimed a slot (or the timeout)."""
+        claims: dict[int, int] = {}
+        t0 = time.monotonic()
+        end = t0 + self.flood_timeout_s
+        rounds = 0
+        while not team <= (set(claims) | (team - self.alive)) and time.monotonic() < end:
+            try:
+                kind, i, payload = self.q.get(timeout=max(0.0, min(0.2, end - time.monotonic())))
+            except queue.Empty:
+                continue
+            if self._membership(kind, i, payload) and kind != "status":
+                continue
+            if kind == "status":
+                st = json.loads(payload)
+                if st.get("type") == "slot" and st.get("episode") == server.episode:
+                    claims[i] = int(st["slot"])
+                    rounds = max(rounds, int(st.get("rounds", 0)))
+            elif kind == "flood":
+                try:
+                    r = S.decode(payload)[0]
+                except S.SlotError:
+                    stats["errors"] += 1
+                    continue
+                for j, _ in server.radio.route(i, 2, tick=-1 - r):
+                    if j in team:
+                        self._put(self.k.flood_rx(j), payload)
+        stats["flood_s"] = time.monotonic() - t0
+        stats["flood_rounds"] = rounds
+        ok = all(claims.get(i) == int(truth[i]) for i in team) and len(team) == self.n
+        stats["slots_ok"] = ok
+        if self.slots_mode == "world":
+            stats["slots_ok"] = None  # nothing to check: the world assigned them
+        elif not ok:
+            # Fall back to the world's assignment (recorded): boards re-read EPISODE with it.
+            stats["slot_mismatch"] = {i: [claims.get(i), int(truth[i])] for i in sorted(team)
+                                      if claims.get(i) != int(truth[i])}
+            for i in sorted(team & self.alive):
+                self._ctl(i, {"type": "slot", "episode": server.episode, "slot": int(truth[i])})
+        return truth
+
+    def _collect(self, router: TickRouter, tick: int, actions: np.ndarray, stats: dict,
+                 deadline: float) -> set[int]:
+        """Route broadcasts and gather ACTIONs of `tick` until every live board answered or the deadline."""
+        got: set[int] = set()
+        while not router.alive <= got:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                break
+            try:
+                kind, i, payload = self.q.get(timeout=left)
+            except queue.Empty:
+                break
+            if kind == "tx" and i in router.alive:
+                try:
+                    deliveries = router.broadcast(i, payload)
+                except P.ProtocolError:
+                    stats["errors"] += 1
+                    continue
+                for j, w in deliveries:
+                    self._put(self.k.rx(j), w)
+            elif kind == "out":
+                try:
+                    name, v = P.decode(payload)
+                except P.ProtocolError:
+                    stats["errors"] += 1
+                    continue
+                if name == "ACTION" and v["tick"] == tick and i in router.alive:
+                    actions[i] = [v["u"], v["w"]]
+                    got.add(i)
+                elif name == "ERROR":
+                    self.errors[i] += 1
+                    stats["errors"] += 1
+            elif kind == "dead":
+                self.alive.discard(i)
+                if i in router.alive:
+                    router.alive.discard(i)
+                    stats["died"].append([tick, i])
+            else:
+                self._membership(kind, i, payload)
+            if self.mode == "lockstep":
+                for layer in router.newly_complete():
+                    for j in sorted(router.alive):
+                        self._put(self.k.rx(j), close_body(tick, layer), attachment=CLOSE)
+        return got
+
+    def stop_boards(self) -> None:
+        for i in sorted(self.alive):
+            self._ctl(i, {"type": "stop"})
+
+    def close(self) -> None:
+        for s in self._subs:
+            s.undeclare()
+        for p in self._pub.values():
+            p.undeclare()
