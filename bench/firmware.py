@@ -16,7 +16,10 @@ of instructions, which is why RP2040 runs int8.  MACs: export/footprint.py macs_
 reaches, --gc-sections); static RAM: its data + bss, which here includes the tick's I/O
 buffers and policy_work_t (the harness holds them statically).
 
-    python bench/firmware.py [--model models/n10.pt] [--calib 4] [--json FILE]
+    python bench/firmware.py [--model models/n10.pt] [--calib 4] [--json FILE] [--profile]
+
+--profile adds, per run, the instructions attributed to each function symbol of the image
+(the C functions that -Os did not inline, and libgcc helpers such as __muldi3).
 """
 
 from __future__ import annotations
@@ -86,8 +89,11 @@ class Emulated:
         with open(elf, "rb") as f:
             e = ELFFile(f)
             segs = [(s["p_vaddr"], s.data()) for s in e.iter_segments() if s["p_type"] == "PT_LOAD"]
-            self.syms = {s.name: (s["st_value"], s["st_size"]) for s in e.get_section_by_name(".symtab")
-                         .iter_symbols() if s.name}
+            symtab = list(e.get_section_by_name(".symtab").iter_symbols())
+            self.syms = {s.name: (s["st_value"], s["st_size"]) for s in symtab if s.name}
+            # code symbols by start address (Thumb addresses have bit 0 set), for --profile
+            self.funcs = sorted({(s["st_value"] & ~1, s["st_size"], s.name) for s in symtab
+                                 if s.name and s["st_info"]["type"] == "STT_FUNC"})
             self.flash = self.ram = 0
             for sec in e.iter_sections():
                 if not sec["sh_flags"] & 2 or sec["sh_size"] == 0:  # SHF_ALLOC
@@ -115,11 +121,34 @@ class Emulated:
         for addr, data in segs:
             self.mu.mem_write(addr, data)
         self.count = 0
+        self.by_addr: dict[int, int] | None = None  # set by profile(): instructions per address
 
         def hook(mu, addr, size, user):
             self.count += 1
+            if self.by_addr is not None:
+                self.by_addr[addr] = self.by_addr.get(addr, 0) + 1
 
         self.mu.hook_add(uc.UC_HOOK_CODE, hook)
+
+    def profile(self) -> None:
+        """From now on also count instructions per address (see per_function)."""
+        self.by_addr = {}
+
+    def per_function(self) -> dict[str, int]:
+        """Instructions counted since profile(), attributed to the function symbol holding each
+        address (library helpers such as __muldi3 or __aeabi_idiv included)."""
+        import bisect
+
+        starts = [f[0] for f in self.funcs]
+        out: dict[str, int] = {}
+        for addr, n in (self.by_addr or {}).items():
+            i = bisect.bisect_right(starts, addr) - 1
+            name = "?"
+            if i >= 0:
+                start, size, sym = self.funcs[i]
+                name = sym if addr < start + max(size, 1) or size == 0 else "?"
+            out[name] = out.get(name, 0) + n
+        return dict(sorted(out.items(), key=lambda kv: -kv[1]))
 
     def _addr(self, name: str) -> tuple[int, int]:
         if name not in self.syms:
@@ -179,13 +208,16 @@ def tick_inputs(defs: dict[str, str], k: int, seed: int = 0) -> dict[str, np.nda
                         else rng.uniform(-0.5, 0.5, hid).astype(np.float32))}
 
 
-def run_tick(target: str, policy: Path, k: int, seed: int = 0) -> dict:
-    """Emulate one tick: instruction counts per stage, outputs, flash and static RAM."""
+def run_tick(target: str, policy: Path, k: int, seed: int = 0, profile: bool = False) -> dict:
+    """Emulate one tick: instruction counts per stage, outputs, flash and static RAM (and with
+    `profile`, "functions": instructions per function symbol)."""
     defs = header_defines(policy)
     emu = Emulated(build_tick(target, policy), target)
     inputs = tick_inputs(defs, k, seed)
     for name, a in inputs.items():
         emu.write(name, a)
+    if profile:
+        emu.profile()
     counts = [emu.call(f"bench_stage_{s}") for s in "abc"]
     dt = np.int16 if defs["POLICY_SCHEME_NAME"] == '"int8"' else np.float32
     outputs = {n: emu.read(f"bench_{n}", dt) for n in ("m0", "m1", "h", "action")}
@@ -193,7 +225,8 @@ def run_tick(target: str, policy: Path, k: int, seed: int = 0) -> dict:
             "stages": counts, "instructions": sum(counts),
             "ms": sum(counts) / (CLOCK_MHZ[target] * 1e3),
             "macs": macs_per_tick(int(defs["POLICY_HIDDEN"]), k), "flash": emu.flash,
-            "static_ram": emu.ram, "inputs": inputs, "outputs": outputs}
+            "static_ram": emu.ram, "inputs": inputs, "outputs": outputs,
+            **({"functions": emu.per_function()} if profile else {})}
 
 
 def main(argv=None) -> int:
@@ -201,6 +234,8 @@ def main(argv=None) -> int:
     ap.add_argument("--model", default=str(REPO / "models" / "n10.pt"))
     ap.add_argument("--calib", type=int, default=4, help="export calibration episodes (int8)")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--profile", action="store_true",
+                    help="also print each run's instructions per function symbol")
     args = ap.parse_args(argv)
     from export.commands import export
 
@@ -214,7 +249,7 @@ def main(argv=None) -> int:
                 export(args.model, scheme, exported[key], key[0], args.calib, False, log=lambda *a: None)
             k_max = int(header_defines(exported[key])["POLICY_K_MAX"])
             for k in sorted({k_max, K_CHECK}, reverse=True):
-                r = run_tick(target, exported[key], k)
+                r = run_tick(target, exported[key], k, profile=args.profile)
                 r.pop("inputs"), r.pop("outputs")
                 rows.append(r)
     print("one control tick (policy stages a+b+c), unicorn instruction counts; ms assumes ~1 "
@@ -228,6 +263,12 @@ def main(argv=None) -> int:
         print(f"{r['target']:<8} {r['scheme']:<6} {r['neighbours']:>4} {r['instructions']:>12} {abc:>24} "
               f"{r['ms']:>7.3f} {r['macs']:>6} {r['instructions'] / r['macs']:>9.2f} {r['flash']:>8} "
               f"{r['static_ram']:>6}")
+    if args.profile:
+        for r in rows:
+            print(f"\n{r['target']} {r['scheme']} at {r['neighbours']} neighbours: instructions per function")
+            for name, n in r["functions"].items():
+                if n * 200 >= r["instructions"]:  # >= 0.5 % of the tick
+                    print(f"  {n:>9} {100 * n / r['instructions']:5.1f}%  {name}")
     chk = next(r for r in rows if r["target"] == "rp2040" and r["neighbours"] == K_CHECK)
     ok = True
     for what, val, lim, unit in (("tick at K=8", chk["ms"], TICK_MS_MAX, "ms"),

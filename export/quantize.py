@@ -99,7 +99,8 @@ def quantize_rows(w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def quantize_multiplier(m: float, where: str) -> tuple[int, int]:
     """A positive real multiplier as (mult, shift): m ~= mult / 2^shift, 2^30 <= mult < 2^31.
 
-    The C applies it as round(acc * mult / 2^shift) in 64 bits, so shift must be in [1, 62].
+    The C applies it as round(acc * mult / 2^shift) of the exact 64-bit product (nn_fixed.h
+    computes it in 32-bit pieces), so shift must be in [1, 62].
     """
     if not (m > 0 and math.isfinite(m)):
         raise ScaleOverflowError(f"{where}: requantization multiplier {m!r} is not a positive number")

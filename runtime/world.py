@@ -59,12 +59,24 @@ def parse_close(body: bytes) -> tuple[int, int]:
     return _CLOSE_BODY.unpack(body)
 
 
+_T_MSG = P.BY_NAME["NEIGHBOUR_MSG"].code
+_MSG_HEAD = struct.Struct("<IBB")  # tick, layer, sender
+
+
 def message_head(wire: bytes) -> tuple[int, int, int]:
-    """(tick, layer, sender slot) of a NEIGHBOUR_MSG wire frame; ProtocolError if it is not one."""
-    name, v = P.decode(wire)
-    if name != "NEIGHBOUR_MSG":
-        raise P.ProtocolError("TYPE", name, "type", "the radio carries NEIGHBOUR_MSG frames only")
-    return v["tick"], v["layer"], v["sender"]
+    """(tick, layer, sender slot) of a NEIGHBOUR_MSG wire frame, checking framing, CRC, version and
+    type (the radio relays the frame's bytes unchanged; the receiving board checks the rest)."""
+    body = P.cobs_decode(wire[:-1] if wire.endswith(b"\x00") else wire, "NEIGHBOUR_MSG")
+    if len(body) < P.HEADER_LEN + _MSG_HEAD.size + P.CRC_LEN:
+        raise P.ProtocolError("SHORT", "NEIGHBOUR_MSG", "length", f"{len(body)} bytes")
+    if P.crc16_ccitt_false(body[:-P.CRC_LEN]) != struct.unpack_from("<H", body, len(body) - P.CRC_LEN)[0]:
+        raise P.ProtocolError("CRC", "NEIGHBOUR_MSG", "crc", "CRC mismatch")
+    if body[0] != P.VERSION or body[1] != _T_MSG:
+        raise P.ProtocolError("TYPE", f"type 0x{body[1]:02x}", "type", "the radio carries NEIGHBOUR_MSG only")
+    tick, layer, sender = _MSG_HEAD.unpack_from(body, P.HEADER_LEN)
+    if layer > 1:
+        raise P.ProtocolError("RANGE", "NEIGHBOUR_MSG", "layer", f"{layer} is not 0 or 1")
+    return tick, layer, sender
 
 
 @dataclass

@@ -48,3 +48,22 @@ def test_rp2040_int8_tick_counts_and_equals_host(n10_export):
     np.testing.assert_array_equal(out["h"], h[0])
     np.testing.assert_array_equal(out["action"], act[0])
     assert np.any(out["m1"] != 0) and np.any(out["action"] != 0)
+
+
+def test_profile_attributes_every_instruction(n10_export):
+    require("arm-none-eabi-gcc")
+    for mod in ("unicorn", "elftools"):
+        if importlib.util.find_spec(mod) is None:
+            if required():
+                pytest.fail(f"python package {mod} missing (pip install -e .[dev])", pytrace=False)
+            pytest.skip(f"python package {mod} missing")
+    r = _bench().run_tick("rp2040", n10_export("int8"), 8, profile=True)
+    f = r["functions"]
+    assert sum(f.values()) == r["instructions"] and f.get("?", 0) == 0
+    # the MAC loop dominates; no 64-bit multiply is left in the int8 tick, and 64-bit shifts
+    # only in the softmax's once-per-layer floor
+    assert max(f, key=f.get) == "nn_dot_q"
+    assert not any(n in f for n in ("__muldi3", "__aeabi_lmul"))
+    shifts64 = ("__ashrdi3", "__ashldi3", "__aeabi_llsl", "__aeabi_lasr")
+    assert sum(v for n, v in f.items() if n in shifts64) < 100
+

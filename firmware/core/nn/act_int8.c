@@ -31,23 +31,51 @@ static const int32_t nn_exp2_q30[65] = {
 
 int32_t nn_exp_q15(int32_t x, int frac)
 {
-    int64_t y;
-    int32_t n, r16, idx, w, lo, v;
+    int32_t n, r16, idx, w, lo, v, d;
     if (x >= 0) {
         return NN_Q15_ONE;
     }
-    /* y = -x log2(e) in Q(frac + 16): 16 guard bits, so that the rounding of y costs nothing
-     * even at coarse input formats; -x is formed in 64 bits so x = INT32_MIN is fine */
-    y = (-(int64_t)x * NN_LOG2E_Q30 + ((int64_t)1 << 13)) >> 14;
-    if ((y >> (frac + 16)) >= 16) {
+    if (frac <= 26) {
+        /* The same value in 32-bit pieces (no int64 multiply or variable 64-bit shift, which the
+         * M0+ and rv32 do in library calls).  -x >= 2^(frac+4) makes y >= 2^(frac+20) x log2(e):
+         * n >= 16, a 0 in the plain formula below too.  Otherwise -x < 2^30, and
+         * Y = y >> frac = floor((-x L + 2^13) / 2^(14 + frac)) < 2^21 (two floors by powers of
+         * two compose), whose bits 16.. are n and bits 0..15 r16. */
+        uint32_t plo, lo2;
+        int32_t phi, Y;
+        const int s = 14 + frac;
+        if (x <= -((int32_t)1 << (frac + 4))) {
+            return 0;
+        }
+        phi = nn_mul64_hi(-x, NN_LOG2E_Q30, &plo);
+        lo2 = plo + ((uint32_t)1 << 13);
+        phi += lo2 < plo; /* carry */
+        if (s < 32) {
+            Y = (int32_t)(((uint32_t)phi << (32 - s)) | (lo2 >> s));
+        } else if (s == 32) {
+            Y = phi;
+        } else {
+            Y = phi >> (s - 32);
+        }
+        n = Y >> 16;
+        r16 = Y & 0xFFFF;
+    } else {
+        /* y = -x log2(e) in Q(frac + 16): 16 guard bits, so that the rounding of y costs nothing
+         * even at coarse input formats; -x is formed in 64 bits so x = INT32_MIN is fine */
+        const int64_t y = (-(int64_t)x * NN_LOG2E_Q30 + ((int64_t)1 << 13)) >> 14;
+        n = (int32_t)((y >> (frac + 16)) < 16 ? (y >> (frac + 16)) : 16);
+        r16 = (int32_t)((y - ((int64_t)n << (frac + 16))) >> frac); /* fractional part of y, Q16 */
+    }
+    if (n >= 16) {
         return 0; /* exp(x) < 2^-16: below half a Q15 step */
     }
-    n = (int32_t)(y >> (frac + 16));
-    r16 = (int32_t)((y - ((int64_t)n << (frac + 16))) >> frac); /* fractional part of y, Q16 */
     idx = r16 >> 10;   /* 6 bits index the table */
     w = r16 & 1023;    /* 10 bits interpolate */
     lo = nn_exp2_q30[idx];
-    v = lo - (int32_t)((((int64_t)(lo - nn_exp2_q30[idx + 1])) * w + 512) >> 10); /* 2^-r, Q30 */
+    /* 2^-r, Q30: lo - round(d w / 2^10) for d = lo - next < 2^24, w < 2^10, with d split as
+     * 2^10 dh + dl so that no product leaves int32 (exactly the int64 rounding) */
+    d = lo - nn_exp2_q30[idx + 1];
+    v = lo - ((d >> 10) * w + (((d & 1023) * w + 512) >> 10));
     return (v + ((int32_t)1 << (14 + n))) >> (15 + n); /* 2^-n 2^-r, rounded to Q15 */
 }
 
@@ -114,6 +142,8 @@ void nn_softmax_masked_q15(const int32_t *s, const uint8_t *mask, int k, int fra
     }
     for (j = 0; j < k; ++j) {
         /* the maximum contributes exactly 2^15, so sum >= 2^15 > 0 */
-        alpha[j] = (alpha[j] * NN_Q15_ONE + sum / 2) / sum;
+        if (alpha[j] != 0) { /* 0 stays 0 (sum / 2 < sum): no division for an absent row */
+            alpha[j] = (alpha[j] * NN_Q15_ONE + sum / 2) / sum;
+        }
     }
 }

@@ -12,13 +12,9 @@
 void nn_dense_int8(const int8_t *w, const int32_t *b, const int32_t *mult, const uint8_t *shift,
                    int n_out, int n_in, const int16_t *x, int32_t *y)
 {
-    int o, i;
+    int o;
     for (o = 0; o < n_out; ++o) {
-        const int8_t *row = w + (long)o * n_in;
-        int32_t acc = b ? b[o] : 0;
-        for (i = 0; i < n_in; ++i) {
-            acc += (int32_t)row[i] * x[i];
-        }
+        const int32_t acc = (b ? b[o] : 0) + nn_dot_q(w + (long)o * n_in, x, n_in);
         y[o] = nn_requant(acc, mult[o], shift[o]);
     }
 }
