@@ -79,8 +79,9 @@ def run_local(server: EpisodeServer, engines: list, handshake: bool = True,
                     if waiting.get(i) == layer:
                         clock[i] += step_ms
                         take(i, engines[i].poll(clock[i]))
+        pos = server.positions().tolist()  # where the radio routed this tick
         onsets = server.step(actions)
-        log.append({"tick": tick, "alive": n, "misses": 0, "onsets": onsets, "stale": router.stale,
+        log.append({"tick": tick, "pos": pos, "alive": n, "misses": 0, "onsets": onsets, "stale": router.stale,
                     "delivered": router.delivered})
     errors = sum(getattr(e, "errors", 0) for e in engines)
     return server.result(0, log), {"slots_ok": slots == server.slots.tolist(), "flood_rounds": rounds,

@@ -63,8 +63,10 @@ class RunSpec:
     slots: str = "handshake"
     deadline_s: float = 10.0
     join_timeout_s: float = 60.0
+    rejoin_s: float = 15.0  # before each later episode, how long to wait for a missing board
     run: str = "default"
     status: bool = True
+    on_tick: object = None  # called as on_tick(server, row) after every tick (tests, tools)
 
     def __post_init__(self):
         self.horizon = horizon_for(self.n) if self.horizon is None else self.horizon
@@ -85,13 +87,16 @@ class RunResult:
 class StatusLine:
     """One live line: tick, boards alive, deadline misses, current match_d (every 10 ticks)."""
 
-    def __init__(self, enabled: bool):
+    def __init__(self, enabled: bool, hook=None):
         self.enabled = enabled and sys.stderr.isatty()
+        self.hook = hook
         self.misses = 0
         self.match = float("nan")
 
     def __call__(self, server: EpisodeServer, row: dict) -> None:
         self.misses += row["misses"]
+        if self.hook is not None:
+            self.hook(server, row)
         if not self.enabled:
             return
         if row["tick"] % 10 == 0 or server.done:
@@ -144,7 +149,7 @@ def run(spec: RunSpec, log_path: str | None = None) -> RunResult:
         endpoint = spec.listen or f"tcp/127.0.0.1:{free_port()}"
         session = zenoh.open(config("router", listen=[endpoint]))
     keys = Keys(spec.run)
-    status = StatusLine(spec.status)
+    status = StatusLine(spec.status, spec.on_tick)
     world = WorldPeer(session, keys, spec.n, spec.mode, spec.rate, spec.deadline_s, slots=spec.slots,
                       on_tick=status)
     procs = start_workers(spec, endpoint)
@@ -157,6 +162,8 @@ def run(spec: RunSpec, log_path: str | None = None) -> RunResult:
         for template in spec.templates:
             finals, coll, scores = [], [], []
             for e in range(spec.episodes):
+                if episodes:  # a board lost earlier may be restarting: give it a moment to rejoin
+                    world.wait_for_boards(spec.rejoin_s)
                 server = EpisodeServer(template, spec.seed, e, spec.horizon, noise=spec.noise,
                                        radio=spec.radio)
                 res, stats = world.run_episode(server)

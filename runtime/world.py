@@ -243,8 +243,9 @@ class WorldPeer:
             stats["misses"] += misses
             for i in set(range(self.n)) - router.alive:
                 actions[i] = 0.0  # a robot without a live board stops
+            pos = server.positions().tolist()  # where the radio routed this tick
             onsets = server.step(actions)
-            row = {"tick": tick, "alive": len(router.alive), "misses": misses, "onsets": onsets,
+            row = {"tick": tick, "pos": pos, "alive": len(router.alive), "misses": misses, "onsets": onsets,
                    "stale": router.stale, "delivered": router.delivered}
             log.append(row)
             if self.on_tick is not None:

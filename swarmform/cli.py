@@ -99,6 +99,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--baud", type=int, default=460800, help="esptool baud rate (default 460800)")
     p.add_argument("--offset", default=None, help="ESP32: flash offset (default: 0x10000 app, 0x0 merged)")
     p.add_argument("--dry-run", action="store_true", help="print the commands/copies; run nothing")
+
+    p = sub.add_parser("bridge", help="join a board on a serial port to a run as board --id")
+    p.add_argument("--port", required=True, help="serial device of the board (or a pty)")
+    p.add_argument("--id", type=int, required=True, help="the board's robot index in the run, 0..N-1")
+    p.add_argument("--connect", required=True, help="the run's Zenoh endpoint, e.g. tcp/10.0.0.2:7447")
+    p.add_argument("--run", default="default", help="run name (the key prefix swarmform/<run>/)")
+    p.add_argument("--baud", type=int, default=115200)
+    p.add_argument("--layer-timeout-ms", type=int, default=5000,
+                   help="the run's layer timeout (the board keeps its own; default 5000)")
+    p.add_argument("--hello-timeout", type=float, default=3.0,
+                   help="seconds to wait for the board's HELLO after the port opens (default 3)")
+    from runtime.commands import add_parsers as add_runtime_parsers
+
+    add_runtime_parsers(sub)
     return ap
 
 
@@ -120,9 +134,15 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "firmware":
             from export.firmware_build import cmd_firmware
             return cmd_firmware(args)
+        if args.command in ("run", "board", "demo"):
+            from runtime.commands import dispatch
+            return dispatch(args)
         if args.command == "flash":
             from runtime.flash import cmd_flash
             return cmd_flash(args)
+        if args.command == "bridge":
+            from runtime.bridge import cmd_bridge
+            return cmd_bridge(args)
     except InputError as exc:
         print(f"swarmform {args.command}: error: {exc}", file=sys.stderr)
         return 2

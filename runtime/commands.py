@@ -1,0 +1,197 @@
+"""Command handlers of the runtime room: `swarmform run`, `swarmform board`, `swarmform demo`."""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+from hil_sim.errors import InputError
+
+# Only the parsers are built when `swarmform` starts; zenoh, the engines and the world load when a
+# runtime command runs.
+REPO = Path(__file__).resolve().parent.parent
+BACKENDS = ("native", "onnx", "torch")  # runtime/engine.py
+
+
+def _model_for(backend: str, model: str) -> Path:
+    p = Path(model)
+    if not p.exists():
+        raise InputError(f"{model}: no such file or folder (--model takes a `swarmform export` folder, "
+                         "or for --backend torch a model file)")
+    if p.is_file() and backend != "torch":
+        raise InputError(f"{model}: --backend {backend} runs an exported policy; export it first "
+                         f"(swarmform export --model {model} --quant f32 --out DIR) and pass DIR")
+    return p
+
+
+def _noise(values):
+    from hil_sim.config import SensorNoise
+
+    if not values:
+        return None
+    if len(values) == 1:  # one sigma: range noise in metres only
+        return SensorNoise(range_std=values[0])
+    if len(values) == 3:
+        return SensorNoise(*values)
+    raise InputError(f"--noise takes 1 (range, m) or 3 (range m, bearing rad, heading rad) values, "
+                     f"got {len(values)}")
+
+
+def spec_from_args(args):
+    from hil_sim.server import RadioConfig
+    from hil_sim.templates import resolve
+
+    from .run import RunSpec
+
+    templates = resolve(args.shape, args.boards)
+    try:
+        radio = RadioConfig(args.loss, args.latency, args.jitter)
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
+    external = tuple(int(x) for x in args.external.split(",")) if args.external else ()
+    bad = [i for i in external if not 0 <= i < args.boards]
+    if bad:
+        raise InputError(f"--external {args.external}: indices {bad} are not robots of a team "
+                         f"of {args.boards}")
+    if args.rate <= 0:
+        raise InputError(f"--rate {args.rate}: must be > 0 Hz")
+    return RunSpec(n=args.boards, templates=templates, model=_model_for(args.backend, args.model),
+                   backend=args.backend, mode=args.mode, rate=args.rate, radio=radio,
+                   noise=_noise(args.noise),
+                   episodes=args.episodes, seed=args.seed, horizon=args.horizon, connect=args.connect,
+                   listen=args.listen, external=external, workers=args.workers, slots=args.slots,
+                   deadline_s=args.deadline, run=args.run, join_timeout_s=args.join_timeout)
+
+
+def report(spec, rr, args) -> None:
+    from hil_sim.benchmark import write_dump, write_json
+
+    from .run import table
+
+    print(table(spec, rr))
+    misses = sum(e["misses"] for e in rr.episodes)
+    slots = [e["slots_ok"] for e in rr.episodes if e["slots_ok"] is not None]
+    died = [d for e in rr.episodes for d in e["died"]]
+    print(f"{spec.mode}, {spec.backend} boards: {rr.ticks} ticks in {rr.wall_s:.1f} s "
+          f"({rr.ticks / max(rr.wall_s, 1e-9):.1f} ticks/s); deadline misses {misses}; "
+          f"radio loss {spec.radio.loss}, latency {spec.radio.latency}, jitter {spec.radio.jitter}; "
+          + (f"slot handshake correct in {sum(slots)}/{len(slots)} episodes" if slots
+             else "slots by the world")
+          + (f"; boards lost mid-episode {died}" if died else ""))
+    if args.json:
+        write_json(args.json, spec.n, rr.results)
+    if args.dump_final:
+        write_dump(args.dump_final, spec.n, rr.results)
+    if args.plot:
+        from hil_sim.plot import plot_finals
+
+        plot_finals(args.plot, rr.results, title=f"{spec.backend} boards over Zenoh, N = {spec.n}")
+
+
+def cmd_run(args) -> int:
+    from .run import run
+
+    spec = spec_from_args(args)
+    rr = run(spec, log_path=args.record)
+    report(spec, rr, args)
+    return 0
+
+
+def cmd_board(args) -> int:
+    """One board alone (another machine, or a second terminal), joining a run at --connect."""
+    from .board import serve
+    from .engine import open_engine
+
+    model = _model_for(args.backend, args.model)
+    if args.backend == "torch":
+        import torch
+
+        torch.set_num_threads(1)
+    engine = open_engine(args.backend, model, board_id=args.id, layer_timeout_ms=args.layer_timeout_ms)
+    print(f"board {args.id} ({args.backend}) joining run {args.run!r} at {args.connect}", flush=True)
+    serve(args.connect, args.run, [(args.id, engine)], args.layer_timeout_ms, zenoh_mode=args.zenoh_mode,
+          max_s=args.max_s)
+    return 0
+
+
+def cmd_demo(args) -> int:
+    """The main job: export the shipped N = 10 model to int8 C, build the host firmware, run 10 native
+    boards over Zenoh in lockstep on the four shapes, print the table, save a PNG."""
+    from export.commands import export
+    from export.host import build_host_port
+    from hil_sim.templates import resolve
+
+    from .run import RunSpec, run
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.monotonic()
+    exp = out / "n10-int8"
+    print(f"[1/3] export {args.model} -> {exp} (int8, RP2040 budget)", flush=True)
+    export(args.model, "int8", exp, target="rp2040", calib=args.calib, force=True)
+    print("[2/3] build the host firmware (firmware/core + ports/host)", flush=True)
+    prog = build_host_port(exp)
+    print(f"      {prog} ({os.path.getsize(prog):,} bytes)", flush=True)
+    print(f"[3/3] 10 native boards over Zenoh, lockstep, {args.episodes} episode(s) per shape", flush=True)
+    spec = RunSpec(n=10, templates=resolve("all", 10), model=exp, backend="native", mode="lockstep",
+                   episodes=args.episodes, seed=args.seed, horizon=args.horizon)
+    rr = run(spec, log_path=str(out / "demo_log.jsonl"))
+    args.json, args.dump_final, args.plot = str(out / "demo.json"), None, str(out / "demo_final.png")
+    report(spec, rr, args)
+    print(f"wrote {args.plot}, {args.json}, {out / 'demo_log.jsonl'}; "
+          f"demo took {time.monotonic() - t0:.0f} s")
+    return 0
+
+
+def add_parsers(sub) -> None:
+    p = sub.add_parser("run", help="a Zenoh router, the world and N boards here; episodes scored")
+    p.add_argument("--boards", type=int, required=True, help="team size N")
+    p.add_argument("--shape", default="all", help="a builtin shape, 'all', or a JSON shape file")
+    p.add_argument("--model", required=True, help="a `swarmform export` folder (torch: a model file too)")
+    p.add_argument("--backend", default="native", choices=BACKENDS)
+    p.add_argument("--mode", default="lockstep", choices=["lockstep", "realtime"])
+    p.add_argument("--rate", type=float, default=10.0, help="realtime tick rate, Hz")
+    p.add_argument("--loss", type=float, default=0.0, help="radio loss probability per message and receiver")
+    p.add_argument("--latency", type=int, default=0, help="radio latency, ticks")
+    p.add_argument("--jitter", type=int, default=0, help="extra latency uniform in 0..JITTER ticks")
+    p.add_argument("--noise", type=float, nargs="+", default=None, metavar="SIGMA",
+                   help="sensing noise: range std (m), or range, bearing, heading std")
+    p.add_argument("--episodes", type=int, default=1, help="per shape")
+    p.add_argument("--seed", type=int, default=0, help="episodes 0..K-1 of this seed (as swarmform eval)")
+    p.add_argument("--horizon", type=int, default=None, help="ticks (default: BENCHMARK's)")
+    p.add_argument("--connect", default=None, help="use this router (e.g. tcp/192.168.1.5:7447)")
+    p.add_argument("--listen", default=None, help="endpoint of the in-process router (default: a free port)")
+    p.add_argument("--external", default=None, help="comma-separated board indices started elsewhere")
+    p.add_argument("--workers", type=int, default=None, help="board worker processes (default: cores)")
+    p.add_argument("--slots", default="handshake", choices=["handshake", "world"])
+    p.add_argument("--deadline", type=float, default=10.0, help="lockstep: seconds a tick may wait")
+    p.add_argument("--join-timeout", type=float, default=60.0, help="seconds to wait for every board")
+    p.add_argument("--run", default="default", help="run name (key prefix swarmform/<run>)")
+    p.add_argument("--record", default=None, help="write the world's log, one JSON line per tick")
+    p.add_argument("--json", default=None, help="write the table as JSON (as swarmform eval)")
+    p.add_argument("--plot", default=None, help="draw final configurations to this PNG")
+    p.add_argument("--dump-final", default=None, help="final positions, one JSON line per shape")
+
+    p = sub.add_parser("board", help="run one board that joins a run at --connect")
+    p.add_argument("--id", type=int, required=True, help="robot index 0..N-1")
+    p.add_argument("--connect", required=True, help="the run's router endpoint, e.g. tcp/127.0.0.1:7447")
+    p.add_argument("--model", required=True)
+    p.add_argument("--backend", default="native", choices=BACKENDS)
+    p.add_argument("--run", default="default")
+    p.add_argument("--layer-timeout-ms", type=int, default=5000)
+    p.add_argument("--zenoh-mode", default="client", choices=["client", "peer"])
+    p.add_argument("--max-s", type=float, default=None, help="leave after this many seconds")
+
+    p = sub.add_parser("demo", help="export n10 to int8 C, build the host firmware, 10 boards over Zenoh")
+    p.add_argument("--model", default=str(REPO / "models" / "n10.pt"))
+    p.add_argument("--out", default="demo_out", help="folder for the export, PNG, JSON and log")
+    p.add_argument("--episodes", type=int, default=2, help="per shape")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--horizon", type=int, default=None)
+    p.add_argument("--calib", type=int, default=8, help="int8 calibration episodes")
+
+
+def dispatch(args) -> int:
+    return {"run": cmd_run, "board": cmd_board, "demo": cmd_demo}[args.command](args)
+

@@ -1,0 +1,249 @@
+"""The runtime (issue 6): the world server and its radio, the slot flood, boards over Zenoh in
+lockstep and realtime, faults, and the commands.  Everything runs on loopback (a router inside the
+test process on a free port) and every wait is bounded."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+import torch
+from scipy.sparse.csgraph import shortest_path
+
+from hil_sim.config import DEFAULT
+from hil_sim.server import EpisodeServer, Radio, RadioConfig
+from hil_sim.start import sample_episode, slots_from_latents
+from hil_sim.templates import builtin
+from runtime import slots as S
+from runtime.engine import open_engine
+from runtime.local import run_local
+from runtime.run import RunSpec, free_port, run
+
+N = 10
+SHAPE = builtin("circular", N)
+
+
+def _graph(pos: np.ndarray) -> np.ndarray:
+    adj = ((pos[:, None] - pos[None]) ** 2).sum(-1) < DEFAULT.r_comm**2
+    np.fill_diagonal(adj, False)
+    return adj
+
+
+# ---- slots without an oracle ------------------------------------------------------------------
+@pytest.mark.parametrize("n", [10, 28, 64])
+def test_flood_ranks_latents_within_diameter_plus_one_rounds(n):
+    for e in range(4):
+        st = sample_episode(n, 11, e)
+        adj = _graph(st.pos)
+        nbrs = [np.flatnonzero(adj[i]).tolist() for i in range(n)]
+        slots, rounds = S.run_in_process(st.z[:, 0].tolist(), nbrs)
+        assert slots == slots_from_latents(st.z).tolist()
+        assert rounds <= int(shortest_path(adj, unweighted=True).max()) + 1
+
+
+def test_flood_repairs_a_lost_final_broadcast():
+    # a path 0 - 1 - 2: board 1 finishes first; its done message to 2 is lost, 2 asks again
+    z = [0.3, -1.0, 2.0]
+    b = [S.SlotFlood(i, z[i], 3, nb) for i, nb in enumerate([[1], [0, 2], [1]])]
+    m = [x.outgoing() for x in b]
+    b[1].receive(m[0])
+    b[1].receive(m[2])
+    b[0].receive(m[1])
+    b[2].receive(m[1])
+    for x in b:
+        x.advance()
+    done1 = b[1].outgoing()  # 1 knows all three: done
+    assert b[1].finished and S.decode(done1)[2]
+    b[0].receive(done1)  # ... and the copy to 2 is lost
+    assert b[2].round_complete() is False
+    reply = b[1].receive(b[2].outgoing())  # 2's next round reaches 1, which answers
+    assert reply is not None
+    b[2].receive(reply)
+    assert len(b[2].known) == 3 and b[2].slot == 2
+
+
+def test_flood_rejects_a_truncated_message():
+    msg = S.encode(0, 1, False, {1: 0.5, 2: -0.1})
+    with pytest.raises(S.SlotError, match="from 1"):
+        S.decode(msg[:-3])
+
+
+# ---- the radio --------------------------------------------------------------------------------
+def test_radio_reaches_only_robots_in_range_and_loses_reproducibly():
+    st = sample_episode(28, 3, 0)
+    r1 = Radio(RadioConfig(loss=0.3, latency=1, jitter=2), 28, 3, 0, DEFAULT.r_comm)
+    r2 = Radio(RadioConfig(loss=0.3, latency=1, jitter=2), 28, 3, 0, DEFAULT.r_comm)
+    r1.begin(5, st.pos)
+    r2.begin(5, st.pos)
+    adj = _graph(st.pos)
+    heard = total = 0
+    for i in range(28):
+        got = r1.route(i, 0)
+        assert got == r2.route(i, 0)  # the same draws whatever the order of arrival
+        assert all(adj[i, j] for j, _ in got)
+        assert all(1 <= d <= 3 for _, d in got)
+        heard += len(got)
+        total += int(adj[i].sum())
+    assert 0.55 < heard / total < 0.85  # loss 0.3
+    with pytest.raises(ValueError, match="probability"):
+        RadioConfig(loss=1.5)
+
+
+# ---- boards over Zenoh ------------------------------------------------------------------------
+def _spec(model, **kw) -> RunSpec:
+    kw.setdefault("horizon", 60)
+    return RunSpec(n=N, templates=[SHAPE], model=model, status=False, join_timeout_s=60, **kw)
+
+
+@pytest.fixture(scope="module")
+def f32(n10_export):
+    from toolchain import require
+
+    require("gcc")
+    return n10_export("f32")
+
+
+@pytest.mark.parametrize("loss", [0.0, 0.2])
+def test_lockstep_over_zenoh_equals_the_in_process_team(f32, loss):
+    spec = _spec(f32, radio=RadioConfig(loss=loss))
+    rr = run(spec)
+    ep = rr.episodes[0]
+    assert ep["slots_ok"] and ep["misses"] == 0 and ep["died"] == [] and rr.ticks == 60
+    engines = [open_engine("native", f32, i, spec.layer_timeout_ms) for i in range(N)]
+    ref, st = run_local(EpisodeServer(SHAPE, 0, 0, 60, radio=RadioConfig(loss=loss)), engines)
+    assert st["slots_ok"]
+    assert np.array_equal(rr.results[0].finals[0], ref.final)
+
+
+def test_torch_boards_reproduce_the_batched_world(n10_export):
+    """Torch boards over Zenoh vs the trainer's batched actor on the batched world, same seeds.
+    Boards get float32 SENSE frames and compute per robot, the batched actor batches in float64
+    features: the difference starts at 1e-9 and contacts amplify it (measured 1.7e-7 at tick 100,
+    3.6e-5 at tick 150), so positions are held to 1e-6 over the first 100 ticks."""
+    from trainer.checkpoint import load_model
+    from trainer.policy import ActorPolicy
+    from hil_sim.world import World
+
+    model = n10_export("f32") / "model.pt"
+    rr = run(_spec(model, backend="torch", horizon=100))
+    actor, _ = load_model(model)
+    w = World(N)
+    w.reset(SHAPE, seed=0, episodes=1)
+    pol = ActorPolicy(actor)
+    pol.reset(w)
+    with torch.no_grad():
+        for _ in range(100):
+            w.step(pol.act(w))
+    assert np.abs(rr.results[0].finals[0] - w.positions()[0]).max() < 1e-6
+
+
+def test_a_listening_board_never_hears_a_robot_out_of_range(f32, tmp_path):
+    """Listen on every board's rx key as a board would, then check each delivery against the
+    positions the world routed at (its log)."""
+    import json
+
+    import zenoh
+
+    from runtime import protocol as P
+    from runtime.keys import Keys, config
+
+    port = free_port()
+    spec = _spec(f32, listen=f"tcp/127.0.0.1:{port}", horizon=40, radio=RadioConfig(loss=0.1))
+    heard = []
+    box: dict = {}
+    t = threading.Thread(target=lambda: box.update(rr=run(spec, log_path=str(tmp_path / "log.jsonl"))))
+    t.start()
+    deadline = time.monotonic() + 30
+    s = None
+    while s is None and time.monotonic() < deadline:
+        try:
+            s = zenoh.open(config("client", connect=[f"tcp/127.0.0.1:{port}"]))
+        except zenoh.ZError:
+            time.sleep(0.2)
+    assert s is not None
+    keys = Keys()
+
+    def on(sample):
+        if sample.attachment is None:
+            heard.append((keys.index_of(sample.key_expr), sample.payload.to_bytes()))
+
+    sub = s.declare_subscriber(f"{keys.base}/radio/*/rx", on)
+    t.join(timeout=120)
+    sub.undeclare()
+    s.close()
+    assert "rr" in box
+    rows = [json.loads(x) for x in open(tmp_path / "log.jsonl")]
+    pos = {r["tick"]: np.asarray(r["pos"]) for r in rows if "tick" in r}
+    slot_of = slots_from_latents(sample_episode(N, 0, 0).z)
+    robot_of_slot = np.argsort(slot_of)
+    checked = 0
+    for j, wire in heard:
+        _, v = P.decode(wire)
+        i = robot_of_slot[v["sender"]]
+        p = pos[v["tick"]]
+        assert np.linalg.norm(p[i] - p[j]) < DEFAULT.r_comm, (v["tick"], i, j)
+        checked += 1
+    assert checked > 40 * N  # the listener did hear the run (most ticks, most neighbours)
+
+
+def test_loss_and_latency_run_to_the_end_and_report_a_score(f32):
+    rr = run(_spec(f32, radio=RadioConfig(loss=0.2, latency=1)))
+    ep = rr.episodes[0]
+    assert rr.ticks == 60 and ep["misses"] == 0
+    assert np.isfinite(rr.results[0].metrics["match_d"])
+
+
+def test_realtime_ticks_on_the_clock_and_counts_misses(f32):
+    t0 = time.monotonic()
+    rr = run(_spec(f32, mode="realtime", rate=20.0, horizon=40))
+    assert rr.ticks == 40
+    assert rr.wall_s >= 40 / 20.0 * 0.9
+    assert rr.episodes[0]["misses"] <= 40 * N
+    assert time.monotonic() - t0 < 60
+
+
+def test_a_killed_board_stops_its_robot_and_rejoins_next_episode(f32):
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    cmd = [sys.executable, "-m", "swarmform.cli", "board", "--id", "9", "--connect", ep, "--model", str(f32),
+           "--max-s", "150"]
+    procs = [subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    frozen = {}
+
+    def on_tick(server, row):
+        if server.episode == 0 and row["tick"] == 30:  # kill board 9 mid-episode, start a new one
+            procs[0].kill()
+            procs[0].wait(timeout=10)
+            procs.append(subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        if server.episode == 0 and row["alive"] == N - 1:
+            frozen.setdefault("heading", float(server.world.heading[0, 9]))
+            frozen["last"] = float(server.world.heading[0, 9])
+
+    spec = _spec(f32, listen=ep, external=(9,), episodes=2, horizon=120, on_tick=on_tick)
+    try:
+        rr = run(spec)
+    finally:
+        for p in procs:
+            p.kill()
+            p.wait(timeout=10)
+    first, second = rr.episodes
+    assert [i for _, i in first["died"]] == [9] and first["ticks"] == 120
+    assert frozen["heading"] == frozen["last"]  # a robot without a board does not turn (action 0)
+    assert second["boards"] == N and second["died"] == [] and second["slots_ok"]
+
+
+def test_run_command_errors_name_the_input(tmp_path):
+    def cli(*a):
+        return subprocess.run([sys.executable, "-m", "swarmform.cli", *a], capture_output=True, text=True,
+                              timeout=60)
+
+    r = cli("run", "--boards", "10", "--model", str(tmp_path / "nope"))
+    assert r.returncode == 2 and "nope" in r.stderr
+    r = cli("run", "--boards", "10", "--model", "models/n10.pt")
+    assert r.returncode == 2 and "export it first" in r.stderr
+    r = cli("run", "--boards", "10", "--model", "models/n10.pt", "--backend", "torch", "--loss", "2")
+    assert r.returncode == 2 and "probability" in r.stderr
