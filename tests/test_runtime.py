@@ -124,9 +124,9 @@ def test_torch_boards_reproduce_the_batched_world(n10_export):
     Boards get float32 SENSE frames and compute per robot, the batched actor batches in float64
     features: the difference starts at 1e-9 and contacts amplify it (measured 1.7e-7 at tick 100,
     3.6e-5 at tick 150), so positions are held to 1e-6 over the first 100 ticks."""
+    from hil_sim.world import World
     from trainer.checkpoint import load_model
     from trainer.policy import ActorPolicy
-    from hil_sim.world import World
 
     model = n10_export("f32") / "model.pt"
     rr = run(_spec(model, backend="torch", horizon=100))
