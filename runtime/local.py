@@ -81,8 +81,8 @@ def run_local(server: EpisodeServer, engines: list, handshake: bool = True,
                         take(i, engines[i].poll(clock[i]))
         pos = server.positions().tolist()  # where the radio routed this tick
         onsets = server.step(actions)
-        log.append({"tick": tick, "pos": pos, "alive": n, "misses": 0, "onsets": onsets, "stale": router.stale,
-                    "delivered": router.delivered})
+        log.append({"tick": tick, "pos": pos, "alive": n, "misses": 0, "onsets": onsets,
+                    "stale": router.stale, "delivered": router.delivered})
     errors = sum(getattr(e, "errors", 0) for e in engines)
     return server.result(0, log), {"slots_ok": slots == server.slots.tolist(), "flood_rounds": rounds,
                                    "errors": errors}
