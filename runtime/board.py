@@ -159,6 +159,8 @@ class BoardPeer:
             self._begin(int(msg["slot"]), rounds=-1, claim=False)  # the world overrode a wrong claim
         elif t == "end":
             self.episode, self.flood, self.waiting = None, None, None
+        elif t == "hello":
+            self.announce()
         elif t == "stop":
             self.stopped = True
 

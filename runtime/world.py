@@ -172,6 +172,10 @@ class WorldPeer:
         """Handle presence and status events every phase shares; True when the event was one."""
         if kind == "alive":
             self.alive.add(i)
+            if i not in self.hello:
+                # A board that came up before this world subscribed announced itself to no one;
+                # its ctl subscriber exists before its token, so this request cannot be lost.
+                self._ctl(i, {"type": "hello"})
         elif kind == "dead":
             self.alive.discard(i)
             self.hello.pop(i, None)  # a board that comes back announces itself again
