@@ -13,7 +13,8 @@ for the board's own timeout).
 The board's HELLO is the first frame it sends after the port opens: opening a port resets its
 input buffer, and many boards (ESP32, Arduino-style USB serial) reboot when DTR toggles, so the
 engine waits up to `hello_timeout_s` for it.  A board that said HELLO before the port opened and
-does not reboot joins without one (BoardPeer.announce sends an empty hello).
+does not reboot is asked again: a HELLO sent to a board is answered with its own (board.c), so
+`ask_hello` recovers it; only a board whose firmware predates that joins without one.
 """
 
 from __future__ import annotations
@@ -72,6 +73,12 @@ class SerialEngine:
     def wait_hello(self, timeout_s: float) -> bytes:
         self._hello_seen.wait(timeout_s)
         return self._hello
+
+    def ask_hello(self, timeout_s: float) -> bytes:
+        """Send a HELLO (zero fields): the board answers with its own; wait for it."""
+        self.feed(P.encode("HELLO", {"board_id": 0, "fw_version": 0, "contract_version": 0,
+                                     "model_hash": [0] * P.MODEL_HASH_BYTES}), 0)
+        return self.wait_hello(timeout_s)
 
     def feed(self, wire: bytes, now_ms: int) -> list[bytes]:
         """Write one frame to the board; its answers come later through the attach callback."""
@@ -153,7 +160,7 @@ def cmd_bridge(args) -> int:
     if args.id < 0:
         raise SerialPortError(f"--id {args.id}: a board index is 0..N-1")
     engine = SerialEngine(args.port, args.baud, args.hello_timeout)
-    if not engine.hello():
+    if not engine.hello() and not engine.ask_hello(args.hello_timeout):
         print(f"swarmform bridge: no HELLO from {args.port} within {args.hello_timeout:g} s; joining "
               "without one", flush=True)
     print(f"swarmform bridge: board {args.id} on {args.port} -> {args.connect} (run {args.run!r})",

@@ -434,6 +434,8 @@ class PyEngine(Engine):
             return self._error(r.code, r.about, r.field)
         if typ == T["EPISODE"]:
             return self._episode(p)
+        if typ == T["HELLO"]:  # a host asking again (board.c answers in any phase)
+            return [self.hello()]
         if self.phase == NO_EPISODE:
             return self._error(E["ORDER"], typ, NO_FIELD)
         if typ == T["SENSE"]:

@@ -115,6 +115,20 @@ def test_serial_engine_talks_to_the_host_firmware(serial_mod, host_exe):
     assert not eng._thread.is_alive()
 
 
+def test_a_board_whose_hello_was_missed_is_asked_again(serial_mod, host_exe):
+    procs, eng = [], None
+    try:
+        eng = host_on_pty(host_exe, 0x0C0C, procs)
+        eng._hello = b""  # as if the port had opened after the board's start-up HELLO
+        eng._hello_seen.clear()
+        name, v = P.decode(eng.ask_hello(10))
+        assert name == "HELLO" and v["board_id"] == 0x0C0C and eng.errors == 0
+    finally:
+        if eng is not None:
+            eng.close()
+        stop_processes(procs)
+
+
 def test_a_missing_port_is_an_input_error_naming_it(serial_mod):
     with pytest.raises(SerialPortError, match="/dev/nonexistent-swarmform"):
         SerialEngine("/dev/nonexistent-swarmform", hello_timeout_s=0)

@@ -159,6 +159,11 @@ def test_hello_is_the_same_from_every_backend(exports, gcc):
     assert len(set(hellos.values())) == 1, hellos
     name, v = P.decode(hellos["native"])
     assert name == "HELLO" and v["board_id"] == 0xB0A4D and v["fw_version"] == En.FW_VERSION
+    ask = P.encode("HELLO", {"board_id": 0, "fw_version": 0, "contract_version": 0,
+                             "model_hash": [0] * P.MODEL_HASH_BYTES})
+    for b in ("native", "onnx"):  # a HELLO sent to a board asks for its own, before any episode too
+        e = En.open_engine(b, exports["f32"], 0xB0A4D, TIMEOUT)
+        assert e.feed(ask, 0) == [hellos[b]] and e.errors == 0
 
 
 def test_bad_inputs_raise_input_errors(tmp_path, exports):

@@ -265,6 +265,9 @@ size_t board_on_frame(board_t *b, const uint8_t *wire, size_t len, uint32_t now_
     if (f.type == PROTO_T_EPISODE) {
         return on_episode(b, &f.u.episode, out, cap);
     }
+    if (f.type == PROTO_T_HELLO) { /* a host that missed the start-up HELLO asks again, any phase */
+        return board_hello(b, out, cap);
+    }
     if (b->phase == BOARD_NO_EPISODE) {
         return error(b, PROTO_E_ORDER, f.type, PROTO_NO_FIELD, out, cap);
     }

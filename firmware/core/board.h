@@ -9,7 +9,8 @@
  * for later (its sender was faster).  Robot ids are slots: a SENSE id, a message's sender and
  * own slot name the same robots.  Bad frames and valid frames out of order are answered with an
  * ERROR frame and counted, never acted on; messages from robots this board did not keep (beyond
- * K_MAX, or unsensed: a radio hears everyone) are ignored and counted apart.
+ * K_MAX, or unsensed: a radio hears everyone) are ignored and counted apart.  A HELLO received
+ * (any field values) is answered with this board's HELLO, in any phase.
  *
  * Everything lives in the caller's board_t (no static state, no malloc); the output of each call
  * is wire bytes (COBS frames, 0x00-delimited) written to the caller's buffer.
