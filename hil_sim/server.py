@@ -152,10 +152,12 @@ class EpisodeServer:
         vb = body_velocity(self.world.heading, self.world.vel)[0].numpy()
         mask, rng = s.mask[0].numpy(), s.range[0].numpy()
         rel_pos, rel_h = s.rel_pos[0].numpy(), s.rel_heading[0].numpy()
+        # nearest first, ties by index: a stable sort of the ranges with non-neighbours last
+        order = np.argsort(np.where(mask, rng, np.inf), axis=1, kind="stable")
+        count = np.minimum(mask.sum(1), SENSE_MAX)
         out = []
         for i in range(self.n):
-            ids = np.flatnonzero(mask[i])  # index order, then nearest first: ties by index
-            ids = ids[np.argsort(rng[i, ids], kind="stable")][:SENSE_MAX]
+            ids = order[i, :count[i]]
             out.append(Sensed(vb[i], ids.tolist(), rel_pos[i, ids], rel_h[i, ids]))
         return out
 

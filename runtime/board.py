@@ -35,6 +35,20 @@ def now_ms() -> int:
     return int(time.monotonic() * 1000) & 0xFFFFFFFF
 
 
+def head(wire: bytes, n: int) -> bytes:
+    """The first n body bytes of a COBS frame, decoding only as far as needed (no CRC check)."""
+    out, i = bytearray(), 0
+    while len(out) < n and i < len(wire):
+        code = wire[i]
+        if code == 0:
+            break
+        out += wire[i + 1:i + code]
+        i += code
+        if code != 0xFF:
+            out.append(0)
+    return bytes(out[:n])
+
+
 def peek(wire: bytes) -> tuple[int, bytes]:
     """(type, body) of one of our own engine's frames, without the CRC check decode() does."""
     body = P.cobs_decode(wire[:-1] if wire.endswith(b"\x00") else wire)
@@ -52,7 +66,8 @@ class BoardPeer:
         self.flood: S.SlotFlood | None = None
         self.flood_t = 0.0
         self.mode = "lockstep"
-        self.frames_in = self.frames_out = 0
+        self.frames_in = self.frames_out = self.abandoned = 0
+        self.poll_at = 0.0  # when the layer the engine waits for reaches its deadline
         # The engine's clock is the wall clock plus `skew`: a lockstep close adds more than a layer
         # timeout to it, so the engine's deadline for that layer (and every later one) has passed.
         self.skew = 0
@@ -97,6 +112,7 @@ class BoardPeer:
             if t == _T_MSG:
                 tick, layer = struct.unpack_from("<IB", body, 2)
                 self.waiting = (tick, layer)
+                self.poll_at = time.monotonic() + self.layer_timeout_ms / 1000
                 self._tx.put(w)
             else:
                 if t == _T_ACTION:
@@ -107,7 +123,8 @@ class BoardPeer:
     def handle(self, kind: str, payload: bytes, attachment: bytes | None) -> None:
         self.frames_in += 1
         if kind == "sense":
-            self.waiting = None
+            if self.waiting is not None:
+                self._abandon()
             try:
                 self.sensed_tick = P.decode(payload)[1]["tick"]
             except P.ProtocolError:
@@ -122,13 +139,9 @@ class BoardPeer:
                 if self.waiting == parse_close(payload):
                     self.skew += self.layer_timeout_ms + 1
                     self.dispatch(self.engine.poll(self.now()))
-            elif self.episode is not None and (self.sensed_tick is None
-                                               or self._tick_of(payload) > self.sensed_tick):
-                # Its SENSE is still on the way: a board only takes messages of the tick it sensed
-                # (board.c answers ORDER), so hold it until then instead of losing it.
-                self.early.append(payload)
-            else:
-                self.dispatch(self.engine.feed(payload, self.now()))
+            else:  # one or more frames back to back, each ending in 0x00 (the radio batches)
+                for p in payload.split(b"\x00")[:-1]:
+                    self._take(p + b"\x00")
         elif kind == "flood":
             self._on_flood(payload)
         elif kind == "frames":  # an engine that answers on its own thread (a serial board)
@@ -136,13 +149,39 @@ class BoardPeer:
         elif kind == "ctl":
             self._on_ctl(json.loads(payload))
 
+    def _abandon(self) -> None:
+        """A new SENSE while the last tick still waits (realtime, a late board): end that tick now,
+        past its deadlines, and drop what it would send (the world has moved on), so the board takes
+        the new tick instead of refusing it."""
+        self.abandoned += 1
+        for _ in range(2):
+            if self.waiting is None:
+                break
+            self.skew += self.layer_timeout_ms + 1
+            frames = self.engine.poll(self.now())
+            if not frames:
+                break
+            for w in frames:
+                t, body = peek(w)
+                if t == _T_MSG:
+                    self.waiting = (struct.unpack_from("<I", body, 2)[0], body[6])
+                elif t == _T_ACTION:
+                    self.waiting = None
+        self.waiting = None
+
+    def _take(self, wire: bytes) -> None:
+        """A neighbour's message from the radio."""
+        if self.episode is not None and (self.sensed_tick is None or self._tick_of(wire) > self.sensed_tick):
+            # Its SENSE is still on the way: a board only takes messages of the tick it sensed
+            # (board.c answers ORDER), so hold it until then instead of losing it.
+            self.early.append(wire)
+        else:
+            self.dispatch(self.engine.feed(wire, self.now()))
+
     @staticmethod
     def _tick_of(wire: bytes) -> int:
-        try:
-            t, body = peek(wire)
-            return struct.unpack_from("<I", body, 2)[0] if t == _T_MSG else -1
-        except (P.ProtocolError, IndexError, struct.error):
-            return -1  # not a message: the engine answers it with an ERROR
+        h = head(wire, 6)  # version, type, tick u32
+        return struct.unpack_from("<I", h, 2)[0] if len(h) == 6 and h[1] == _T_MSG else -1
 
     def _on_ctl(self, msg: dict) -> None:
         t = msg.get("type")
@@ -197,7 +236,7 @@ class BoardPeer:
 
     def timers(self) -> None:
         """Deadlines that pass without a frame: realtime layer deadlines, flood round timeouts."""
-        if self.waiting is not None and self.mode == "realtime":
+        if self.waiting is not None and self.mode == "realtime" and time.monotonic() >= self.poll_at:
             self.dispatch(self.engine.poll(self.now()))
         f = self.flood
         if f is not None and not f.finished and time.monotonic() - self.flood_t > self.flood_round_s:
@@ -223,20 +262,23 @@ def serve(endpoint: str, run: str, boards: list[tuple[int, object]], layer_timeo
         if hasattr(engine, "attach"):  # a serial engine pushes the board's answers into the queue
             engine.attach(lambda w, p=peers[-1]: events.put((p, "frames", w, None)))
     t_end = None if max_s is None else time.monotonic() + max_s
+    t_timers = 0.0
     try:
         while not all(p.stopped for p in peers):
             if t_end is not None and time.monotonic() > t_end:
                 break
             if parent is not None and os.getppid() != parent:
                 break
-            realtime = any(p.mode == "realtime" and p.waiting is not None for p in peers)
             try:
-                peer, kind, payload, att = events.get(timeout=0.002 if realtime else 0.05)
+                peer, kind, payload, att = events.get(timeout=0.002)
                 peer.handle(kind, payload, att)
             except queue.Empty:
                 pass
-            for p in peers:
-                p.timers()
+            now = time.monotonic()
+            if now >= t_timers:  # deadlines are milliseconds apart: check them every 2 ms, not per event
+                t_timers = now + 0.002
+                for p in peers:
+                    p.timers()
     finally:
         for p in peers:
             p.close()

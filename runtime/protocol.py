@@ -156,17 +156,14 @@ def crc16_ccitt_false(data: bytes) -> int:
 
 
 def cobs_encode(data: bytes) -> bytes:
-    out, block = bytearray(), bytearray()
-    for b in data:
-        if b == 0:
-            out += bytes([len(block) + 1]) + block
-            block = bytearray()
-        else:
-            block.append(b)
-            if len(block) == 254:
-                out += b"\xff" + block
-                block = bytearray()
-    out += bytes([len(block) + 1]) + block
+    """Each run between zeros becomes (length + 1, run), runs of 254 or more split as 0xFF blocks."""
+    out = bytearray()
+    for part in bytes(data).split(b"\x00"):
+        while len(part) >= 254:
+            out += b"\xff" + part[:254]
+            part = part[254:]
+        out.append(len(part) + 1)
+        out += part
     return bytes(out)
 
 

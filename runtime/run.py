@@ -73,7 +73,7 @@ class RunSpec:
         if self.layer_timeout_ms is None:
             # lockstep: the radio's close ends a layer; the board's own deadline only guards a
             # stalled world.  realtime: two layers must fit a tick with room for the ACTION.
-            self.layer_timeout_ms = 5000 if self.mode == "lockstep" else max(1, int(300 / self.rate))
+            self.layer_timeout_ms = 5000 if self.mode == "lockstep" else max(1, int(400 / self.rate))
 
 
 @dataclass

@@ -45,10 +45,20 @@ CLOSE = b"close"  # attachment of a lockstep layer barrier on a board's rx key
 _CLOSE_BODY = struct.Struct("<IB")  # tick, layer
 
 
+_SENSE_HEAD = struct.Struct("<BBIffB")  # version, type, tick, vel_body, n_nbr
+_SENSE_REC = np.dtype([("id", "u1"), ("x", "<f4"), ("y", "<f4"), ("h", "<f4")])  # packed, 13 bytes
+assert _SENSE_REC.itemsize == P.BY_NAME["SENSE"].record_len
+
+
 def sense_frame(tick: int, s: Sensed, slot_of: np.ndarray) -> bytes:
-    return P.encode("SENSE", {"tick": tick, "vel_body": [float(v) for v in s.vel_body],
-                              "nbr": [{"id": int(slot_of[j]), "rel_pos": [float(x) for x in s.rel_pos[r]],
-                                       "rel_heading": float(s.rel_heading[r])} for r, j in enumerate(s.ids)]})
+    """The SENSE wire frame of one robot: what protocol.encode("SENSE", ...) gives, byte for byte
+    (tested), packed with numpy because the world builds N of them every tick."""
+    rec = np.empty(len(s.ids), dtype=_SENSE_REC)
+    rec["id"] = slot_of[s.ids]
+    rec["x"], rec["y"], rec["h"] = s.rel_pos[:, 0], s.rel_pos[:, 1], s.rel_heading
+    body = _SENSE_HEAD.pack(P.VERSION, P.BY_NAME["SENSE"].code, tick, float(s.vel_body[0]),
+                            float(s.vel_body[1]), len(s.ids)) + rec.tobytes()
+    return P.cobs_encode(body + struct.pack("<H", P.crc16_ccitt_false(body))) + b"\x00"
 
 
 def close_body(tick: int, layer: int) -> bytes:
@@ -234,29 +244,41 @@ class WorldPeer:
         router = TickRouter(server, set(team))
         period = 1.0 / self.rate
         t_next = time.monotonic()
+        # realtime: the world's own work between one tick's deadline and the next tick's SENSE
+        # being out (step, sense, encode, publish), kept as a running mean and taken off the
+        # deadline, so every SENSE goes out on the clock and boards get the rest of the period.
+        work, t_after = 0.005, None
         while not server.done:
             tick = server.tick
+            due: dict[int, list[bytes]] = defaultdict(list)
             for j, w in router.begin(tick):
-                self._put(self.k.rx(j), w)
+                due[j].append(w)
+            for j, frames in due.items():
+                self._put(self.k.rx(j), b"".join(frames))
             senses = server.sense_all()
             for i in sorted(router.alive):
                 self._put(self.k.sense(i), sense_frame(tick, senses[i], slot_of))
-            end = t_next + period if self.mode == "realtime" else time.monotonic() + self.deadline_s
-            got = self._collect(router, tick, actions, stats, end)
+            if t_after is not None:
+                work = 0.8 * work + 0.2 * (time.monotonic() - t_after)
+            if self.mode == "realtime":
+                end = t_next + period - work
+                got = self._collect(router, tick, actions, stats, end)
+                time.sleep(max(0.0, end - time.monotonic()))  # all in early: keep the rate
+            else:
+                got = self._collect(router, tick, actions, stats, time.monotonic() + self.deadline_s)
+            t_after = time.monotonic()
             misses = len(router.alive - got)
             stats["misses"] += misses
             for i in set(range(self.n)) - router.alive:
                 actions[i] = 0.0  # a robot without a live board stops
             pos = server.positions().tolist()  # where the radio routed this tick
             onsets = server.step(actions)
-            row = {"tick": tick, "pos": pos, "alive": len(router.alive), "misses": misses, "onsets": onsets,
-                   "stale": router.stale, "delivered": router.delivered}
+            row = {"tick": tick, "pos": pos, "alive": len(router.alive), "misses": misses,
+                   "onsets": onsets, "stale": router.stale, "delivered": router.delivered}
             log.append(row)
             if self.on_tick is not None:
                 self.on_tick(server, row)
-            if self.mode == "realtime":
-                t_next += period
-                time.sleep(max(0.0, t_next - time.monotonic()))
+            t_next += period
         stats["stale"] = router.stale
         for i in sorted(self.alive & team):
             self._ctl(i, {"type": "end", "episode": server.episode})
@@ -305,48 +327,62 @@ class WorldPeer:
 
     def _collect(self, router: TickRouter, tick: int, actions: np.ndarray, stats: dict,
                  deadline: float) -> set[int]:
-        """Route broadcasts and gather ACTIONs of `tick` until every live board answered or the deadline."""
+        """Route broadcasts and gather ACTIONs of `tick` until every live board answered or the
+        deadline.  Events are taken in batches (all that are waiting), and a batch's deliveries go
+        out as one put per receiver: its frames back to back, each ending in its 0x00 delimiter,
+        so the radio costs one put per receiver per batch, not one per message."""
         got: set[int] = set()
         while not router.alive <= got:
             left = deadline - time.monotonic()
             if left <= 0:
                 break
             try:
-                kind, i, payload = self.q.get(timeout=left)
+                batch = [self.q.get(timeout=left)]
             except queue.Empty:
                 break
-            if kind == "tx" and i in router.alive:
+            while len(batch) < 4096:
                 try:
-                    deliveries = router.broadcast(i, payload)
-                except P.ProtocolError:
-                    stats["errors"] += 1
-                    continue
-                for j, w in deliveries:
-                    self._put(self.k.rx(j), w)
-            elif kind == "out":
-                try:
-                    name, v = P.decode(payload)
-                except P.ProtocolError:
-                    stats["errors"] += 1
-                    continue
-                if name == "ACTION" and v["tick"] == tick and i in router.alive:
-                    actions[i] = [v["u"], v["w"]]
-                    got.add(i)
-                elif name == "ERROR":
-                    self.errors[i] += 1
-                    stats["errors"] += 1
-            elif kind == "dead":
-                self.alive.discard(i)
-                if i in router.alive:
-                    router.alive.discard(i)
-                    stats["died"].append([tick, i])
-            else:
-                self._membership(kind, i, payload)
+                    batch.append(self.q.get_nowait())
+                except queue.Empty:
+                    break
+            outbox: dict[int, list[bytes]] = defaultdict(list)
+            for kind, i, payload in batch:
+                self._event(router, tick, actions, stats, got, outbox, kind, i, payload)
+            for j, frames in outbox.items():
+                self._put(self.k.rx(j), b"".join(frames))
             if self.mode == "lockstep":
                 for layer in router.newly_complete():
                     for j in sorted(router.alive):
                         self._put(self.k.rx(j), close_body(tick, layer), attachment=CLOSE)
         return got
+
+    def _event(self, router, tick, actions, stats, got, outbox, kind, i, payload) -> None:
+        if kind == "tx" and i in router.alive:
+            try:
+                for j, w in router.broadcast(i, payload):
+                    outbox[j].append(w)
+            except P.ProtocolError:
+                stats["errors"] += 1
+        elif kind == "out":
+            try:
+                name, v = P.decode(payload)
+            except P.ProtocolError:
+                stats["errors"] += 1
+                return
+            if name == "ACTION" and v["tick"] == tick and i in router.alive:
+                actions[i] = [v["u"], v["w"]]
+                got.add(i)
+            elif name == "ERROR":
+                self.errors[i] += 1
+                stats["errors"] += 1
+        elif kind == "dead":
+            self.alive.discard(i)
+            self.hello.pop(i, None)
+            if i in router.alive:
+                router.alive.discard(i)
+                stats["died"].append([tick, i])
+        else:
+            self._membership(kind, i, payload)
 
     def stop_boards(self) -> None:
         for i in sorted(self.alive):

@@ -93,6 +93,19 @@ def test_radio_reaches_only_robots_in_range_and_loses_reproducibly():
         RadioConfig(loss=1.5)
 
 
+def test_the_world_packs_sense_frames_as_the_codec_does():
+    from runtime import protocol as P
+    from runtime.world import sense_frame
+
+    server = EpisodeServer(builtin("hexagonal", 28), 4, 1, 10)
+    server.step(np.full((28, 2), 0.5))
+    for s in server.sense_all():
+        ref = P.encode("SENSE", {"tick": 9, "vel_body": [float(v) for v in s.vel_body], "nbr": [
+            {"id": int(server.slots[j]), "rel_pos": [float(x) for x in s.rel_pos[r]],
+             "rel_heading": float(s.rel_heading[r])} for r, j in enumerate(s.ids)]})
+        assert sense_frame(9, s, server.slots) == ref
+
+
 # ---- boards over Zenoh ------------------------------------------------------------------------
 def _spec(model, **kw) -> RunSpec:
     kw.setdefault("horizon", 60)
@@ -169,7 +182,8 @@ def test_a_listening_board_never_hears_a_robot_out_of_range(f32, tmp_path):
 
     def on(sample):
         if sample.attachment is None:
-            heard.append((keys.index_of(sample.key_expr), sample.payload.to_bytes()))
+            for f in sample.payload.to_bytes().split(b"\x00")[:-1]:  # the radio batches frames
+                heard.append((keys.index_of(sample.key_expr), f + b"\x00"))
 
     sub = s.declare_subscriber(f"{keys.base}/radio/*/rx", on)
     t.join(timeout=120)

@@ -1,0 +1,28 @@
+"""bench/runtime.py --quick: the real runtime (router, world, boards in workers) prints its tables."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+NUM = r"[0-9]+(?:\.[0-9]+)?"
+
+
+def test_quick_run_prints_every_table(n10_export):
+    export = n10_export("f32")
+    cmd = [sys.executable, str(REPO / "bench" / "runtime.py"), "--quick", "--export", str(export)]
+    r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=55)
+    assert r.returncode == 0, r.stdout + r.stderr
+    out = r.stdout
+    # lockstep: N, Zenoh ticks/s, local ticks/s, ratio, join s, handshake s, deliveries/tick
+    assert re.search(r"^\| 4 \|" + rf" {NUM} \|" * 6 + "$", out, re.M), out
+    # realtime: N, misses, miss rate %, ticks/s, world CPU, workers CPU, deliveries/tick
+    assert re.search(rf"^\| 4 \| [0-9]+ \| {NUM} % \|" + rf" {NUM} \|" * 4 + "$", out, re.M), out
+    assert re.search(r"^largest N under 1 % misses at 10 Hz: [0-9]+", out, re.M), out
+    # latency: N, mode, deliveries, p50, p99, max
+    m = re.search(rf"^\| 4 \| lockstep \| ([0-9]+) \| ({NUM}) \| ({NUM}) \| {NUM} \|$", out, re.M)
+    assert m, out
+    assert int(m.group(1)) > 0 and 0 < float(m.group(2)) <= float(m.group(3))
