@@ -166,7 +166,7 @@ def zenoh_run(export: Path, n: int, ticks: int, mode: str, rate: float = 10.0, t
     from hil_sim.server import EpisodeServer
     from hil_sim.templates import builtin
     from runtime.keys import Keys, config
-    from runtime.run import RunSpec, free_port
+    from runtime.run import RunSpec, free_port, shutdown
 
     spec = RunSpec(n=n, templates=[builtin(SHAPE, n)], model=export, mode=mode, rate=rate, horizon=ticks)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -210,14 +210,7 @@ def zenoh_run(export: Path, n: int, ticks: int, mode: str, rate: float = 10.0, t
     finally:
         if sec:
             sec.restore()
-        world.stop_boards()
-        for p in procs:
-            p.join(timeout=10)
-            if p.is_alive():
-                p.terminate()
-                p.join(timeout=2)
-        world.close()
-        session.close()
+        shutdown(world, session, procs, join_s=10)
     span = stamps[-1] - stamps[0] if len(stamps) > 1 else float("nan")
     out = {"n": n, "mode": mode, "ticks": res.ticks, "join_s": t_join, "handshake_s": stats["flood_s"],
            "ticks_s": span, "tps": (len(stamps) - 1) / span if span > 0 else float("nan"),

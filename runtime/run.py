@@ -141,6 +141,18 @@ def check_team(world: WorldPeer, ready: set[int], spec: RunSpec) -> None:
                        + ", ".join(f"board {i} {h}" for i, h in sorted(hashes.items())))
 
 
+def shutdown(world: WorldPeer, session, procs: list, join_s: float = 5.0) -> None:
+    """Stop the boards, wait for the workers (bounded; terminated if they hang), close the world."""
+    world.stop_boards()
+    for p in procs:
+        p.join(timeout=join_s)
+        if p.is_alive():
+            p.terminate()
+            p.join(timeout=2)
+    world.close()
+    session.close()
+
+
 def run(spec: RunSpec, log_path: str | None = None) -> RunResult:
     if spec.connect:
         session = zenoh.open(config("client", connect=[spec.connect]))
@@ -183,14 +195,7 @@ def run(spec: RunSpec, log_path: str | None = None) -> RunResult:
             results.append(ShapeResult(template, metrics, np.stack(finals), scores))
         return RunResult(results, episodes, time.monotonic() - t0, ticks)
     finally:
-        world.stop_boards()
-        for p in procs:
-            p.join(timeout=5)
-            if p.is_alive():
-                p.terminate()
-                p.join(timeout=2)
-        world.close()
-        session.close()
+        shutdown(world, session, procs)
         if log:
             log.close()
 
