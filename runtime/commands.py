@@ -86,7 +86,8 @@ def report(spec, rr, args) -> None:
     if args.plot:
         from hil_sim.plot import plot_finals
 
-        plot_finals(args.plot, rr.results, title=f"{spec.backend} boards over Zenoh, N = {spec.n}")
+        plot_finals(args.plot, rr.results, per_shape=max(1, min(4, spec.episodes)),
+                    title=f"{spec.backend} boards over Zenoh, N = {spec.n}")
 
 
 def cmd_run(args) -> int:
