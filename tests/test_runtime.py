@@ -261,3 +261,26 @@ def test_run_command_errors_name_the_input(tmp_path):
     assert r.returncode == 2 and "export it first" in r.stderr
     r = cli("run", "--boards", "10", "--model", "models/n10.pt", "--backend", "torch", "--loss", "2")
     assert r.returncode == 2 and "probability" in r.stderr
+
+
+def test_run_command_writes_eval_formats(f32, tmp_path):
+    """`swarmform run` end to end: the table, --json and --dump-final as `swarmform eval` writes them
+    (the dump re-scores with `swarmform score`), --plot, and --record's per-tick log."""
+    import json
+
+    out = {k: tmp_path / f"o.{k}" for k in ("json", "jsonl", "png", "log")}
+    r = subprocess.run([sys.executable, "-m", "swarmform.cli", "run", "--boards", "6", "--shape", "hexagonal",
+                        "--model", str(f32), "--horizon", "20", "--json", str(out["json"]),
+                        "--dump-final", str(out["jsonl"]), "--plot", str(out["png"]),
+                        "--record", str(out["log"])], capture_output=True, text=True, timeout=180)
+    assert r.returncode == 0, r.stderr
+    assert "native boards" in r.stdout and "slot handshake correct in 1/1" in r.stdout
+    doc = json.loads(out["json"].read_text())
+    assert doc["n"] == 6 and doc["rows"][0]["shape"].startswith("hexagonal")
+    s = subprocess.run([sys.executable, "-m", "swarmform.cli", "score", str(out["jsonl"])],
+                       capture_output=True, text=True, timeout=60)
+    assert s.returncode == 0, s.stderr
+    assert f"{doc['rows'][0]['match_d']:.3f}" in s.stdout  # the dump re-scores to the same match_d
+    assert out["png"].stat().st_size > 1000
+    rows = [json.loads(x) for x in out["log"].read_text().splitlines()]
+    assert [r["tick"] for r in rows if "tick" in r] == list(range(20))
