@@ -120,14 +120,15 @@ def f32(n10_export):
     return n10_export("f32")
 
 
-@pytest.mark.parametrize("loss", [0.0, 0.2])
-def test_lockstep_over_zenoh_equals_the_in_process_team(f32, loss):
-    spec = _spec(f32, radio=RadioConfig(loss=loss))
+@pytest.mark.parametrize("backend, loss", [("native", 0.0), ("native", 0.2), ("onnx", 0.0)])
+def test_lockstep_over_zenoh_equals_the_in_process_team(f32, backend, loss):
+    ticks = 60 if backend == "native" else 30  # onnx boards are Python: about 1 ms a board-tick
+    spec = _spec(f32, backend=backend, radio=RadioConfig(loss=loss), horizon=ticks)
     rr = run(spec)
     ep = rr.episodes[0]
-    assert ep["slots_ok"] and ep["misses"] == 0 and ep["died"] == [] and rr.ticks == 60
-    engines = [open_engine("native", f32, i, spec.layer_timeout_ms) for i in range(N)]
-    ref, st = run_local(EpisodeServer(SHAPE, 0, 0, 60, radio=RadioConfig(loss=loss)), engines)
+    assert ep["slots_ok"] and ep["misses"] == 0 and ep["died"] == [] and rr.ticks == spec.horizon
+    engines = [open_engine(backend, f32, i, spec.layer_timeout_ms) for i in range(N)]
+    ref, st = run_local(EpisodeServer(SHAPE, 0, 0, spec.horizon, radio=RadioConfig(loss=loss)), engines)
     assert st["slots_ok"]
     assert np.array_equal(rr.results[0].finals[0], ref.final)
 
