@@ -120,15 +120,20 @@ def f32(n10_export):
     return n10_export("f32")
 
 
-@pytest.mark.parametrize("backend, loss", [("native", 0.0), ("native", 0.2), ("onnx", 0.0)])
-def test_lockstep_over_zenoh_equals_the_in_process_team(f32, backend, loss):
+@pytest.mark.parametrize("backend, loss, noisy", [("native", 0.0, False), ("native", 0.2, False),
+                                                  ("native", 0.0, True), ("onnx", 0.0, False)])
+def test_lockstep_over_zenoh_equals_the_in_process_team(f32, backend, loss, noisy):
+    from hil_sim.config import SensorNoise
+
+    noise = SensorNoise(0.002, 0.02, 0.02) if noisy else None
     ticks = 60 if backend == "native" else 30  # onnx boards are Python: about 1 ms a board-tick
-    spec = _spec(f32, backend=backend, radio=RadioConfig(loss=loss), horizon=ticks)
+    spec = _spec(f32, backend=backend, radio=RadioConfig(loss=loss), horizon=ticks, noise=noise)
     rr = run(spec)
     ep = rr.episodes[0]
     assert ep["slots_ok"] and ep["misses"] == 0 and ep["died"] == [] and rr.ticks == spec.horizon
     engines = [open_engine(backend, f32, i, spec.layer_timeout_ms) for i in range(N)]
-    ref, st = run_local(EpisodeServer(SHAPE, 0, 0, spec.horizon, radio=RadioConfig(loss=loss)), engines)
+    ref, st = run_local(EpisodeServer(SHAPE, 0, 0, spec.horizon, noise=noise, radio=RadioConfig(loss=loss)),
+                        engines)
     assert st["slots_ok"]
     assert np.array_equal(rr.results[0].finals[0], ref.final)
 
