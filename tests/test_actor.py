@@ -20,13 +20,7 @@ from trainer.observe import observe
 TOL = 1e-5
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """Tiny tensors: torch's thread pool only adds overhead, and more so on busy cores."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _actor(seed: int = 0, std: float = 0.3, hidden: int = HIDDEN) -> Actor:

@@ -35,13 +35,7 @@ D, R, V = DEFAULT.d, DEFAULT.r_comm, DEFAULT.v_max
 F64 = torch.float64
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """Tiny tensors: torch's thread pool only adds overhead, and more so on busy cores."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _slices(table) -> dict[str, slice]:

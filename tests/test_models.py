@@ -6,7 +6,6 @@ import re
 from pathlib import Path
 
 import pytest
-import torch
 
 from hil_sim.benchmark import EvalSpec, run_protocol
 from hil_sim.templates import resolve
@@ -16,12 +15,7 @@ from trainer.policy import ActorPolicy
 MODELS = sorted((Path(__file__).resolve().parents[1] / "models").glob("n*.pt"))
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def test_models_are_shipped():
