@@ -39,7 +39,6 @@ import argparse
 import json
 import multiprocessing as mp
 import os
-import struct
 import subprocess
 import sys
 import tempfile
@@ -53,8 +52,11 @@ sys.path[:] = [str(REPO), *(p for p in sys.path if Path(p or ".").resolve() != _
 
 import numpy as np  # noqa: E402
 
+from runtime import protocol as P  # noqa: E402
+
 SHAPE = "circular"
-_T_MSG = 0  # NEIGHBOUR_MSG's type code, set on import of runtime.protocol (kept out of the spawn path)
+_T_MSG = P.BY_NAME["NEIGHBOUR_MSG"].code
+_MSG_FIXED = P.fixed_struct("NEIGHBOUR_MSG")  # tick, layer, sender, payload_len
 
 
 # ---- the tracing worker (runs in the spawned processes) -----------------------------------------
@@ -70,15 +72,14 @@ class TracingEngine:
         return self.e.hello()
 
     def _head(self, wire: bytes):
-        from runtime.board import peek
-
+        """(tick, layer, sender) of a NEIGHBOUR_MSG, from its fixed part only; None for others."""
         try:
-            t, body = peek(wire)
-        except Exception:
+            body = P.cobs_decode(wire[:-1], limit=P.HEADER_LEN + _MSG_FIXED.size)
+        except P.ProtocolError:
             return None
-        if t != _T_MSG or len(body) < 8:
+        if len(body) < P.HEADER_LEN + _MSG_FIXED.size or body[1] != _T_MSG:
             return None
-        return struct.unpack_from("<IBB", body, 2)
+        return _MSG_FIXED.unpack_from(body, P.HEADER_LEN)[:3]
 
     def _out(self, frames: list[bytes]) -> list[bytes]:
         t = time.monotonic()
@@ -101,13 +102,10 @@ class TracingEngine:
 def bench_worker(endpoint: str, run: str, indices: list[int], export: str, layer_timeout_ms: int,
                  parent: int, trace: str | None) -> None:
     """runtime.board.worker_main for the native backend, engines wrapped when `trace` names a file."""
-    global _T_MSG
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    from runtime import protocol as P
     from runtime.board import serve
     from runtime.engine import open_engine
 
-    _T_MSG = P.BY_NAME["NEIGHBOUR_MSG"].code
     log: list = []
     boards = []
     for i in indices:

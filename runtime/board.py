@@ -17,7 +17,6 @@ from __future__ import annotations
 import json
 import os
 import queue
-import struct
 import time
 
 import numpy as np
@@ -28,31 +27,11 @@ from . import slots as S
 from .keys import Keys, config
 from .world import CLOSE, parse_close
 
-_T_MSG, _T_ACTION, _T_EPISODE = (P.BY_NAME[n].code for n in ("NEIGHBOUR_MSG", "ACTION", "EPISODE"))
+_T_MSG, _T_ACTION, _T_SENSE = (P.BY_NAME[n].code for n in ("NEIGHBOUR_MSG", "ACTION", "SENSE"))
 
 
 def now_ms() -> int:
     return int(time.monotonic() * 1000) & 0xFFFFFFFF
-
-
-def head(wire: bytes, n: int) -> bytes:
-    """The first n body bytes of a COBS frame, decoding only as far as needed (no CRC check)."""
-    out, i = bytearray(), 0
-    while len(out) < n and i < len(wire):
-        code = wire[i]
-        if code == 0:
-            break
-        out += wire[i + 1:i + code]
-        i += code
-        if code != 0xFF:
-            out.append(0)
-    return bytes(out[:n])
-
-
-def peek(wire: bytes) -> tuple[int, bytes]:
-    """(type, body) of one of our own engine's frames, without the CRC check decode() does."""
-    body = P.cobs_decode(wire[:-1] if wire.endswith(b"\x00") else wire)
-    return body[1], body
 
 
 class BoardPeer:
@@ -105,19 +84,21 @@ class BoardPeer:
                                      "hello": hello}).encode())
 
     # ---- frames out -----------------------------------------------------------------------------
+    def _note(self, t: int, tick: int, layer: int) -> None:
+        """What the engine waits for after sending a frame: the next layer after a message, nothing
+        after an ACTION."""
+        if t == _T_MSG:
+            self.waiting = (tick, layer)
+            self.poll_at = time.monotonic() + self.layer_timeout_ms / 1000
+        elif t == _T_ACTION:
+            self.waiting = None
+
     def dispatch(self, frames: list[bytes]) -> None:
         for w in frames:
             self.frames_out += 1
-            t, body = peek(w)
-            if t == _T_MSG:
-                tick, layer = struct.unpack_from("<IB", body, 2)
-                self.waiting = (tick, layer)
-                self.poll_at = time.monotonic() + self.layer_timeout_ms / 1000
-                self._tx.put(w)
-            else:
-                if t == _T_ACTION:
-                    self.waiting = None
-                self._out.put(w)
+            t, tick, layer = P.frame_head(w)
+            self._note(t, tick, layer)
+            (self._tx if t == _T_MSG else self._out).put(w)
 
     # ---- events ---------------------------------------------------------------------------------
     def handle(self, kind: str, payload: bytes, attachment: bytes | None) -> None:
@@ -125,10 +106,9 @@ class BoardPeer:
         if kind == "sense":
             if self.waiting is not None:
                 self._abandon()
-            try:
-                self.sensed_tick = P.decode(payload)[1]["tick"]
-            except P.ProtocolError:
-                pass  # the engine answers it with an ERROR
+            t, tick, _ = P.frame_head(payload)
+            if t == _T_SENSE:  # (a bad frame: the engine answers it with an ERROR)
+                self.sensed_tick = tick
             self.dispatch(self.engine.feed(payload, self.now()))
             held, self.early = self.early, []
             for w in held:  # a neighbour that was faster than this board's own SENSE
@@ -140,8 +120,8 @@ class BoardPeer:
                     self.skew += self.layer_timeout_ms + 1
                     self.dispatch(self.engine.poll(self.now()))
             else:  # one or more frames back to back, each ending in 0x00 (the radio batches)
-                for p in payload.split(b"\x00")[:-1]:
-                    self._take(p + b"\x00")
+                for w in P.split_frames(payload):
+                    self._take(w)
         elif kind == "flood":
             self._on_flood(payload)
         elif kind == "frames":  # an engine that answers on its own thread (a serial board)
@@ -162,11 +142,7 @@ class BoardPeer:
             if not frames:
                 break
             for w in frames:
-                t, body = peek(w)
-                if t == _T_MSG:
-                    self.waiting = (struct.unpack_from("<I", body, 2)[0], body[6])
-                elif t == _T_ACTION:
-                    self.waiting = None
+                self._note(*P.frame_head(w))
         self.waiting = None
 
     def _take(self, wire: bytes) -> None:
@@ -180,8 +156,8 @@ class BoardPeer:
 
     @staticmethod
     def _tick_of(wire: bytes) -> int:
-        h = head(wire, 6)  # version, type, tick u32
-        return struct.unpack_from("<I", h, 2)[0] if len(h) == 6 and h[1] == _T_MSG else -1
+        t, tick, _ = P.frame_head(wire)
+        return tick if t == _T_MSG else -1
 
     def _on_ctl(self, msg: dict) -> None:
         t = msg.get("type")

@@ -15,7 +15,6 @@ features with trainer.contract (the one definition of the observation contract),
 
 from __future__ import annotations
 
-import binascii
 import ctypes
 import json
 import struct
@@ -64,9 +63,7 @@ _MSG_LAYER_OFF = 4  # tick u32, then layer
 assert P.BY_NAME["NEIGHBOUR_MSG"].fields[1].name == "layer" and P.BY_NAME["NEIGHBOUR_MSG"].fields[0].size == 4
 
 
-def split_frames(out: bytes) -> list[bytes]:
-    """Wire bytes of several frames -> one bytes per frame, each with its 0x00 delimiter."""
-    return [p + b"\x00" for p in out.split(b"\x00")[:-1]]
+split_frames = P.split_frames
 
 
 # ---- a fast codec with board.c's rejection reasons (code, about, field) ---------------------------
@@ -76,47 +73,20 @@ class _Reject(Exception):
 
 
 def _cobs_decode(data: bytes) -> bytes | None:
-    """cobs.c's decode, or None where it fails: every code byte becomes the 0x00 it stands for
-    (none after a 0xFF code, none for the first); the data bytes stay where they are."""
-    if 0 in data:  # a zero inside a block (the delimiter is stripped before)
+    """cobs.c's decode (protocol.cobs_decode, the same checks), or None where it fails."""
+    try:
+        return P.cobs_decode(data)
+    except P.ProtocolError:
         return None
-    out, n, i, after_ff, drop = bytearray(data), len(data), 0, False, []
-    while i < n:
-        code = data[i]
-        if code > n - i:
-            return None
-        if i:
-            if after_ff:
-                drop.append(i)
-            else:
-                out[i] = 0
-        after_ff = code == 0xFF
-        i += code
-    if not drop:
-        return bytes(out[1:])
-    parts, last = [], 1
-    for d in drop:
-        parts.append(out[last:d])
-        last = d + 1
-    parts.append(out[last:])
-    return b"".join(parts)
 
 
-def _cobs_encode(body: bytes) -> bytes:
-    out = []
-    for part in body.split(b"\x00"):
-        full = len(part) // 254
-        for c in range(full):
-            out.append(b"\xff" + part[254 * c:254 * c + 254])
-        rest = part[254 * full:]
-        out.append(bytes((len(rest) + 1,)) + rest)
-    return b"".join(out)
+_cobs_encode = P.cobs_encode
 
 
 def _frame(type_code: int, payload: bytes) -> bytes:
     body = bytes((P.VERSION, type_code)) + payload
-    body += struct.pack("<H", binascii.crc_hqx(body, 0xFFFF))  # CRC-16/CCITT-FALSE
-    return _cobs_encode(body) + b"\x00"
+    body += struct.pack("<H", P.crc16_ccitt_false(body))
+    return P.cobs_encode(body) + b"\x00"
 
 
 def _decode(wire: bytes) -> tuple[int, bytes]:
@@ -134,7 +104,7 @@ def _decode(wire: bytes) -> tuple[int, bytes]:
     if n < P.HEADER_LEN + P.CRC_LEN:
         raise _Reject(E["SHORT"], 0, NO_FIELD)
     typ = body[1]
-    if body[-2] | body[-1] << 8 != binascii.crc_hqx(body[:-2], 0xFFFF):
+    if body[-2] | body[-1] << 8 != P.crc16_ccitt_false(body[:-2]):
         raise _Reject(E["CRC"], typ, NO_FIELD)
     if body[0] != P.VERSION:
         raise _Reject(E["VERSION"], typ, NO_FIELD)
@@ -164,8 +134,8 @@ def _decode(wire: bytes) -> tuple[int, bytes]:
     return typ, p
 
 
-_NBR = np.dtype([("id", "u1"), ("rel_pos", "<f4", (2,)), ("rel_heading", "<f4")])
-assert _NBR.itemsize == P.BY_NAME["SENSE"].record_len
+_NBR = P.record_dtype("SENSE")
+_MSG_FIXED, _ERROR_FIXED = P.fixed_struct("NEIGHBOUR_MSG"), P.fixed_struct("ERROR")
 _EPISODE_FIXED, _SENSE_FIXED = P.BY_NAME["EPISODE"].fixed_len, P.BY_NAME["SENSE"].fixed_len
 _SENSE_COUNT = _COUNT_OFF[T["SENSE"]]
 
@@ -418,13 +388,13 @@ class PyEngine(Engine):
     # ---- frames out
     def _error(self, code: int, about: int, field: int) -> list[bytes]:
         self.errors += 1
-        return [_frame(T["ERROR"], struct.pack("<BBHI", code, about, field, self.errors & 0xFFFFFFFF))]
+        return [_frame(T["ERROR"], _ERROR_FIXED.pack(code, about, field, self.errors & 0xFFFFFFFF))]
 
     def _send(self, layer: int, m: np.ndarray) -> bytes:
         pay = self._head + m.astype("<f4", copy=False).tobytes()
         if layer == 0:
             pay += self.z.tobytes() + self.vel_body.tobytes() + bytes((self.slot,))
-        return _frame(T["NEIGHBOUR_MSG"], struct.pack("<IBBB", self.tick, layer, self.slot, len(pay)) + pay)
+        return _frame(T["NEIGHBOUR_MSG"], _MSG_FIXED.pack(self.tick, layer, self.slot, len(pay)) + pay)
 
     # ---- frames in
     def feed(self, wire: bytes, now_ms: int) -> list[bytes]:
@@ -505,7 +475,7 @@ class PyEngine(Engine):
         return out
 
     def _message(self, p: bytes, now_ms: int) -> list[bytes]:
-        tick, layer, sender, n = struct.unpack_from("<IBBB", p)
+        tick, layer, sender, n = _MSG_FIXED.unpack_from(p)
         want = self.phase == WAIT_M0 or (self.phase == WAIT_M1 and layer == 1)
         if not want or tick != self.tick:
             return self._error(E["ORDER"], T["NEIGHBOUR_MSG"], F_MSG_TICK)

@@ -9,7 +9,6 @@ the same actions bit for bit: tests/test_runtime.py holds them to it.
 
 from __future__ import annotations
 
-import struct
 from collections import deque
 
 import numpy as np
@@ -17,7 +16,6 @@ import numpy as np
 from hil_sim.server import EpisodeResult, EpisodeServer
 
 from . import protocol as P
-from .board import peek
 from .slots import run_in_process
 from .world import TickRouter, sense_frame
 
@@ -51,9 +49,9 @@ def run_local(server: EpisodeServer, engines: list, handshake: bool = True,
 
     def take(i: int, frames: list[bytes]) -> None:
         for w in frames:
-            t, b = peek(w)
+            t, _, layer = P.frame_head(w)
             if t == _T_MSG:
-                waiting[i] = struct.unpack_from("<IB", b, 2)[1]
+                waiting[i] = layer
                 work.append((i, w))
             elif t == _T_ACTION:
                 waiting[i] = None

@@ -167,9 +167,11 @@ def cobs_encode(data: bytes) -> bytes:
     return bytes(out)
 
 
-def cobs_decode(data: bytes, frame: str = "?") -> bytes:
+def cobs_decode(data: bytes, frame: str = "?", limit: int | None = None) -> bytes:
+    """COBS bytes (no delimiter) -> body; with `limit`, only as far as the first `limit` body bytes
+    (a header peek), which may then come back longer than asked."""
     out, i, n = bytearray(), 0, len(data)
-    while i < n:
+    while i < n and (limit is None or len(out) < limit):
         code = data[i]
         if code == 0 or i + code > n:
             raise ProtocolError("COBS", frame, "framing", f"code {code} at byte {i} of {n}")
@@ -301,6 +303,50 @@ def decode(wire: bytes) -> tuple[str, dict]:
     if len(wire) > WIRE_MAX:
         raise ProtocolError("OVERSIZE", "?", "length", f"{len(wire)} wire bytes > WIRE_MAX {WIRE_MAX}")
     return decode_body(cobs_decode(wire))
+
+
+def split_frames(stream: bytes) -> list[bytes]:
+    """Whole frames back to back (each ending in its 0x00) -> one bytes per frame, delimiter kept."""
+    return [p + b"\x00" for p in stream.split(b"\x00")[:-1]]
+
+
+# Every per-tick frame (SENSE, NEIGHBOUR_MSG, ACTION) starts its fixed part with the tick, u32, and
+# a NEIGHBOUR_MSG follows it with the layer: what the runtime's relays look at, at every frame.
+assert all(BY_NAME[n].fields[0].name == "tick" and BY_NAME[n].fields[0].fmt == "I"
+           for n in ("SENSE", "NEIGHBOUR_MSG", "ACTION"))
+assert BY_NAME["NEIGHBOUR_MSG"].fields[1].name == "layer"
+_TICK_LAYER = struct.Struct("<IB")
+
+
+def frame_head(wire: bytes) -> tuple[int, int, int]:
+    """(type, tick, layer) of a frame from its first body bytes, COBS-decoded only that far and not
+    checked (no CRC): for relays handling frames that a codec checks at the end.  tick is -1 for a
+    frame too short to have one, layer -1 for a frame that is not a NEIGHBOUR_MSG."""
+    try:
+        b = cobs_decode(wire[:-1] if wire.endswith(b"\x00") else wire, limit=HEADER_LEN + 5)
+    except ProtocolError:
+        return -1, -1, -1
+    if len(b) < HEADER_LEN + 4:
+        return (b[1] if len(b) > 1 else -1), -1, -1
+    tick, layer = _TICK_LAYER.unpack_from(b + b"\x00", HEADER_LEN)
+    return b[1], tick, (layer if b[1] == BY_NAME["NEIGHBOUR_MSG"].code else -1)
+
+
+# ---- the layouts as struct / numpy types (for code that packs frames itself, for speed) -----------
+_NP = {"B": "u1", "H": "<u2", "I": "<u4", "f": "<f4"}
+
+
+def fixed_struct(name: str) -> struct.Struct:
+    """The fixed part of frame `name` (after version and type) as a struct, from the table."""
+    return struct.Struct("<" + "".join(f"{f.count}{f.fmt}" for f in BY_NAME[name].fields))
+
+
+def record_dtype(name: str):
+    """One record of frame `name` as a packed numpy dtype, from the table."""
+    import numpy as np
+
+    return np.dtype([(f.name, _NP[f.fmt], (f.count,)) if f.count > 1 else (f.name, _NP[f.fmt])
+                     for f in BY_NAME[name].record])
 
 
 # ---- NEIGHBOUR_MSG payloads -----------------------------------------------------------------------

@@ -45,9 +45,9 @@ CLOSE = b"close"  # attachment of a lockstep layer barrier on a board's rx key
 _CLOSE_BODY = struct.Struct("<IB")  # tick, layer
 
 
-_SENSE_HEAD = struct.Struct("<BBIffB")  # version, type, tick, vel_body, n_nbr
-_SENSE_REC = np.dtype([("id", "u1"), ("x", "<f4"), ("y", "<f4"), ("h", "<f4")])  # packed, 13 bytes
-assert _SENSE_REC.itemsize == P.BY_NAME["SENSE"].record_len
+_SENSE_FIXED = P.fixed_struct("SENSE")  # tick, vel_body, n_nbr
+_SENSE_REC = P.record_dtype("SENSE")  # id, rel_pos, rel_heading: packed, 13 bytes
+_T_SENSE = P.BY_NAME["SENSE"].code
 
 
 def sense_frame(tick: int, s: Sensed, slot_of: np.ndarray) -> bytes:
@@ -55,9 +55,9 @@ def sense_frame(tick: int, s: Sensed, slot_of: np.ndarray) -> bytes:
     (tested), packed with numpy because the world builds N of them every tick."""
     rec = np.empty(len(s.ids), dtype=_SENSE_REC)
     rec["id"] = slot_of[s.ids]
-    rec["x"], rec["y"], rec["h"] = s.rel_pos[:, 0], s.rel_pos[:, 1], s.rel_heading
-    body = _SENSE_HEAD.pack(P.VERSION, P.BY_NAME["SENSE"].code, tick, float(s.vel_body[0]),
-                            float(s.vel_body[1]), len(s.ids)) + rec.tobytes()
+    rec["rel_pos"], rec["rel_heading"] = s.rel_pos, s.rel_heading
+    body = (bytes((P.VERSION, _T_SENSE)) + _SENSE_FIXED.pack(tick, float(s.vel_body[0]), float(s.vel_body[1]),
+                                                            len(s.ids)) + rec.tobytes())
     return P.cobs_encode(body + struct.pack("<H", P.crc16_ccitt_false(body))) + b"\x00"
 
 
@@ -70,7 +70,7 @@ def parse_close(body: bytes) -> tuple[int, int]:
 
 
 _T_MSG = P.BY_NAME["NEIGHBOUR_MSG"].code
-_MSG_HEAD = struct.Struct("<IBB")  # tick, layer, sender
+_MSG_HEAD = P.fixed_struct("NEIGHBOUR_MSG")  # tick, layer, sender, payload_len
 
 
 def message_head(wire: bytes) -> tuple[int, int, int]:
@@ -83,7 +83,7 @@ def message_head(wire: bytes) -> tuple[int, int, int]:
         raise P.ProtocolError("CRC", "NEIGHBOUR_MSG", "crc", "CRC mismatch")
     if body[0] != P.VERSION or body[1] != _T_MSG:
         raise P.ProtocolError("TYPE", f"type 0x{body[1]:02x}", "type", "the radio carries NEIGHBOUR_MSG only")
-    tick, layer, sender = _MSG_HEAD.unpack_from(body, P.HEADER_LEN)
+    tick, layer, sender, _ = _MSG_HEAD.unpack_from(body, P.HEADER_LEN)
     if layer > 1:
         raise P.ProtocolError("RANGE", "NEIGHBOUR_MSG", "layer", f"{layer} is not 0 or 1")
     return tick, layer, sender
@@ -178,8 +178,8 @@ class WorldPeer:
         self._put(self.k.ctl(i), json.dumps(msg).encode())
 
     # ---- events -----------------------------------------------------------------------------
-    def _membership(self, kind: str, i: int, payload: bytes) -> bool:
-        """Handle presence and status events every phase shares; True when the event was one."""
+    def _membership(self, kind: str, i: int, payload: bytes) -> dict | None:
+        """Presence and status events, handled alike in every phase; a status event's message."""
         if kind == "alive":
             self.alive.add(i)
             if i not in self.hello:
@@ -193,10 +193,8 @@ class WorldPeer:
             st = json.loads(payload)
             if st.get("type") == "ready":
                 self.hello[i] = st
-            return st.get("type") == "ready"
-        else:
-            return False
-        return True
+            return st
+        return None
 
     def wait_for_boards(self, timeout_s: float, count: int | None = None) -> set[int]:
         """Until `count` (default N) boards are alive and ready, or the timeout; returns them."""
@@ -295,13 +293,10 @@ class WorldPeer:
                 kind, i, payload = self.q.get(timeout=max(0.0, min(0.2, end - time.monotonic())))
             except queue.Empty:
                 continue
-            if self._membership(kind, i, payload) and kind != "status":
-                continue
-            if kind == "status":
-                st = json.loads(payload)
-                if st.get("type") == "slot" and st.get("episode") == server.episode:
-                    claims[i] = int(st["slot"])
-                    rounds = max(rounds, int(st.get("rounds", 0)))
+            st = self._membership(kind, i, payload)
+            if st is not None and st.get("type") == "slot" and st.get("episode") == server.episode:
+                claims[i] = int(st["slot"])
+                rounds = max(rounds, int(st.get("rounds", 0)))
             elif kind == "flood":
                 try:
                     r = S.decode(payload)[0]
@@ -375,14 +370,11 @@ class WorldPeer:
             elif name == "ERROR":
                 self.errors[i] += 1
                 stats["errors"] += 1
-        elif kind == "dead":
-            self.alive.discard(i)
-            self.hello.pop(i, None)
-            if i in router.alive:
-                router.alive.discard(i)
-                stats["died"].append([tick, i])
         else:
             self._membership(kind, i, payload)
+            if kind == "dead" and i in router.alive:  # its robot stops; no layer waits for it
+                router.alive.discard(i)
+                stats["died"].append([tick, i])
 
     def stop_boards(self) -> None:
         for i in sorted(self.alive):
