@@ -136,6 +136,9 @@ def _decode(wire: bytes) -> tuple[int, bytes]:
 
 _NBR = P.record_dtype("SENSE")
 _MSG_FIXED, _ERROR_FIXED = P.fixed_struct("NEIGHBOUR_MSG"), P.fixed_struct("ERROR")
+_MSG_PAYLOAD_HEAD = P.fields_struct(P.MSG_HEAD)  # encoding, frac, count
+_MSG0_V_OFF = P.MSG0_EXTRA[0].size  # z, then v_body, then slot after the vector
+_MSG0_SLOT_OFF = _MSG0_V_OFF + P.MSG0_EXTRA[1].size
 _EPISODE_FIXED, _SENSE_FIXED = P.BY_NAME["EPISODE"].fixed_len, P.BY_NAME["SENSE"].fixed_len
 _SENSE_COUNT = _COUNT_OFF[T["SENSE"]]
 
@@ -379,7 +382,7 @@ class PyEngine(Engine):
         self.edge = None
         self.m0_own = self.m1_own = None
         self._len = {0: P.MSG_HEAD_LEN + 4 * H + P.MSG0_EXTRA_LEN, 1: P.MSG_HEAD_LEN + 4 * H}
-        self._head = struct.pack("<BBB", P.MSG_ENC_F32, 0, H)
+        self._head = _MSG_PAYLOAD_HEAD.pack(P.MSG_ENC_F32, 0, H)
         self._mdt = np.dtype(f"<{H}f4")
 
     def hello(self) -> bytes:
@@ -483,10 +486,10 @@ class PyEngine(Engine):
         if r is None or (self.have0 if layer == 0 else self.have1)[r]:
             self.ignored += 1
             return []
-        pay = p[7:7 + n]
+        pay = p[_MSG_FIXED.size:_MSG_FIXED.size + n]
         if n < P.MSG_HEAD_LEN:
             return self._error(E["SHORT"], T["NEIGHBOUR_MSG"], F_MSG_PAYLOAD)
-        enc, frac, count = pay[0], pay[1], pay[2]
+        enc, frac, count = _MSG_PAYLOAD_HEAD.unpack_from(pay)
         if enc not in (P.MSG_ENC_F32, P.MSG_ENC_Q16) or count > P.MSG_MAX_ELEMS:
             return self._error(E["RANGE"], T["NEIGHBOUR_MSG"], F_MSG_PAYLOAD)
         elem = 4 if enc == P.MSG_ENC_F32 else 2
@@ -494,17 +497,17 @@ class PyEngine(Engine):
             return self._error(E["LENGTH"], T["NEIGHBOUR_MSG"], F_MSG_PAYLOAD)
         if enc != P.MSG_ENC_F32 or count != self.H or frac != 0:
             return self._error(E["MODEL"], T["NEIGHBOUR_MSG"], F_MSG_PAYLOAD)
-        m = np.frombuffer(pay, self._mdt, 1, 3)[0]
+        m = np.frombuffer(pay, self._mdt, 1, P.MSG_HEAD_LEN)[0]
         if layer == 1:
             self.m1_nbr[0, r] = m
             self.have1[r] = True
             self.n1 += 1
             return self._finish_m1() if self.phase == WAIT_M1 and self.n1 == self.k else []
         self.m0_nbr[0, r] = m
-        x = 3 + 4 * count
+        x = P.MSG_HEAD_LEN + 4 * count
         self.msg_z[r] = np.frombuffer(pay, "<f4", 4, x)
-        self.msg_v[r] = np.frombuffer(pay, "<f4", 2, x + 16)
-        self.msg_slot[r] = pay[x + 24]
+        self.msg_v[r] = np.frombuffer(pay, "<f4", 2, x + _MSG0_V_OFF)
+        self.msg_slot[r] = pay[x + _MSG0_SLOT_OFF]
         self.have0[r] = True
         self.n0 += 1
         return self._finish_m0(now_ms) if self.n0 == self.k else []

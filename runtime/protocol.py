@@ -336,9 +336,13 @@ def frame_head(wire: bytes) -> tuple[int, int, int]:
 _NP = {"B": "u1", "H": "<u2", "I": "<u4", "f": "<f4"}
 
 
+def fields_struct(fields: tuple[Field, ...]) -> struct.Struct:
+    return struct.Struct("<" + "".join(f"{f.count}{f.fmt}" for f in fields))
+
+
 def fixed_struct(name: str) -> struct.Struct:
     """The fixed part of frame `name` (after version and type) as a struct, from the table."""
-    return struct.Struct("<" + "".join(f"{f.count}{f.fmt}" for f in BY_NAME[name].fields))
+    return fields_struct(BY_NAME[name].fields)
 
 
 def record_dtype(name: str):
