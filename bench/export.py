@@ -18,28 +18,24 @@ reference, with int16 and with int8 stored activations, against torch on held-ou
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-# Run as a script, this file's folder comes first on sys.path, and this file is named like the
-# package it measures: drop the folder so `import export` finds the package.
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+import numpy as np
+import torch
 
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-
-from export import footprint  # noqa: E402
-from export.commands import export  # noqa: E402
-from export.errors import ScaleOverflowError  # noqa: E402
-from export.quantize import quantize  # noqa: E402
-from export.reference import IntReference  # noqa: E402
-from export.rollout import PARITY_SEED_BASE, reference_step, rollouts  # noqa: E402
-from export.verify import ref_tick  # noqa: E402
-from hil_sim.config import horizon_for  # noqa: E402
-from hil_sim.templates import resolve  # noqa: E402
-from trainer.checkpoint import load_model  # noqa: E402
+from swarmform.export import footprint
+from swarmform.export.commands import export
+from swarmform.export.errors import ScaleOverflowError
+from swarmform.export.quantize import quantize
+from swarmform.export.reference import IntReference
+from swarmform.export.rollout import PARITY_SEED_BASE, reference_step, rollouts
+from swarmform.export.verify import ref_tick
+from swarmform.hil_sim.config import horizon_for
+from swarmform.hil_sim.templates import resolve
+from swarmform.toolchain.targets import TARGETS
+from swarmform.trainer.checkpoint import load_model
 
 
 def footprint_table(model: str, calib: int) -> list[str]:
@@ -55,7 +51,7 @@ def footprint_table(model: str, calib: int) -> list[str]:
             export(model, scheme, d, "host", calib, log=lambda *_: None)
             times[scheme] = time.perf_counter() - t0
             ram = footprint.working_ram(actor.hidden, scheme)
-            for target, t in footprint.TARGETS.items():
+            for target, t in TARGETS.items():
                 s = footprint.object_sizes(d, scheme, target)
                 comp = s["compiler"] + ("" if s["cross"] or target == "host" else " (host stand-in)")
                 flash = "-" if not t.flash else f"{100 * (s['weights'] + s['code']) / t.flash:.1f}"
@@ -68,7 +64,7 @@ def footprint_table(model: str, calib: int) -> list[str]:
 
 
 def width_table(model: str, calib: int) -> list[str]:
-    from export.rollout import calibrate
+    from swarmform.export.rollout import calibrate
 
     actor, meta = load_model(model)
     n = int(meta["n_train"])

@@ -32,16 +32,16 @@ import sys
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
+from swarmform.export.footprint import macs_per_tick
+from swarmform.hil_sim.errors import InputError
+from swarmform.models import DIR as MODELS
+from swarmform.toolchain.host import CORE, STRICT, compile_cached, nn_sources
+from swarmform.toolchain.targets import KB, TARGETS
+
 REPO = Path(__file__).resolve().parent.parent
-# Run as a script, bench/ comes first on sys.path; the repo root must, for `import export`.
 _BENCH = Path(__file__).resolve().parent
-sys.path[:] = [str(REPO), *(p for p in sys.path if Path(p or ".").resolve() != _BENCH)]
-
-import numpy as np  # noqa: E402
-
-from export.footprint import KB, TARGETS, macs_per_tick  # noqa: E402
-from export.host import CORE, STRICT, compile_cached, nn_sources  # noqa: E402
-from hil_sim.errors import InputError  # noqa: E402
 
 HARNESS = _BENCH / "firmware_tick.c"
 LD = _BENCH / "firmware_tick.ld"
@@ -231,13 +231,13 @@ def run_tick(target: str, policy: Path, k: int, seed: int = 0, profile: bool = F
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--model", default=str(REPO / "models" / "n10.pt"))
+    ap.add_argument("--model", default=str(MODELS / "n10.pt"))
     ap.add_argument("--calib", type=int, default=4, help="export calibration episodes (int8)")
     ap.add_argument("--json", default=None)
     ap.add_argument("--profile", action="store_true",
                     help="also print each run's instructions per function symbol")
     args = ap.parse_args(argv)
-    from export.commands import export
+    from swarmform.export.commands import export
 
     rows = []
     with tempfile.TemporaryDirectory() as tmp:

@@ -21,12 +21,11 @@ import tempfile
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parent.parent
-# Run as a script, bench/ comes first on sys.path; the repo root must, for `import export`.
-_BENCH = Path(__file__).resolve().parent
-sys.path[:] = [str(REPO), *(p for p in sys.path if Path(p or ".").resolve() != _BENCH)]
+from swarmform.models import DIR as MODELS
+from swarmform.toolchain.host import CORE, STRICT, build_root, gcc, nn_sources
 
-from export.host import CORE, STRICT, build_root, gcc, nn_sources  # noqa: E402
+REPO = Path(__file__).resolve().parent.parent
+_BENCH = Path(__file__).resolve().parent
 
 SANITIZE = ["-O1", "-g", "-fsanitize=address,undefined", "-fno-sanitize-recover=all",
             "-fno-omit-frame-pointer"]
@@ -75,9 +74,9 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         policy = Path(args.policy) if args.policy else Path(tmp) / args.scheme
         if not args.policy:
-            from export.commands import export
+            from swarmform.export.commands import export
 
-            export(REPO / "models" / "n10.pt", args.scheme, policy, "host", 1, False)
+            export(MODELS / "n10.pt", args.scheme, policy, "host", 1, False)
         print(json.dumps({"scheme": args.scheme, **run(policy, args.inputs, args.seed)}))
     return 0
 

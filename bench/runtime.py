@@ -45,14 +45,13 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
+from swarmform.models import DIR as MODELS
+from swarmform.runtime import protocol as P
+
 REPO = Path(__file__).resolve().parent.parent
-# Run as a script, bench/ comes first on sys.path, and this file would shadow the runtime package.
 _BENCH = Path(__file__).resolve().parent
-sys.path[:] = [str(REPO), *(p for p in sys.path if Path(p or ".").resolve() != _BENCH)]
-
-import numpy as np  # noqa: E402
-
-from runtime import protocol as P  # noqa: E402
 
 SHAPE = "circular"
 _T_MSG = P.BY_NAME["NEIGHBOUR_MSG"].code
@@ -103,8 +102,8 @@ def bench_worker(endpoint: str, run: str, indices: list[int], export: str, layer
                  parent: int, trace: str | None) -> None:
     """runtime.board.worker_main for the native backend, engines wrapped when `trace` names a file."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    from runtime.board import serve
-    from runtime.engine import open_engine
+    from swarmform.runtime.board import serve
+    from swarmform.runtime.engine import open_engine
 
     log: list = []
     boards = []
@@ -160,11 +159,11 @@ def zenoh_run(export: Path, n: int, ticks: int, mode: str, rate: float = 10.0, t
     """One episode of `ticks` ticks on the real runtime; timings, misses, CPU, latency samples."""
     import zenoh
 
-    import runtime.world as W
-    from hil_sim.server import EpisodeServer
-    from hil_sim.templates import builtin
-    from runtime.keys import Keys, config
-    from runtime.run import RunSpec, free_port, shutdown
+    import swarmform.runtime.world as W
+    from swarmform.hil_sim.server import EpisodeServer
+    from swarmform.hil_sim.templates import builtin
+    from swarmform.runtime.keys import Keys, config
+    from swarmform.runtime.run import RunSpec, free_port, shutdown
 
     spec = RunSpec(n=n, templates=[builtin(SHAPE, n)], model=export, mode=mode, rate=rate, horizon=ticks)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -242,10 +241,10 @@ def latency(paths: list[str | None]) -> dict:
 
 
 def local_run(export: Path, n: int, ticks: int, seed: int = 0) -> dict:
-    from hil_sim.server import EpisodeServer
-    from hil_sim.templates import builtin
-    from runtime.engine import NativeEngine
-    from runtime.local import run_local
+    from swarmform.hil_sim.server import EpisodeServer
+    from swarmform.hil_sim.templates import builtin
+    from swarmform.runtime.engine import NativeEngine
+    from swarmform.runtime.local import run_local
 
     server = EpisodeServer(builtin(SHAPE, n), seed, 0, ticks)
     engines = [NativeEngine(export, i, 5000) for i in range(n)]
@@ -270,7 +269,7 @@ def machine_note() -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--model", type=Path, default=REPO / "models" / "n10.pt")
+    ap.add_argument("--model", type=Path, default=MODELS / "n10.pt")
     ap.add_argument("--export", type=Path, default=None, help="an export folder (default: build one)")
     ap.add_argument("--lockstep", default="10,28,100", help="team sizes of the lockstep table")
     ap.add_argument("--ticks", type=int, default=100, help="lockstep ticks per run")

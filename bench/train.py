@@ -13,12 +13,12 @@ import time
 
 import torch
 
-from hil_sim.templates import resolve
-from hil_sim.world import World
-from trainer.actor import Actor
-from trainer.critic import Critic
-from trainer.dagger import BCConfig, collect, train_epoch
-from trainer.mappo import PPOConfig, rollout, update
+from swarmform.hil_sim.templates import resolve
+from swarmform.hil_sim.world import World
+from swarmform.trainer.actor import Actor
+from swarmform.trainer.critic import Critic
+from swarmform.trainer.dagger import BCConfig, collect, train_epoch
+from swarmform.trainer.mappo import PPOConfig, rollout, update
 
 CASES = [(10, 64, 100), (28, 16, 100)]  # N, envs, rollout steps
 

@@ -14,11 +14,11 @@ import time
 
 import torch
 
-from hil_sim import World
-from hil_sim.reference import ReferenceWorld
-from hil_sim.start import sample_batch
-from hil_sim.templates import builtin
-from trainer.teacher import SpringTeacher, spring_action_one
+from swarmform.hil_sim import World
+from swarmform.hil_sim.reference import ReferenceWorld
+from swarmform.hil_sim.start import sample_batch
+from swarmform.hil_sim.templates import builtin
+from swarmform.trainer.teacher import SpringTeacher, spring_action_one
 
 CASES = [(10, 64), (10, 1024), (28, 16), (28, 256), (100, 16)]
 

@@ -12,9 +12,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from hil_sim.config import DEFAULT
-from trainer import contract
-from trainer.actor import ARCH
+from swarmform.hil_sim.config import DEFAULT
+from swarmform.trainer import contract
+from swarmform.trainer.actor import ARCH
 
 CTYPE = {np.dtype(np.float32): "float", np.dtype(np.int8): "int8_t", np.dtype(np.int32): "int32_t",
          np.dtype(np.uint8): "uint8_t"}

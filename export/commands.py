@@ -10,11 +10,12 @@ import sys
 import time
 from pathlib import Path
 
-from hil_sim.config import horizon_for
-from hil_sim.templates import BUILTIN, ShapeError, builtin, resolve
-from trainer.actor import ARCH
-from trainer.checkpoint import load_model
-from trainer.contract import CONTRACT_VERSION, EDGE_DIM, K_MAX, N_MAX, NODE_DIM
+from swarmform.hil_sim.config import horizon_for
+from swarmform.hil_sim.templates import BUILTIN, ShapeError, builtin, resolve
+from swarmform.toolchain.targets import TARGETS
+from swarmform.trainer.actor import ARCH
+from swarmform.trainer.checkpoint import load_model
+from swarmform.trainer.contract import CONTRACT_VERSION, EDGE_DIM, K_MAX, N_MAX, NODE_DIM
 
 from . import codegen, footprint, onnx_graph
 from .errors import ExportError, OutputFolderError
@@ -138,7 +139,7 @@ def export(model: str | Path, scheme: str, out: str | Path, target: str = "host"
         f"{macs} MACs per tick at K_MAX = {K_MAX}")
     if scheme == "int8":
         log("  formats: " + " ".join(f"{k}=Q{v}" for k, v in qm.fracs.items()))
-    if not footprint.TARGETS[target].fpu and scheme != "int8":
+    if not TARGETS[target].fpu and scheme != "int8":
         log(f"  note: {target} has no FPU; {scheme} runs in software float there (int8 is integer-only)")
     log(f"  files: {', '.join(OWN_FILES)}; {manifest['export_seconds']:.1f} s")
     return manifest

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from hil_sim.errors import InputError
+from swarmform.hil_sim.errors import InputError
 
 
 class ExportError(InputError):

@@ -14,41 +14,14 @@ import re
 import shutil
 import subprocess
 import tempfile
-from dataclasses import dataclass
 from pathlib import Path
 
-from trainer.contract import EDGE_DIM, K_MAX, NODE_DIM
+from swarmform.toolchain.targets import KB, TARGETS
+from swarmform.trainer.contract import EDGE_DIM, K_MAX, NODE_DIM
 
 from .errors import BudgetError
 
-KB = 1024
 FLASH_SHARE, RAM_SHARE = 0.5, 0.25
-
-
-@dataclass(frozen=True)
-class Target:
-    name: str
-    ram: int
-    flash: int
-    fpu: bool
-    cc: str | None  # cross compiler (None: the host's gcc)
-    flags: tuple[str, ...]
-    size_tool: str = "size"
-
-
-TARGETS = {
-    "host": Target("host", 0, 0, True, None, ("-Os",)),
-    "rp2040": Target("rp2040", 264 * KB, 2048 * KB, False, "arm-none-eabi-gcc",
-                     ("-mcpu=cortex-m0plus", "-mthumb", "-Os"), "arm-none-eabi-size"),
-    "rp2350": Target("rp2350", 520 * KB, 4096 * KB, True, "arm-none-eabi-gcc",
-                     ("-mcpu=cortex-m33", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv5-sp-d16", "-Os"),
-                     "arm-none-eabi-size"),
-    "esp32": Target("esp32", 520 * KB, 4096 * KB, True, "xtensa-esp32-elf-gcc", ("-mlongcalls", "-Os"),
-                    "xtensa-esp32-elf-size"),
-    "esp32c3": Target("esp32c3", 400 * KB, 4096 * KB, False, "riscv64-unknown-elf-gcc",
-                      ("--specs=picolibc.specs", "-march=rv32imc", "-mabi=ilp32", "-Os"),
-                     "riscv64-unknown-elf-size"),
-}
 
 
 def macs_per_tick(hidden: int, k: int = K_MAX, node_dim: int = NODE_DIM, edge_dim: int = EDGE_DIM) -> int:
@@ -151,7 +124,7 @@ def object_sizes(export_dir: Path, scheme: str, target: str) -> dict:
     """Compile the policy for `target` (its cross compiler if installed, else the host's gcc)
     and measure: code (text + the kernels' own const tables), weights (policy_model.o const
     data), static RAM (data + bss of everything)."""
-    from .host import CORE, STRICT
+    from swarmform.toolchain.host import CORE, STRICT
 
     cc, size_tool, cross = compiler_for(target)
     flags = [*STRICT, *(TARGETS[target].flags if cross else ("-Os",)), "-ffunction-sections",

@@ -22,8 +22,8 @@ import numpy as np
 import onnx
 from onnx import TensorProto, helper, numpy_helper
 
-from trainer.actor import Actor
-from trainer.contract import EDGE_DIM, K_MAX, NODE_DIM
+from swarmform.trainer.actor import Actor
+from swarmform.trainer.contract import EDGE_DIM, K_MAX, NODE_DIM
 
 OPSET = 17
 IR_VERSION = 8  # onnxruntime >= 1.14 reads it

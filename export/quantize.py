@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from trainer.actor import Actor
+from swarmform.trainer.actor import Actor
 
 from .errors import ScaleOverflowError
 

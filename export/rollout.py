@@ -19,11 +19,11 @@ from dataclasses import dataclass
 import torch
 from torch.nn import functional as F
 
-from hil_sim.templates import Template
-from hil_sim.world import World
-from trainer.actor import Actor
-from trainer.contract import K_MAX
-from trainer.observe import Obs, observe
+from swarmform.hil_sim.templates import Template
+from swarmform.hil_sim.world import World
+from swarmform.trainer.actor import Actor
+from swarmform.trainer.contract import K_MAX
+from swarmform.trainer.observe import Obs, observe
 
 CALIB_SEED_BASE = 2_000_000
 PARITY_SEED_BASE = 3_000_000

@@ -21,13 +21,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from hil_sim.benchmark import EvalSpec, format_table, run_protocol
-from hil_sim.config import horizon_for
-from hil_sim.scoring import mean_row
-from hil_sim.templates import resolve
-from trainer.checkpoint import load_model
-from trainer.observe import observe
-from trainer.policy import ActorPolicy
+from swarmform.hil_sim.benchmark import EvalSpec, format_table, run_protocol
+from swarmform.hil_sim.config import horizon_for
+from swarmform.hil_sim.scoring import mean_row
+from swarmform.hil_sim.templates import resolve
+from swarmform.trainer.checkpoint import load_model
+from swarmform.trainer.observe import observe
+from swarmform.trainer.policy import ActorPolicy
 
 from .errors import ArtefactError
 from .host import PolicyLib
@@ -101,7 +101,7 @@ def ref_tick(ref, fracs, b: BoardBatch, h: np.ndarray):
 
 class CPolicy:
     """The compiled C policy as a benchmark-protocol policy (trainer.policy.ActorPolicy's
-    interface): features from trainer.observe, then the three C stages per robot."""
+    interface): features from swarmform.trainer.observe, then the three C stages per robot."""
 
     def __init__(self, lib: PolicyLib, fracs: dict[str, int] | None = None, name: str | None = None):
         self.lib, self.fracs = lib, fracs

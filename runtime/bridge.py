@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import threading
 
-from hil_sim.errors import InputError
+from swarmform.hil_sim.errors import InputError
 
 from . import protocol as P
 

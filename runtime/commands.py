@@ -1,16 +1,13 @@
-"""Command handlers of the runtime room: `swarmform run`, `swarmform board`, `swarmform demo`."""
+"""Command handlers of the runtime room: `swarmform run` and `swarmform board`."""
 
 from __future__ import annotations
 
-import os
-import time
 from pathlib import Path
 
-from hil_sim.errors import InputError
+from swarmform.hil_sim.errors import InputError
 
 # Only the parsers are built when `swarmform` starts; zenoh, the engines and the world load when a
 # runtime command runs.
-REPO = Path(__file__).resolve().parent.parent
 BACKENDS = ("native", "onnx", "torch")  # runtime/engine.py
 
 
@@ -26,7 +23,7 @@ def _model_for(backend: str, model: str) -> Path:
 
 
 def _noise(values):
-    from hil_sim.config import SensorNoise
+    from swarmform.hil_sim.config import SensorNoise
 
     if not values:
         return None
@@ -39,8 +36,8 @@ def _noise(values):
 
 
 def spec_from_args(args):
-    from hil_sim.server import RadioConfig
-    from hil_sim.templates import resolve
+    from swarmform.hil_sim.server import RadioConfig
+    from swarmform.hil_sim.templates import resolve
 
     from .run import RunSpec
 
@@ -65,7 +62,7 @@ def spec_from_args(args):
 
 
 def report(spec, rr, args) -> None:
-    from hil_sim.benchmark import write_dump, write_json
+    from swarmform.hil_sim.benchmark import write_dump, write_json
 
     from .run import table
 
@@ -84,7 +81,7 @@ def report(spec, rr, args) -> None:
     if args.dump_final:
         write_dump(args.dump_final, spec.n, rr.results)
     if args.plot:
-        from hil_sim.plot import plot_finals
+        from swarmform.hil_sim.plot import plot_finals
 
         plot_finals(args.plot, rr.results, per_shape=max(1, min(4, spec.episodes)),
                     title=f"{spec.backend} boards over Zenoh, N = {spec.n}")
@@ -113,35 +110,6 @@ def cmd_board(args) -> int:
     print(f"board {args.id} ({args.backend}) joining run {args.run!r} at {args.connect}", flush=True)
     serve(args.connect, args.run, [(args.id, engine)], args.layer_timeout_ms, zenoh_mode=args.zenoh_mode,
           max_s=args.max_s)
-    return 0
-
-
-def cmd_demo(args) -> int:
-    """The main job: export the shipped N = 10 model to int8 C, build the host firmware, run 10 native
-    boards over Zenoh in lockstep on the four shapes, print the table, save a PNG."""
-    from export.commands import export
-    from export.host import build_host_port
-    from hil_sim.templates import resolve
-
-    from .run import RunSpec, run
-
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    t0 = time.monotonic()
-    exp = out / "n10-int8"
-    print(f"[1/3] export {args.model} -> {exp} (int8, RP2040 budget)", flush=True)
-    export(args.model, "int8", exp, target="rp2040", calib=args.calib, force=True)
-    print("[2/3] build the host firmware (firmware/core + ports/host)", flush=True)
-    prog = build_host_port(exp)
-    print(f"      {prog} ({os.path.getsize(prog):,} bytes)", flush=True)
-    print(f"[3/3] 10 native boards over Zenoh, lockstep, {args.episodes} episode(s) per shape", flush=True)
-    spec = RunSpec(n=10, templates=resolve("all", 10), model=exp, backend="native", mode="lockstep",
-                   episodes=args.episodes, seed=args.seed, horizon=args.horizon)
-    rr = run(spec, log_path=str(out / "demo_log.jsonl"))
-    args.json, args.dump_final, args.plot = str(out / "demo.json"), None, str(out / "demo_final.png")
-    report(spec, rr, args)
-    print(f"wrote {args.plot}, {args.json}, {out / 'demo_log.jsonl'}; "
-          f"demo took {time.monotonic() - t0:.0f} s")
     return 0
 
 
@@ -184,15 +152,7 @@ def add_parsers(sub) -> None:
     p.add_argument("--zenoh-mode", default="client", choices=["client", "peer"])
     p.add_argument("--max-s", type=float, default=None, help="leave after this many seconds")
 
-    p = sub.add_parser("demo", help="export n10 to int8 C, build the host firmware, 10 boards over Zenoh")
-    p.add_argument("--model", default=str(REPO / "models" / "n10.pt"))
-    p.add_argument("--out", default="demo_out", help="folder for the export, PNG, JSON and log")
-    p.add_argument("--episodes", type=int, default=2, help="per shape")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--horizon", type=int, default=None)
-    p.add_argument("--calib", type=int, default=8, help="int8 calibration episodes")
-
 
 def dispatch(args) -> int:
-    return {"run": cmd_run, "board": cmd_board, "demo": cmd_demo}[args.command](args)
+    return {"run": cmd_run, "board": cmd_board}[args.command](args)
 

@@ -22,8 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hil_sim.errors import InputError
-from runtime import protocol as P
+from swarmform.hil_sim.errors import InputError
+from swarmform.runtime import protocol as P
 
 FW_VERSION = 0x000100  # board.h BOARD_FW_VERSION
 NO_FIELD = 0xFFFF
@@ -193,7 +193,7 @@ _LIBS: dict[Path, ctypes.CDLL] = {}
 
 
 def _board_lib(export_dir: Path) -> ctypes.CDLL:
-    from export.host import CORE, PORTS, board_sources, compile_shared
+    from swarmform.toolchain.host import CORE, PORTS, board_sources, compile_shared
 
     src = [*board_sources(export_dir), PORTS / "host" / "board_lib.c"]
     for s in src:
@@ -321,8 +321,8 @@ class TorchStages:
     def __init__(self, checkpoint: Path):
         import torch
 
-        from trainer.checkpoint import load_model
-        from trainer.contract import CONTRACT_VERSION, K_MAX, N_MAX
+        from swarmform.trainer.checkpoint import load_model
+        from swarmform.trainer.contract import CONTRACT_VERSION, K_MAX, N_MAX
 
         self.torch = torch
         actor, meta = load_model(_checkpoint_of(checkpoint))
@@ -357,7 +357,7 @@ class PyEngine(Engine):
     def __init__(self, stages, board_id: int, layer_timeout_ms: int):
         import torch
 
-        from trainer import contract
+        from swarmform.trainer import contract
 
         self.torch, self.contract = torch, contract
         self.stages, self.backend = stages, stages.backend

@@ -13,7 +13,7 @@ from collections import deque
 
 import numpy as np
 
-from hil_sim.server import EpisodeResult, EpisodeServer
+from swarmform.hil_sim.server import EpisodeResult, EpisodeServer
 
 from . import protocol as P
 from .slots import run_in_process

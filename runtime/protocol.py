@@ -1,6 +1,6 @@
 """The board wire protocol (firmware/PROTOCOL.md), defined once: the table below and its codec.
 
-`scripts`: `python -m runtime.protocol_header` writes firmware/core/protocol_defs.h from this
+`scripts`: `python -m swarmform.runtime.protocol_header` writes firmware/core/protocol_defs.h from this
 table, and a test checks the committed header equals the generated one, so the C codec and this
 one cannot drift.  A frame on the wire is COBS(body) followed by one 0x00 delimiter, where
 body = version u8 | type u8 | payload | CRC-16/CCITT-FALSE (u16, little-endian) over

@@ -20,12 +20,12 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from hil_sim.benchmark import EVAL_SEED_BASE, EvalSpec, ShapeResult, format_table
-from hil_sim.config import DEFAULT, SensorNoise, horizon_for
-from hil_sim.errors import InputError
-from hil_sim.scoring import summarize
-from hil_sim.server import EpisodeServer, RadioConfig
-from hil_sim.templates import Template
+from swarmform.hil_sim.benchmark import EVAL_SEED_BASE, EvalSpec, ShapeResult, format_table
+from swarmform.hil_sim.config import DEFAULT, SensorNoise, horizon_for
+from swarmform.hil_sim.errors import InputError
+from swarmform.hil_sim.scoring import summarize
+from swarmform.hil_sim.server import EpisodeServer, RadioConfig
+from swarmform.hil_sim.templates import Template
 
 from .board import worker_main
 from .keys import Keys, config
@@ -100,7 +100,7 @@ class StatusLine:
         if not self.enabled:
             return
         if row["tick"] % 10 == 0 or server.done:
-            from hil_sim.scoring import score_episode
+            from swarmform.hil_sim.scoring import score_episode
 
             self.match = score_episode(server.positions(), server.template.points, DEFAULT.d).match_d
         sys.stderr.write(f"\r{server.template.name:<12} ep {server.episode:<3} tick {row['tick'] + 1:>4}/"

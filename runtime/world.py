@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import zenoh
 
-from hil_sim.server import EpisodeResult, EpisodeServer, Sensed
+from swarmform.hil_sim.server import EpisodeResult, EpisodeServer, Sensed
 
 from . import protocol as P
 from . import slots as S

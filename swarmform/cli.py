@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from hil_sim.errors import InputError
+from swarmform.hil_sim.errors import InputError
 
 
 def _add_eval_args(p: argparse.ArgumentParser, n_default: int | None = 10) -> None:
@@ -110,9 +110,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the run's layer timeout (the board keeps its own; default 5000)")
     p.add_argument("--hello-timeout", type=float, default=3.0,
                    help="seconds to wait for the board's HELLO after the port opens (default 3)")
-    from runtime.commands import add_parsers as add_runtime_parsers
+    from swarmform.demo import add_parser as add_demo_parser
+    from swarmform.runtime.commands import add_parsers as add_runtime_parsers
 
     add_runtime_parsers(sub)
+    add_demo_parser(sub)
     return ap
 
 
@@ -120,28 +122,31 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         if args.command == "teacher":
-            from trainer.commands import cmd_teacher
+            from swarmform.trainer.commands import cmd_teacher
             return cmd_teacher(args)
         if args.command in ("train", "eval", "plot"):
-            from trainer import commands
+            from swarmform.trainer import commands
             return getattr(commands, f"cmd_{args.command}")(args)
         if args.command == "score":
-            from hil_sim.commands import cmd_score
+            from swarmform.hil_sim.commands import cmd_score
             return cmd_score(args)
         if args.command in ("export", "verify"):
-            from export import commands as export_commands
+            from swarmform.export import commands as export_commands
             return getattr(export_commands, f"cmd_{args.command}")(args)
         if args.command == "firmware":
-            from export.firmware_build import cmd_firmware
+            from swarmform.toolchain.firmware_build import cmd_firmware
             return cmd_firmware(args)
-        if args.command in ("run", "board", "demo"):
-            from runtime.commands import dispatch
+        if args.command == "demo":
+            from swarmform.demo import cmd_demo
+            return cmd_demo(args)
+        if args.command in ("run", "board"):
+            from swarmform.runtime.commands import dispatch
             return dispatch(args)
         if args.command == "flash":
-            from runtime.flash import cmd_flash
+            from swarmform.toolchain.flash import cmd_flash
             return cmd_flash(args)
         if args.command == "bridge":
-            from runtime.bridge import cmd_bridge
+            from swarmform.runtime.bridge import cmd_bridge
             return cmd_bridge(args)
     except InputError as exc:
         print(f"swarmform {args.command}: error: {exc}", file=sys.stderr)

@@ -29,7 +29,7 @@ def n10_export(tmp_path_factory):
 
     def get(scheme: str) -> Path:
         if scheme not in made:
-            from export.commands import export
+            from swarmform.export.commands import export
 
             out = tmp_path_factory.mktemp(f"n10_{scheme}") / scheme
             export(REPO / "models" / "n10.pt", scheme, out, "rp2040" if scheme == "int8" else "host", 1,

@@ -11,7 +11,7 @@ import time
 import numpy as np
 from test_obs import py_observe
 
-from runtime import protocol as P
+from swarmform.runtime import protocol as P
 
 H = 32
 

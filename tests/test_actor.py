@@ -9,13 +9,13 @@ import pytest
 import torch
 from torch.distributions import Normal
 
-from hil_sim.start import EpisodeStart, sample_batch
-from hil_sim.templates import builtin
-from hil_sim.world import World
-from trainer.actor import HIDDEN, Actor
-from trainer.board import board_inputs, board_tick
-from trainer.contract import EDGE_DIM, K_MAX, NODE_DIM
-from trainer.observe import observe
+from swarmform.hil_sim.start import EpisodeStart, sample_batch
+from swarmform.hil_sim.templates import builtin
+from swarmform.hil_sim.world import World
+from swarmform.trainer.actor import HIDDEN, Actor
+from swarmform.trainer.board import board_inputs, board_tick
+from swarmform.trainer.contract import EDGE_DIM, K_MAX, NODE_DIM
+from swarmform.trainer.observe import observe
 
 TOL = 1e-5
 

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from toolchain import require, required
 
 REPO = Path(__file__).resolve().parent.parent
@@ -27,7 +28,7 @@ def test_rp2040_int8_tick_counts_and_equals_host(n10_export):
             if required():
                 pytest.fail(f"python package {mod} missing (pip install -e .[dev])", pytrace=False)
             pytest.skip(f"python package {mod} missing")
-    from export.host import PolicyLib
+    from swarmform.toolchain.host import PolicyLib
 
     policy = n10_export("int8")
     r = _bench().run_tick("rp2040", policy, 8, seed=3)

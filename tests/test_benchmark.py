@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from hil_sim.benchmark import (
+from swarmform.hil_sim.benchmark import (
     EvalSpec,
     format_table,
     run_protocol,
@@ -18,10 +18,10 @@ from hil_sim.benchmark import (
     write_dump,
     write_json,
 )
-from hil_sim.config import DEFAULT, SensorNoise, episodes_for, horizon_for
-from hil_sim.scoring import METRICS, score_episode
-from hil_sim.start import sample_batch
-from hil_sim.templates import builtin
+from swarmform.hil_sim.config import DEFAULT, SensorNoise, episodes_for, horizon_for
+from swarmform.hil_sim.scoring import METRICS, score_episode
+from swarmform.hil_sim.start import sample_batch
+from swarmform.hil_sim.templates import builtin
 
 
 def test_world_constants_are_benchmark_md():

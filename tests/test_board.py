@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 from test_obs import py_observe, robot
 
-from export.verify import to_fixed
-from runtime import protocol as P
-from trainer import contract
+from swarmform.export.verify import to_fixed
+from swarmform.runtime import protocol as P
+from swarmform.trainer import contract
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
@@ -28,7 +28,7 @@ def built(request, n10_export):
     from toolchain import require
 
     require("gcc")
-    from export.host import CORE, PolicyLib, compile_shared, nn_sources
+    from swarmform.toolchain.host import CORE, PolicyLib, compile_shared, nn_sources
 
     d = n10_export(request.param)
     src = [CORE / n for n in ("board.c", "obs.c", "protocol.c", "cobs.c", "crc16.c", "policy.c")]

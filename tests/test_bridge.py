@@ -31,11 +31,11 @@ import numpy as np
 import pytest
 from port_link import stop_processes
 
-from hil_sim.benchmark import EVAL_SEED_BASE
-from hil_sim.server import EpisodeServer, RadioConfig
-from hil_sim.templates import builtin
-from runtime import protocol as P
-from runtime.bridge import SerialEngine, SerialPortError
+from swarmform.hil_sim.benchmark import EVAL_SEED_BASE
+from swarmform.hil_sim.server import EpisodeServer, RadioConfig
+from swarmform.hil_sim.templates import builtin
+from swarmform.runtime import protocol as P
+from swarmform.runtime.bridge import SerialEngine, SerialPortError
 
 N = 10
 SHAPE = "circular"
@@ -62,7 +62,7 @@ def host_exe(n10_export):
     from toolchain import require
 
     require("gcc")
-    from export.host import build_host_port
+    from swarmform.toolchain.host import build_host_port
 
     return build_host_port(n10_export("f32"))
 
@@ -179,11 +179,11 @@ def test_mixed_team_flies_like_the_emulated_one(scheme, serial_mod, n10_export, 
     require("gcc")
     qemu = require("qemu-system-arm")
     cc = require("arm-none-eabi-gcc")
-    from export.host import build_host_port, build_qemu_port
-    from runtime.board import serve
-    from runtime.engine import NativeEngine
-    from runtime.local import run_local
-    from runtime.run import RunSpec, free_port, run
+    from swarmform.runtime.board import serve
+    from swarmform.runtime.engine import NativeEngine
+    from swarmform.runtime.local import run_local
+    from swarmform.runtime.run import RunSpec, free_port, run
+    from swarmform.toolchain.host import build_host_port, build_qemu_port
 
     export = n10_export(scheme)
     host, image = build_host_port(export), build_qemu_port(export, cc)

@@ -7,9 +7,9 @@ import os
 import pytest
 import torch
 
-from hil_sim.errors import InputError
-from trainer.actor import ARCH, Actor
-from trainer.checkpoint import (
+from swarmform.hil_sim.errors import InputError
+from swarmform.trainer.actor import ARCH, Actor
+from swarmform.trainer.checkpoint import (
     FORMAT,
     ModelFileError,
     atomic_save,
@@ -18,7 +18,7 @@ from trainer.checkpoint import (
     save_model,
     weights_hash,
 )
-from trainer.contract import CONTRACT_VERSION
+from swarmform.trainer.contract import CONTRACT_VERSION
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 

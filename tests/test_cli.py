@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from hil_sim.scoring import METRICS, score_episode
-from hil_sim.templates import builtin
 from swarmform.cli import main
+from swarmform.hil_sim.scoring import METRICS, score_episode
+from swarmform.hil_sim.templates import builtin
 
 ROW_KEYS = {"shape", *METRICS}
 

@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 import torch
 
-from hil_sim.config import DEFAULT
-from hil_sim.start import EpisodeStart, sample_batch
-from hil_sim.templates import builtin
-from hil_sim.world import World
-from trainer.contract import (
+from swarmform.hil_sim.config import DEFAULT
+from swarmform.hil_sim.start import EpisodeStart, sample_batch
+from swarmform.hil_sim.templates import builtin
+from swarmform.hil_sim.world import World
+from swarmform.trainer.contract import (
     EDGE_DIM,
     EDGE_FEATURES,
     K_MAX,
@@ -29,7 +29,7 @@ from trainer.contract import (
     keep_nearest,
     table_rows,
 )
-from trainer.observe import observe
+from swarmform.trainer.observe import observe
 
 D, R, V = DEFAULT.d, DEFAULT.r_comm, DEFAULT.v_max
 F64 = torch.float64

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 import torch
 
-from runtime import engine as En
-from runtime import protocol as P
+from swarmform.runtime import engine as En
+from swarmform.runtime import protocol as P
 
 REPO = Path(__file__).resolve().parent.parent
 CKPT = REPO / "models" / "n10.pt"
@@ -39,8 +39,8 @@ def _decode_all(frames):
 
 # ---- an N=10 world, its frames, and the test as the radio ----------------------------------------
 def _world(seed=0, n=10):
-    from hil_sim.templates import builtin
-    from hil_sim.world import World
+    from swarmform.hil_sim.templates import builtin
+    from swarmform.hil_sim.world import World
 
     w = World(n, dtype=torch.float32)  # the frames carry float32: the world holds exactly those
     w.reset(builtin("hexagonal", n), seed=seed, episodes=1)
@@ -49,7 +49,7 @@ def _world(seed=0, n=10):
 
 def _frames(world, tick, e=0):
     """Per robot: EPISODE and SENSE wire frames (ids are slots), and whom it senses."""
-    from trainer.observe import body_velocity
+    from swarmform.trainer.observe import body_velocity
 
     s = world.sense()
     vb = body_velocity(world)[e]
@@ -106,8 +106,8 @@ def _run(backend, model, world_seed=0, ticks=2):
 
 def _reference(world_seed=0, ticks=2):
     """trainer.board.board_tick on the same world: tanh(mu), the deterministic action the C sends."""
-    from trainer.board import board_tick
-    from trainer.checkpoint import load_model
+    from swarmform.trainer.board import board_tick
+    from swarmform.trainer.checkpoint import load_model
 
     actor, _ = load_model(CKPT)
     w = _world(world_seed)
@@ -167,7 +167,7 @@ def test_hello_is_the_same_from_every_backend(exports, gcc):
 
 
 def test_bad_inputs_raise_input_errors(tmp_path, exports):
-    from hil_sim.errors import InputError
+    from swarmform.hil_sim.errors import InputError
 
     with pytest.raises(InputError, match="manifest.json"):
         En.open_engine("onnx", tmp_path, 0, TIMEOUT)
@@ -358,7 +358,7 @@ def test_the_native_path_never_loads_trainer(exports, gcc):
     import subprocess
     import sys
 
-    code = ("import sys; from runtime.engine import open_engine; "
+    code = ("import sys; from swarmform.runtime.engine import open_engine; "
             f"e = open_engine('native', {str(exports['f32'])!r}, 1, 20); e.hello(); "
             "bad = sorted(m for m in sys.modules if m.split('.')[0] == 'trainer'); "
             "print(bad); sys.exit(1 if bad else 0)")

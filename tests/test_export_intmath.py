@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from export import reference as R
+from swarmform.export import reference as R
 
 LSB = 2.0**-15
 X16 = np.arange(-32767, 32768, dtype=np.int64)  # every stored int16 activation
@@ -76,7 +76,7 @@ def nn():
     from toolchain import require
 
     require("gcc")
-    from export.host import NNLib
+    from swarmform.toolchain.host import NNLib
 
     return NNLib()
 

@@ -13,15 +13,15 @@ import numpy as np
 import pytest
 import torch
 
-from export.onnx_graph import OnnxPolicy
-from export.quantize import quantize
-from export.reference import reference_for
-from export.rollout import reference_step, rollouts, trace
-from hil_sim.templates import builtin, resolve
 from swarmform.cli import main
-from trainer import contract
-from trainer.actor import Actor
-from trainer.checkpoint import save_model, weights_hash
+from swarmform.export.onnx_graph import OnnxPolicy
+from swarmform.export.quantize import quantize
+from swarmform.export.reference import reference_for
+from swarmform.export.rollout import reference_step, rollouts, trace
+from swarmform.hil_sim.templates import builtin, resolve
+from swarmform.trainer import contract
+from swarmform.trainer.actor import Actor
+from swarmform.trainer.checkpoint import save_model, weights_hash
 
 SHAPES = ["triangular", "hexagonal", "circular", "rectangular"]
 VALID = {"succ@0.4d": 0.0, "succ@0.25d": 0.0, "agent_match": 0.0, "match_d": 1.0, "coll_per_n": 0.0}
@@ -127,7 +127,7 @@ def test_export_is_deterministic(model, exports, tmp_path):
 @pytest.mark.toolchain
 @pytest.mark.parametrize("scheme", ["f32", "w8a32", "int8"])
 def test_generated_and_core_c_compile_strict(exports, scheme, tmp_path):
-    from export.host import CORE, STRICT, nn_sources
+    from swarmform.toolchain.host import CORE, STRICT, nn_sources
 
     cc = _gcc()
     d = exports[scheme]
@@ -152,9 +152,8 @@ def test_generated_and_core_c_compile_strict(exports, scheme, tmp_path):
 def test_cross_compiles_strict_for_the_boards(exports, target, scheme, compiler):
     """The core and the generated model build -Werror -pedantic with each board's cross compiler,
     and the footprint is measured from those objects (not the host stand-in)."""
+    from swarmform.export import footprint
     from toolchain import require
-
-    from export import footprint
 
     require(compiler)
     sizes = footprint.object_sizes(exports[scheme], scheme, target)
@@ -166,7 +165,7 @@ def test_cross_compiles_strict_for_the_boards(exports, target, scheme, compiler)
 @pytest.mark.toolchain
 def test_int8_path_uses_no_float(exports, tmp_path):
     """Cores without an FPU: the int8 kernels and stages compile with float registers disabled."""
-    from export.host import CORE, STRICT
+    from swarmform.toolchain.host import CORE, STRICT
 
     cc = _gcc()
     if platform.machine() not in ("x86_64", "AMD64"):
@@ -215,8 +214,8 @@ def test_onnx_loads_and_matches_torch(model, exports, batches):
 
 @pytest.mark.toolchain
 def test_end_to_end_step_parity_every_scheme(model, exports, batches):
-    from export.host import PolicyLib
-    from export.verify import c_tick, ref_tick
+    from swarmform.export.verify import c_tick, ref_tick
+    from swarmform.toolchain.host import PolicyLib
 
     _gcc()
     _, actor = model
@@ -249,13 +248,13 @@ def test_end_to_end_step_parity_every_scheme(model, exports, batches):
 
 @pytest.mark.toolchain
 def test_c_policy_acts_like_torch_along_a_trajectory(model, exports):
-    """The C policy behind the benchmark interface (features from trainer.observe, the three stages
+    """The C policy behind the benchmark interface (features from swarmform.trainer.observe, the three stages
     per robot, its own GRU state carried between ticks), on the trajectory torch drives.  (Driving
     two worlds apart would compare chaos: contacts amplify 1e-7 differences within tens of steps.)"""
-    from export.host import PolicyLib
-    from export.verify import CPolicy
-    from hil_sim.world import World
-    from trainer.policy import ActorPolicy
+    from swarmform.export.verify import CPolicy
+    from swarmform.hil_sim.world import World
+    from swarmform.toolchain.host import PolicyLib
+    from swarmform.trainer.policy import ActorPolicy
 
     _gcc()
     _, actor = model

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import torch
 
-from export import reference as R
-from export.quantize import quantize
-from trainer.actor import Actor
-from trainer.contract import EDGE_DIM, K_MAX
+from swarmform.export import reference as R
+from swarmform.export.quantize import quantize
+from swarmform.trainer.actor import Actor
+from swarmform.trainer.contract import EDGE_DIM, K_MAX
 
 pytestmark = pytest.mark.toolchain
 H = 32
@@ -24,7 +24,7 @@ def nn():
     from toolchain import require
 
     require("gcc")
-    from export.host import NNLib
+    from swarmform.toolchain.host import NNLib
 
     return NNLib()
 

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 import torch
 
-from export import footprint
-from export.errors import ScaleOverflowError
-from export.quantize import FORMAT_KEYS, frac_for, quantize, quantize_multiplier, quantize_rows
-from trainer.actor import Actor
+from swarmform.export import footprint
+from swarmform.export.errors import ScaleOverflowError
+from swarmform.export.quantize import FORMAT_KEYS, frac_for, quantize, quantize_multiplier, quantize_rows
+from swarmform.trainer.actor import Actor
 
 RANGES = dict.fromkeys(FORMAT_KEYS, 4.0)
 

@@ -9,8 +9,9 @@ import subprocess
 
 import pytest
 
-from export.footprint import TARGETS, _kind, _sections
-from export.host import CORE, STRICT
+from swarmform.export.footprint import _kind, _sections
+from swarmform.toolchain.host import CORE, STRICT
+from swarmform.toolchain.targets import TARGETS
 
 FILES = ("protocol.c", "cobs.c", "crc16.c", "obs.c", "mixer.c", "board.c")
 ALLOWED_INCLUDES = {"stdint.h", "stddef.h", "string.h", "math.h"}

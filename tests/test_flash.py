@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from runtime import flash
-from runtime.flash import FlashError
 from swarmform.cli import main
+from swarmform.runtime import flash
+from swarmform.toolchain.flash import FlashError
 
 PY = sys.executable
 

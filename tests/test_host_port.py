@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 from port_link import Link, episode, one_tick, reference_actions, scene, sense, stop_processes
 
-from runtime import protocol as P
-from trainer import contract
+from swarmform.runtime import protocol as P
+from swarmform.trainer import contract
 
 LAYER_MS = 5000  # long: the test, not the deadline, paces the exchange
 
@@ -25,7 +25,7 @@ def built(n10_export):
     from toolchain import require
 
     require("gcc")
-    from export.host import PolicyLib, build_host_port
+    from swarmform.toolchain.host import PolicyLib, build_host_port
 
     d = n10_export("f32")
     return build_host_port(d), PolicyLib(d)

@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hil_sim.config import DEFAULT
+from swarmform.hil_sim.config import DEFAULT
 
 
 class Geometry(ctypes.Structure):
@@ -28,7 +28,7 @@ def lib():
     from toolchain import require
 
     require("gcc")
-    from export.host import CORE, compile_shared
+    from swarmform.toolchain.host import CORE, compile_shared
 
     lib = ctypes.CDLL(str(compile_shared([CORE / "mixer.c"], [CORE], "mixer")))
     lib.mixer_mix.argtypes = [ctypes.POINTER(Geometry), ctypes.c_float, ctypes.c_float,

@@ -7,10 +7,10 @@ from pathlib import Path
 
 import pytest
 
-from hil_sim.benchmark import EvalSpec, run_protocol
-from hil_sim.templates import resolve
-from trainer.checkpoint import load_model
-from trainer.policy import ActorPolicy
+from swarmform.hil_sim.benchmark import EvalSpec, run_protocol
+from swarmform.hil_sim.templates import resolve
+from swarmform.trainer.checkpoint import load_model
+from swarmform.trainer.policy import ActorPolicy
 
 MODELS = sorted((Path(__file__).resolve().parents[1] / "models").glob("n*.pt"))
 

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 import torch
 
-from export.verify import to_fixed
-from trainer import contract
+from swarmform.export.verify import to_fixed
+from swarmform.trainer import contract
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
@@ -25,7 +25,7 @@ def clib(n10_export):
     from toolchain import require
 
     require("gcc")
-    from export.host import CORE, compile_shared
+    from swarmform.toolchain.host import CORE, compile_shared
 
     out = n10_export("f32")
     src = [CORE / "obs.c", HERE / "native" / "host_obs.c"]

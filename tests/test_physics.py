@@ -10,13 +10,13 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hil_sim.config import DEFAULT
-from hil_sim.physics import pair_index, push_apart, unicycle, wrap
-from hil_sim.reference import ReferenceWorld
-from hil_sim.start import EpisodeStart
-from hil_sim.templates import builtin
-from hil_sim.world import World
-from trainer.teacher import spring_action
+from swarmform.hil_sim.config import DEFAULT
+from swarmform.hil_sim.physics import pair_index, push_apart, unicycle, wrap
+from swarmform.hil_sim.reference import ReferenceWorld
+from swarmform.hil_sim.start import EpisodeStart
+from swarmform.hil_sim.templates import builtin
+from swarmform.hil_sim.world import World
+from swarmform.trainer.teacher import spring_action
 
 DC = DEFAULT.contact_dist
 STEP = DEFAULT.v_max * DEFAULT.dt
@@ -230,7 +230,7 @@ def test_push_apart_result_does_not_depend_on_slack(batch, slack):
 
 def test_push_apart_widens_the_slack_when_pushes_reach_skipped_pairs(monkeypatch):
     """A cluster where pushes reach beyond the first slack: the episode is redone, still exact."""
-    import hil_sim.physics as physics
+    import swarmform.hil_sim.physics as physics
 
     calls = []
     inner = physics._sequential_pass

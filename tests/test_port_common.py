@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from runtime import protocol as P
+from swarmform.runtime import protocol as P
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
@@ -29,7 +29,7 @@ def lib():
     from toolchain import require
 
     require("gcc")
-    from export.host import CORE, compile_shared
+    from swarmform.toolchain.host import CORE, compile_shared
 
     src = [CORE / n for n in ("protocol.c", "cobs.c", "crc16.c")]
     src += [PORTS / "common" / "frame_route.c", HERE / "native" / "host_route.c"]
@@ -171,7 +171,7 @@ def loop_lib(n10_export):
     from toolchain import require
 
     require("gcc")
-    from export.host import CORE, board_sources, compile_shared
+    from swarmform.toolchain.host import CORE, board_sources, compile_shared
 
     d = n10_export("f32")
     src = [*board_sources(d), PORTS / "common" / "frame_route.c", HERE / "native" / "host_radio_loop.c",

@@ -12,9 +12,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from runtime import protocol as P
-from runtime.protocol_header import OUT, header
-from trainer import contract
+from swarmform.runtime import protocol as P
+from swarmform.runtime.protocol_header import OUT, header
+from swarmform.trainer import contract
 
 HERE = Path(__file__).resolve().parent
 FAST = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -25,7 +25,7 @@ def clib():
     from toolchain import require
 
     require("gcc")
-    from export.host import CORE, compile_shared
+    from swarmform.toolchain.host import CORE, compile_shared
 
     src = [CORE / "protocol.c", CORE / "cobs.c", CORE / "crc16.c", HERE / "native" / "host_protocol.c"]
     lib = ctypes.CDLL(str(compile_shared(src, [CORE], "protocol")))
@@ -103,7 +103,7 @@ def _f32(v):
 
 # ---- the one definition ---------------------------------------------------------------------------
 def test_committed_header_is_the_generated_one():
-    assert OUT.read_text() == header(), "run: python -m runtime.protocol_header"
+    assert OUT.read_text() == header(), "run: python -m swarmform.runtime.protocol_header"
 
 
 def test_limits_fit_the_contract_and_one_espnow_frame():

@@ -29,10 +29,10 @@ import pytest
 import torch
 from port_link import Link, stop_processes
 
-from hil_sim.templates import builtin
-from hil_sim.world import World
-from runtime import protocol as P
-from trainer.observe import body_velocity
+from swarmform.hil_sim.templates import builtin
+from swarmform.hil_sim.world import World
+from swarmform.runtime import protocol as P
+from swarmform.trainer.observe import body_velocity
 
 pytestmark = pytest.mark.toolchain
 
@@ -54,7 +54,7 @@ def built(request, n10_export):
     qemu = require("qemu-system-arm")
     cc = require("arm-none-eabi-gcc")
     serial = pytest.importorskip("serial")
-    from export.host import build_host_port, build_qemu_port
+    from swarmform.toolchain.host import build_host_port, build_qemu_port
 
     d = n10_export(request.param)
     return request.param, qemu, build_qemu_port(d, cc), build_host_port(d), serial

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 from port_link import Link, one_tick, reference_actions, scene, stop_processes
 
-from runtime import protocol as P
-from trainer import contract
+from swarmform.runtime import protocol as P
+from swarmform.trainer import contract
 
 pytestmark = pytest.mark.toolchain
 
@@ -27,7 +27,7 @@ def built(request, n10_export):
     require("gcc")
     qemu = require("qemu-system-arm")
     cc = require("arm-none-eabi-gcc")
-    from export.host import PolicyLib, build_host_port, build_qemu_port
+    from swarmform.toolchain.host import PolicyLib, build_host_port, build_qemu_port
 
     d = n10_export(request.param)
     return request.param, qemu, build_qemu_port(d, cc), build_host_port(d), PolicyLib(d)

@@ -14,14 +14,14 @@ import pytest
 import torch
 from scipy.sparse.csgraph import shortest_path
 
-from hil_sim.config import DEFAULT
-from hil_sim.server import EpisodeServer, Radio, RadioConfig
-from hil_sim.start import sample_episode, slots_from_latents
-from hil_sim.templates import builtin
-from runtime import slots as S
-from runtime.engine import open_engine
-from runtime.local import run_local
-from runtime.run import RunSpec, free_port, run
+from swarmform.hil_sim.config import DEFAULT
+from swarmform.hil_sim.server import EpisodeServer, Radio, RadioConfig
+from swarmform.hil_sim.start import sample_episode, slots_from_latents
+from swarmform.hil_sim.templates import builtin
+from swarmform.runtime import slots as S
+from swarmform.runtime.engine import open_engine
+from swarmform.runtime.local import run_local
+from swarmform.runtime.run import RunSpec, free_port, run
 
 N = 10
 SHAPE = builtin("circular", N)
@@ -94,8 +94,8 @@ def test_radio_reaches_only_robots_in_range_and_loses_reproducibly():
 
 
 def test_the_world_packs_sense_frames_as_the_codec_does():
-    from runtime import protocol as P
-    from runtime.world import sense_frame
+    from swarmform.runtime import protocol as P
+    from swarmform.runtime.world import sense_frame
 
     server = EpisodeServer(builtin("hexagonal", 28), 4, 1, 10)
     server.step(np.full((28, 2), 0.5))
@@ -123,7 +123,7 @@ def f32(n10_export):
 @pytest.mark.parametrize("backend, loss, noisy", [("native", 0.0, False), ("native", 0.2, False),
                                                   ("native", 0.0, True), ("onnx", 0.0, False)])
 def test_lockstep_over_zenoh_equals_the_in_process_team(f32, backend, loss, noisy):
-    from hil_sim.config import SensorNoise
+    from swarmform.hil_sim.config import SensorNoise
 
     noise = SensorNoise(0.002, 0.02, 0.02) if noisy else None
     ticks = 60 if backend == "native" else 30  # onnx boards are Python: about 1 ms a board-tick
@@ -143,9 +143,9 @@ def test_torch_boards_reproduce_the_batched_world(n10_export):
     Boards get float32 SENSE frames and compute per robot, the batched actor batches in float64
     features: the difference starts at 1e-9 and contacts amplify it (measured 1.7e-7 at tick 100,
     3.6e-5 at tick 150), so positions are held to 1e-6 over the first 100 ticks."""
-    from hil_sim.world import World
-    from trainer.checkpoint import load_model
-    from trainer.policy import ActorPolicy
+    from swarmform.hil_sim.world import World
+    from swarmform.trainer.checkpoint import load_model
+    from swarmform.trainer.policy import ActorPolicy
 
     model = n10_export("f32") / "model.pt"
     rr = run(_spec(model, backend="torch", horizon=100))
@@ -167,8 +167,8 @@ def test_a_listening_board_never_hears_a_robot_out_of_range(f32, tmp_path):
 
     import zenoh
 
-    from runtime import protocol as P
-    from runtime.keys import Keys, config
+    from swarmform.runtime import protocol as P
+    from swarmform.runtime.keys import Keys, config
 
     port = free_port()
     spec = _spec(f32, listen=f"tcp/127.0.0.1:{port}", horizon=40, radio=RadioConfig(loss=0.1))

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 import torch
 
-from hil_sim.config import DEFAULT, SensorNoise
-from hil_sim.sensing import comm_graph, sense
-from hil_sim.start import EpisodeStart
-from hil_sim.templates import builtin
-from hil_sim.world import World
-from trainer.teacher import spring_action
+from swarmform.hil_sim.config import DEFAULT, SensorNoise
+from swarmform.hil_sim.sensing import comm_graph, sense
+from swarmform.hil_sim.start import EpisodeStart
+from swarmform.hil_sim.templates import builtin
+from swarmform.hil_sim.world import World
+from swarmform.trainer.teacher import spring_action
 
 R = DEFAULT.r_comm
 N = 9

@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hil_sim.config import DEFAULT, WorldConfig
-from hil_sim.start import is_connected, sample_batch, sample_episode, slots_from_latents
+from swarmform.hil_sim.config import DEFAULT, WorldConfig
+from swarmform.hil_sim.start import is_connected, sample_batch, sample_episode, slots_from_latents
 
 
 def _pairwise(p: np.ndarray) -> np.ndarray:

@@ -10,12 +10,18 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hil_sim.config import DEFAULT
-from hil_sim.physics import unicycle
-from hil_sim.sensing import sense
-from hil_sim.start import slots_from_latents
-from hil_sim.templates import builtin
-from trainer.teacher import F_NORM_FACTOR, SpringTeacher, force_to_action, spring_action, spring_action_one
+from swarmform.hil_sim.config import DEFAULT
+from swarmform.hil_sim.physics import unicycle
+from swarmform.hil_sim.sensing import sense
+from swarmform.hil_sim.start import slots_from_latents
+from swarmform.hil_sim.templates import builtin
+from swarmform.trainer.teacher import (
+    F_NORM_FACTOR,
+    SpringTeacher,
+    force_to_action,
+    spring_action,
+    spring_action_one,
+)
 
 D = DEFAULT.d
 
@@ -139,7 +145,7 @@ def test_teacher_is_permutation_equivariant(seed):
 
 
 def test_spring_teacher_policy_reads_the_world():
-    from hil_sim.world import World
+    from swarmform.hil_sim.world import World
 
     world = World(6)
     world.reset(builtin("hexagonal", 6), seed=1, episodes=2)

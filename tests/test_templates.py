@@ -9,9 +9,9 @@ import math
 import numpy as np
 import pytest
 
-from hil_sim.config import DEFAULT
-from hil_sim.scoring import score_episode
-from hil_sim.templates import (
+from swarmform.hil_sim.config import DEFAULT
+from swarmform.hil_sim.scoring import score_episode
+from swarmform.hil_sim.templates import (
     BUILTIN,
     ShapeError,
     builtin,

@@ -13,15 +13,15 @@ import numpy as np
 import pytest
 import torch
 
-import trainer.mappo as mappo
-from hil_sim.start import EpisodeStart
-from hil_sim.templates import builtin, resolve
-from hil_sim.world import World
+import swarmform.trainer.mappo as mappo
 from swarmform.cli import main
-from trainer.checkpoint import load_model
-from trainer.dagger import BCConfig, bc_loss, run_bc
-from trainer.mappo import PPOConfig, gae, run_ppo
-from trainer.reward import reward, stress
+from swarmform.hil_sim.start import EpisodeStart
+from swarmform.hil_sim.templates import builtin, resolve
+from swarmform.hil_sim.world import World
+from swarmform.trainer.checkpoint import load_model
+from swarmform.trainer.dagger import BCConfig, bc_loss, run_bc
+from swarmform.trainer.mappo import PPOConfig, gae, run_ppo
+from swarmform.trainer.reward import reward, stress
 
 N = 4
 D = 0.045

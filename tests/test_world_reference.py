@@ -23,13 +23,13 @@ import numpy as np
 import pytest
 import torch
 
-from hil_sim.physics import pair_index
-from hil_sim.reference import ReferenceWorld
-from hil_sim.reference import wrap as ref_wrap
-from hil_sim.start import EpisodeStart, sample_batch, sample_episode
-from hil_sim.templates import BUILTIN, builtin
-from hil_sim.world import World
-from trainer.teacher import spring_action, spring_action_one
+from swarmform.hil_sim.physics import pair_index
+from swarmform.hil_sim.reference import ReferenceWorld
+from swarmform.hil_sim.reference import wrap as ref_wrap
+from swarmform.hil_sim.start import EpisodeStart, sample_batch, sample_episode
+from swarmform.hil_sim.templates import BUILTIN, builtin
+from swarmform.hil_sim.world import World
+from swarmform.trainer.teacher import spring_action, spring_action_one
 
 
 def _pair(n: int, shape: str, seed: int, episode: int = 0):

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import torch
 
-from hil_sim.world import World
+from swarmform.hil_sim.world import World
 
 from .actor import Actor
 from .contract import K_MAX, build_edges, build_node

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import torch
 
-from hil_sim.errors import InputError
+from swarmform.hil_sim.errors import InputError
 
 from .actor import ARCH, Actor
 from .contract import CONTRACT_VERSION, EDGE_DIM, K_MAX, N_MAX, NODE_DIM

@@ -10,9 +10,9 @@ from pathlib import Path
 
 import torch
 
-from hil_sim.benchmark import format_table, run_protocol
-from hil_sim.commands import report, spec_from_args
-from hil_sim.templates import Template, resolve
+from swarmform.hil_sim.benchmark import format_table, run_protocol
+from swarmform.hil_sim.commands import report, spec_from_args
+from swarmform.hil_sim.templates import Template, resolve
 
 from .checkpoint import load_model
 from .policy import ActorPolicy

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-from hil_sim.benchmark import EvalSpec, format_table, run_protocol
-from hil_sim.scoring import mean_row
-from hil_sim.templates import Template
+from swarmform.hil_sim.benchmark import EvalSpec, format_table, run_protocol
+from swarmform.hil_sim.scoring import mean_row
+from swarmform.hil_sim.templates import Template
 
 from .actor import Actor
 from .policy import ActorPolicy

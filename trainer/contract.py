@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import torch
 
-from hil_sim.config import DEFAULT
+from swarmform.hil_sim.config import DEFAULT
 
 CONTRACT_VERSION = 1
 N_MAX = 32  # largest team one model serves: the role code is a one-hot over N_MAX slots

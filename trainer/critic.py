@@ -10,7 +10,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from hil_sim.world import World
+from swarmform.hil_sim.world import World
 
 from .contract import NODE_DIM
 from .reward import stress

@@ -23,9 +23,9 @@ import torch
 from torch.distributions import Normal
 from tqdm import tqdm
 
-from hil_sim.config import horizon_for
-from hil_sim.templates import Template
-from hil_sim.world import World
+from swarmform.hil_sim.config import horizon_for
+from swarmform.hil_sim.templates import Template
+from swarmform.hil_sim.world import World
 
 from .actor import Actor
 from .checkpoint import atomic_save, load_model

@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import torch
 
-from hil_sim import sensing
-from hil_sim.world import World
+from swarmform.hil_sim import sensing
+from swarmform.hil_sim.world import World
 
 from .contract import K_MAX, build_edges, build_node, keep_nearest
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import torch
 
-from hil_sim.world import World
+from swarmform.hil_sim.world import World
 
 W_ENV, W_AGENT, W_COL, W_CONN, W_LIN, W_ANG = 1.0, 0.5, 0.2, 0.5, 0.10, 0.05
 

@@ -11,8 +11,8 @@ import math
 
 import torch
 
-from hil_sim.config import DEFAULT, WorldConfig
-from hil_sim.sensing import Sensing
+from swarmform.hil_sim.config import DEFAULT, WorldConfig
+from swarmform.hil_sim.sensing import Sensing
 
 SPRING_K = 1.0  # k of eq. 3.5
 F_NORM_FACTOR = 0.05  # F_norm = 0.05 d in eq. 3.8

@@ -1,11 +1,12 @@
 """Build firmware/core for the host with gcc and call it through ctypes.
 
 Two libraries: the policy (firmware/core/policy.c + nn/*.c + a generated policy_model.c +
-export/host_batch.c) for verify and the closed loop, and the bare ops (nn/*.c +
-export/host_ops.c) for the per-layer tests; and the ports (firmware/ports/host as a program,
-firmware/ports/qemu as an mps2-an385 image).  Builds go to build/export-host/<key>/ (git-ignored;
-SWARMFORM_BUILD_DIR overrides), keyed by the compiler flags and the bytes of every source and
-header, so an unchanged build is reused and a changed one can never be.
+toolchain/host_batch.c) for verify and the closed loop, and the bare ops (nn/*.c +
+toolchain/host_ops.c) for the per-layer tests; and the ports (firmware/ports/host as a program,
+firmware/ports/qemu as an mps2-an385 image).  Builds go to a cache folder (build_root: build/host/
+in a checkout, git-ignored; ~/.cache/swarmform/build for an installed package; SWARMFORM_BUILD_DIR
+overrides), keyed by the compiler flags and the bytes of every source and header, so an unchanged
+build is reused and a changed one can never be.
 """
 
 from __future__ import annotations
@@ -20,11 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
-from hil_sim.errors import InputError
+from swarmform.firmware import CORE, PORTS, ROOT
+from swarmform.hil_sim.errors import InputError
 
 HERE = Path(__file__).resolve().parent
-REPO = HERE.parent
-CORE = REPO / "firmware" / "core"
 STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"]
 CFLAGS = [*STRICT, "-O2", "-fPIC"]
 SCHEME_NAMES = {1: "f32", 2: "w8a32", 3: "int8"}
@@ -47,7 +47,15 @@ def nn_sources() -> list[Path]:
 
 
 def build_root() -> Path:
-    return Path(os.environ.get("SWARMFORM_BUILD_DIR", REPO / "build" / "export-host"))
+    """Where compiled builds are cached: SWARMFORM_BUILD_DIR, else build/host in a checkout (the
+    firmware folder sits beside pyproject.toml), else the user's cache folder."""
+    if os.environ.get("SWARMFORM_BUILD_DIR"):
+        return Path(os.environ["SWARMFORM_BUILD_DIR"])
+    checkout = ROOT.parent
+    if (checkout / "pyproject.toml").is_file() and os.access(checkout, os.W_OK):
+        return checkout / "build" / "host"
+    cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    return cache / "swarmform" / "build"
 
 
 def compile_cached(cc: str, flags: list[str], sources: list[Path], include_dirs: list[Path], name: str,
@@ -283,7 +291,6 @@ class NNLib:
 
 
 # ---- the ports (firmware/ports/): whole programs over the board core ---------------------------
-PORTS = REPO / "firmware" / "ports"
 BOARD_CORE = ("board.c", "obs.c", "protocol.c", "cobs.c", "crc16.c", "policy.c")
 
 

@@ -15,10 +15,10 @@ import shutil
 import subprocess
 from pathlib import Path
 
-from hil_sim.errors import InputError
+from swarmform.hil_sim.errors import InputError
 
 from . import host
-from .footprint import TARGETS
+from .targets import TARGETS
 
 BUILD_TARGETS = ("host", "qemu-m3", "rp2040", "rp2350", "esp32c3")
 LIB_TARGETS = ("rp2040", "rp2350", "esp32c3")

@@ -49,7 +49,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from hil_sim.errors import InputError
+from swarmform.hil_sim.errors import InputError
 
 ESP_BOARDS = {"esp32": 0x0000, "esp32c3": 0x0005}  # board -> image header chip id
 PICO_BOARDS = {

@@ -1,0 +1,49 @@
+"""`swarmform demo`, the main job: the whole chain on the shipped N = 10 model (compiler, toolchain,
+runtime), so it lives above the rooms it drives."""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+from swarmform.models import DIR as MODELS
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("demo", help="export n10 to int8 C, build the host firmware, 10 boards over Zenoh")
+    p.add_argument("--model", default=str(MODELS / "n10.pt"))
+    p.add_argument("--out", default="demo_out", help="folder for the export, PNG, JSON and log")
+    p.add_argument("--episodes", type=int, default=2, help="per shape")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--horizon", type=int, default=None)
+    p.add_argument("--calib", type=int, default=8, help="int8 calibration episodes")
+
+
+def cmd_demo(args) -> int:
+    """The main job: export the shipped N = 10 model to int8 C, build the host firmware, run 10 native
+    boards over Zenoh in lockstep on the four shapes, print the table, save a PNG."""
+    from swarmform.export.commands import export
+    from swarmform.hil_sim.templates import resolve
+    from swarmform.runtime.commands import report
+    from swarmform.runtime.run import RunSpec, run
+    from swarmform.toolchain.host import build_host_port
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.monotonic()
+    exp = out / "n10-int8"
+    print(f"[1/3] export {args.model} -> {exp} (int8, RP2040 budget)", flush=True)
+    export(args.model, "int8", exp, target="rp2040", calib=args.calib, force=True)
+    print("[2/3] build the host firmware (firmware/core + ports/host)", flush=True)
+    prog = build_host_port(exp)
+    print(f"      {prog} ({os.path.getsize(prog):,} bytes)", flush=True)
+    print(f"[3/3] 10 native boards over Zenoh, lockstep, {args.episodes} episode(s) per shape", flush=True)
+    spec = RunSpec(n=10, templates=resolve("all", 10), model=exp, backend="native", mode="lockstep",
+                   episodes=args.episodes, seed=args.seed, horizon=args.horizon)
+    rr = run(spec, log_path=str(out / "demo_log.jsonl"))
+    args.json, args.dump_final, args.plot = str(out / "demo.json"), None, str(out / "demo_final.png")
+    report(spec, rr, args)
+    print(f"wrote {args.plot}, {args.json}, {out / 'demo_log.jsonl'}; "
+          f"demo took {time.monotonic() - t0:.0f} s")
+    return 0
