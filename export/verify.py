@@ -25,12 +25,12 @@ from swarmform.hil_sim.benchmark import EvalSpec, format_table, run_protocol
 from swarmform.hil_sim.config import horizon_for
 from swarmform.hil_sim.scoring import mean_row
 from swarmform.hil_sim.templates import resolve
+from swarmform.toolchain.host import PolicyLib
 from swarmform.trainer.checkpoint import load_model
 from swarmform.trainer.observe import observe
 from swarmform.trainer.policy import ActorPolicy
 
 from .errors import ArtefactError
-from .host import PolicyLib
 from .onnx_graph import OnnxPolicy
 from .quantize import quantize
 from .reference import reference_for

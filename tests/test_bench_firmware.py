@@ -7,8 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from toolchain import require, required
+from tools import require, required
 
 REPO = Path(__file__).resolve().parent.parent
 

@@ -1,6 +1,6 @@
 """The board's control tick (firmware/core/board.c) driven by protocol frames: its m0, m1 and
 action equal the policy's stages run on the contract's features (trainer.contract via
-test_obs.py's reference, the same exported C policy through export.host.PolicyLib), late
+test_obs.py's reference, the same exported C policy through toolchain.host.PolicyLib), late
 neighbours are dropped at the deadline, and bad or out-of-order frames get ERROR frames."""
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ TIMEOUT = 20  # ms a layer waits
 
 @pytest.fixture(scope="module", params=["f32", "int8"])
 def built(request, n10_export):
-    from toolchain import require
+    from tools import require
 
     require("gcc")
     from swarmform.toolchain.host import CORE, PolicyLib, compile_shared, nn_sources

@@ -59,7 +59,7 @@ def serial_mod():
 
 @pytest.fixture(scope="module")
 def host_exe(n10_export):
-    from toolchain import require
+    from tools import require
 
     require("gcc")
     from swarmform.toolchain.host import build_host_port
@@ -174,7 +174,7 @@ def _qemu_on_pty(qemu, image, qmp, procs) -> SerialEngine:
 @pytest.mark.toolchain
 @pytest.mark.parametrize("scheme", ["f32", "int8"])
 def test_mixed_team_flies_like_the_emulated_one(scheme, serial_mod, n10_export, tmp_path):
-    from toolchain import require
+    from tools import require
 
     require("gcc")
     qemu = require("qemu-system-arm")

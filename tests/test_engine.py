@@ -28,7 +28,7 @@ def exports(n10_export):
 
 @pytest.fixture(scope="module")
 def gcc():
-    from toolchain import require
+    from tools import require
 
     require("gcc")
 

@@ -73,7 +73,7 @@ def test_integer_softmax_matches_float():
 # ---- the C, bit for bit ---------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def nn():
-    from toolchain import require
+    from tools import require
 
     require("gcc")
     from swarmform.toolchain.host import NNLib

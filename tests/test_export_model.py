@@ -69,7 +69,7 @@ def batches(model):
 
 
 def _gcc():
-    from toolchain import require
+    from tools import require
 
     return require("gcc")
 
@@ -152,8 +152,9 @@ def test_generated_and_core_c_compile_strict(exports, scheme, tmp_path):
 def test_cross_compiles_strict_for_the_boards(exports, target, scheme, compiler):
     """The core and the generated model build -Werror -pedantic with each board's cross compiler,
     and the footprint is measured from those objects (not the host stand-in)."""
+    from tools import require
+
     from swarmform.export import footprint
-    from toolchain import require
 
     require(compiler)
     sizes = footprint.object_sizes(exports[scheme], scheme, target)

@@ -21,7 +21,7 @@ RANGES = {"node": 4.0, "edge": 6.0, "enc1": 5.0, "enc2": 5.0, "msg0": 6.0, "scor
 
 @pytest.fixture(scope="module")
 def nn():
-    from toolchain import require
+    from tools import require
 
     require("gcc")
     from swarmform.toolchain.host import NNLib

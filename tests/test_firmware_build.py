@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import pytest
+from tools import require
 
 from swarmform.cli import main
-from toolchain import require
 
 TOOLS = {"host": ("gcc", "size"), "qemu-m3": ("arm-none-eabi-gcc", "arm-none-eabi-size"),
          "rp2040": ("arm-none-eabi-gcc", "arm-none-eabi-ar", "arm-none-eabi-size"),

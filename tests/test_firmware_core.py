@@ -23,7 +23,7 @@ ALLOWED_INCLUDES = {"stdint.h", "stddef.h", "string.h", "math.h"}
     ("rp2350", "f32", "arm-none-eabi-gcc", "arm-none-eabi-size"),
     ("esp32c3", "int8", "riscv64-unknown-elf-gcc", "riscv64-unknown-elf-size")])
 def test_core_builds_strict_without_static_state(n10_export, tmp_path, target, scheme, compiler, size_tool):
-    from toolchain import require
+    from tools import require
 
     cc = require(compiler)
     require(size_tool)

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from swarmform.cli import main
-from swarmform.runtime import flash
+from swarmform.toolchain import flash
 from swarmform.toolchain.flash import FlashError
 
 PY = sys.executable

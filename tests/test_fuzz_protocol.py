@@ -22,7 +22,7 @@ def _fuzz():
 @pytest.mark.toolchain
 @pytest.mark.parametrize("scheme", ["f32", "int8"])
 def test_short_sanitized_fuzz_run(n10_export, scheme):
-    from toolchain import require
+    from tools import require
 
     require("gcc")
     out = _fuzz().run(n10_export(scheme), inputs=30_000, seed=1)

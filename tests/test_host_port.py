@@ -22,7 +22,7 @@ LAYER_MS = 5000  # long: the test, not the deadline, paces the exchange
 
 @pytest.fixture(scope="module")
 def built(n10_export):
-    from toolchain import require
+    from tools import require
 
     require("gcc")
     from swarmform.toolchain.host import PolicyLib, build_host_port

@@ -25,7 +25,7 @@ ROBOT = dict(wheel_base=0.08, wheel_radius=0.02, v_max=DEFAULT.v_max,
 
 @pytest.fixture(scope="module")
 def lib():
-    from toolchain import require
+    from tools import require
 
     require("gcc")
     from swarmform.toolchain.host import CORE, compile_shared

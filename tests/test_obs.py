@@ -22,7 +22,7 @@ F32, U8 = np.float32, np.uint8
 
 @pytest.fixture(scope="module")
 def clib(n10_export):
-    from toolchain import require
+    from tools import require
 
     require("gcc")
     from swarmform.toolchain.host import CORE, compile_shared

@@ -26,7 +26,7 @@ LOG = 8192
 
 @pytest.fixture(scope="module")
 def lib():
-    from toolchain import require
+    from tools import require
 
     require("gcc")
     from swarmform.toolchain.host import CORE, compile_shared
@@ -168,7 +168,7 @@ def test_the_wire_limits_the_ports_rely_on():
 # ---- the port loop with a radio (what the esp32 port runs), on a real exported policy ---------
 @pytest.fixture(scope="module")
 def loop_lib(n10_export):
-    from toolchain import require
+    from tools import require
 
     require("gcc")
     from swarmform.toolchain.host import CORE, board_sources, compile_shared
@@ -232,7 +232,7 @@ def test_radio_messages_reach_the_board_and_its_own_go_by_air(loop_lib):
 def _configure(tmp_path, policy: Path, chip: str, target: str, fpu: str):
     import subprocess
 
-    from toolchain import require
+    from tools import require
 
     script = tmp_path / "check.cmake"
     script.write_text(f'include("{PORTS / "common" / "swarmform_policy.cmake"}")\n'

@@ -22,7 +22,7 @@ FAST = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCh
 
 @pytest.fixture(scope="module")
 def clib():
-    from toolchain import require
+    from tools import require
 
     require("gcc")
     from swarmform.toolchain.host import CORE, compile_shared

@@ -48,7 +48,7 @@ F32_BOUND = 1e-5
 
 @pytest.fixture(scope="module", params=["f32", "int8"])
 def built(request, n10_export):
-    from toolchain import require
+    from tools import require
 
     require("gcc")
     qemu = require("qemu-system-arm")

@@ -22,7 +22,7 @@ pytestmark = pytest.mark.toolchain
 
 @pytest.fixture(scope="module", params=["f32", "int8"])
 def built(request, n10_export):
-    from toolchain import require
+    from tools import require
 
     require("gcc")
     qemu = require("qemu-system-arm")
@@ -62,7 +62,7 @@ def _host_reference(exe, scenes) -> list[np.ndarray]:
 
 
 def test_image_fits_the_an385(built):
-    from toolchain import require
+    from tools import require
 
     scheme, _, image, _, _ = built
     size = require("arm-none-eabi-size")

@@ -114,7 +114,7 @@ def _spec(model, **kw) -> RunSpec:
 
 @pytest.fixture(scope="module")
 def f32(n10_export):
-    from toolchain import require
+    from tools import require
 
     require("gcc")
     return n10_export("f32")

@@ -1,6 +1,6 @@
 """Toolchain gate for tests that need a compiler or an emulator.
 
-    from toolchain import require
+    from tools import require
     CC = require("gcc")          # at module level or in a fixture
 
 Where the tool is missing the test is skipped, unless SWARMFORM_REQUIRE_TOOLCHAINS=1 is set
