@@ -22,20 +22,19 @@ import time
 from pathlib import Path
 
 from swarmform.models import DIR as MODELS
-from swarmform.toolchain.host import CORE, STRICT, build_root, gcc, nn_sources
+from swarmform.toolchain.host import BOARD_CORE, CORE, STRICT, build_root, gcc, nn_sources
 
 REPO = Path(__file__).resolve().parent.parent
 _BENCH = Path(__file__).resolve().parent
 
 SANITIZE = ["-O1", "-g", "-fsanitize=address,undefined", "-fno-sanitize-recover=all",
             "-fno-omit-frame-pointer"]
-CORE_FILES = ("board.c", "obs.c", "protocol.c", "cobs.c", "crc16.c", "policy.c")
 
 
 def build(policy_dir: Path) -> Path:
     """The sanitized fuzz program for one export (cached by the bytes of every input)."""
     cc = gcc()
-    src = [*(CORE / f for f in CORE_FILES), *nn_sources(), policy_dir / "policy_model.c",
+    src = [*(CORE / f for f in BOARD_CORE), *nn_sources(), policy_dir / "policy_model.c",
            Path(__file__).with_suffix(".c")]
     h = hashlib.sha256(" ".join([cc, *STRICT, *SANITIZE]).encode())
     for p in [*src, *CORE.glob("*.h"), policy_dir / "policy_model.h"]:

@@ -243,11 +243,11 @@ def latency(paths: list[str | None]) -> dict:
 def local_run(export: Path, n: int, ticks: int, seed: int = 0) -> dict:
     from swarmform.hil_sim.server import EpisodeServer
     from swarmform.hil_sim.templates import builtin
-    from swarmform.runtime.engine import NativeEngine
+    from swarmform.runtime.engine import open_engine
     from swarmform.runtime.local import run_local
 
     server = EpisodeServer(builtin(SHAPE, n), seed, 0, ticks)
-    engines = [NativeEngine(export, i, 5000) for i in range(n)]
+    engines = [open_engine("native", export, i, 5000) for i in range(n)]
     t0 = time.perf_counter()
     res, _ = run_local(server, engines, handshake=False)
     dt = time.perf_counter() - t0

@@ -12,24 +12,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from swarmform.hil_sim.config import DEFAULT
-from swarmform.trainer import contract
+from swarmform.trainer import contract, contract_c
 from swarmform.trainer.actor import ARCH
+from swarmform.trainer.contract_c import c_float
 
 CTYPE = {np.dtype(np.float32): "float", np.dtype(np.int8): "int8_t", np.dtype(np.int32): "int32_t",
          np.dtype(np.uint8): "uint8_t"}
 PER_LINE = 8
 
 
-def _c_float(v: float) -> str:
-    s = f"{float(v):.9g}"  # 9 significant digits round-trip any float32
-    if not any(c in s for c in ".en"):
-        s += ".0"
-    return s + "f"
-
-
 def _c_value(v, dtype: np.dtype) -> str:
-    return _c_float(v) if dtype == np.float32 else str(int(v))
+    return c_float(v) if dtype == np.float32 else str(int(v))
 
 
 class Raw(str):
@@ -40,22 +33,10 @@ def _define(name: str, value) -> str:
     if isinstance(value, bool):
         value = int(value)
     if isinstance(value, float):
-        value = _c_float(value)
+        value = c_float(value)
     elif isinstance(value, str) and not isinstance(value, Raw) and not value.startswith("POLICY_"):
         value = '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
     return f"#define {name} {value}"
-
-
-def _table(prefix: str, rows) -> list[str]:
-    lines = [f"/* {prefix.lower()} features, in order (raw value / scale):"]
-    lines += [f" *   [{off:2d}..{off + size - 1:2d}] {name:<12} / {scale:<10.6g} {doc}"
-              for name, off, size, scale, doc in rows]
-    lines.append(" */")
-    for name, off, size, scale, _ in rows:
-        key = f"POLICY_{prefix}_{name.upper()}"
-        lines += [_define(f"{key}_OFFSET", off), _define(f"{key}_SIZE", size),
-                  _define(f"{key}_SCALE", float(scale))]
-    return lines
 
 
 def _element_scales(rows) -> np.ndarray:
@@ -73,34 +54,23 @@ def header(qm, info: dict) -> str:
          f" * scheme {qm.scheme}, target {info['target']}.  The code that reads it is firmware/core.",
          " */",
          "#ifndef POLICY_MODEL_H", "#define POLICY_MODEL_H", "", "#include <stdint.h>", "",
-         _define("POLICY_SCHEME_F32", 1), _define("POLICY_SCHEME_W8A32", 2),
-         _define("POLICY_SCHEME_INT8", 3), _define("POLICY_SCHEME", qm.defines["POLICY_SCHEME"]),
+         f'#include "{contract_c.FILE}" /* contract, dimensions, limits, scheme codes */', "",
+         _define("POLICY_SCHEME", Raw(f"POLICY_SCHEME_{qm.scheme.upper()}")),
          _define("POLICY_SCHEME_NAME", qm.scheme), _define("POLICY_TARGET", info["target"]), "",
          "/* identity: what the firmware reports at start-up */",
          _define("POLICY_ARCH", ARCH),
-         _define("POLICY_CONTRACT_VERSION", info["contract_version"]),
          _define("POLICY_MODEL_HASH", info["hash"]),
          _define("POLICY_MODEL_HASH32", Raw(f"0x{info['hash'][:8]}UL")), "",
          "/* dimensions */",
-         _define("POLICY_HIDDEN", hid), _define("POLICY_NODE_DIM", contract.NODE_DIM),
-         _define("POLICY_EDGE_DIM", contract.EDGE_DIM), _define("POLICY_N_MAX", contract.N_MAX),
-         "/* the most neighbours a board processes; beyond it the nearest POLICY_K_MAX are kept */",
-         _define("POLICY_K_MAX", contract.K_MAX), _define("POLICY_ACT_DIM", 2),
+         _define("POLICY_HIDDEN", hid),
          "/* radio messages: m0 after stage a (the layer-0 message also carries z, v, slot), m1 after b */",
          _define("POLICY_MSG0_LEN", hid), _define("POLICY_MSG1_LEN", hid),
          _define("POLICY_MSG_ELEM_BYTES", elem),
          _define("POLICY_MACS_PER_TICK", info["macs"]),
          _define("POLICY_WEIGHT_BYTES", qm.weight_bytes), ""]
-    L.append(f"/* observation contract v{contract.CONTRACT_VERSION} (trainer/contract.py) */")
-    L += _table("NODE", contract.table_rows(contract.NODE_FEATURES))
-    L += _table("EDGE", contract.table_rows(contract.EDGE_FEATURES))
-    L += ["/* world constants the observation builder uses (hil_sim/config.py), metres, seconds */",
-          _define("POLICY_WORLD_DT", DEFAULT.dt), _define("POLICY_WORLD_V_MAX", DEFAULT.v_max),
-          _define("POLICY_WORLD_D", DEFAULT.d), _define("POLICY_WORLD_R_COMM", DEFAULT.r_comm),
-          _define("POLICY_WORLD_CONTACT_DIST", DEFAULT.contact_dist),
-          _define("POLICY_WORLD_NEAR_DIST", contract.NEAR_DIST),
-          _define("POLICY_WORLD_RISK_NEAR_CAP", contract.RISK_NEAR_CAP),
-          _define("POLICY_WORLD_DTHETA_MAX", DEFAULT.dtheta_max), "",
+    L += [f"#if POLICY_CONTRACT_VERSION != {info['contract_version']}",
+          f'#error "{contract_c.FILE} is not of this model\'s contract (v{info["contract_version"]})"',
+          "#endif",
           "extern const float policy_node_scale[POLICY_NODE_DIM]; /* per element */",
           "extern const float policy_edge_scale[POLICY_EDGE_DIM];", ""]
     if qm.scheme == "int8":

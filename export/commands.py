@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import shutil
 import sys
 import time
@@ -12,10 +11,13 @@ from pathlib import Path
 
 from swarmform.hil_sim.config import horizon_for
 from swarmform.hil_sim.templates import BUILTIN, ShapeError, builtin, resolve
+from swarmform.toolchain import manifest as manifest_io
+from swarmform.toolchain.onnx_stages import STAGES, manifest_entry
 from swarmform.toolchain.targets import TARGETS
+from swarmform.trainer import contract_c
 from swarmform.trainer.actor import ARCH
 from swarmform.trainer.checkpoint import load_model
-from swarmform.trainer.contract import CONTRACT_VERSION, EDGE_DIM, K_MAX, N_MAX, NODE_DIM
+from swarmform.trainer.contract import CONTRACT_VERSION, EDGE_DIM, K_MAX, NODE_DIM, ROLE_SLOTS
 
 from . import codegen, footprint, onnx_graph
 from .errors import ExportError, OutputFolderError
@@ -23,10 +25,8 @@ from .quantize import ACT_BITS, HEADROOM, quantize
 from .rollout import CALIB_SEED_BASE, calibrate
 from .verify import arrays_hash
 
-MANIFEST_FORMAT = "swarmform-export"
-MANIFEST_VERSION = 1
-OWN_FILES = ("policy_model.h", "policy_model.c", "manifest.json", "model.pt",
-             *onnx_graph.STAGE_FILES.values())
+OWN_FILES = (contract_c.FILE, "policy_model.h", "policy_model.c", manifest_io.FILE, "model.pt",
+             *(st.file for st in STAGES.values()))
 
 
 def _sha(path: Path) -> str:
@@ -39,13 +39,12 @@ def check_output_folder(out: Path, model_hash: str, force: bool) -> None:
         raise OutputFolderError(f"{out}: exists and is not a folder")
     if force or not out.exists():
         return
-    man = out / "manifest.json"
+    man = out / manifest_io.FILE
     if man.exists():
         try:
-            old = json.loads(man.read_text())["model"]["hash"]
-        except (json.JSONDecodeError, KeyError, TypeError):
-            raise OutputFolderError(f"{out}: holds a manifest.json that is not a swarmform export; "
-                                    f"use another folder or --force") from None
+            old = manifest_io.read(out).model_hash
+        except manifest_io.ManifestError as exc:
+            raise OutputFolderError(f"{exc}; use another folder or --force") from None
         if old != model_hash:
             raise OutputFolderError(f"{out}: already holds the export of another model ({old[:12]}, "
                                     f"this one is {model_hash[:12]}); use another folder or --force")
@@ -97,7 +96,8 @@ def export(model: str | Path, scheme: str, out: str | Path, target: str = "host"
             "hidden": actor.hidden, "macs": macs}
 
     out.mkdir(parents=True, exist_ok=True)
-    (out / "manifest.json").unlink(missing_ok=True)  # a half-written folder must never look finished
+    (out / manifest_io.FILE).unlink(missing_ok=True)  # a half-written folder must never look finished
+    (out / contract_c.FILE).write_text(contract_c.header())
     (out / "policy_model.h").write_text(codegen.header(qm, info))
     (out / "policy_model.c").write_text(codegen.source(qm, info))
     onnx_meta = {"model_hash": meta["hash"], "contract_version": str(CONTRACT_VERSION),
@@ -108,13 +108,13 @@ def export(model: str | Path, scheme: str, out: str | Path, target: str = "host"
         shutil.copyfile(src, out / "model.pt")
     elem = 2 if scheme == "int8" else 4
     manifest = {
-        "format": MANIFEST_FORMAT, "format_version": MANIFEST_VERSION, "scheme": scheme,
+        "scheme": scheme,
         "target": target,
         "model": {"file": "model.pt", "source": str(src.resolve()), "hash": meta["hash"], "arch": ARCH,
                   "contract_version": CONTRACT_VERSION, "n_train": n,
                   "shapes": [t.name for t in templates], "stage": meta.get("stage"),
                   "iteration": meta.get("iteration")},
-        "dims": {"hidden": actor.hidden, "node_dim": NODE_DIM, "edge_dim": EDGE_DIM, "n_max": N_MAX,
+        "dims": {"hidden": actor.hidden, "node_dim": NODE_DIM, "edge_dim": EDGE_DIM, "n_max": ROLE_SLOTS,
                  "k_max": K_MAX, "act_dim": 2},
         "messages": {"m0": {"len": actor.hidden, "bytes": actor.hidden * elem},
                      "m1": {"len": actor.hidden, "bytes": actor.hidden * elem}},
@@ -125,15 +125,13 @@ def export(model: str | Path, scheme: str, out: str | Path, target: str = "host"
         "arrays": {k: {"dtype": str(a.dtype), "shape": list(a.shape), "bytes": int(a.nbytes)}
                    for k, a in qm.arrays.items()},
         "quant": quant,
-        "onnx": {"stages": dict(onnx_graph.STAGE_FILES), "weights": "float32 (the checkpoint's)",
+        "onnx": {"stages": manifest_entry(), "weights": "float32 (the checkpoint's)",
                  "opset": onnx_graph.OPSET},
-        "files": {f: _sha(out / f) for f in OWN_FILES if f != "manifest.json"},
+        "files": {f: _sha(out / f) for f in OWN_FILES if f != manifest_io.FILE},
         "export_seconds": None,
     }
     manifest["export_seconds"] = round(time.perf_counter() - t0, 2)
-    tmp = out / "manifest.json.tmp"
-    tmp.write_text(json.dumps(manifest, indent=2) + "\n")
-    os.replace(tmp, out / "manifest.json")
+    manifest = manifest_io.write(out, manifest)
     log(f"exported {meta['hash'][:16]} as {scheme} for {target} -> {out}")
     log(f"  weights {qm.weight_bytes} B, working RAM per tick {budget['working_ram_bytes']} B, "
         f"{macs} MACs per tick at K_MAX = {K_MAX}")

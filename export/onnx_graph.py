@@ -22,12 +22,13 @@ import numpy as np
 import onnx
 from onnx import TensorProto, helper, numpy_helper
 
-from swarmform.trainer.actor import Actor
+from swarmform.toolchain.onnx_stages import STAGES
+from swarmform.trainer.actor import ATTENTION_SLOPE, Actor
 from swarmform.trainer.contract import EDGE_DIM, K_MAX, NODE_DIM
 
 OPSET = 17
 IR_VERSION = 8  # onnxruntime >= 1.14 reads it
-STAGE_FILES = {"a": "policy_a.onnx", "b": "policy_b.onnx", "c": "policy_c.onnx"}
+STAGE_FILES = {s: st.file for s, st in STAGES.items()}  # toolchain/onnx_stages.py: names and I/O
 
 
 class _Graph:
@@ -59,7 +60,8 @@ class _Graph:
         s_dst = self.op("MatMul", [m_own, col("a_dst")])  # (B, 1)
         s_src = self.op("Squeeze", [self.op("MatMul", [m_nbr, col("a_src")]), ax2])  # (B, K)
         s_edge = self.op("Squeeze", [self.op("MatMul", [q, col("a_edge")]), ax2])
-        score = self.op("LeakyRelu", [self.op("Add", [self.op("Add", [s_dst, s_src]), s_edge])], alpha=0.2)
+        s_sum = self.op("Add", [self.op("Add", [s_dst, s_src]), s_edge])
+        score = self.op("LeakyRelu", [s_sum], alpha=ATTENTION_SLOPE)
         masked = self.op("Where", [mask, score, self.const(f"{layer}.neg", np.array(-1e30, np.float32))])
         alpha = self.op("Mul", [self.op("Softmax", [masked], axis=-1),
                                 self.op("Cast", [mask], to=TensorProto.FLOAT)])  # alone: all 0
@@ -130,33 +132,3 @@ def save(models: dict[str, onnx.ModelProto], folder: Path) -> dict[str, Path]:
         paths[stage] = folder / STAGE_FILES[stage]
         onnx.save(m, paths[stage])
     return paths
-
-
-class OnnxPolicy:
-    """The three stage graphs in onnxruntime, batched over boards."""
-
-    def __init__(self, folder: Path):
-        import onnxruntime as ort
-
-        opts = ort.SessionOptions()
-        opts.intra_op_num_threads = 1
-        opts.log_severity_level = 3
-        self.sess = {}
-        for s, f in STAGE_FILES.items():
-            path = Path(folder) / f
-            onnx.checker.check_model(str(path), full_check=True)
-            self.sess[s] = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
-
-    def stage_a(self, node):
-        return self.sess["a"].run(["m0"], {"node": node.astype(np.float32)})[0]
-
-    def stage_b(self, m0_own, m0_nbr, edge, mask):
-        return self.sess["b"].run(["m1"], {"m0_own": m0_own.astype(np.float32),
-                                           "m0_nbr": m0_nbr.astype(np.float32),
-                                           "edge": edge.astype(np.float32), "mask": mask.astype(bool)})[0]
-
-    def stage_c(self, m1_own, m1_nbr, edge, mask, h):
-        a, h2 = self.sess["c"].run(["action", "h_out"], {
-            "m1_own": m1_own.astype(np.float32), "m1_nbr": m1_nbr.astype(np.float32),
-            "edge": edge.astype(np.float32), "mask": mask.astype(bool), "h": h.astype(np.float32)})
-        return a, h2

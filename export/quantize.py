@@ -35,7 +35,6 @@ from swarmform.trainer.actor import Actor
 from .errors import ScaleOverflowError
 
 SCHEMES = ("f32", "w8a32", "int8")
-SCHEME_ID = {"f32": 1, "w8a32": 2, "int8": 3}
 ACT_BITS = 16
 HEADROOM = 2.0  # calibrated |x| is doubled (one bit) before a format is chosen
 MAX_FRAC = 24  # finest format the integer activations accept (act_int8.c)
@@ -150,7 +149,7 @@ def quantize(actor: Actor, scheme: str, ranges: dict[str, float] | None = None,
     t = _tensors(actor)
     if scheme == "f32":
         return QuantModel(scheme, {k: v.astype(np.float32) for k, v in t.items()},
-                          {"POLICY_SCHEME": "POLICY_SCHEME_F32"})
+                          {})
     if scheme == "w8a32":
         arrays = {}
         for name, _, b in LINEAR:
@@ -164,7 +163,7 @@ def quantize(actor: Actor, scheme: str, ranges: dict[str, float] | None = None,
             for v, row in zip(VECTORS, q, strict=True):
                 arrays[f"{prefix}_{v}"] = row
             arrays[f"{prefix}_a_scale"] = s.astype(np.float32)
-        return QuantModel(scheme, _c_order(arrays), {"POLICY_SCHEME": "POLICY_SCHEME_W8A32"})
+        return QuantModel(scheme, _c_order(arrays), {})
     if scheme == "int8":
         if ranges is None:
             raise ValueError("the int8 scheme needs calibrated ranges")
@@ -251,7 +250,7 @@ def _quantize_int(t: dict[str, np.ndarray], ranges: dict[str, float], abits: int
         if step > 14:  # gat_int8.c scales m_own + sum alpha v (< 3 x 2^15) by 2^step in int32
             raise ScaleOverflowError(f"layer {prefix!r}: output format Q{fr[out]} is {step} bits finer "
                                      f"than its message format Q{fr[src]} (at most 14)")
-    defines = {"POLICY_SCHEME": "POLICY_SCHEME_INT8", "POLICY_ACT_BITS": abits}
+    defines = {"POLICY_ACT_BITS": abits}
     for key in (*FORMAT_KEYS, "state"):
         defines[f"POLICY_Q_{key.upper()}"] = fr[key]
     return QuantModel("int8", _c_order(arrays), defines, fr, abits)

@@ -14,12 +14,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from swarmform.trainer.actor import ATTENTION_SLOPE
+
 from .quantize import ATTENTION, LINEAR, VECTORS, QuantModel
 
 I64 = np.int64
 Q15_ONE = 1 << 15
 LOG2E_Q30 = 1549082005  # round(log2(e) * 2^30)
-LRELU_SLOPE_Q15 = 6554  # round(0.2 * 2^15)
+LRELU_SLOPE_Q15 = round(ATTENTION_SLOPE * Q15_ONE)  # 6554; nn_consts.h's NN_LEAKY_SLOPE_Q15
 EXP2_Q30 = np.array([round(2**30 * 2 ** (-i / 64)) for i in range(65)], dtype=I64)
 
 
@@ -50,7 +52,7 @@ def gat_receive_f(u, a_dst, a_src, a_edge, m_own, m_nbr, edge, mask):
     """m_own (B, H), m_nbr (B, K, H), edge (B, K, E), mask (B, K) -> (B, H)."""
     q = edge @ u.T
     s = (m_own @ a_dst)[..., None] + m_nbr @ a_src + q @ a_edge
-    s = np.where(s >= 0, s, 0.2 * s)
+    s = np.where(s >= 0, s, ATTENTION_SLOPE * s)
     alpha = softmax_masked_f(s, mask)
     return elu_f(m_own + np.einsum("...k,...kh->...h", alpha, m_nbr + q))
 

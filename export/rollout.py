@@ -19,9 +19,10 @@ from dataclasses import dataclass
 import torch
 from torch.nn import functional as F
 
+from swarmform.hil_sim.sensing import nearest_first
 from swarmform.hil_sim.templates import Template
 from swarmform.hil_sim.world import World
-from swarmform.trainer.actor import Actor
+from swarmform.trainer.actor import ATTENTION_SLOPE, Actor
 from swarmform.trainer.contract import K_MAX
 from swarmform.trainer.observe import Obs, observe
 
@@ -52,11 +53,8 @@ class BoardBatch:
 def per_board(world: World, obs: Obs, h: torch.Tensor, k_max: int = K_MAX) -> BoardBatch:
     """Cut a batched observation into B = E x N boards (h is (E, N, H))."""
     e_count, n = world.episodes, world.n
-    rng = world.sense().range
-    key = torch.where(obs.mask, rng, torch.full_like(rng, math.inf))
-    k = min(n, k_max)
-    order = torch.argsort(key, dim=-1, stable=True)[..., :k]  # nearest first, as on a board
-    valid = torch.gather(obs.mask, -1, order)
+    order, valid = nearest_first(obs.mask, world.sense().range, k_max)  # as on a board
+    k = order.shape[-1]  # min(n, k_max)
     fe = obs.edge.shape[-1]
     edge = torch.gather(obs.edge, 2, order.unsqueeze(-1).expand(-1, -1, -1, fe))
     if k < k_max:  # a team smaller than K_MAX still fills K_MAX slots, the rest empty
@@ -96,7 +94,8 @@ def _gat_trace(layer, m_own, m_nbr, edge, mask, out: dict, tag: str) -> torch.Te
     q = layer.u(edge)
     score = ((m_own * layer.a_dst).sum(-1, keepdim=True) + (m_nbr * layer.a_src).sum(-1)
              + (q * layer.a_edge).sum(-1))
-    alpha = torch.softmax(F.leaky_relu(score, 0.2).masked_fill(~mask, -1e30), -1) * mask.to(score.dtype)
+    alpha = torch.softmax(F.leaky_relu(score, ATTENTION_SLOPE).masked_fill(~mask, -1e30), -1)
+    alpha = alpha * mask.to(score.dtype)
     pre = m_own + (alpha.unsqueeze(-1) * (m_nbr + q)).sum(-2)
     out[f"q_{tag}"] = q[mask]
     out[f"score{tag}"] = score[mask]

@@ -13,7 +13,6 @@ Checks, each with its bound (a broken bound makes verify exit 1):
 from __future__ import annotations
 
 import hashlib
-import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,13 +24,14 @@ from swarmform.hil_sim.benchmark import EvalSpec, format_table, run_protocol
 from swarmform.hil_sim.config import horizon_for
 from swarmform.hil_sim.scoring import mean_row
 from swarmform.hil_sim.templates import resolve
+from swarmform.toolchain import manifest as manifest_io
 from swarmform.toolchain.host import PolicyLib
+from swarmform.toolchain.onnx_stages import OnnxStages
 from swarmform.trainer.checkpoint import load_model
 from swarmform.trainer.observe import observe
 from swarmform.trainer.policy import ActorPolicy
 
 from .errors import ArtefactError
-from .onnx_graph import OnnxPolicy
 from .quantize import quantize
 from .reference import reference_for
 from .rollout import PARITY_SEED_BASE, BoardBatch, per_board, reference_step, rollouts
@@ -40,19 +40,6 @@ ONNX_BOUND = 1e-5
 C_F32_BOUND = 1e-4
 SUCC_BOUND = 0.01
 PARITY_EVERY = 25  # record every 25th tick of the parity rollouts
-
-
-def read_manifest(folder: Path) -> dict:
-    path = Path(folder) / "manifest.json"
-    try:
-        doc = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise ArtefactError(f"{folder}: no manifest.json (not a `swarmform export` folder)") from None
-    except json.JSONDecodeError as exc:
-        raise ArtefactError(f"{path}: not JSON ({exc})") from None
-    if doc.get("format") != "swarmform-export":
-        raise ArtefactError(f"{path}: field 'format' is {doc.get('format')!r}, expected 'swarmform-export'")
-    return doc
 
 
 def arrays_hash(arrays: dict[str, np.ndarray]) -> str:
@@ -166,8 +153,9 @@ def _fmt_dist(d: dict[str, float]) -> str:
 def verify(folder: Path, seeds: int = 5, episodes: int | None = None, horizon: int | None = None,
            parity_episodes: int = 8, closed_loop: bool = True, progress: bool = True) -> Report:
     folder = Path(folder)
-    man = read_manifest(folder)
-    actor, meta = load_model(folder / man["model"]["file"])
+    manifest = manifest_io.read(folder)
+    man = manifest.doc
+    actor, meta = load_model(manifest.model_file)
     if meta["hash"] != man["model"]["hash"]:
         raise ArtefactError(f"{folder}: model.pt has hash {meta['hash'][:12]}, the manifest says "
                             f"{man['model']['hash'][:12]}")
@@ -199,7 +187,7 @@ def verify(folder: Path, seeds: int = 5, episodes: int | None = None, horizon: i
                      f"{time.perf_counter() - t0:.1f} s")
 
     # 1. onnxruntime, stage by stage with torch's inputs
-    ort = OnnxPolicy(folder)
+    ort = OnnxStages(manifest, check=True)  # onnx.checker on load
     worst = {"m0": 0.0, "m1": 0.0, "action": 0.0, "h_out": 0.0}
     for b, r in zip(batches, refs, strict=True):
         m0 = ort.stage_a(b.node.numpy())

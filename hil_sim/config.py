@@ -9,6 +9,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from .limits import LATENT_DIM
+
 
 @dataclass(frozen=True)
 class WorldConfig:
@@ -20,7 +22,7 @@ class WorldConfig:
     d: float = 0.045  # nominal spacing of every template
     start_min_gap: float = 0.040  # start sampler: minimum distance to robots already placed
     start_side_factor: float = 1.6  # start square side = factor * d * sqrt(N)
-    latent_dim: int = 4  # z_i ~ Normal(0, I_latent_dim); slot = rank of z_i[0]
+    latent_dim: int = LATENT_DIM  # z_i ~ Normal(0, I_latent_dim); slot = rank of z_i[0]
 
     @property
     def contact_dist(self) -> float:

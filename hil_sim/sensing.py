@@ -6,6 +6,7 @@ for non-neighbours are exactly zero, so nothing outside r_comm can leak into a p
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -65,3 +66,16 @@ def sense(pos: torch.Tensor, heading: torch.Tensor, cfg: WorldConfig = DEFAULT,
     rel_pos = torch.stack([bx * m, by * m], dim=-1)
     rel_heading = rel_heading * m
     return Sensing(mask, rel_pos, rel_heading, torch.sqrt(bx**2 + by**2) * m)
+
+
+def nearest_first(mask: torch.Tensor, dist: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The neighbour-selection rule, once for every side: the masked entries of (..., N) nearest
+    first, equal distances to the lower index, at most k.  Returns (order, valid), both (..., min(N, k)):
+    order[..., r] is the index of the r-th nearest, valid[..., r] whether it is a neighbour at all
+    (the valid entries come first).  A SENSE frame lists nearest_first(.., SENSE_MAX), a board keeps
+    the K_MAX nearest of those (trainer.contract.keep_nearest, firmware/core/obs.c), which are the
+    K_MAX nearest of all since SENSE_MAX >= K_MAX.  dist must be finite where mask is set (the
+    world's ranges are); the board's C also drops a non-finite reading."""
+    key = torch.where(mask, dist, torch.full_like(dist, math.inf))
+    order = torch.argsort(key, dim=-1, stable=True)[..., :k]  # stable: ties keep index order
+    return order, torch.gather(mask, -1, order)

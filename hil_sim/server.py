@@ -21,13 +21,12 @@ import numpy as np
 import torch
 
 from .config import DEFAULT, SensorNoise, WorldConfig
+from .limits import SENSE_MAX
 from .scoring import EpisodeScore, score_episode
-from .sensing import body_velocity
+from .sensing import body_velocity, nearest_first
 from .start import sample_batch
 from .templates import Template
 from .world import World
-
-SENSE_MAX = 32  # neighbours one SENSE lists (runtime.protocol.SENSE_MAX_NBR): the nearest first
 
 
 @dataclass(frozen=True)
@@ -150,14 +149,11 @@ class EpisodeServer:
     def sense_all(self) -> list[Sensed]:
         s = self.world.sense()
         vb = body_velocity(self.world.heading, self.world.vel)[0].numpy()
-        mask, rng = s.mask[0].numpy(), s.range[0].numpy()
+        order, valid = (t.numpy() for t in nearest_first(s.mask[0], s.range[0], SENSE_MAX))
         rel_pos, rel_h = s.rel_pos[0].numpy(), s.rel_heading[0].numpy()
-        # nearest first, ties by index: a stable sort of the ranges with non-neighbours last
-        order = np.argsort(np.where(mask, rng, np.inf), axis=1, kind="stable")
-        count = np.minimum(mask.sum(1), SENSE_MAX)
         out = []
         for i in range(self.n):
-            ids = order[i, :count[i]]
+            ids = order[i, valid[i]]
             out.append(Sensed(vb[i], ids.tolist(), rel_pos[i, ids], rel_h[i, ids]))
         return out
 

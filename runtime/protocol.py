@@ -1,10 +1,12 @@
 """The board wire protocol (firmware/PROTOCOL.md), defined once: the table below and its codec.
 
-`scripts`: `python -m swarmform.runtime.protocol_header` writes firmware/core/protocol_defs.h from this
-table, and a test checks the committed header equals the generated one, so the C codec and this
-one cannot drift.  A frame on the wire is COBS(body) followed by one 0x00 delimiter, where
-body = version u8 | type u8 | payload | CRC-16/CCITT-FALSE (u16, little-endian) over
-version..payload.  Every multi-byte field is little-endian; floats are IEEE-754 binary32.
+`python -m swarmform.runtime.protocol_header` writes firmware/core/protocol_defs.h and the tables of
+firmware/PROTOCOL.md from this table, and a test checks the committed files equal the generated
+ones, so neither the C codec nor the document can drift from this one.
+
+A frame on the wire is COBS(body) followed by one 0x00 delimiter, where body = version u8 | type u8
+| payload | CRC-16/CCITT-FALSE (u16, little-endian) over version..payload.  Every multi-byte field
+is little-endian; floats are IEEE-754 binary32.
 """
 
 from __future__ import annotations
@@ -13,10 +15,13 @@ import binascii
 import struct
 from dataclasses import dataclass
 
+# The sizes the wire shares with the world and the contract live in hil_sim.limits; they are names
+# of this module too, since the frame table below is built from them.  A model's role code covers
+# only the contract's ROLE_SLOTS (32) of TEAM_MAX slots: a board whose slot lies beyond them builds
+# an all-zero role (obs.c, contract.build_node).
+from swarmform.hil_sim.limits import LATENT_DIM, SENSE_MAX, TEAM_MAX
+
 VERSION = 1
-N_MAX = 128  # largest team on the wire; a model's role code covers the contract's N_MAX (32) slots,
-# and a board whose slot lies beyond them builds an all-zero role (obs.h, contract.build_node)
-SENSE_MAX_NBR = 32  # neighbours one SENSE frame may list (the board keeps the nearest K_MAX)
 ESPNOW_MAX = 250  # one ESP-NOW frame
 MSG_MAX_ELEMS = 48  # message vector length limit: keeps a layer-0 payload under ESPNOW_MAX
 MODEL_HASH_BYTES = 8  # the first 16 hex digits of the model hash
@@ -76,11 +81,11 @@ FRAMES: tuple[Frame, ...] = (
         Field("model_hash", "B", MODEL_HASH_BYTES, "first 8 bytes of the model hash"),
     ), "board -> host at start-up and on request"),
     Frame("EPISODE", 0x02, (
-        Field("team_size", "B", doc="N, robots in the team (1..N_MAX)"),
+        Field("team_size", "B", doc=f"N, robots in the team (1..{TEAM_MAX})"),
         Field("slot", "B", doc="own slot rho_i (< team_size)"),
-        Field("z", "f", 4, "own latent code z_i"),
+        Field("z", "f", LATENT_DIM, "own latent code z_i"),
     ), "host -> board at episode start",
-        (Field("d", "f", doc="desired distance D[slot, j], metres"),), "d_row", "team_size", N_MAX),
+        (Field("d", "f", doc="desired distance D[slot, j], metres"),), "d_row", "team_size", TEAM_MAX),
     Frame("SENSE", 0x03, (
         Field("tick", "I", doc="control tick"),
         Field("vel_body", "f", 2, "own velocity over the last step, body frame, m/s"),
@@ -88,12 +93,12 @@ FRAMES: tuple[Frame, ...] = (
     ), "host -> board each tick: what the robot's sensors report",
         (Field("id", "B", doc="neighbour's robot id (its slot)"),
          Field("rel_pos", "f", 2, "p_j - p_i in the body frame, metres"),
-         Field("rel_heading", "f", doc="theta_j - theta_i, radians")), "nbr", "n_nbr", SENSE_MAX_NBR),
+         Field("rel_heading", "f", doc="theta_j - theta_i, radians")), "nbr", "n_nbr", SENSE_MAX),
     Frame("NEIGHBOUR_MSG", 0x04, (
         Field("tick", "I", doc="control tick the message belongs to"),
         Field("layer", "B", doc="0 (m0, z, v_body, slot) or 1 (m1)"),
         Field("sender", "B", doc="sender's robot id"),
-        Field("payload_len", "B", doc="bytes of payload (<= 250: one ESP-NOW frame)"),
+        Field("payload_len", "B", doc=f"bytes of payload (<= {ESPNOW_MAX}: one ESP-NOW frame)"),
     ), "board <-> host/radio: one layer message, payload as in the MSG layouts",
         (Field("byte", "B", doc="payload byte"),), "payload", "payload_len", ESPNOW_MAX),
     Frame("ACTION", 0x05, (
@@ -116,37 +121,50 @@ MSG_ENC_F32, MSG_ENC_Q16 = 1, 2  # float32, or int16 fixed point x = q / 2^frac 
 MSG_HEAD: tuple[Field, ...] = (
     Field("encoding", "B", doc="MSG_ENC_F32 or MSG_ENC_Q16"),
     Field("frac", "B", doc="fraction bits for Q16 (0 for f32)"),
-    Field("count", "B", doc="message length (hidden size), <= MSG_MAX_ELEMS"),
+    Field("count", "B", doc=f"message length (hidden size), <= {MSG_MAX_ELEMS}"),
 )
 MSG0_EXTRA: tuple[Field, ...] = (  # after the vector, layer 0 only
-    Field("z", "f", 4, "sender's latent code"),
+    Field("z", "f", LATENT_DIM, "sender's latent code"),
     Field("v_body", "f", 2, "sender's velocity in its body frame, m/s"),
     Field("slot", "B", doc="sender's slot"),
 )
 MSG_HEAD_LEN = sum(f.size for f in MSG_HEAD)
 MSG0_EXTRA_LEN = sum(f.size for f in MSG0_EXTRA)
+assert MSG_HEAD_LEN + 4 * MSG_MAX_ELEMS + MSG0_EXTRA_LEN <= ESPNOW_MAX, "a layer-0 message must fit ESP-NOW"
 
-# Rejection reasons, the same codes in C (PROTO_E_*) and in ERROR frames.
+# Rejection reasons, the same codes in C (PROTO_E_*) and in ERROR frames; firmware/PROTOCOL.md's
+# table is generated from these lines.
 ERRORS: tuple[tuple[str, str], ...] = (
     ("OK", "no error"),
-    ("COBS", "bad COBS encoding (a zero inside, or a code running past the end)"),
-    ("OVERSIZE", "frame longer than the largest frame of its type (or than BODY_MAX)"),
-    ("SHORT", "body shorter than version + type + CRC, or than the frame's fixed part"),
-    ("CRC", "CRC mismatch"),
-    ("VERSION", "protocol version this codec does not speak"),
+    ("COBS", "a 0x00 inside the frame, or a COBS code running past its end"),
+    ("OVERSIZE", "more than PROTO_WIRE_MAX wire bytes, or a payload longer than its type's largest"),
+    ("SHORT", "a body shorter than version + type + CRC, or a payload shorter than its fixed part"),
+    ("CRC", "CRC mismatch (checked before version and type, so noise never reads as a bad type)"),
+    ("VERSION", f"a protocol version this codec does not speak (not {VERSION})"),
     ("TYPE", "unknown frame type"),
-    ("LENGTH", "payload length does not match the frame's layout"),
-    ("RANGE", "a field's value is out of range"),
-    ("NOSPACE", "output buffer too small"),
-    ("ORDER", "(board) a valid frame out of order: no episode yet, or not this tick's phase"),
-    ("MODEL", "(board) a message whose encoding or length is not this model's"),
+    ("LENGTH", "the payload length is not fixed part + count x record (field: the count)"),
+    ("RANGE", f"a count above its maximum; EPISODE team_size 0 or above {TEAM_MAX}, slot >= team_size; "
+              "NEIGHBOUR_MSG layer > 1; ERROR code unknown"),
+    ("NOSPACE", "(encoder only) the output buffer is too small"),
+    ("ORDER", "(board) a valid frame out of order: nothing but EPISODE before an episode, SENSE while a "
+              "tick runs, a message for another tick or a layer-0 message after its deadline, a frame "
+              "only a board sends"),
+    ("MODEL", "(board) a neighbour message whose encoding, fraction bits or length is not this model's"),
 )
 ERROR_CODE = {name: i for i, (name, _) in enumerate(ERRORS)}
 
 HEADER_LEN = 2  # version, type
 CRC_LEN = 2
+
+
+def wire_len_max(body_len: int) -> int:
+    """Most wire bytes a body of body_len bytes takes: COBS adds at most one byte per 254, plus one,
+    then the 0x00 delimiter."""
+    return body_len + body_len // 254 + 2
+
+
 BODY_MAX = HEADER_LEN + max(f.max_len for f in FRAMES) + CRC_LEN
-WIRE_MAX = BODY_MAX + BODY_MAX // 254 + 2  # COBS overhead + the 0x00 delimiter
+WIRE_MAX = wire_len_max(BODY_MAX)
 
 
 def crc16_ccitt_false(data: bytes) -> int:
@@ -224,8 +242,8 @@ def _ranges(fr: Frame, v: dict):
     if n is not None and n > fr.max_count:
         raise ProtocolError("RANGE", fr.name, fr.count_field, f"{n} > {fr.max_count}")
     if fr.name == "EPISODE":
-        if not 1 <= v["team_size"] <= N_MAX:
-            raise ProtocolError("RANGE", fr.name, "team_size", f"{v['team_size']} not in 1..{N_MAX}")
+        if not 1 <= v["team_size"] <= TEAM_MAX:
+            raise ProtocolError("RANGE", fr.name, "team_size", f"{v['team_size']} not in 1..{TEAM_MAX}")
         if v["slot"] >= v["team_size"]:
             raise ProtocolError("RANGE", fr.name, "slot", f"{v['slot']} >= team_size {v['team_size']}")
     if fr.name == "NEIGHBOUR_MSG" and v["layer"] > 1:

@@ -28,10 +28,10 @@ def built(request, n10_export):
     from tools import require
 
     require("gcc")
-    from swarmform.toolchain.host import CORE, PolicyLib, compile_shared, nn_sources
+    from swarmform.toolchain.host import BOARD_CORE, CORE, PolicyLib, compile_shared, nn_sources
 
     d = n10_export(request.param)
-    src = [CORE / n for n in ("board.c", "obs.c", "protocol.c", "cobs.c", "crc16.c", "policy.c")]
+    src = [CORE / n for n in BOARD_CORE]
     src += [*nn_sources(), d / "policy_model.c", HERE / "native" / "host_board.c"]
     lib = ctypes.CDLL(str(compile_shared(src, [CORE, d], "board")))
     for fn in ("host_board_frame", "host_board_poll", "host_board_hello"):

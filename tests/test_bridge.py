@@ -7,7 +7,7 @@
    (runtime.run.run) with boards 0..7 native engines in worker processes, board 8 the host firmware
    program on a pty and board 9 the mps2-an385 image under QEMU (`-serial pty`), both joined through
    SerialEngine + runtime.board.serve (what `swarmform bridge` runs).  Its final positions must
-   equal the all-emulated team's (runtime.local.run_local with 10 NativeEngines): exactly for int8,
+   equal the all-emulated team's (runtime.local.run_local with 10 native engines): exactly for int8,
    within F32_POS_BOUND for f32 (QEMU runs soft-float Cortex-M3 code, see below).
 
 The host firmware reads and writes the pty's master side as its stdin/stdout; SerialEngine opens
@@ -180,7 +180,7 @@ def test_mixed_team_flies_like_the_emulated_one(scheme, serial_mod, n10_export, 
     qemu = require("qemu-system-arm")
     cc = require("arm-none-eabi-gcc")
     from swarmform.runtime.board import serve
-    from swarmform.runtime.engine import NativeEngine
+    from swarmform.runtime.engine import open_engine
     from swarmform.runtime.local import run_local
     from swarmform.runtime.run import RunSpec, free_port, run
     from swarmform.toolchain.host import build_host_port, build_qemu_port
@@ -191,7 +191,7 @@ def test_mixed_team_flies_like_the_emulated_one(scheme, serial_mod, n10_export, 
 
     # The reference: the all-emulated team in one process.
     server = EpisodeServer(template, EVAL_SEED_BASE, 0, TICKS, noise=None, radio=RadioConfig())
-    ref, ref_stats = run_local(server, [NativeEngine(export, i, LAYER_MS) for i in range(N)],
+    ref, ref_stats = run_local(server, [open_engine("native", export, i, LAYER_MS) for i in range(N)],
                                layer_timeout_ms=LAYER_MS)
 
     port = free_port()

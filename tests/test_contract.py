@@ -13,6 +13,7 @@ import pytest
 import torch
 
 from swarmform.hil_sim.config import DEFAULT
+from swarmform.hil_sim.limits import LATENT_DIM
 from swarmform.hil_sim.start import EpisodeStart, sample_batch
 from swarmform.hil_sim.templates import builtin
 from swarmform.hil_sim.world import World
@@ -20,10 +21,10 @@ from swarmform.trainer.contract import (
     EDGE_DIM,
     EDGE_FEATURES,
     K_MAX,
-    N_MAX,
     NEAR_DIST,
     NODE_DIM,
     NODE_FEATURES,
+    ROLE_SLOTS,
     build_edges,
     build_node,
     keep_nearest,
@@ -51,8 +52,8 @@ def test_dims_are_the_sum_of_the_table_sizes():
     assert NODE_DIM == sum(f.size for f in NODE_FEATURES)
     assert EDGE_DIM == sum(f.size for f in EDGE_FEATURES)
     # the numbers the exporter and the firmware are sized by
-    assert NODE_DIM == 2 + 1 + 1 + 1 + 1 + 2 + 1 + 4 + N_MAX == 45
-    assert EDGE_DIM == 2 + 1 + 2 + 2 + 2 + 4 + 1 + 1 + 2 + 2 == 19
+    assert NODE_DIM == 2 + 1 + 1 + 1 + 1 + 2 + 1 + LATENT_DIM + ROLE_SLOTS == 45
+    assert EDGE_DIM == 2 + 1 + 2 + 2 + 2 + LATENT_DIM + 1 + 1 + 2 + 2 == 19
     assert len({f.name for f in NODE_FEATURES}) == len(NODE_FEATURES)
     assert len({f.name for f in EDGE_FEATURES}) == len(EDGE_FEATURES)
 
@@ -161,7 +162,7 @@ def test_build_node_hand_case():
     vel = torch.tensor([[0.006, 0.008], [0.0, 0.0]], dtype=F64)  # speed 0.01 = 0.2 v_max
     prev = torch.tensor([[0.5, -0.2], [-0.1, 1.0]], dtype=F64)
     z = torch.tensor([[0.5, -1.0, 2.0, 0.0], [1.0, 1.0, 1.0, 1.0]], dtype=F64)
-    slot = torch.tensor([5, N_MAX - 1])
+    slot = torch.tensor([5, ROLE_SLOTS - 1])
     x = build_node(vel, prev, z, slot, mask, dist, rel_pos)
     assert x.shape == (2, NODE_DIM)
 
@@ -177,7 +178,7 @@ def test_build_node_hand_case():
     check(0, "prev_action", [0.5, -0.2])
     check(0, "degree", [4 / K_MAX])
     check(0, "z", [0.5, -1.0, 2.0, 0.0])
-    role = np.zeros(N_MAX)
+    role = np.zeros(ROLE_SLOTS)
     role[5] = 1
     check(0, "role", role)
     # alone: nearest neighbour "at r_comm", no risk, not stuck (|u_prev| = 0.1 with speed 0 -> 0.1)
@@ -186,8 +187,8 @@ def test_build_node_hand_case():
     check(1, "risk_front", [0.0])
     check(1, "stuck", [0.1])
     check(1, "degree", [0.0])
-    role = np.zeros(N_MAX)
-    role[N_MAX - 1] = 1
+    role = np.zeros(ROLE_SLOTS)
+    role[ROLE_SLOTS - 1] = 1
     check(1, "role", role)
 
 

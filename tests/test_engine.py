@@ -1,7 +1,8 @@
-"""runtime/engine.py: one board behind a frame interface, three backends.
+"""runtime/engine.py: one board behind a frame interface, three backends, one state machine.
 
-native (the C board core through ctypes), onnx and torch (board.c's state machine in Python) run
-an N=10 world tick with the test as the radio; their actions agree with each other and with
+Every backend is the C board core (board.c through toolchain/board_lib.py); native runs the
+export's C policy, onnx and torch supply the policy stages from Python.  They run an N=10 world
+tick with the test as the radio; their actions agree with each other and with
 trainer.board.board_tick, and the same bad or out-of-order frames get the same ERROR frames."""
 
 from __future__ import annotations
@@ -158,7 +159,10 @@ def test_hello_is_the_same_from_every_backend(exports, gcc):
     hellos = {b: En.open_engine(b, exports["f32"], 0xB0A4D, TIMEOUT).hello() for b in En.BACKENDS}
     assert len(set(hellos.values())) == 1, hellos
     name, v = P.decode(hellos["native"])
-    assert name == "HELLO" and v["board_id"] == 0xB0A4D and v["fw_version"] == En.FW_VERSION
+    fw = En.open_engine("native", exports["f32"], 0, TIMEOUT).fw_version
+    board_h = (REPO / "firmware" / "core" / "board.h").read_text()
+    assert f"#define BOARD_FW_VERSION 0x{fw:06X}UL" in board_h
+    assert name == "HELLO" and v["board_id"] == 0xB0A4D and v["fw_version"] == fw
     ask = P.encode("HELLO", {"board_id": 0, "fw_version": 0, "contract_version": 0,
                              "model_hash": [0] * P.MODEL_HASH_BYTES})
     for b in ("native", "onnx"):  # a HELLO sent to a board asks for its own, before any episode too
@@ -330,45 +334,45 @@ def test_a_missing_m0_is_dropped_at_the_deadline_alike(exports, gcc):
             assert ma == mb
 
 
-def test_field_indices_match_the_generated_header():
-    text = (REPO / "firmware" / "core" / "protocol_defs.h").read_text()
-    for name, want in (("SENSE_TICK", En.F_SENSE_TICK), ("NEIGHBOUR_MSG_TICK", En.F_MSG_TICK),
-                       ("NEIGHBOUR_MSG_R_BYTE", En.F_MSG_PAYLOAD), ("EPISODE_SLOT", En.F_EPISODE_SLOT)):
-        assert f"#define PROTO_{name}_F {want}\n" in text
-
-
-def test_the_fast_codec_equals_protocol_py():
-    rng = np.random.default_rng(1)
-    for n in (0, 1, 253, 254, 255, 300, 508, 600):
-        for lo in (0, 1):  # with zeros, and without (0xFF codes)
-            data = bytes(rng.integers(lo, 3, n, dtype=np.uint8))
-            assert En._cobs_encode(data) == P.cobs_encode(data)
-            assert En._cobs_decode(P.cobs_encode(data)) == data
-    for _ in range(2000):  # and the same verdict on noise
-        data = bytes(rng.choice([0, 1, 2, 3, 5, 254, 255, 7], int(rng.integers(0, 600))).astype(np.uint8))
-        try:
-            want = P.cobs_decode(data)
-        except P.ProtocolError:
-            want = None
-        assert En._cobs_decode(data) == want
-
-
-def test_the_native_path_never_loads_trainer(exports, gcc):
+@pytest.mark.parametrize("backend", ["native", "onnx"])
+def test_the_native_and_onnx_paths_never_load_trainer_or_export(exports, gcc, backend):
     """(torch itself comes in with hil_sim, whose package imports its World.)"""
     import subprocess
     import sys
 
     code = ("import sys; from swarmform.runtime.engine import open_engine; "
-            f"e = open_engine('native', {str(exports['f32'])!r}, 1, 20); e.hello(); "
-            "bad = sorted(m for m in sys.modules if m.split('.')[0] == 'trainer'); "
+            f"e = open_engine({backend!r}, {str(exports['f32'])!r}, 1, 20); e.hello(); "
+            "bad = sorted(m for m in sys.modules if m.startswith(('swarmform.trainer', 'swarmform.expo'))); "
             "print(bad); sys.exit(1 if bad else 0)")
     res = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True)
     assert res.returncode == 0, res.stdout + res.stderr
 
 
+def test_a_failing_python_stage_raises_from_feed(exports, gcc):
+    """A stage that raises inside the C call is not swallowed by ctypes: feed raises it."""
+    eng = En.open_engine("onnx", exports["f32"], 1, TIMEOUT)
+    w = _world(2)
+    ep, se, _ = _frames(w, 1)[0]
+    assert eng.feed(ep, 0) == []
+
+    def broken(node):
+        raise RuntimeError("stage a exploded")
+
+    eng.stages.stage_a = broken
+    with pytest.raises(RuntimeError, match="stage a exploded"):
+        eng.feed(se, 0)
+
+
+def test_there_is_one_board_state_machine():
+    """No Python copy of board.c: the engines hold no phase logic and no frame decoder."""
+    text = (REPO / "runtime" / "engine.py").read_text()
+    for marker in ("WAIT_M0", "WAIT_SENSE", "def _decode", "crc16", "cobs"):
+        assert marker not in text, marker
+
+
 def test_a_team_beyond_the_role_code_runs_alike(exports, gcc):
-    """A slot past the contract's N_MAX: an all-zero role, the same in Python and C."""
-    team = min(P.N_MAX, 40)
+    """A slot past the contract's ROLE_SLOTS: an all-zero role, the same with Python and C stages."""
+    team = min(P.TEAM_MAX, 40)
     ep = P.encode("EPISODE", {"team_size": team, "slot": team - 1, "z": [0.3, -0.1, 0.2, 0.0],
                               "d_row": [0.4] * team})
     se = P.encode("SENSE", {"tick": 4, "vel_body": [0.05, 0.01], "nbr": [

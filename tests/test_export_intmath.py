@@ -6,7 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from swarmform.export import nn_header
 from swarmform.export import reference as R
+from swarmform.trainer.actor import ATTENTION_SLOPE
 
 LSB = 2.0**-15
 X16 = np.arange(-32767, 32768, dtype=np.int64)  # every stored int16 activation
@@ -49,11 +51,26 @@ def test_exp_is_monotone_and_exact_at_zero():
     assert np.all(np.diff(e) <= 0)
 
 
+def test_committed_nn_consts_is_the_generated_one():
+    assert nn_header.OUT.read_text() == nn_header.header(), f"run: {nn_header.COMMAND}"
+    assert nn_header.main(["--check"]) == 0
+
+
+def test_the_kernels_slope_is_the_actors(monkeypatch):
+    """One definition: the C macros are the actor's slope, and the Q15 one is the value the int8
+    reference has always used (bit-exact C); a changed slope makes the committed header stale."""
+    text = nn_header.header()
+    assert f"#define NN_LEAKY_SLOPE_F32 {ATTENTION_SLOPE}f\n" in text
+    assert "#define NN_LEAKY_SLOPE_Q15 6554\n" in text and R.LRELU_SLOPE_Q15 == 6554
+    monkeypatch.setattr(nn_header, "ATTENTION_SLOPE", 0.1)
+    assert nn_header.header() != nn_header.OUT.read_text()
+
+
 def test_leaky_relu_slope():
     x = np.array([-32767, -1000, -5, 0, 7, 32767], dtype=np.int64)
     got = R.leaky_relu_q(x)
     # rounding, plus the slope's own rounding: 6554 / 2^15 = 0.2 + 1.2e-5
-    assert np.all(np.abs(got - np.where(x >= 0, x, 0.2 * x)) <= 0.5 + 1.3e-5 * np.abs(x))
+    assert np.all(np.abs(got - np.where(x >= 0, x, ATTENTION_SLOPE * x)) <= 0.5 + 1.3e-5 * np.abs(x))
 
 
 def test_integer_softmax_matches_float():

@@ -14,7 +14,6 @@ import pytest
 import torch
 
 from swarmform.cli import main
-from swarmform.export.onnx_graph import OnnxPolicy
 from swarmform.export.quantize import quantize
 from swarmform.export.reference import reference_for
 from swarmform.export.rollout import reference_step, rollouts, trace
@@ -98,7 +97,7 @@ def _defines(text: str) -> dict[str, str]:
 
 def test_header_carries_the_contract_and_identity(model, exports):
     _, actor = model
-    d = _defines((exports["int8"] / "policy_model.h").read_text())
+    d = _defines("".join((exports["int8"] / f).read_text() for f in ("policy_model.h", "policy_contract.h")))
     assert d["POLICY_MODEL_HASH"] == f'"{weights_hash(actor)}"'
     assert d["POLICY_CONTRACT_VERSION"] == str(contract.CONTRACT_VERSION)
     assert d["POLICY_K_MAX"] == "16" and d["POLICY_NODE_DIM"] == str(contract.NODE_DIM)
@@ -196,7 +195,10 @@ def test_trace_is_the_actor(model, batches):
 
 def test_onnx_loads_and_matches_torch(model, exports, batches):
     _, actor = model
-    ort = OnnxPolicy(exports["f32"])  # onnx.checker runs on load
+    from swarmform.toolchain import manifest
+    from swarmform.toolchain.onnx_stages import OnnxStages
+
+    ort = OnnxStages(manifest.read(exports["f32"]), check=True)  # onnx.checker runs on load
     worst = 0.0
     for b in batches:
         r = reference_step(actor, b)
@@ -350,4 +352,4 @@ def test_export_refuses_a_folder_holding_another_model(model, tmp_path, capsys):
 
 def test_verify_refuses_a_folder_that_is_not_an_export(tmp_path, capsys):
     assert main(["verify", str(tmp_path)]) == 2
-    assert "no manifest.json" in capsys.readouterr().err
+    assert "manifest.json: no such file" in capsys.readouterr().err

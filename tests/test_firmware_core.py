@@ -13,7 +13,7 @@ from swarmform.export.footprint import _kind, _sections
 from swarmform.toolchain.host import CORE, STRICT
 from swarmform.toolchain.targets import TARGETS
 
-FILES = ("protocol.c", "cobs.c", "crc16.c", "obs.c", "mixer.c", "board.c")
+FILES = ("protocol.c", "cobs.c", "crc16.c", "obs.c", "mixer.c", "board.c", "policy_io.c")
 ALLOWED_INCLUDES = {"stdint.h", "stddef.h", "string.h", "math.h"}
 
 
@@ -41,8 +41,18 @@ def test_core_builds_strict_without_static_state(n10_export, tmp_path, target, s
 
 
 def test_core_includes_only_portable_headers():
-    for name in (*FILES, *(f.replace(".c", ".h") for f in FILES)):
+    for name in (*FILES, *(f.replace(".c", ".h") for f in FILES), "policy.h"):
+        if not (CORE / name).is_file():  # policy_io.c implements half of policy.h
+            continue
         text = (CORE / name).read_text()
         system = set(re.findall(r"#include <([^>]+)>", text))
         assert system <= ALLOWED_INCLUDES, f"{name} includes {system - ALLOWED_INCLUDES}"
         assert not re.search(r"\b(malloc|calloc|free|printf)\s*\(", text), name
+
+
+def test_the_board_state_machine_is_scheme_free():
+    """board.c reaches the policy only through policy.h's scheme-free door; the scheme lives in
+    policy.c and policy_io.c."""
+    text = (CORE / "board.c").read_text()
+    assert "POLICY_SCHEME" not in text and "POLICY_Q_" not in text
+    assert "policy_msg_in" in text and "policy_node_in" in text

@@ -92,7 +92,7 @@ def robot(rng, n: int, team_size: int):
 def test_matches_the_contract_on_random_robots(clib, seed):
     rng = np.random.default_rng(seed)
     for _ in range(60):
-        team = int(rng.integers(1, contract.N_MAX + 1))
+        team = int(rng.integers(1, contract.ROLE_SLOTS + 1))
         n = int(rng.integers(0, min(team + 4, 40)))
         r = robot(rng, n, team)
         keep, node, edge, mask = c_observe(clib, r)

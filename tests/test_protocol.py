@@ -12,8 +12,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from swarmform.hil_sim import limits
 from swarmform.runtime import protocol as P
-from swarmform.runtime.protocol_header import OUT, header
+from swarmform.runtime import protocol_header as G
 from swarmform.trainer import contract
 
 HERE = Path(__file__).resolve().parent
@@ -77,10 +78,10 @@ FRAMES = st.one_of(
     st.tuples(st.just("HELLO"), st.fixed_dictionaries({
         "board_id": U32, "fw_version": U32, "contract_version": U16,
         "model_hash": st.lists(U8, min_size=8, max_size=8)})),
-    st.tuples(st.just("EPISODE"), st.integers(1, P.N_MAX).flatmap(_episode)),
+    st.tuples(st.just("EPISODE"), st.integers(1, P.TEAM_MAX).flatmap(_episode)),
     st.tuples(st.just("SENSE"), st.fixed_dictionaries({
         "tick": U32, "vel_body": st.lists(F32, min_size=2, max_size=2),
-        "nbr": st.lists(NBR, max_size=P.SENSE_MAX_NBR)})),
+        "nbr": st.lists(NBR, max_size=P.SENSE_MAX)})),
     st.tuples(st.just("NEIGHBOUR_MSG"), st.fixed_dictionaries({
         "tick": U32, "layer": st.integers(0, 1), "sender": U8,
         "payload": st.lists(U8, max_size=P.ESPNOW_MAX)})),
@@ -103,12 +104,50 @@ def _f32(v):
 
 # ---- the one definition ---------------------------------------------------------------------------
 def test_committed_header_is_the_generated_one():
-    assert OUT.read_text() == header(), "run: python -m swarmform.runtime.protocol_header"
+    assert G.OUT.read_text() == G.header(), f"run: {G.COMMAND}"
+
+
+def test_committed_protocol_md_tables_are_the_generated_ones():
+    text = G.DOC.read_text()
+    assert text == G.document(text), f"run: {G.COMMAND}"
+    assert G.main(["--check"]) == 0
+
+
+def test_a_stale_protocol_md_is_caught_and_its_prose_kept():
+    """Edits inside a generated block are stale (and rewritten); edits to the prose are not."""
+    text = G.DOC.read_text()
+    stale = text.replace(f"| PROTO_TEAM_MAX | {P.TEAM_MAX} |", "| PROTO_TEAM_MAX | 32 |")
+    assert stale != text and G.document(stale) == text
+    prose = text.replace("## Framing", "## Framing, by hand")
+    assert G.document(prose) == prose
+    no_marker = text.replace(G.end_marker("errors"), "")
+    with pytest.raises(ValueError, match="end generated: errors"):
+        G.document(no_marker)
+
+
+def test_the_document_states_every_limit_from_the_table():
+    """The numbers that once drifted (433/436 bytes, team 1..32) come from the table now."""
+    text = G.DOC.read_text()
+    for macro, value, _ in G.LIMITS:
+        assert f"| {macro} | {value} |" in text
+    assert f"N, robots in the team (1..{limits.TEAM_MAX})" in text
+    assert f"EPISODE team_size 0 or above {limits.TEAM_MAX}" in text
+
+
+def test_limits_come_from_one_home():
+    assert (P.TEAM_MAX, P.SENSE_MAX, P.LATENT_DIM) == (limits.TEAM_MAX, limits.SENSE_MAX, limits.LATENT_DIM)
+    assert P.BY_NAME["EPISODE"].max_count == limits.TEAM_MAX
+    assert P.BY_NAME["SENSE"].max_count == limits.SENSE_MAX
+    z = [f for f in (*P.BY_NAME["EPISODE"].fields, *P.MSG0_EXTRA) if f.name == "z"]
+    assert [f.count for f in z] == [limits.LATENT_DIM] * 2
+    c = {"TEAM_MAX": P.TEAM_MAX, "SENSE_MAX_NBR": P.SENSE_MAX, "LATENT_DIM": P.LATENT_DIM}
+    assert all(f"#define PROTO_{name} {value} " in G.header() for name, value in c.items())
+    assert not hasattr(P, "N_MAX") and not hasattr(P, "SENSE_MAX_NBR")  # the confusable old names
 
 
 def test_limits_fit_the_contract_and_one_espnow_frame():
-    assert P.N_MAX >= contract.N_MAX and P.SENSE_MAX_NBR >= contract.K_MAX
-    assert contract.K_MAX <= 255 and P.N_MAX <= 255  # ids and counts are u8
+    assert P.TEAM_MAX >= contract.ROLE_SLOTS and P.SENSE_MAX >= contract.K_MAX
+    assert contract.K_MAX <= 255 and P.TEAM_MAX <= 255  # ids and counts are u8
     big0 = P.encode_message(0, [1.0] * P.MSG_MAX_ELEMS, z=[0.0] * 4, v_body=[0.0] * 2, slot=0)
     assert len(big0) <= P.ESPNOW_MAX
     # the whole serial frame of a hidden-32 layer-0 message fits one ESP-NOW frame too
@@ -322,7 +361,12 @@ def test_runtime_never_imports_trainer():
     for name in ("protocol.py", "protocol_header.py"):
         tree = ast.parse((HERE.parent / "runtime" / name).read_text())
         names = _imports(ast.walk(tree))
-        assert not any(n.split(".")[0] == "trainer" for n in names), f"{name} imports trainer"
+        assert not any(_is_trainer(n) for n in names), f"{name} imports trainer"
     for path in (HERE.parent / "runtime").rglob("*.py"):
         top = ast.parse(path.read_text()).body  # module-level statements only
-        assert not any(n.split(".")[0] == "trainer" for n in _imports(top)), f"{path.name} imports trainer"
+        assert not any(_is_trainer(n) for n in _imports(top)), f"{path.name} imports trainer"
+
+
+def _is_trainer(module: str) -> bool:
+    """trainer, trainer.x or swarmform.trainer.x (a relative `..trainer` reads as trainer)."""
+    return "trainer" in module.split(".")[:2]

@@ -9,10 +9,14 @@ import pytest
 import torch
 
 from swarmform.hil_sim.config import DEFAULT, SensorNoise
-from swarmform.hil_sim.sensing import comm_graph, sense
+from swarmform.hil_sim.limits import LATENT_DIM, SENSE_MAX
+from swarmform.hil_sim.sensing import comm_graph, nearest_first, sense
+from swarmform.hil_sim.server import EpisodeServer
 from swarmform.hil_sim.start import EpisodeStart
 from swarmform.hil_sim.templates import builtin
 from swarmform.hil_sim.world import World
+from swarmform.trainer.board import board_inputs
+from swarmform.trainer.contract import K_MAX, keep_nearest
 from swarmform.trainer.teacher import spring_action
 
 R = DEFAULT.r_comm
@@ -23,7 +27,7 @@ def _world(pos: np.ndarray, heading: np.ndarray, noise: SensorNoise | None = Non
     n = len(pos)
     world = World(n, noise=noise)
     slot = np.arange(n) if slot is None else slot
-    start = EpisodeStart(pos[None], heading[None], np.zeros((1, n, 4)), np.asarray(slot)[None])
+    start = EpisodeStart(pos[None], heading[None], np.zeros((1, n, LATENT_DIM)), np.asarray(slot)[None])
     world.load(start, builtin("hexagonal", n), noise_seed=17)
     return world
 
@@ -163,3 +167,49 @@ def test_comm_radius_is_strict():
         assert not bool(m[0, 1]) and not bool(m[1, 0])
         assert bool(m[0, 2]) and bool(m[2, 0])
         assert not bool(m.diagonal().any())
+
+
+# ---- the neighbour-selection rule: one function, every site ---------------------------------------
+def _rule(mask, dist, k: int) -> list[int]:
+    """The rule as written: the neighbours sorted by (distance, index), the first k."""
+    return sorted((i for i in range(len(mask)) if mask[i]), key=lambda i: (float(dist[i]), i))[:k]
+
+
+def test_nearest_first_is_the_rule_ties_and_all():
+    gen = torch.Generator().manual_seed(5)
+    mask = torch.rand(40, 24, generator=gen) < 0.6
+    dist = torch.randint(0, 6, (40, 24), generator=gen).double() / 10  # many equal distances
+    for k in (1, 5, K_MAX, 24, 30):
+        order, valid = nearest_first(mask, dist, k)
+        assert order.shape == valid.shape == (40, min(24, k))
+        for row in range(40):
+            want = _rule(mask[row], dist[row], k)
+            assert order[row, valid[row]].tolist() == want, (k, row)
+            assert valid[row].tolist() == [True] * len(want) + [False] * (order.shape[1] - len(want))
+
+
+@pytest.mark.parametrize("noise", [None, NOISE], ids=["exact", "noisy"])
+def test_every_site_selects_the_same_neighbours(noise):
+    """A crowd (more than SENSE_MAX in range of some robots): the SENSE list, the board's kept
+    neighbours (trainer/board.py, export/rollout.py) and the contract's mask all apply the one rule."""
+    from swarmform.export.rollout import per_board
+    from swarmform.trainer.observe import observe
+
+    n, rng = 60, np.random.default_rng(4)
+    server = EpisodeServer(builtin("hexagonal", n), seed=4, episode=0, horizon=10, noise=noise)
+    pos = np.round(rng.uniform(-0.12, 0.12, (n, 2)), 2)  # on a 1 cm grid: equal ranges happen
+    z = np.zeros((1, n, LATENT_DIM))
+    start = EpisodeStart(pos[None], rng.uniform(-3, 3, (1, n)), z, np.arange(n)[None])
+    server.world.load(start, server.template, noise_seed=17)
+    s = server.world.sense()
+    mask, rng = s.mask[0], s.range[0]
+    sensed = server.sense_all()
+    kept = keep_nearest(s.mask, s.range)[0]
+    boards = per_board(server.world, observe(server.world), torch.zeros(1, server.n, 1))
+    assert max(int(m.sum()) for m in mask) > SENSE_MAX
+    for i in range(server.n):
+        assert sensed[i].ids == _rule(mask[i], rng[i], SENSE_MAX)
+        nearest = _rule(mask[i], rng[i], K_MAX)
+        assert board_inputs(server.world, 0, i).nbr == nearest == sensed[i].ids[:K_MAX]
+        assert torch.nonzero(kept[i]).flatten().tolist() == sorted(nearest)
+        assert boards.nbr[i, boards.mask[i]].tolist() == nearest

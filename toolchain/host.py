@@ -27,7 +27,6 @@ from swarmform.hil_sim.errors import InputError
 HERE = Path(__file__).resolve().parent
 STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"]
 CFLAGS = [*STRICT, "-O2", "-fPIC"]
-SCHEME_NAMES = {1: "f32", 2: "w8a32", 3: "int8"}
 
 
 class ToolchainMissing(InputError):
@@ -104,12 +103,12 @@ class PolicyLib:
         src = [CORE / "policy.c", *nn_sources(), export_dir / "policy_model.c", HERE / "host_batch.c"]
         self.path = compile_shared(src, [CORE, export_dir], "policy")
         lib = self.lib = ctypes.CDLL(str(self.path))
-        for fn in ("host_scheme", "host_hidden", "host_k_max", "host_work_bytes"):
+        for fn in ("host_hidden", "host_k_max", "host_work_bytes"):
             getattr(lib, fn).restype = ctypes.c_int
-        lib.host_model_hash.restype = ctypes.c_char_p
+        lib.host_model_hash.restype = lib.host_scheme.restype = ctypes.c_char_p
         for fn in ("host_stage_a", "host_stage_b", "host_stage_c"):
             getattr(lib, fn).restype = None
-        self.scheme = SCHEME_NAMES[lib.host_scheme()]
+        self.scheme = lib.host_scheme().decode()  # policy_model.h POLICY_SCHEME_NAME
         self.hidden, self.k_max = lib.host_hidden(), lib.host_k_max()
         self.model_hash = lib.host_model_hash().decode()
         self.work_bytes = lib.host_work_bytes()
@@ -291,7 +290,7 @@ class NNLib:
 
 
 # ---- the ports (firmware/ports/): whole programs over the board core ---------------------------
-BOARD_CORE = ("board.c", "obs.c", "protocol.c", "cobs.c", "crc16.c", "policy.c")
+BOARD_CORE = ("board.c", "obs.c", "protocol.c", "cobs.c", "crc16.c", "policy_io.c", "policy.c")
 
 
 def board_sources(export_dir: Path) -> list[Path]:

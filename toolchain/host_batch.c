@@ -7,7 +7,7 @@
  */
 #include "policy.h"
 
-int host_scheme(void) { return POLICY_SCHEME; }
+const char *host_scheme(void) { return POLICY_SCHEME_NAME; }
 int host_hidden(void) { return POLICY_HIDDEN; }
 int host_k_max(void) { return POLICY_K_MAX; }
 int host_work_bytes(void) { return (int)sizeof(policy_work_t); }

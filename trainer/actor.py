@@ -9,7 +9,8 @@ One tick of robot i:
   (b) h1 = elu(m0_i + sum_j a_ji (m0_j + U1 e_ji))                  a_ji = softmax_j(score)
                                      message m1_i = W2 h1           -> radio
   (c) h2 = elu(m1_i + sum_j a'_ji (m1_j + U2 e_ji)); g = GRU(h2, g); mu = head(g)
-  score_ji = leaky_relu(a_dst . m_i + a_src . m_j + a_edge . (U e_ji), 0.2), masked to neighbours.
+  score_ji = leaky_relu(a_dst . m_i + a_src . m_j + a_edge . (U e_ji), ATTENTION_SLOPE), masked to
+  neighbours.
 Sending W h rather than h puts the H x H product on the sender, once, instead of on every receiver.
 """
 
@@ -25,6 +26,10 @@ from .contract import EDGE_DIM, NODE_DIM
 
 HIDDEN = 32
 ARCH = "gat2-gru"
+# The attention scores' leaky_relu slope below zero, defined once: the exporter's ONNX graph and
+# Python reference read it here, and `python -m swarmform.export.nn_header` writes it (and its Q15
+# form) into firmware/core/nn/nn_consts.h for the C kernels.
+ATTENTION_SLOPE = 0.2
 
 
 class EdgeGAT(nn.Module):
@@ -46,7 +51,7 @@ class EdgeGAT(nn.Module):
         """m_own (B, H); m_nbr (B, K, H); edge (B, K, E); mask (B, K) -> (B, H)."""
         q = self.u(edge)
         score = F.leaky_relu((m_own * self.a_dst).sum(-1, keepdim=True) + (m_nbr * self.a_src).sum(-1)
-                             + (q * self.a_edge).sum(-1), 0.2)
+                             + (q * self.a_edge).sum(-1), ATTENTION_SLOPE)
         score = score.masked_fill(~mask, -1e30)
         alpha = torch.softmax(score, dim=-1) * mask.to(score.dtype)  # a robot alone attends to no one
         return F.elu(m_own + (alpha.unsqueeze(-1) * (m_nbr + q)).sum(-2))

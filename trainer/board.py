@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import torch
 
+from swarmform.hil_sim.limits import LATENT_DIM
+from swarmform.hil_sim.sensing import nearest_first
 from swarmform.hil_sim.world import World
 
 from .actor import Actor
@@ -23,7 +25,7 @@ from .observe import body_velocity
 class BoardInputs:
     vel_body: torch.Tensor  # (2,)
     prev_action: torch.Tensor  # (2,)
-    z: torch.Tensor  # (4,)
+    z: torch.Tensor  # (LATENT_DIM,)
     slot: int
     d_row: torch.Tensor  # (N,) desired distance from own slot to every slot
     nbr: list[int]  # neighbour ids, at most K_MAX, nearest first
@@ -34,9 +36,8 @@ class BoardInputs:
 def board_inputs(world: World, e: int, i: int, k_max: int = K_MAX) -> BoardInputs:
     """Robot i of episode e: its own state and its sensed neighbour list (nearest k_max kept)."""
     s = world.sense()
-    ids = torch.nonzero(s.mask[e, i]).flatten()
-    order = torch.argsort(s.range[e, i, ids], stable=True)[:k_max]
-    ids = ids[order]
+    order, valid = nearest_first(s.mask[e, i], s.range[e, i], k_max)
+    ids = order[valid]
     return BoardInputs(body_velocity(world)[e, i], world.last_action[e, i], world.z[e, i],
                        int(world.slot[e, i]), world.d_slot[e, int(world.slot[e, i])], ids.tolist(),
                        s.rel_pos[e, i, ids], s.rel_heading[e, i, ids])
@@ -69,7 +70,7 @@ def board_tick(actor: Actor, world: World, e: int, h: torch.Tensor, k_max: int =
         # what i received from each neighbour j in its layer-0 message, padded to k_max as on a board
         dt = b.rel_pos.dtype
         nbr_v = _stack_pad([inp[j].vel_body for j in b.nbr], (2,), k_max, dt)
-        nbr_z = _stack_pad([inp[j].z for j in b.nbr], (4,), k_max, dt)
+        nbr_z = _stack_pad([inp[j].z for j in b.nbr], (LATENT_DIM,), k_max, dt)
         d_des = _stack_pad([b.d_row[inp[j].slot] for j in b.nbr], (), k_max, dt)
         rel_pos, rel_heading = _pad(b.rel_pos, k_max), _pad(b.rel_heading, k_max)
         edges.append(build_edges(mask[i], rel_pos, rel_heading, b.vel_body, nbr_v, nbr_z, d_des))

@@ -16,7 +16,7 @@ import torch
 from swarmform.hil_sim.errors import InputError
 
 from .actor import ARCH, Actor
-from .contract import CONTRACT_VERSION, EDGE_DIM, K_MAX, N_MAX, NODE_DIM
+from .contract import CONTRACT_VERSION, EDGE_DIM, K_MAX, NODE_DIM, ROLE_SLOTS
 
 FORMAT = "swarmform-model"
 FORMAT_VERSION = 1
@@ -38,7 +38,7 @@ def weights_hash(actor: Actor) -> str:
 def expected_fields(actor: Actor) -> dict:
     return {"format": FORMAT, "format_version": FORMAT_VERSION, "arch": ARCH,
             "contract_version": CONTRACT_VERSION, "hidden": actor.hidden, "node_dim": NODE_DIM,
-            "edge_dim": EDGE_DIM, "n_max": N_MAX, "k_max": K_MAX}
+            "edge_dim": EDGE_DIM, "n_max": ROLE_SLOTS, "k_max": K_MAX}
 
 
 def atomic_save(obj, path: str | Path) -> None:

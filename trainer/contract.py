@@ -13,15 +13,17 @@ scale, so every entry is O(1).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
 
 from swarmform.hil_sim.config import DEFAULT
+from swarmform.hil_sim.limits import LATENT_DIM
+from swarmform.hil_sim.sensing import nearest_first
 
 CONTRACT_VERSION = 1
-N_MAX = 32  # largest team one model serves: the role code is a one-hot over N_MAX slots
+# A model's own sizes (the wire's and the world's are hil_sim.limits'):
+ROLE_SLOTS = 32  # the role code is a one-hot over this many slots; a slot past them gets all zeros
 K_MAX = 16  # most neighbours a board processes; beyond it the nearest K_MAX are kept
 
 _V, _D, _R = DEFAULT.v_max, DEFAULT.d, DEFAULT.r_comm
@@ -45,8 +47,8 @@ NODE_FEATURES: tuple[Feature, ...] = (
     Feature("stuck", 1, 1.0, "clip(|u_prev| - |v| / v_max, 0, 1): commanded but not moving"),
     Feature("prev_action", 2, 1.0, "own previous command (u, w), clipped to [-1, 1]"),
     Feature("degree", 1, float(K_MAX), "neighbours processed (at most K_MAX)"),
-    Feature("z", 4, 1.0, "own latent code z_i ~ N(0, I)"),
-    Feature("role", N_MAX, 1.0, "one-hot of own slot rho_i"),
+    Feature("z", LATENT_DIM, 1.0, "own latent code z_i ~ N(0, I)"),
+    Feature("role", ROLE_SLOTS, 1.0, "one-hot of own slot rho_i"),
 )
 
 EDGE_FEATURES: tuple[Feature, ...] = (
@@ -55,7 +57,7 @@ EDGE_FEATURES: tuple[Feature, ...] = (
     Feature("bearing", 2, 1.0, "(sin, cos) of the bearing of j in i's body frame"),
     Feature("rel_heading", 2, 1.0, "(sin, cos) of theta_j - theta_i"),
     Feature("rel_vel", 2, _V, "v_j - v_i in i's body frame (v_j received from j, rotated by rel_heading)"),
-    Feature("z_src", 4, 1.0, "neighbour's latent code z_j (received)"),
+    Feature("z_src", LATENT_DIM, 1.0, "neighbour's latent code z_j (received)"),
     Feature("d_des", 1, _D, "desired distance D[rho_j, rho_i]"),
     Feature("dist_err", 1, _D, "dist - d_des, the spring error"),
     Feature("spring", 2, _D, "(dist - d_des) x unit vector to j: the thesis' spring term"),
@@ -77,11 +79,11 @@ def _assemble(table, values: dict[str, torch.Tensor]) -> torch.Tensor:
 
 
 def keep_nearest(mask: torch.Tensor, dist: torch.Tensor, k_max: int = K_MAX) -> torch.Tensor:
-    """Restrict a neighbour mask (..., K) to its k_max nearest entries (ties by index)."""
+    """Restrict a neighbour mask (..., K) to its k_max nearest entries: hil_sim.sensing.nearest_first's
+    rule (ties to the lower index), kept in place as a mask."""
     if mask.shape[-1] <= k_max:
         return mask
-    key = torch.where(mask, dist, torch.full_like(dist, math.inf))
-    idx = torch.argsort(key, dim=-1, stable=True)[..., :k_max]
+    idx, _ = nearest_first(mask, dist, k_max)
     keep = torch.zeros_like(mask).scatter(-1, idx, True)
     return mask & keep
 
@@ -89,7 +91,7 @@ def keep_nearest(mask: torch.Tensor, dist: torch.Tensor, k_max: int = K_MAX) -> 
 def build_node(vel_body, prev_action, z, slot, mask, dist, rel_pos) -> torch.Tensor:
     """Node features (B, NODE_DIM).
 
-    vel_body (B, 2) m/s; prev_action (B, 2); z (B, 4); slot (B,) long; and over the K processed
+    vel_body (B, 2) m/s; prev_action (B, 2); z (B, LATENT_DIM); slot (B,) long; and over the K processed
     neighbours: mask (B, K) bool, dist (B, K) m, rel_pos (B, K, 2) m in the body frame.
     """
     if mask.shape[-1] == 0:  # no neighbour slots at all: one masked slot gives the same features
@@ -105,8 +107,9 @@ def build_node(vel_body, prev_action, z, slot, mask, dist, rel_pos) -> torch.Ten
     front = torch.where(ahead, ((NEAR_DIST - dist) / (0.5 * c)).clamp(0, 1), torch.zeros_like(dist))
     speed = torch.sqrt((vel_body**2).sum(-1))
     stuck = (prev_action[..., 0].abs() - speed / _V).clamp(0, 1)
-    # a slot beyond N_MAX (a team larger than the model serves) gets an all-zero role, as in obs.c
-    role = torch.nn.functional.one_hot(slot.clamp(max=N_MAX), N_MAX + 1)[..., :N_MAX].to(dist.dtype)
+    # a slot past ROLE_SLOTS (a team larger than the model serves) gets an all-zero role, as in obs.c
+    role = torch.nn.functional.one_hot(slot.clamp(max=ROLE_SLOTS), ROLE_SLOTS + 1)[..., :ROLE_SLOTS]
+    role = role.to(dist.dtype)
     return _assemble(NODE_FEATURES, {
         "vel_body": vel_body, "nn_dist": nn.unsqueeze(-1), "risk_near": near.unsqueeze(-1),
         "risk_front": front.max(-1).values.unsqueeze(-1), "stuck": stuck.unsqueeze(-1),
@@ -117,7 +120,7 @@ def build_edges(mask, rel_pos, rel_heading, vel_body, nbr_vel_body, nbr_z, d_des
     """Edge features (B, K, EDGE_DIM) of j -> i, zero where mask is False.
 
     rel_pos (B, K, 2) and rel_heading (B, K) as sensed by i; vel_body (B, 2) own; nbr_vel_body
-    (B, K, 2) and nbr_z (B, K, 4) as received from j (in j's body frame); d_des (B, K) metres.
+    (B, K, 2) and nbr_z (B, K, LATENT_DIM) as received from j (in j's body frame); d_des (B, K) metres.
     """
     dist = torch.sqrt((rel_pos**2).sum(-1))
     safe = dist.clamp(min=1e-9)

@@ -1,7 +1,9 @@
 /*
  * board.c - the control-tick state machine (board.h).  The order of work inside a tick is
  * trainer/actor.py's: node features -> stage a -> exchange m0 -> edges -> stage b -> exchange
- * m1 -> stage c.
+ * m1 -> stage c.  The one implementation of it: every runtime backend runs this file (native
+ * stages, or stages the host supplies), and no line here depends on the quantization scheme;
+ * policy.h's door converts features, actions and messages.
  */
 #include "board.h"
 
@@ -9,16 +11,6 @@
 
 #define H POLICY_HIDDEN
 #define K POLICY_K_MAX
-
-#if POLICY_SCHEME == POLICY_SCHEME_INT8
-#define MSG_ENC PROTO_MSG_ENC_Q16
-#define MSG0_FRAC POLICY_Q_MSG0
-#define MSG1_FRAC POLICY_Q_MSG1
-#else
-#define MSG_ENC PROTO_MSG_ENC_F32
-#define MSG0_FRAC 0
-#define MSG1_FRAC 0
-#endif
 
 void board_init(board_t *b, uint32_t board_id, uint32_t layer_timeout_ms)
 {
@@ -71,34 +63,14 @@ static size_t error(board_t *b, int code, int about, unsigned field, uint8_t *ou
     return emit(&f, out, cap);
 }
 
-static void to_feat(const float *x, int n, int frac, policy_feat_t *out)
-{
-#if POLICY_SCHEME == POLICY_SCHEME_INT8
-    obs_quantize(x, n, frac, out);
-#else
-    (void)frac;
-    memcpy(out, x, sizeof(float) * (size_t)n);
-#endif
-}
-
 /* Own layer message as a NEIGHBOUR_MSG frame. */
 static size_t send_msg(board_t *b, int layer, const policy_msg_t *m, uint8_t *out, size_t cap)
 {
     proto_frame_t f;
     proto_msg_t msg;
     proto_status_t st;
-    int i;
     memset(&msg, 0, sizeof msg);
-    msg.encoding = MSG_ENC;
-    msg.frac = (uint8_t)(layer == 0 ? MSG0_FRAC : MSG1_FRAC);
-    msg.count = H;
-    for (i = 0; i < H; ++i) {
-#if POLICY_SCHEME == POLICY_SCHEME_INT8
-        msg.m.q[i] = m[i];
-#else
-        msg.m.f[i] = m[i];
-#endif
-    }
+    policy_msg_out(layer, m, &msg);
     memcpy(msg.z, b->episode.z, sizeof msg.z);
     memcpy(msg.v_body, b->vel_body, sizeof msg.v_body);
     msg.slot = b->episode.slot;
@@ -132,13 +104,7 @@ static size_t finish_m1(board_t *b, uint8_t *out, size_t cap)
         mask1[r] = (uint8_t)(b->mask[r] && b->have1[r]); /* dropped from layer 1 if m1 is late */
     }
     policy_stage_c(b->m1_own, b->m1_nbr, b->edge, mask1, b->h, act, &b->work);
-#if POLICY_SCHEME == POLICY_SCHEME_INT8
-    b->prev_action[0] = (float)act[0] / 32768.0f; /* Q15 */
-    b->prev_action[1] = (float)act[1] / 32768.0f;
-#else
-    b->prev_action[0] = act[0];
-    b->prev_action[1] = act[1];
-#endif
+    policy_action_out(act, b->prev_action);
     memset(&f, 0, sizeof f);
     f.type = PROTO_T_ACTION;
     f.u.action.tick = b->tick;
@@ -153,11 +119,7 @@ static size_t finish_m0(board_t *b, uint32_t now_ms, uint8_t *out, size_t cap)
     size_t n;
     obs_edges(b->vel_body, b->nbr, b->keep, b->k, b->msg0, b->have0, b->episode.d_row,
               b->episode.team_size, b->scratch, b->mask);
-#if POLICY_SCHEME == POLICY_SCHEME_INT8
-    to_feat(b->scratch, K * POLICY_EDGE_DIM, POLICY_Q_EDGE, b->edge);
-#else
-    to_feat(b->scratch, K * POLICY_EDGE_DIM, 0, b->edge);
-#endif
+    policy_edges_in(b->scratch, b->edge);
     policy_stage_b(b->m0_own, b->m0_nbr, b->edge, b->mask, b->m1_own, &b->work);
     n = send_msg(b, 1, b->m1_own, out, cap);
     b->phase = BOARD_WAIT_M1;
@@ -170,7 +132,7 @@ static size_t finish_m0(board_t *b, uint32_t now_ms, uint8_t *out, size_t cap)
 
 static size_t on_episode(board_t *b, const proto_episode_t *e, uint8_t *out, size_t cap)
 {
-    if (e->team_size > PROTO_N_MAX) {
+    if (e->team_size > PROTO_TEAM_MAX) {
         return error(b, PROTO_E_RANGE, PROTO_T_EPISODE, PROTO_EPISODE_TEAM_SIZE_F, out, cap);
     }
     b->episode = *e;
@@ -200,11 +162,7 @@ static size_t on_sense(board_t *b, const proto_sense_t *s, uint32_t now_ms, uint
     memset(b->m0_nbr, 0, sizeof b->m0_nbr);
     memset(b->m1_nbr, 0, sizeof b->m1_nbr);
     obs_node(b->vel_body, b->prev_action, b->episode.z, b->episode.slot, b->nbr, b->keep, b->k, node);
-#if POLICY_SCHEME == POLICY_SCHEME_INT8
-    to_feat(node, POLICY_NODE_DIM, POLICY_Q_NODE, b->node);
-#else
-    to_feat(node, POLICY_NODE_DIM, 0, b->node);
-#endif
+    policy_node_in(node, b->node);
     policy_stage_a(b->node, b->m0_own, &b->work);
     b->phase = BOARD_WAIT_M0;
     b->deadline_ms = now_ms + b->layer_timeout_ms;
@@ -219,7 +177,7 @@ static size_t on_message(board_t *b, const proto_nbr_msg_t *m, uint32_t now_ms, 
 {
     proto_msg_t msg;
     proto_status_t st;
-    int r, i, layer = m->layer;
+    int r, layer = m->layer;
     int want = b->phase == BOARD_WAIT_M0 || (b->phase == BOARD_WAIT_M1 && layer == 1);
     if (!want || m->tick != b->tick) {
         return error(b, PROTO_E_ORDER, PROTO_T_NEIGHBOUR_MSG, PROTO_NEIGHBOUR_MSG_TICK_F, out, cap);
@@ -233,15 +191,8 @@ static size_t on_message(board_t *b, const proto_nbr_msg_t *m, uint32_t now_ms, 
     if (proto_msg_decode(layer, m->payload, m->payload_len, &msg, &st) != PROTO_E_OK) {
         return error(b, st.code, PROTO_T_NEIGHBOUR_MSG, PROTO_NEIGHBOUR_MSG_R_BYTE_F, out, cap);
     }
-    if (msg.encoding != MSG_ENC || msg.count != H || msg.frac != (layer == 0 ? MSG0_FRAC : MSG1_FRAC)) {
+    if (policy_msg_in(layer, &msg, (layer == 0 ? b->m0_nbr : b->m1_nbr) + r * H) != PROTO_E_OK) {
         return error(b, PROTO_E_MODEL, PROTO_T_NEIGHBOUR_MSG, PROTO_NEIGHBOUR_MSG_R_BYTE_F, out, cap);
-    }
-    for (i = 0; i < H; ++i) {
-#if POLICY_SCHEME == POLICY_SCHEME_INT8
-        (layer == 0 ? b->m0_nbr : b->m1_nbr)[r * H + i] = msg.m.q[i];
-#else
-        (layer == 0 ? b->m0_nbr : b->m1_nbr)[r * H + i] = msg.m.f[i];
-#endif
     }
     if (layer == 1) {
         b->have1[r] = 1;

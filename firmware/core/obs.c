@@ -7,6 +7,11 @@
 #include <math.h>
 #include <string.h>
 
+/* The model's z features are the latent code the wire carries (PROTO_LATENT_DIM numbers): a model
+ * built for another size must not compile against this firmware. */
+typedef char obs_require_latent_dim[POLICY_NODE_Z_SIZE == PROTO_LATENT_DIM &&
+                                    POLICY_EDGE_Z_SRC_SIZE == PROTO_LATENT_DIM ? 1 : -1];
+
 static float clampf(float x, float lo, float hi) { return x < lo ? lo : (x > hi ? hi : x); }
 
 static float norm2(const float v[2]) { return sqrtf(v[0] * v[0] + v[1] * v[1]); }
@@ -48,8 +53,8 @@ int obs_keep_nearest(const obs_nbr_t *nbr, int n, uint8_t keep[POLICY_K_MAX])
     return k;
 }
 
-void obs_node(const float vel_body[2], const float prev_action[2], const float z[4], int slot,
-              const obs_nbr_t *nbr, const uint8_t *keep, int k, float node[POLICY_NODE_DIM])
+void obs_node(const float vel_body[2], const float prev_action[2], const float z[PROTO_LATENT_DIM],
+              int slot, const obs_nbr_t *nbr, const uint8_t *keep, int k, float node[POLICY_NODE_DIM])
 {
     const float near = POLICY_WORLD_NEAR_DIST, c = POLICY_WORLD_CONTACT_DIST;
     float nn = POLICY_WORLD_R_COMM, risk_near = 0.0f, risk_front = 0.0f, u0, u1, speed;

@@ -16,6 +16,7 @@
 #include <stdint.h>
 
 #include "policy_model.h"
+#include "protocol_defs.h"
 
 /* One sensed neighbour (a SENSE record): body frame of the sensing robot. */
 typedef struct {
@@ -27,7 +28,7 @@ typedef struct {
 /* What a neighbour's layer-0 message adds (besides m0). */
 typedef struct {
     float v_body[2]; /* its velocity in its own body frame, m/s */
-    float z[4];
+    float z[PROTO_LATENT_DIM];
     uint8_t slot;
 } obs_msg0_t;
 
@@ -35,9 +36,10 @@ typedef struct {
  * as trainer.contract.keep_nearest; returns how many.  Non-finite positions are never kept. */
 int obs_keep_nearest(const obs_nbr_t *nbr, int n, uint8_t keep[POLICY_K_MAX]);
 
-/* Node features.  prev_action is clipped to [-1, 1]; slot >= POLICY_N_MAX gives an all-zero role. */
-void obs_node(const float vel_body[2], const float prev_action[2], const float z[4], int slot,
-              const obs_nbr_t *nbr, const uint8_t *keep, int k, float node[POLICY_NODE_DIM]);
+/* Node features.  prev_action is clipped to [-1, 1]; a slot past the role code
+ * (POLICY_NODE_ROLE_SIZE) gives an all-zero role. */
+void obs_node(const float vel_body[2], const float prev_action[2], const float z[PROTO_LATENT_DIM],
+              int slot, const obs_nbr_t *nbr, const uint8_t *keep, int k, float node[POLICY_NODE_DIM]);
 
 /* Edge rows r < k for neighbour nbr[keep[r]] with message msg[r] (have[r] = 1 if it arrived);
  * d_row is own row of the desired-distance matrix, team_size entries.  A row without a message,

@@ -22,6 +22,7 @@
 #include <stdint.h>
 
 #include "policy_model.h"
+#include "protocol.h"
 
 #if POLICY_SCHEME == POLICY_SCHEME_INT8
 typedef int16_t policy_feat_t;
@@ -62,5 +63,21 @@ void policy_stage_c(const policy_msg_t m1_own[POLICY_MSG1_LEN],
                     const policy_feat_t edge[POLICY_K_MAX * POLICY_EDGE_DIM],
                     const uint8_t mask[POLICY_K_MAX], policy_state_t h[POLICY_HIDDEN],
                     policy_act_t action[POLICY_ACT_DIM], policy_work_t *work);
+
+/* ---- the scheme-free door board.c calls (policy_io.c): only policy.c and policy_io.c know the
+ * scheme.  Features arrive as float (obs.c), the action leaves as float in [-1, 1], and messages
+ * cross to and from the wire's proto_msg_t in the encoding the scheme sends (f32, or Q16 at the
+ * layer's POLICY_Q_MSG* format). */
+void policy_node_in(const float x[POLICY_NODE_DIM], policy_feat_t node[POLICY_NODE_DIM]);
+void policy_edges_in(const float x[POLICY_K_MAX * POLICY_EDGE_DIM],
+                     policy_feat_t edge[POLICY_K_MAX * POLICY_EDGE_DIM]);
+void policy_action_out(const policy_act_t action[POLICY_ACT_DIM], float out[POLICY_ACT_DIM]);
+
+/* Own layer message m into msg's encoding, frac, count and elements (z, v_body, slot untouched). */
+void policy_msg_out(int layer, const policy_msg_t *m, proto_msg_t *msg);
+
+/* A neighbour's decoded message into m (POLICY_HIDDEN elements): PROTO_E_OK, or PROTO_E_MODEL when
+ * its encoding, element count or format is not this model's (m untouched then). */
+int policy_msg_in(int layer, const proto_msg_t *msg, policy_msg_t *m);
 
 #endif /* POLICY_H */

@@ -150,7 +150,7 @@ static size_t put_payload(const proto_frame_t *f, uint8_t *p)
         const proto_episode_t *e = &f->u.episode;
         p[PROTO_EPISODE_TEAM_SIZE_OFF] = e->team_size;
         p[PROTO_EPISODE_SLOT_OFF] = e->slot;
-        for (k = 0; k < 4; ++k) {
+        for (k = 0; k < PROTO_LATENT_DIM; ++k) {
             put_f32(p + PROTO_EPISODE_Z_OFF + 4 * k, e->z[k]);
         }
         for (k = 0; k < e->team_size; ++k) {
@@ -215,7 +215,7 @@ static void get_payload(proto_frame_t *f, const uint8_t *p)
     }
     case PROTO_T_EPISODE: {
         proto_episode_t *e = &f->u.episode;
-        for (k = 0; k < 4; ++k) {
+        for (k = 0; k < PROTO_LATENT_DIM; ++k) {
             e->z[k] = get_f32(p + PROTO_EPISODE_Z_OFF + 4 * k);
         }
         for (k = 0; k < e->team_size; ++k) {
@@ -468,7 +468,7 @@ size_t proto_msg_encode(int layer, const proto_msg_t *msg, uint8_t *out, size_t 
     }
     if (layer == 0) {
         x += (msg->encoding == PROTO_MSG_ENC_F32 ? 4u : 2u) * msg->count;
-        for (k = 0; k < 4; ++k) {
+        for (k = 0; k < PROTO_LATENT_DIM; ++k) {
             put_f32(x + PROTO_MSG0_Z_OFF + 4 * k, msg->z[k]);
         }
         put_f32(x + PROTO_MSG0_V_BODY_OFF, msg->v_body[0]);
@@ -512,7 +512,7 @@ int proto_msg_decode(int layer, const uint8_t *payload, size_t len, proto_msg_t 
     }
     if (layer == 0) {
         x += (msg->encoding == PROTO_MSG_ENC_F32 ? 4u : 2u) * msg->count;
-        for (k = 0; k < 4; ++k) {
+        for (k = 0; k < PROTO_LATENT_DIM; ++k) {
             msg->z[k] = get_f32(x + PROTO_MSG0_Z_OFF + 4 * k);
         }
         msg->v_body[0] = get_f32(x + PROTO_MSG0_V_BODY_OFF);

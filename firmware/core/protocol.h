@@ -23,7 +23,7 @@ typedef struct {
 typedef struct {
     uint8_t team_size;
     uint8_t slot;
-    float z[4];
+    float z[PROTO_LATENT_DIM];
     float d_row[PROTO_EPISODE_MAX_COUNT]; /* D[slot, j] for j < team_size */
 } proto_episode_t;
 
@@ -118,7 +118,7 @@ typedef struct {
         float f[PROTO_MSG_MAX_ELEMS];
         int16_t q[PROTO_MSG_MAX_ELEMS];
     } m;
-    float z[4];
+    float z[PROTO_LATENT_DIM];
     float v_body[2];
     uint8_t slot;
 } proto_msg_t;

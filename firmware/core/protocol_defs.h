@@ -7,31 +7,32 @@
 #ifndef PROTOCOL_DEFS_H
 #define PROTOCOL_DEFS_H
 
-#define PROTO_VERSION 1
 #define PROTO_HEADER_LEN 2
 #define PROTO_CRC_LEN 2
-#define PROTO_BODY_MAX 534
-#define PROTO_WIRE_MAX 538
-#define PROTO_N_MAX 128
-#define PROTO_SENSE_MAX_NBR 32
-#define PROTO_ESPNOW_MAX 250
-#define PROTO_MSG_MAX_ELEMS 48
-#define PROTO_MODEL_HASH_BYTES 8
+#define PROTO_VERSION 1  /* protocol version: a frame of another version is rejected (VERSION) */
+#define PROTO_BODY_MAX 534  /* largest body in bytes: version, type, the largest payload, CRC */
+#define PROTO_WIRE_MAX 538  /* largest frame on the wire, COBS overhead and delimiter included */
+#define PROTO_TEAM_MAX 128  /* largest team: an EPISODE's team_size and its d_row records */
+#define PROTO_SENSE_MAX_NBR 32  /* neighbours one SENSE lists, the nearest first */
+#define PROTO_LATENT_DIM 4  /* numbers in a latent code z (EPISODE, layer-0 message) */
+#define PROTO_ESPNOW_MAX 250  /* bytes of one ESP-NOW frame: the largest NEIGHBOUR_MSG payload */
+#define PROTO_MSG_MAX_ELEMS 48  /* longest message vector m (a model's hidden size) */
+#define PROTO_MODEL_HASH_BYTES 8  /* bytes of the model hash a HELLO carries */
 #define PROTO_NO_FIELD 0xFFFFu
 
 /* error codes (also the ERROR frame's code) */
 #define PROTO_E_OK 0  /* no error */
-#define PROTO_E_COBS 1  /* bad COBS encoding (a zero inside, or a code running past the end) */
-#define PROTO_E_OVERSIZE 2  /* frame longer than the largest frame of its type (or than BODY_MAX) */
-#define PROTO_E_SHORT 3  /* body shorter than version + type + CRC, or than the frame's fixed part */
-#define PROTO_E_CRC 4  /* CRC mismatch */
-#define PROTO_E_VERSION 5  /* protocol version this codec does not speak */
+#define PROTO_E_COBS 1  /* a 0x00 inside the frame, or a COBS code running past its end */
+#define PROTO_E_OVERSIZE 2  /* more than PROTO_WIRE_MAX wire bytes, or a payload longer than its type's largest */
+#define PROTO_E_SHORT 3  /* a body shorter than version + type + CRC, or a payload shorter than its fixed part */
+#define PROTO_E_CRC 4  /* CRC mismatch (checked before version and type, so noise never reads as a bad type) */
+#define PROTO_E_VERSION 5  /* a protocol version this codec does not speak (not 1) */
 #define PROTO_E_TYPE 6  /* unknown frame type */
-#define PROTO_E_LENGTH 7  /* payload length does not match the frame's layout */
-#define PROTO_E_RANGE 8  /* a field's value is out of range */
-#define PROTO_E_NOSPACE 9  /* output buffer too small */
-#define PROTO_E_ORDER 10  /* (board) a valid frame out of order: no episode yet, or not this tick's phase */
-#define PROTO_E_MODEL 11  /* (board) a message whose encoding or length is not this model's */
+#define PROTO_E_LENGTH 7  /* the payload length is not fixed part + count x record (field: the count) */
+#define PROTO_E_RANGE 8  /* a count above its maximum; EPISODE team_size 0 or above 128, slot >= team_size; NEIGHBOUR_MSG layer > 1; ERROR code unknown */
+#define PROTO_E_NOSPACE 9  /* (encoder only) the output buffer is too small */
+#define PROTO_E_ORDER 10  /* (board) a valid frame out of order: nothing but EPISODE before an episode, SENSE while a tick runs, a message for another tick or a layer-0 message after its deadline, a frame only a board sends */
+#define PROTO_E_MODEL 11  /* (board) a neighbour message whose encoding, fraction bits or length is not this model's */
 #define PROTO_E_COUNT 12
 #define PROTO_ERROR_NAMES "OK", "COBS", "OVERSIZE", "SHORT", "CRC", "VERSION", "TYPE", "LENGTH", "RANGE", "NOSPACE", "ORDER", "MODEL"
 
@@ -59,7 +60,7 @@
 /* EPISODE: host -> board at episode start */
 #define PROTO_EPISODE_FIXED_LEN 18
 #define PROTO_EPISODE_MAX_LEN 530
-#define PROTO_EPISODE_TEAM_SIZE_OFF 0  /* Bx1: N, robots in the team (1..N_MAX) */
+#define PROTO_EPISODE_TEAM_SIZE_OFF 0  /* Bx1: N, robots in the team (1..128) */
 #define PROTO_EPISODE_TEAM_SIZE_F 0
 #define PROTO_EPISODE_SLOT_OFF 1  /* Bx1: own slot rho_i (< team_size) */
 #define PROTO_EPISODE_SLOT_F 1
@@ -142,7 +143,7 @@
 #define PROTO_MSG_ENCODING_F 0
 #define PROTO_MSG_FRAC_OFF 1  /* Bx1: fraction bits for Q16 (0 for f32) */
 #define PROTO_MSG_FRAC_F 1
-#define PROTO_MSG_COUNT_OFF 2  /* Bx1: message length (hidden size), <= MSG_MAX_ELEMS */
+#define PROTO_MSG_COUNT_OFF 2  /* Bx1: message length (hidden size), <= 48 */
 #define PROTO_MSG_COUNT_F 2
 #define PROTO_MSG0_EXTRA_LEN 25
 #define PROTO_MSG0_Z_OFF 0  /* fx4: sender's latent code */

@@ -12,7 +12,6 @@
 #include "nn_fixed.h"
 
 #define NN_LOG2E_Q30 1549082005 /* round(log2(e) * 2^30) */
-#define NN_LRELU_SLOPE_Q15 6554 /* round(0.2 * 2^15): the actor's leaky_relu slope */
 
 /* round(2^30 * 2^(-i/64)), i = 0..64 */
 static const int32_t nn_exp2_q30[65] = {
@@ -118,7 +117,7 @@ int32_t nn_elu_q(int32_t x, int frac)
 
 int32_t nn_leaky_relu_q(int32_t x)
 {
-    return x >= 0 ? x : nn_mul_q15(x, NN_LRELU_SLOPE_Q15);
+    return x >= 0 ? x : nn_mul_q15(x, NN_LEAKY_SLOPE_Q15);
 }
 
 void nn_softmax_masked_q15(const int32_t *s, const uint8_t *mask, int k, int frac, int32_t *alpha)

@@ -33,7 +33,7 @@ void nn_gat_receive_f32(const nn_gat_f32_params *p, const float *m_own, const fl
         }
         nn_dense_f32(p->u, 0, H, p->edge_dim, edge + (long)j * p->edge_dim, q);
         s = s_dst + dot_f32(p->a_src, m_nbr + (long)j * H, H) + dot_f32(p->a_edge, q, H);
-        score_buf[j] = s >= 0.0f ? s : 0.2f * s; /* leaky_relu, slope 0.2 */
+        score_buf[j] = s >= 0.0f ? s : NN_LEAKY_SLOPE_F32 * s; /* leaky_relu */
     }
     nn_softmax_masked_f32(score_buf, mask, k_max);
     for (c = 0; c < H; ++c) {

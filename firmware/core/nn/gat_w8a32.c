@@ -31,7 +31,7 @@ void nn_gat_receive_w8a32(const nn_gat_w8a32_params *p, const float *m_own, cons
         nn_dense_w8a32(p->u, p->u_scale, 0, H, p->edge_dim, edge + (long)j * p->edge_dim, q);
         s = s_dst + dot_w8(p->a_src, p->a_scale[1], m_nbr + (long)j * H, H)
             + dot_w8(p->a_edge, p->a_scale[2], q, H);
-        score_buf[j] = s >= 0.0f ? s : 0.2f * s;
+        score_buf[j] = s >= 0.0f ? s : NN_LEAKY_SLOPE_F32 * s; /* leaky_relu */
     }
     nn_softmax_masked_f32(score_buf, mask, k_max);
     for (c = 0; c < H; ++c) {

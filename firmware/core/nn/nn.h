@@ -18,6 +18,8 @@
 
 #include <stdint.h>
 
+#include "nn_consts.h" /* generated: constants shared with the Python model (the attention slope) */
+
 /* ---- int8 scheme: fixed-point conventions ------------------------------------------------------
  * A fixed-point tensor holds x_real = x / 2^frac ("Q frac").  Stored activations are int16
  * saturated to +-32767 (never -32768, so negation is always defined); values that feed a
@@ -39,7 +41,7 @@ int32_t nn_exp_q15(int32_t x, int frac);                /* exp(x) for x <= 0; 1.
 int32_t nn_sigmoid_q15(int32_t x, int frac);
 int32_t nn_tanh_q15(int32_t x, int frac);
 int32_t nn_elu_q(int32_t x, int frac);                  /* elu(x), result in the input's Q frac */
-int32_t nn_leaky_relu_q(int32_t x);                     /* slope 0.2 below zero, same format */
+int32_t nn_leaky_relu_q(int32_t x);                     /* slope NN_LEAKY_SLOPE_Q15 below 0, same format */
 /* alpha[j] = softmax over masked j of s (Q frac), in Q15; alpha[j] = 0 where mask[j] == 0 */
 void nn_softmax_masked_q15(const int32_t *s, const uint8_t *mask, int k, int frac, int32_t *alpha);
 
@@ -55,7 +57,8 @@ void nn_dense_int8(const int8_t *w, const int32_t *b, const int32_t *mult, const
 
 /* ---- graph attention: the receiver's half of one EdgeGAT layer (gat_*.c) -----------------------
  * h = elu(m_own + sum_j alpha_j (m_nbr[j] + U e[j])),
- * alpha = softmax_j over masked j of leaky_relu(a_dst.m_own + a_src.m_nbr[j] + a_edge.(U e[j]), 0.2).
+ * alpha = softmax_j over masked j of leaky_relu(a_dst.m_own + a_src.m_nbr[j] + a_edge.(U e[j])), with
+ * slope NN_LEAKY_SLOPE_F32 below zero (NN_LEAKY_SLOPE_Q15 in the int8 scheme).
  * m_nbr is [k_max][hidden], edge is [k_max][edge_dim]; q_buf ([k_max][hidden]) and
  * score_buf ([k_max]) are scratch. */
 typedef struct {

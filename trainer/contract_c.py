@@ -1,0 +1,76 @@
+"""The observation contract as C: `policy_contract.h`, generated from this room's tables.
+
+Everything a board's observation builder and state machine need that does not depend on the
+weights: contract version, feature dimensions and table (offsets, sizes, scales), the team and
+neighbour limits of a model, the world constants the builder uses, and the quantization scheme
+codes.  `swarmform export` writes it beside policy_model.h (which includes it); a host board whose
+policy stages come from Python is built against it too (toolchain/board_lib.py), so no C file
+types a contract number by hand.
+"""
+
+from __future__ import annotations
+
+from swarmform.hil_sim.config import DEFAULT
+
+from . import contract
+
+FILE = "policy_contract.h"
+# scheme name -> the POLICY_SCHEME code policy.c and policy_io.c switch on (one home: here)
+SCHEMES = {"f32": 1, "w8a32": 2, "int8": 3}
+
+
+def c_float(v: float) -> str:
+    s = f"{float(v):.9g}"  # 9 significant digits round-trip any float32
+    if not any(c in s for c in ".en"):
+        s += ".0"
+    return s + "f"
+
+
+def define(name: str, value) -> str:
+    if isinstance(value, bool):
+        value = int(value)
+    if isinstance(value, float):
+        value = c_float(value)
+    return f"#define {name} {value}"
+
+
+def _table(prefix: str, rows) -> list[str]:
+    lines = [f"/* {prefix.lower()} features, in order (raw value / scale):"]
+    lines += [f" *   [{off:2d}..{off + size - 1:2d}] {name:<12} / {scale:<10.6g} {doc}"
+              for name, off, size, scale, doc in rows]
+    lines.append(" */")
+    for name, off, size, scale, _ in rows:
+        key = f"POLICY_{prefix}_{name.upper()}"
+        lines += [define(f"{key}_OFFSET", off), define(f"{key}_SIZE", size),
+                  define(f"{key}_SCALE", float(scale))]
+    return lines
+
+
+def header() -> str:
+    """policy_contract.h's text (deterministic)."""
+    L = ["/*",
+         f" * {FILE} - GENERATED from trainer/contract.py (trainer/contract_c.py); do not edit.",
+         " * The observation contract and the limits of a model, for firmware/core.",
+         " */",
+         "#ifndef POLICY_CONTRACT_H", "#define POLICY_CONTRACT_H", "",
+         "/* quantization schemes (policy_model.h's POLICY_SCHEME is one of these) */"]
+    L += [define(f"POLICY_SCHEME_{name.upper()}", code) for name, code in SCHEMES.items()]
+    L += ["", define("POLICY_CONTRACT_VERSION", contract.CONTRACT_VERSION), "",
+          "/* dimensions */",
+          define("POLICY_NODE_DIM", contract.NODE_DIM), define("POLICY_EDGE_DIM", contract.EDGE_DIM),
+          "/* role slots of a model: a slot at or beyond it gets an all-zero role code */",
+          define("POLICY_ROLE_SLOTS", contract.ROLE_SLOTS),
+          "/* the most neighbours a board processes; beyond it the nearest POLICY_K_MAX are kept */",
+          define("POLICY_K_MAX", contract.K_MAX), define("POLICY_ACT_DIM", 2), "",
+          f"/* observation contract v{contract.CONTRACT_VERSION} */"]
+    L += _table("NODE", contract.table_rows(contract.NODE_FEATURES))
+    L += _table("EDGE", contract.table_rows(contract.EDGE_FEATURES))
+    L += ["/* world constants the observation builder uses (hil_sim/config.py), metres, seconds */",
+          define("POLICY_WORLD_DT", DEFAULT.dt), define("POLICY_WORLD_V_MAX", DEFAULT.v_max),
+          define("POLICY_WORLD_D", DEFAULT.d), define("POLICY_WORLD_R_COMM", DEFAULT.r_comm),
+          define("POLICY_WORLD_CONTACT_DIST", DEFAULT.contact_dist),
+          define("POLICY_WORLD_NEAR_DIST", contract.NEAR_DIST),
+          define("POLICY_WORLD_RISK_NEAR_CAP", contract.RISK_NEAR_CAP),
+          define("POLICY_WORLD_DTHETA_MAX", DEFAULT.dtheta_max), "",
+          "#endif /* POLICY_CONTRACT_H */", ""]
+    return "\n".join(L)
