@@ -58,7 +58,8 @@ TICK_MS_MAX, K_CHECK, FLASH_MAX, RAM_MAX = 2.0, 8, 128 * KB, 16 * KB
 
 
 def header_defines(policy: Path) -> dict[str, str]:
-    text = (Path(policy) / "policy_model.h").read_text()
+    """The POLICY_* macros of an export's two generated headers."""
+    text = "".join((Path(policy) / h).read_text() for h in ("policy_contract.h", "policy_model.h"))
     return dict(re.findall(r"^#define (POLICY_\w+) (\S+)", text, flags=re.M))
 
 

@@ -11,13 +11,13 @@ than in each export's policy_model.h.  tests/test_export_ops.py checks the commi
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 
+from swarmform.toolchain.host import CORE
 from swarmform.trainer.actor import ATTENTION_SLOPE
 
 from .reference import LRELU_SLOPE_Q15
 
-OUT = Path(__file__).resolve().parent.parent / "firmware" / "core" / "nn" / "nn_consts.h"
+OUT = CORE / "nn" / "nn_consts.h"
 COMMAND = "python -m swarmform.export.nn_header"
 
 

@@ -12,11 +12,11 @@ rewritten.  tests/test_protocol.py checks the committed files equal `header()` a
 from __future__ import annotations
 
 import sys
-from pathlib import Path
 
 from swarmform.runtime import protocol as P
+from swarmform.toolchain.host import ROOT
 
-FIRMWARE = Path(__file__).resolve().parent.parent / "firmware"
+FIRMWARE = ROOT
 OUT = FIRMWARE / "core" / "protocol_defs.h"
 DOC = FIRMWARE / "PROTOCOL.md"
 COMMAND = "python -m swarmform.runtime.protocol_header"

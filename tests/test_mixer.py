@@ -94,3 +94,52 @@ def test_bad_geometry_is_named(lib):
         for bad in (0.0, -1.0, math.inf, math.nan):
             assert lib.mixer_check(ctypes.byref(Geometry(**{**ROBOT, name: bad}))) == i, (name, bad)
     assert lib.mixer_check(ctypes.byref(Geometry(**ROBOT))) == 0
+
+
+# ---- ports/common/drive.c: the wheel wiring the pico and esp32 ports share -------------------------
+class DriveWheel(ctypes.Structure):
+    _fields_ = [("forward", ctypes.c_int), ("duty", ctypes.c_float)]
+
+
+class Drive(ctypes.Structure):
+    _fields_ = [("geometry", Geometry), ("invert", ctypes.c_int * 2)]
+
+
+@pytest.fixture(scope="module")
+def drive_lib(n10_export):
+    from tools import require
+
+    require("gcc")
+    from swarmform.firmware import PORTS
+    from swarmform.toolchain.host import CORE, compile_shared
+
+    src = [CORE / "mixer.c", PORTS / "common" / "drive.c"]
+    lib = ctypes.CDLL(str(compile_shared(src, [CORE, PORTS / "common", n10_export("int8")], "drive")))
+    lib.drive_init.argtypes = [ctypes.POINTER(Drive), ctypes.c_float, ctypes.c_float, ctypes.c_float,
+                               ctypes.c_int, ctypes.c_int]
+    lib.drive_command.argtypes = [ctypes.POINTER(Drive), ctypes.c_float, ctypes.c_float,
+                                  ctypes.POINTER(DriveWheel)]
+    return lib
+
+
+def test_drive_takes_the_worlds_limits_and_the_robots_wiring(lib, drive_lib):
+    d = Drive()
+    assert drive_lib.drive_init(ctypes.byref(d), 0.08, 0.02, 60.0, 0, 1) == 0
+    g = {n: getattr(d.geometry, n) for n, _ in Geometry._fields_}
+    assert g == pytest.approx(ROBOT, rel=1e-6)  # v_max and yaw rate from policy_contract.h
+    for u, w in ((0.7, 0.0), (0.3, -0.9), (-1.0, 0.4), (0.0, 0.0)):
+        wheels = (DriveWheel * 2)()
+        drive_lib.drive_command(ctypes.byref(d), u, w, wheels)
+        left, right, _ = mix(lib, ROBOT, u, w)
+        for cmd, invert, got in ((left, 0, wheels[0]), (right, 1, wheels[1])):
+            assert got.duty == pytest.approx(abs(cmd), abs=1e-7)
+            assert got.forward == int((cmd >= 0) != bool(invert))
+    wheels = (DriveWheel * 2)()
+    drive_lib.drive_command(ctypes.byref(d), math.nan, math.nan, wheels)
+    assert wheels[0].duty == wheels[1].duty == 0.0  # NaN counts as 0: stopped
+
+
+def test_drive_refuses_a_bad_geometry(drive_lib):
+    d = Drive()
+    assert drive_lib.drive_init(ctypes.byref(d), 0.0, 0.02, 60.0, 0, 1) == 1  # MIXER_BAD_WHEEL_BASE
+    assert drive_lib.drive_init(ctypes.byref(d), 0.08, 0.02, math.inf, 0, 1) == 5

@@ -14,7 +14,7 @@
 #include "frame_route.h"
 #include "hardware/gpio.h"
 #include "hardware/pwm.h"
-#include "mixer.h"
+#include "drive.h"
 #include "pico/multicore.h"
 #include "pico/stdlib.h"
 #include "port_loop.h"
@@ -30,7 +30,7 @@ static uint32_t loop_stack[LOOP_STACK_WORDS];
 static board_t board;
 static proto_rx_t rx;
 static route_out_t route;
-static mixer_geometry_t geometry;
+static drive_t drive;
 
 static uint32_t now_ms(void *ctx)
 {
@@ -88,23 +88,21 @@ static void serial_write(void *ctx, const uint8_t *buf, size_t len)
 }
 #endif
 
-static void set_wheel(uint pwm_pin, uint dir_pin, int invert, float cmd)
+static void set_wheel(uint pwm_pin, uint dir_pin, const drive_wheel_t *cmd)
 {
-    int forward = (cmd >= 0.0f) != (invert != 0);
-    float mag = cmd >= 0.0f ? cmd : -cmd;
-    gpio_put(dir_pin, forward);
+    gpio_put(dir_pin, cmd->forward);
     pwm_set_chan_level(pwm_gpio_to_slice_num(pwm_pin), pwm_gpio_to_channel(pwm_pin),
-                       (uint16_t)(mag * (float)PWM_WRAP + 0.5f));
+                       (uint16_t)(cmd->duty * (float)PWM_WRAP + 0.5f));
 }
 
 static void on_action(void *ctx, uint32_t tick, float u, float w)
 {
-    float wheels[2];
+    drive_wheel_t wheels[2];
     (void)ctx;
     (void)tick;
-    mixer_mix(&geometry, u, w, wheels); /* clipped to [-1, 1]; NaN stops */
-    set_wheel(LEFT_PWM_PIN, LEFT_DIR_PIN, LEFT_DIR_INVERT, wheels[0]);
-    set_wheel(RIGHT_PWM_PIN, RIGHT_DIR_PIN, RIGHT_DIR_INVERT, wheels[1]);
+    drive_command(&drive, u, w, wheels);
+    set_wheel(LEFT_PWM_PIN, LEFT_DIR_PIN, &wheels[0]);
+    set_wheel(RIGHT_PWM_PIN, RIGHT_DIR_PIN, &wheels[1]);
 }
 
 static void link_write(void *ctx, const uint8_t *buf, size_t len)
@@ -127,11 +125,6 @@ static void motor_init(void)
         gpio_set_dir(dirs[i], GPIO_OUT);
         gpio_put(dirs[i], 0);
     }
-    geometry.wheel_base = ROBOT_WHEEL_BASE;
-    geometry.wheel_radius = ROBOT_WHEEL_RADIUS;
-    geometry.v_max = POLICY_WORLD_V_MAX;
-    geometry.yaw_rate_max = POLICY_WORLD_DTHETA_MAX / POLICY_WORLD_DT;
-    geometry.wheel_omega_max = ROBOT_WHEEL_OMEGA_MAX;
 }
 
 static void run_loop(void)
@@ -154,7 +147,8 @@ static void run_loop(void)
 int main(void)
 {
     motor_init();
-    if (mixer_check(&geometry) != MIXER_OK) {
+    if (drive_init(&drive, ROBOT_WHEEL_BASE, ROBOT_WHEEL_RADIUS, ROBOT_WHEEL_OMEGA_MAX, LEFT_DIR_INVERT,
+                   RIGHT_DIR_INVERT) != MIXER_OK) {
         for (;;) {
             tight_loop_contents(); /* bad board_config.h geometry: wheels stay off */
         }

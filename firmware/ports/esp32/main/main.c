@@ -17,7 +17,7 @@
 #include "freertos/FreeRTOS.h"
 #include "freertos/task.h"
 #include "frame_route.h"
-#include "mixer.h"
+#include "drive.h"
 #include "port_loop.h"
 #include "sdkconfig.h"
 #ifdef CONFIG_SWARMFORM_LINK_USB_JTAG
@@ -39,7 +39,7 @@
 static board_t board;
 static proto_rx_t rx;
 static route_out_t route;
-static mixer_geometry_t geometry;
+static drive_t drive;
 #ifdef CONFIG_SWARMFORM_ESPNOW
 static route_rxq_t radio_q;
 static portMUX_TYPE radio_mux = portMUX_INITIALIZER_UNLOCKED; /* the recv cb runs in the Wi-Fi task */
@@ -209,23 +209,21 @@ static void serial_init(void)
 #endif
 }
 
-static void set_wheel(ledc_channel_t ch, int dir_gpio, int invert, float cmd)
+static void set_wheel(ledc_channel_t ch, int dir_gpio, const drive_wheel_t *cmd)
 {
-    int forward = (cmd >= 0.0f) != (invert != 0);
-    float mag = cmd >= 0.0f ? cmd : -cmd;
-    gpio_set_level((gpio_num_t)dir_gpio, (uint32_t)forward);
-    ledc_set_duty(LEDC_LOW_SPEED_MODE, ch, (uint32_t)(mag * (float)PWM_MAX + 0.5f));
+    gpio_set_level((gpio_num_t)dir_gpio, (uint32_t)cmd->forward);
+    ledc_set_duty(LEDC_LOW_SPEED_MODE, ch, (uint32_t)(cmd->duty * (float)PWM_MAX + 0.5f));
     ledc_update_duty(LEDC_LOW_SPEED_MODE, ch);
 }
 
 static void on_action(void *ctx, uint32_t tick, float u, float w)
 {
-    float wheels[2];
+    drive_wheel_t wheels[2];
     (void)ctx;
     (void)tick;
-    mixer_mix(&geometry, u, w, wheels); /* clipped to [-1, 1]; NaN stops */
-    set_wheel(LEDC_CHANNEL_0, CONFIG_SWARMFORM_LEFT_DIR_GPIO, LEFT_DIR_INVERT, wheels[0]);
-    set_wheel(LEDC_CHANNEL_1, CONFIG_SWARMFORM_RIGHT_DIR_GPIO, RIGHT_DIR_INVERT, wheels[1]);
+    drive_command(&drive, u, w, wheels);
+    set_wheel(LEDC_CHANNEL_0, CONFIG_SWARMFORM_LEFT_DIR_GPIO, &wheels[0]);
+    set_wheel(LEDC_CHANNEL_1, CONFIG_SWARMFORM_RIGHT_DIR_GPIO, &wheels[1]);
 }
 
 static void motor_init(void)
@@ -256,12 +254,8 @@ static void motor_init(void)
         gpio_set_direction((gpio_num_t)dir[i], GPIO_MODE_OUTPUT);
         gpio_set_level((gpio_num_t)dir[i], 0);
     }
-    geometry.wheel_base = ROBOT_WHEEL_BASE;
-    geometry.wheel_radius = ROBOT_WHEEL_RADIUS;
-    geometry.v_max = POLICY_WORLD_V_MAX;
-    geometry.yaw_rate_max = POLICY_WORLD_DTHETA_MAX / POLICY_WORLD_DT;
-    geometry.wheel_omega_max = ROBOT_WHEEL_OMEGA_MAX;
-    ESP_ERROR_CHECK(mixer_check(&geometry) == MIXER_OK ? ESP_OK : ESP_ERR_INVALID_ARG);
+    ESP_ERROR_CHECK(drive_init(&drive, ROBOT_WHEEL_BASE, ROBOT_WHEEL_RADIUS, ROBOT_WHEEL_OMEGA_MAX,
+                               LEFT_DIR_INVERT, RIGHT_DIR_INVERT) == MIXER_OK ? ESP_OK : ESP_ERR_INVALID_ARG);
 }
 
 static void loop_task(void *arg)
