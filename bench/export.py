@@ -33,6 +33,7 @@ from swarmform.export.reference import IntReference
 from swarmform.export.rollout import PARITY_SEED_BASE, reference_step, rollouts
 from swarmform.export.verify import ref_tick
 from swarmform.hil_sim.config import horizon_for
+from swarmform.hil_sim.limits import SCHEMES
 from swarmform.hil_sim.templates import resolve
 from swarmform.toolchain.targets import TARGETS
 from swarmform.trainer.checkpoint import load_model
@@ -45,7 +46,7 @@ def footprint_table(model: str, calib: int) -> list[str]:
             f"{'work RAM B':>11}{'MACs/tick':>10}{'flash %':>8}{'RAM %':>7}"]
     times = {}
     with tempfile.TemporaryDirectory() as tmp:
-        for scheme in ("f32", "w8a32", "int8"):
+        for scheme in SCHEMES:
             d = Path(tmp) / scheme
             t0 = time.perf_counter()
             export(model, scheme, d, "host", calib, log=lambda *_: None)

@@ -21,6 +21,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from swarmform.hil_sim.limits import SCHEMES
 from swarmform.models import DIR as MODELS
 from swarmform.toolchain.host import BOARD_CORE, CORE, STRICT, build_root, gcc, nn_sources
 
@@ -67,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--inputs", type=int, default=1_000_000)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--scheme", default="f32", choices=["f32", "w8a32", "int8"])
+    ap.add_argument("--scheme", default="f32", choices=list(SCHEMES))
     ap.add_argument("--policy", default=None, help="an export folder (default: export models/n10.pt)")
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:

@@ -33,26 +33,48 @@ def _sha(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def check_output_folder(out: Path, model_hash: str, force: bool) -> None:
-    """Refuse a folder that holds another model's export (or artefacts of unknown origin)."""
+# what an export leaves beside its own files: the temporaries of an interrupted write
+_OWN_TEMPS = (manifest_io.FILE + ".tmp", "model.pt.tmp")
+
+
+def _listing(names: list[str], most: int = 5) -> str:
+    shown = ", ".join(names[:most])
+    return shown + (f" and {len(names) - most} more" if len(names) > most else "")
+
+
+def check_output_folder(out: Path, model_hash: str, force: bool, scheme: str | None = None,
+                        target: str | None = None) -> None:
+    """Refuse, unless --force, a folder that holds anything but this very export: another model's
+    export, this model in another scheme or for another target, files of unknown origin, or files
+    that are no part of an export.  A missing or empty folder, and a folder holding the same export
+    (same model, scheme and target: re-exported in place), are fine."""
     if out.exists() and not out.is_dir():
         raise OutputFolderError(f"{out}: exists and is not a folder")
     if force or not out.exists():
         return
-    man = out / manifest_io.FILE
-    if man.exists():
-        try:
-            old = manifest_io.read(out).model_hash
-        except manifest_io.ManifestError as exc:
-            raise OutputFolderError(f"{exc}; use another folder or --force") from None
-        if old != model_hash:
-            raise OutputFolderError(f"{out}: already holds the export of another model ({old[:12]}, "
-                                    f"this one is {model_hash[:12]}); use another folder or --force")
+    advice = "use another folder or --force to overwrite"
+    names = sorted(p.name for p in out.iterdir())
+    foreign = [f + ("/" if (out / f).is_dir() else "") for f in names
+               if f not in OWN_FILES and f != manifest_io.FILE and f not in _OWN_TEMPS]
+    if foreign:
+        raise OutputFolderError(f"{out}: holds {_listing(foreign)}, which no export writes; {advice}")
+    if not names:
         return
-    found = [f for f in OWN_FILES if (out / f).exists()]
-    if found:
-        raise OutputFolderError(f"{out}: holds {', '.join(found)} but no manifest.json (an export of "
-                                f"unknown origin); use another folder or --force")
+    if not (out / manifest_io.FILE).exists():
+        found = [f for f in OWN_FILES if f in names]
+        raise OutputFolderError(f"{out}: holds {_listing(found)} but no manifest.json (an export of "
+                                f"unknown origin); {advice}")
+    try:
+        old = manifest_io.read(out)
+    except manifest_io.ManifestError as exc:
+        raise OutputFolderError(f"{exc}; {advice}") from None
+    if old.model_hash != model_hash:
+        raise OutputFolderError(f"{out}: already holds the export of another model "
+                                f"({old.model_hash[:12]}, this one is {model_hash[:12]}); {advice}")
+    was = (old.doc.get("scheme"), old.doc.get("target"))
+    if scheme is not None and target is not None and was != (scheme, target):
+        raise OutputFolderError(f"{out}: already holds the {was[0]} export for {was[1]} of this model "
+                                f"(this one is {scheme} for {target}); {advice}")
 
 
 def _templates(meta: dict, n: int):
@@ -68,7 +90,7 @@ def export(model: str | Path, scheme: str, out: str | Path, target: str = "host"
     t0 = time.perf_counter()
     out = Path(out)
     actor, meta = load_model(model)  # architecture, contract version, NaN/Inf, hash: ModelFileError
-    check_output_folder(out, meta["hash"], force)
+    check_output_folder(out, meta["hash"], force, scheme, target)
     budget = footprint.check_budget(target, actor.hidden, scheme)  # before anything slow
     n = int(meta.get("n_train") or 10)
     templates = _templates(meta, n)
@@ -143,16 +165,22 @@ def export(model: str | Path, scheme: str, out: str | Path, target: str = "host"
     return manifest
 
 
-def _one_thread() -> None:
-    """Export and verify run small batches (one tick of a few boards): torch's thread pool only
-    adds synchronisation there, and on a loaded 2-core machine it costs 20x (measured)."""
+def torch_threads(n: int | None = 1) -> None:
+    """Export, verify, eval, teacher, run and the demo run small batches (one tick of a few boards):
+    torch's thread pool only adds synchronisation there, and on a loaded 2-core machine it costs 20x
+    (measured: the demo's int8 export 80-188 s with 2 threads, 4.4 s with 1).  `--threads N` asks
+    for more; None leaves torch's default."""
+    if n is None:
+        return
+    if n < 1:
+        raise ExportError(f"--threads {n}: must be >= 1")
     import torch
 
-    torch.set_num_threads(1)
+    torch.set_num_threads(n)
 
 
 def cmd_export(args) -> int:
-    _one_thread()
+    torch_threads(getattr(args, "threads", 1))
     export(args.model, args.quant, args.out, args.target, args.calib, args.force)
     return 0
 
@@ -160,7 +188,7 @@ def cmd_export(args) -> int:
 def cmd_verify(args) -> int:
     from .verify import verify
 
-    _one_thread()
+    torch_threads(getattr(args, "threads", 1))
     rep = verify(Path(args.dir), seeds=args.seeds, episodes=args.episodes, horizon=args.horizon,
                  parity_episodes=args.parity_episodes, closed_loop=not args.skip_closed_loop)
     print(rep.text())

@@ -30,11 +30,11 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from swarmform.hil_sim.limits import SCHEMES
 from swarmform.trainer.actor import Actor
 
 from .errors import ScaleOverflowError
 
-SCHEMES = ("f32", "w8a32", "int8")
 ACT_BITS = 16
 HEADROOM = 2.0  # calibrated |x| is doubled (one bit) before a format is chosen
 MAX_FRAC = 24  # finest format the integer activations accept (act_int8.c)
@@ -168,7 +168,7 @@ def quantize(actor: Actor, scheme: str, ranges: dict[str, float] | None = None,
         if ranges is None:
             raise ValueError("the int8 scheme needs calibrated ranges")
         return _quantize_int(t, ranges, abits, headroom)
-    raise ValueError(f"unknown scheme {scheme!r}; choose one of {SCHEMES}")
+    raise ValueError(f"unknown scheme {scheme!r}; choose one of {tuple(SCHEMES)}")
 
 
 def _c_order(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:

@@ -4,10 +4,29 @@ Rooms: config (constants), templates (shapes), start (episode sampler, slots), p
 contacts, push-apart), sensing (neighbour graph, body-frame measurements), world (the batched
 simulator), scoring (rotation + Hungarian), benchmark (the protocol and its table), reference
 (a plain per-robot implementation that tests hold the batched world to).
+
+The names below load on first use (PEP 562): importing `swarmform.hil_sim.errors` for the CLI's
+error type must not pull in torch through the world, so `swarmform --help` stays instant.
 """
 
-from .config import DEFAULT, SensorNoise, WorldConfig
-from .templates import BUILTIN, ShapeError, Template
-from .world import World
+from __future__ import annotations
+
+import importlib
+
+_LAZY = {"DEFAULT": "config", "SensorNoise": "config", "WorldConfig": "config",
+         "BUILTIN": "templates", "ShapeError": "templates", "Template": "templates", "World": "world"}
 
 __all__ = ["DEFAULT", "BUILTIN", "SensorNoise", "ShapeError", "Template", "World", "WorldConfig"]
+
+
+def __getattr__(name: str):
+    room = _LAZY.get(name)
+    if room is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{room}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *__all__})

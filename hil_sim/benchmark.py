@@ -13,9 +13,9 @@ from typing import Protocol
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from .config import DEFAULT, SensorNoise, WorldConfig, episodes_for, horizon_for
+from .progress import progress as progress_bar
 from .scoring import METRICS, EpisodeScore, mean_row, score_episode, summarize
 from .templates import Template
 from .world import World
@@ -76,8 +76,8 @@ def run_shape(policy: Policy, template: Template, proto: EvalSpec, progress: boo
               desc: str = "") -> ShapeResult:
     world = World(proto.n, proto.cfg, proto.noise)
     finals, collisions = [], []
-    bar = tqdm(total=proto.seeds * proto.horizon, desc=desc or template.label, unit="step",
-               disable=None if progress else True, leave=False)
+    bar = progress_bar(total=proto.seeds * proto.horizon, desc=desc or template.label, unit="step",
+                       disable=not progress)
     with torch.no_grad():
         for s in range(proto.seeds):
             world.reset(template, seed=proto.seed_base + s, episodes=proto.episodes)
@@ -95,8 +95,9 @@ def run_shape(policy: Policy, template: Template, proto: EvalSpec, progress: boo
 
 
 def run_protocol(policy: Policy, templates: list[Template], proto: EvalSpec,
-                 progress: bool = True) -> list[ShapeResult]:
-    return [run_shape(policy, t, proto, progress) for t in templates]
+                 progress: bool = True, label: str = "") -> list[ShapeResult]:
+    """Every shape in turn; `label` (e.g. "model", "teacher") prefixes each shape's progress line."""
+    return [run_shape(policy, t, proto, progress, desc=f"{label} {t.label}".strip()) for t in templates]
 
 
 # ---- reporting ----------------------------------------------------------------------------------

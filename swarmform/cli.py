@@ -1,15 +1,90 @@
 """The `swarmform` command: one door, each subcommand handled by the room that owns it.
 
 Rooms are imported only when their subcommand runs, so `runtime` never loads `trainer` and a
-machine without a toolchain can still run the commands that do not need one.
+machine without a toolchain can still run the commands that do not need one.  Building the parser
+imports nothing heavy (no torch, numpy, zenoh or onnx; tests/test_first_hour_cli.py holds it to
+that): help, argument errors and shape-file errors come back at once.
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import sys
 
 from swarmform.hil_sim.errors import InputError
+
+# One example per subcommand, shown at the end of its --help.
+EXAMPLES = {
+    "teacher": "swarmform teacher --n 10 --shape all --seeds 5",
+    "train": "swarmform train --n 10 --shapes all --out runs/n10",
+    "eval": "swarmform eval --model models/n10.pt --shape hexagonal --plot finals.png",
+    "plot": "swarmform plot runs/n10",
+    "score": "swarmform score finals.jsonl",
+    "export": "swarmform export --model models/n10.pt --quant int8 --target rp2040 --out n10_int8",
+    "verify": "swarmform verify n10_int8 --json parity.json",
+    "firmware": "swarmform firmware build --target host --policy n10_int8 --out fw_host",
+    "firmware build": "swarmform firmware build --target rp2040 --policy n10_int8 --out fw_rp2040",
+    "flash": "swarmform flash --board rp2040 --image fw_rp2040/app.uf2 --port /media/$USER/RPI-RP2",
+    "bridge": "swarmform bridge --port /dev/ttyUSB0 --id 3 --connect tcp/10.0.0.2:7447",
+    "run": "swarmform run --boards 10 --model n10_int8 --shape circular --loss 0.1",
+    "board": "swarmform board --id 3 --connect tcp/127.0.0.1:7447 --model n10_int8",
+    "demo": "swarmform demo --out demo_out",
+}
+# Subcommands that run small batches of torch work: one torch thread unless --threads says more.
+THREADED = ("teacher", "eval", "export", "verify", "run", "demo")
+
+
+def version() -> str:
+    """The installed distribution's version, else (a bare checkout on sys.path) the package's."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as dist_version
+
+    try:
+        return dist_version("swarmform")
+    except PackageNotFoundError:
+        from swarmform import __version__
+
+        return __version__
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Every option's help ends with its default, unless the help already names it, the option is
+    required, a flag, or has no default (None: off/unset); an option without help text gets the
+    default alone.  Epilogs (the examples) keep their lines."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if ("%(default)" in text or "default" in text.lower() or action.required
+                or action.default in (None, argparse.SUPPRESS) or action.nargs == 0
+                or not action.option_strings):
+            return text
+        return f"{text} (default: %(default)s)".strip()
+
+    def _format_action(self, action):
+        if action.help is None and self._get_help_string(action):  # no help text: the default alone
+            action = copy.copy(action)
+            action.help = "(default: %(default)s)"
+        return super()._format_action(action)
+
+
+class Parser(argparse.ArgumentParser):
+    """The parser of `swarmform` and of every subcommand (add_subparsers(parser_class=Parser): the
+    rooms' own add_parsers get it too)."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kwargs)
+
+
+def _threads(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid int value: {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"{n}: must be >= 1")
+    return n
 
 
 def _add_eval_args(p: argparse.ArgumentParser, n_default: int | None = 10) -> None:
@@ -17,7 +92,7 @@ def _add_eval_args(p: argparse.ArgumentParser, n_default: int | None = 10) -> No
                    help="team size (any N >= 3)" if n_default else "team size (default: the model's)")
     p.add_argument("--shape", default="all",
                    help="triangular|hexagonal|circular|rectangular|all, or a JSON shape file")
-    p.add_argument("--seeds", type=int, default=5)
+    p.add_argument("--seeds", type=int, default=5, help="seeds per shape")
     p.add_argument("--episodes", type=int, default=None, help="per seed (default: BENCHMARK's)")
     p.add_argument("--horizon", type=int, default=None, help="steps (default: BENCHMARK's)")
     p.add_argument("--noise", type=float, nargs=3, metavar=("RANGE_M", "BEARING_RAD", "HEADING_RAD"),
@@ -28,8 +103,10 @@ def _add_eval_args(p: argparse.ArgumentParser, n_default: int | None = 10) -> No
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="swarmform", description=__doc__.splitlines()[0])
-    sub = ap.add_subparsers(dest="command", required=True)
+    ap = Parser(prog="swarmform", description=__doc__.splitlines()[0],
+                epilog="example: swarmform demo   (the whole chain in a minute; then `swarmform CMD -h`)")
+    ap.add_argument("--version", action="version", version=f"swarmform {version()}")
+    sub = ap.add_subparsers(dest="command", required=True, parser_class=Parser)
 
     p = sub.add_parser("teacher", help="run the BENCHMARK protocol with the spring teacher")
     _add_eval_args(p)
@@ -71,7 +148,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="checks the model against this board's flash and RAM budget")
     p.add_argument("--calib", type=int, default=32,
                    help="closed-loop episodes whose activation ranges calibrate int8 (default 32)")
-    p.add_argument("--force", action="store_true", help="overwrite a folder holding another model")
+    p.add_argument("--force", action="store_true",
+                   help="overwrite a folder holding another export (another model, scheme or target) "
+                        "or files that are no part of an export")
 
     p = sub.add_parser("verify", help="parity report of an export folder; exit 1 if a bound breaks")
     p.add_argument("dir")
@@ -115,12 +194,55 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_runtime_parsers(sub)
     add_demo_parser(sub)
+    for name in THREADED:
+        sub.choices[name].add_argument(
+            "--threads", type=_threads, default=1,
+            help="torch threads: these are small batches, where more threads only add waiting")
+    for name, example in EXAMPLES.items():
+        cmd, _, inner = name.partition(" ")
+        parser = sub.choices[cmd]
+        if inner:
+            nested = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+            parser = nested.choices[inner]
+        parser.epilog = f"example: {example}"
     return ap
+
+
+def _precheck(args) -> None:
+    """The input errors that need only the shape parser (numpy), reported before torch or zenoh load."""
+    from pathlib import Path
+
+    from swarmform.hil_sim.templates import load_shape_file, resolve
+
+    def check(spec: str, n: int | None) -> None:
+        if n is not None:
+            resolve(spec, n)
+        elif spec.endswith(".json") or Path(spec).exists():
+            load_shape_file(spec)  # eval without --n: the team size comes from the model
+        elif spec != "all":
+            resolve(spec, 3)  # the name only
+
+    if args.command in ("teacher", "eval"):
+        check(args.shape, args.n)
+    elif args.command == "train":
+        for part in args.shapes.split(","):
+            check(part.strip(), args.n)
+    elif args.command == "run":
+        check(args.shape, args.boards)
+
+
+def _set_threads(args) -> None:
+    if args.command in THREADED:
+        import torch
+
+        torch.set_num_threads(args.threads)
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        _precheck(args)
+        _set_threads(args)
         if args.command == "teacher":
             from swarmform.trainer.commands import cmd_teacher
             return cmd_teacher(args)

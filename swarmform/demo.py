@@ -23,12 +23,13 @@ def add_parser(sub) -> None:
 def cmd_demo(args) -> int:
     """The main job: export the shipped N = 10 model to int8 C, build the host firmware, run 10 native
     boards over Zenoh in lockstep on the four shapes, print the table, save a PNG."""
-    from swarmform.export.commands import export
+    from swarmform.export.commands import export, torch_threads
     from swarmform.hil_sim.templates import resolve
     from swarmform.runtime.commands import report
     from swarmform.runtime.run import RunSpec, run
     from swarmform.toolchain.host import build_host_port
 
+    torch_threads(getattr(args, "threads", 1))  # small batches: 1 thread is 20x faster on a busy machine
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
@@ -46,4 +47,17 @@ def cmd_demo(args) -> int:
     report(spec, rr, args)
     print(f"wrote {args.plot}, {args.json}, {out / 'demo_log.jsonl'}; "
           f"demo took {time.monotonic() - t0:.0f} s")
+    print(next_steps(args.model, exp), flush=True)
     return 0
+
+
+def next_steps(model: str, exp: Path) -> str:
+    """What to try after the demo: the same model measured, compiled, stressed and built for a board."""
+    f32 = exp.with_name("n10-f32")
+    return "\n".join([
+        "next, try:",
+        f"  swarmform eval --model {model} --shape all            # the full BENCHMARK protocol",
+        f"  swarmform export --model {model} --quant f32 --out {f32} && swarmform verify {f32}",
+        f"  swarmform run --boards 10 --model {exp} --loss 0.2      # a lossy radio",
+        f"  swarmform firmware build --target rp2040 --policy {exp} --out {exp.with_name('fw-rp2040')}",
+    ])

@@ -4,7 +4,7 @@
   qemu-m3  firmware/ports/qemu as an mps2-an385 image (Cortex-M3)     -> image.elf
   rp2040 / rp2350 / esp32c3: the portable core + policy as a static library (the Pico SDK and
            ESP-IDF projects link it; the SDKs are not on this machine)  -> libswarmform.a
-Compiler flags come from export/host.py (host, qemu) and export/footprint.py TARGETS (boards);
+Compiler flags come from toolchain/host.py (host, qemu) and toolchain/targets.py TARGETS (boards);
 sizes from the matching `size` tool.
 """
 

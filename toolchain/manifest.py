@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from swarmform.hil_sim.errors import InputError
+from swarmform.hil_sim.limits import SCHEMES
 
 FILE = "manifest.json"
 FORMAT = "swarmform-export"
@@ -26,7 +27,6 @@ FIELDS: dict[str, type] = {
     "dims.hidden": int, "dims.node_dim": int, "dims.edge_dim": int, "dims.n_max": int, "dims.k_max": int,
     "onnx.stages": dict, "quant": dict, "files": dict,
 }
-SCHEMES = ("f32", "w8a32", "int8")
 
 
 class ManifestError(InputError):
@@ -60,7 +60,7 @@ def check(doc, path: Path) -> dict:
         if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
             raise ManifestError(f"{path}: field '{dotted}' is {value!r}, expected {kind.__name__}")
     if doc["scheme"] not in SCHEMES:
-        raise ManifestError(f"{path}: field 'scheme' is {doc['scheme']!r}, expected one of {SCHEMES}")
+        raise ManifestError(f"{path}: field 'scheme' is {doc['scheme']!r}, expected one of {tuple(SCHEMES)}")
     for stage, st in doc["onnx"]["stages"].items():
         if not (isinstance(st, dict) and isinstance(st.get("file"), str)
                 and all(isinstance(st.get(k), list) for k in ("inputs", "outputs"))):

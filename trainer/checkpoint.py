@@ -9,6 +9,9 @@ from __future__ import annotations
 import hashlib
 import io
 import os
+import re
+import warnings
+import zipfile
 from pathlib import Path
 
 import torch
@@ -62,14 +65,48 @@ def save_model(path: str | Path, actor: Actor, **meta) -> dict:
     return doc
 
 
-def load_model(path: str | Path) -> tuple[Actor, dict]:
-    path = Path(path)
+def _short_reason(exc: Exception) -> str:
+    """What torch found wrong, in one line, without its advice: that advice includes re-loading with
+    weights_only=False, which runs whatever code the file holds, and a model file never needs it."""
+    text = str(exc)
+    if "WeightsUnpickler error:" in text:
+        text = text.split("WeightsUnpickler error:", 1)[1]
+    text = re.sub(r"\[enforce fail at [^\]]*\]\s*\.?\s*", "", text)
+    line = next((ln.strip() for ln in text.splitlines() if ln.strip()), "")
+    line = re.split(r"\.\s+(?:Please|Check|Re-running|Alternatively)\b", line)[0].rstrip(".")
+    line = line.replace(" was not an allowed global by default", " (a Python object, not plain data)")
+    if not line or "weights_only" in line:
+        line = type(exc).__name__
+    return line if len(line) <= 160 else line[:157] + "..."
+
+
+def _load_doc(path: Path):
+    """torch.load(weights_only=True) of a file that must be a swarmform model file; anything else is a
+    ModelFileError that says what is wrong with the file (never how to load it unsafely)."""
+    what = f"{path}: not a swarmform model file"
+    if path.is_dir():
+        raise ModelFileError(f"{path}: is a folder, not a model file")
     try:
-        doc = torch.load(path, map_location="cpu", weights_only=True)
+        size = path.stat().st_size
     except FileNotFoundError:
         raise ModelFileError(f"{path}: no such model file") from None
-    except Exception as exc:  # torch raises many kinds for a file that is not a checkpoint
-        raise ModelFileError(f"{path}: not a swarmform model file ({type(exc).__name__}: {exc})") from None
+    if size == 0:
+        raise ModelFileError(f"{what} (the file is empty)")
+    if not zipfile.is_zipfile(path):  # torch.save writes a zip archive; swarmform never wrote others
+        raise ModelFileError(f"{what} (not a torch zip archive: {size:,} bytes of something else, "
+                             "or a truncated file)")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # torch warns about pickle protocols of foreign files
+            return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many kinds for an archive that is not a checkpoint
+        kind = "unpickling failed" if "pickl" in type(exc).__name__.lower() else "unreadable torch archive"
+        raise ModelFileError(f"{what} ({kind}: {_short_reason(exc)})") from None
+
+
+def load_model(path: str | Path) -> tuple[Actor, dict]:
+    path = Path(path)
+    doc = _load_doc(path)
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         got = doc.get("format") if isinstance(doc, dict) else type(doc).__name__
         raise ModelFileError(f"{path}: field 'format' is {got!r}, expected {FORMAT!r}")

@@ -23,7 +23,7 @@ def cmd_teacher(args) -> int:
     templates = resolve(args.shape, args.n)
     spec = spec_from_args(args)
     teacher = SpringTeacher(args.variant)
-    results = run_protocol(teacher, templates, spec)
+    results = run_protocol(teacher, templates, spec, label=teacher.name)
     report(args, results, spec, teacher.name)
     return 0
 
@@ -98,9 +98,9 @@ def cmd_eval(args) -> int:
     args.n = n
     templates = resolve(args.shape, n)
     spec = spec_from_args(args)
-    model = run_protocol(ActorPolicy(actor), templates, spec)
+    model = run_protocol(ActorPolicy(actor), templates, spec, label="model")
     teacher = SpringTeacher(meta.get("teacher", "thesis"))
-    ref = run_protocol(teacher, templates, spec)
+    ref = run_protocol(teacher, templates, spec, label=teacher.name)
     extra = {teacher.name: [r.metrics for r in ref]}
     report(args, model, spec, "model", extra=extra)
     if args.card:
@@ -124,10 +124,55 @@ def write_card(path, model_path, meta: dict, table: str) -> None:
     Path(path).write_text("\n".join(lines))
 
 
-def cmd_plot(args) -> int:
+STAGES = (("bc", "tab:blue", "BC (DAgger from the teacher)", "loss", "BC loss"),
+          ("ppo", "tab:orange", "PPO (MAPPO, frozen-BC anchor)", "return", "PPO mean episode return"))
+
+
+def curves_figure(recs: list[dict]):
+    """Training curves of a run's history records: every stage, each in its own colour, shaded span."""
     import matplotlib
 
     matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4.2))
+    signal = {"bc": axes[0], "ppo": axes[0].twinx()}
+    lines = []
+    for stage, colour, name, key, ylabel in STAGES:
+        rs = [r for r in recs if r.get("stage") == stage]
+        if not rs:
+            continue
+        t = [r["time"] / 60 for r in rs]
+        for ax in axes:
+            ax.axvspan(min(t), max(t), color=colour, alpha=0.07, lw=0)
+        axes[1].text((min(t) + max(t)) / 2, 1.02, stage.upper(), color=colour, ha="center", va="bottom",
+                     transform=axes[1].get_xaxis_transform(), fontsize=8, fontweight="bold")
+        lines += signal[stage].plot(t, [r.get(key, float("nan")) for r in rs], color=colour,
+                                    label=f"{name}: {ylabel}")
+        signal[stage].set_ylabel(ylabel, color=colour)
+        ev = [r for r in rs if "succ@0.25d" in r]
+        te = [r["time"] / 60 for r in ev]
+        axes[1].plot(te, [r["succ@0.25d"] for r in ev], "o-", color=colour, ms=4,
+                     label=f"{stage}: succ@0.25d")
+        axes[1].plot(te, [r["succ@0.4d"] for r in ev], "x--", color=colour, label=f"{stage}: succ@0.4d")
+        axes[2].plot(te, [r["match_d"] for r in ev], "o-", color=colour, ms=4, label=f"{stage}: match_d")
+    if lines:  # the twin axes share one legend, so both stages are named in it
+        axes[0].legend(lines, [ln.get_label() for ln in lines], fontsize=7, loc="upper right")
+    axes[1].set_ylim(-0.03, 1.03)
+    axes[1].set_ylabel("fraction of validation episodes")
+    axes[2].set_ylabel("match_d [d = 45 mm]")
+    titles = ("training signal per iteration", "validation success (held-out seeds)",
+              "validation match_d (lower is better)")
+    for k, (ax, title) in enumerate(zip(axes, titles, strict=True)):
+        ax.set_xlabel("training wall time [min]")
+        ax.set_title(title, fontsize=10, pad=14 if k == 1 else 6)
+        if k:
+            ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+def cmd_plot(args) -> int:
     import matplotlib.pyplot as plt
 
     run = Path(args.run)
@@ -144,28 +189,9 @@ def cmd_plot(args) -> int:
             offset = prev
         r["time"] += offset
         prev = r["time"]
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
-    signal = {"bc": axes[0], "ppo": axes[0].twinx()}
-    for stage, colour in (("bc", "tab:blue"), ("ppo", "tab:orange")):
-        rs = [r for r in recs if r.get("stage") == stage]
-        if not rs:
-            continue
-        t = [r["time"] / 60 for r in rs]
-        key = "loss" if stage == "bc" else "return"
-        signal[stage].plot(t, [r.get(key, float("nan")) for r in rs], color=colour, label=f"{stage} {key}")
-        signal[stage].set_ylabel(f"{stage} {key}", color=colour)
-        ev = [r for r in rs if "succ@0.25d" in r]
-        te = [r["time"] / 60 for r in ev]
-        axes[1].plot(te, [r["succ@0.25d"] for r in ev], "o-", color=colour, label=f"{stage} succ@0.25d")
-        axes[1].plot(te, [r["succ@0.4d"] for r in ev], "x--", color=colour, label=f"{stage} succ@0.4d")
-        axes[2].plot(te, [r["match_d"] for r in ev], "o-", color=colour, label=f"{stage} match_d")
-    for ax, title in zip(axes, ("training signal", "validation success", "validation match_d"),
-                         strict=True):
-        ax.set_xlabel("wall time [min]")
-        ax.set_title(title)
-        ax.legend(fontsize=7)
-    fig.tight_layout()
+    fig = curves_figure(recs)
     dest = Path(args.out) if args.out else run / "curves.png"
     fig.savefig(dest, dpi=110)
+    plt.close(fig)
     print(dest)
     return 0

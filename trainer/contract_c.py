@@ -11,12 +11,11 @@ types a contract number by hand.
 from __future__ import annotations
 
 from swarmform.hil_sim.config import DEFAULT
+from swarmform.hil_sim.limits import SCHEMES
 
 from . import contract
 
 FILE = "policy_contract.h"
-# scheme name -> the POLICY_SCHEME code policy.c and policy_io.c switch on (one home: here)
-SCHEMES = {"f32": 1, "w8a32": 2, "int8": 3}
 
 
 def c_float(v: float) -> str:

@@ -18,9 +18,9 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import torch
-from tqdm import tqdm
 
 from swarmform.hil_sim.config import horizon_for
+from swarmform.hil_sim.progress import progress
 from swarmform.hil_sim.templates import Template
 from swarmform.hil_sim.world import World
 
@@ -137,8 +137,8 @@ def run_bc(out: Path, n: int, templates: list[Template], cfg: BCConfig, resume: 
         log.text(f"bc: start N={n} shapes={[t.name for t in templates]} config={asdict(cfg)}")
     world = World(n)
     meta = {**(meta or {}), "n_train": n, "shapes": [t.name for t in templates], "teacher": cfg.teacher}
-    for it in tqdm(range(start, cfg.iterations), desc="bc", initial=start, total=cfg.iterations,
-                   disable=None):
+    for it in progress(range(start, cfg.iterations), desc="train bc", unit="iteration", initial=start,
+                       total=cfg.iterations):
         beta = beta_at(it, cfg)
         for group in opt.param_groups:
             group["lr"] = cfg.lr * (1 - (1 - cfg.lr_final_frac) * it / max(1, cfg.iterations - 1))

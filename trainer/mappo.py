@@ -21,9 +21,9 @@ from pathlib import Path
 
 import torch
 from torch.distributions import Normal
-from tqdm import tqdm
 
 from swarmform.hil_sim.config import horizon_for
+from swarmform.hil_sim.progress import progress
 from swarmform.hil_sim.templates import Template
 from swarmform.hil_sim.world import World
 
@@ -185,8 +185,8 @@ def run_ppo(out: Path, n: int, templates: list[Template], bc_path: Path, cfg: PP
     meta = {**bc_meta, **(meta or {}), "bc_hash": bc_meta["hash"]}
     for k in ("hash", "stage", "iteration", "valid", "format", "format_version", "train_wall_s"):
         meta.pop(k, None)
-    for it in tqdm(range(start, cfg.iterations), desc="ppo", initial=start, total=cfg.iterations,
-                   disable=None):
+    for it in progress(range(start, cfg.iterations), desc="train ppo", unit="iteration", initial=start,
+                       total=cfg.iterations):
         roll = rollout(actor, bc, critic, world, templates, cfg, it)
         stats = update(actor, critic, opt_a, opt_c, roll, cfg, gen, train_actor=it >= cfg.critic_warmup)
         ret = float(roll["reward"].sum(0).mean())
