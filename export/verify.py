@@ -26,7 +26,7 @@ from swarmform.hil_sim.scoring import mean_row
 from swarmform.hil_sim.templates import resolve
 from swarmform.toolchain import manifest as manifest_io
 from swarmform.toolchain.host import PolicyLib
-from swarmform.toolchain.onnx_stages import OnnxStages
+from swarmform.toolchain.onnx_stages import STAGES, OnnxStages
 from swarmform.trainer.checkpoint import load_model
 from swarmform.trainer.observe import observe
 from swarmform.trainer.policy import ActorPolicy
@@ -150,12 +150,31 @@ def _fmt_dist(d: dict[str, float]) -> str:
     return "  ".join(f"{k} {v:.2e}" for k, v in d.items())
 
 
+SOURCES = ("policy_contract.h", "policy_model.h", "policy_model.c")  # what the host C build reads
+
+
+def check_folder(folder: Path) -> manifest_io.Manifest:
+    """Every file verify reads, there and readable, before any check runs: a broken folder is bad
+    input (exit 2, one line naming the file), never a broken bound (exit 1) or a traceback."""
+    if not folder.is_dir():
+        raise ArtefactError(f"{folder}: no such folder (verify takes a `swarmform export` folder)")
+    manifest = manifest_io.read(folder)  # missing, not JSON, another format_version: ManifestError
+    for name in SOURCES:
+        if not (folder / name).is_file():
+            raise ArtefactError(f"{folder / name}: no such file (an export folder holds "
+                                f"{', '.join(SOURCES)}; export the model again)")
+    for stage in STAGES:
+        manifest.onnx_stage(stage)  # names a missing .onnx file
+    _ = manifest.model_file  # names a missing model file
+    return manifest
+
+
 def verify(folder: Path, seeds: int = 5, episodes: int | None = None, horizon: int | None = None,
            parity_episodes: int = 8, closed_loop: bool = True, progress: bool = True) -> Report:
     folder = Path(folder)
-    manifest = manifest_io.read(folder)
+    manifest = check_folder(folder)
     man = manifest.doc
-    actor, meta = load_model(manifest.model_file)
+    actor, meta = load_model(manifest.model_file)  # a corrupt model.pt: ModelFileError
     if meta["hash"] != man["model"]["hash"]:
         raise ArtefactError(f"{folder}: model.pt has hash {meta['hash'][:12]}, the manifest says "
                             f"{man['model']['hash'][:12]}")

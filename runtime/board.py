@@ -18,6 +18,7 @@ import json
 import os
 import queue
 import time
+import traceback
 
 import numpy as np
 import zenoh
@@ -46,6 +47,7 @@ class BoardPeer:
         self.flood_t = 0.0
         self.mode = "lockstep"
         self.frames_in = self.frames_out = self.abandoned = 0
+        self.ignored_before = 0  # the engine's ignored count when the episode began
         self.poll_at = 0.0  # when the layer the engine waits for reaches its deadline
         # The engine's clock is the wall clock plus `skew`: a lockstep close adds more than a layer
         # timeout to it, so the engine's deadline for that layer (and every later one) has passed.
@@ -162,6 +164,7 @@ class BoardPeer:
     def _on_ctl(self, msg: dict) -> None:
         t = msg.get("type")
         if t == "start":
+            self.ignored_before = self._ignored()
             self.episode = msg
             self.mode = msg.get("mode", "lockstep")
             self.waiting, self.sensed_tick, self.early = None, None, []
@@ -174,10 +177,16 @@ class BoardPeer:
             self._begin(int(msg["slot"]), rounds=-1, claim=False)  # the world overrode a wrong claim
         elif t == "end":
             self.episode, self.flood, self.waiting = None, None, None
+            self._status.put(json.dumps({"type": "counts", "episode": msg.get("episode"),
+                                         "ignored": self._ignored() - self.ignored_before}).encode())
         elif t == "hello":
             self.announce()
         elif t == "stop":
             self.stopped = True
+
+    def _ignored(self) -> int:
+        """Messages the engine did not take (not kept this tick, or repeated); 0 if it does not say."""
+        return int(getattr(self.engine, "ignored", 0) or 0)
 
     def _begin(self, slot: int, rounds: int, claim: bool = True) -> None:
         e = self.episode
@@ -266,8 +275,31 @@ def serve(endpoint: str, run: str, boards: list[tuple[int, object]], layer_timeo
 
 
 def worker_main(endpoint: str, run: str, indices: list[int], backend: str, model: str,
-                layer_timeout_ms: int, parent: int) -> None:
-    """A worker process's entry (multiprocessing, spawn): its share of the team's boards."""
+                layer_timeout_ms: int, parent: int, last_words=None) -> None:
+    """A worker process's entry (multiprocessing, spawn): its share of the team's boards.
+
+    If it fails, it sends "Type: message" down `last_words` (a Connection) for the parent to end the
+    run with, and exits 1; only an error that is not bad input (a bug) prints its traceback here.
+    """
+    try:
+        _serve_share(endpoint, run, indices, backend, model, layer_timeout_ms, parent)
+    except KeyboardInterrupt:  # Ctrl-C reaches the whole process group: the parent reports it
+        raise SystemExit(130) from None
+    except BaseException as exc:
+        from swarmform.hil_sim.errors import InputError
+
+        if last_words is not None:
+            try:
+                last_words.send(f"{type(exc).__name__}: {exc}")
+            except OSError:
+                pass  # the parent is gone
+        if not isinstance(exc, InputError):
+            traceback.print_exc()
+        raise SystemExit(1) from None
+
+
+def _serve_share(endpoint: str, run: str, indices: list[int], backend: str, model: str,
+                 layer_timeout_ms: int, parent: int) -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     from .engine import open_engine
 

@@ -46,13 +46,11 @@ def spec_from_args(args):
         radio = RadioConfig(args.loss, args.latency, args.jitter)
     except ValueError as exc:
         raise InputError(str(exc)) from None
-    external = tuple(int(x) for x in args.external.split(",")) if args.external else ()
-    bad = [i for i in external if not 0 <= i < args.boards]
-    if bad:
-        raise InputError(f"--external {args.external}: indices {bad} are not robots of a team "
-                         f"of {args.boards}")
-    if args.rate <= 0:
-        raise InputError(f"--rate {args.rate}: must be > 0 Hz")
+    try:
+        external = tuple(int(x) for x in args.external.split(",")) if args.external else ()
+    except ValueError:
+        raise InputError(f"--external {args.external}: expected comma-separated board indices") from None
+    # RunSpec checks every limit (runtime/run.py check_limits) before anything starts
     return RunSpec(n=args.boards, templates=templates, model=_model_for(args.backend, args.model),
                    backend=args.backend, mode=args.mode, rate=args.rate, radio=radio,
                    noise=_noise(args.noise),
@@ -61,21 +59,48 @@ def spec_from_args(args):
                    deadline_s=args.deadline, run=args.run, join_timeout_s=args.join_timeout)
 
 
+def _total(episodes: list[dict], key: str) -> int | None:
+    """A count summed over episodes; None if an episode could not count it."""
+    values = [e.get(key) for e in episodes]
+    return None if any(v is None for v in values) else sum(values)
+
+
+def summary(spec, rr) -> str:
+    """The run's last line: timing, then every count of what went wrong, then every fault and
+    noise setting, so a run whose messages all arrived late cannot read as a clean one."""
+    eps = rr.episodes
+    rejected: dict[str, int] = {}
+    for e in eps:
+        for code, k in e.get("rejected", {}).items():
+            rejected[code] = rejected.get(code, 0) + k
+    n_rejected = sum(rejected.values())
+    by_code = f" ({', '.join(f'{c} {k}' for c, k in rejected.items())})" if rejected else ""
+    ignored = _total(eps, "ignored")
+    slots = [e["slots_ok"] for e in eps if e["slots_ok"] is not None]
+    died = [d for e in eps for d in e["died"]]
+    noise = spec.noise
+    sensing = (f"sensing noise range {noise.range_std} m, bearing {noise.bearing_std} rad, heading "
+               f"{noise.heading_std} rad" if noise is not None and noise.enabled else "sensing noise off")
+    return (f"{spec.mode}, {spec.backend} boards: {rr.ticks} ticks in {rr.wall_s:.1f} s "
+            f"({rr.ticks / max(rr.wall_s, 1e-9):.1f} ticks/s); deadline misses {_total(eps, 'misses')}; "
+            f"messages on time {_total(eps, 'delivered')}, late {_total(eps, 'late')}, "
+            f"lost {_total(eps, 'lost')}, stale {_total(eps, 'stale')}; "
+            f"rejected by boards {n_rejected}{by_code}; ignored by boards "
+            f"{'?' if ignored is None else ignored}; "
+            f"radio loss {spec.radio.loss}, latency {spec.radio.latency}, jitter {spec.radio.jitter}; "
+            f"{sensing}; "
+            + (f"slot handshake correct in {sum(slots)}/{len(slots)} episodes" if slots
+               else "slots by the world")
+            + (f"; boards lost mid-episode {died}" if died else ""))
+
+
 def report(spec, rr, args) -> None:
     from swarmform.hil_sim.benchmark import write_dump, write_json
 
     from .run import table
 
     print(table(spec, rr))
-    misses = sum(e["misses"] for e in rr.episodes)
-    slots = [e["slots_ok"] for e in rr.episodes if e["slots_ok"] is not None]
-    died = [d for e in rr.episodes for d in e["died"]]
-    print(f"{spec.mode}, {spec.backend} boards: {rr.ticks} ticks in {rr.wall_s:.1f} s "
-          f"({rr.ticks / max(rr.wall_s, 1e-9):.1f} ticks/s); deadline misses {misses}; "
-          f"radio loss {spec.radio.loss}, latency {spec.radio.latency}, jitter {spec.radio.jitter}; "
-          + (f"slot handshake correct in {sum(slots)}/{len(slots)} episodes" if slots
-             else "slots by the world")
-          + (f"; boards lost mid-episode {died}" if died else ""))
+    print(summary(spec, rr))
     if args.json:
         write_json(args.json, spec.n, rr.results)
     if args.dump_final:

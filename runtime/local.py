@@ -82,5 +82,6 @@ def run_local(server: EpisodeServer, engines: list, handshake: bool = True,
         log.append({"tick": tick, "pos": pos, "alive": n, "misses": 0, "onsets": onsets,
                     "stale": router.stale, "delivered": router.delivered})
     errors = sum(getattr(e, "errors", 0) for e in engines)
+    ignored = sum(getattr(e, "ignored", 0) for e in engines)
     return server.result(0, log), {"slots_ok": slots == server.slots.tolist(), "flood_rounds": rounds,
-                                   "errors": errors}
+                                   "errors": errors, "ignored": ignored, **router.counts()}

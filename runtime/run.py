@@ -13,8 +13,10 @@ import multiprocessing as mp
 import os
 import socket
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
+from multiprocessing.connection import wait as wait_any
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +25,7 @@ import zenoh
 from swarmform.hil_sim.benchmark import EVAL_SEED_BASE, EvalSpec, ShapeResult, format_table
 from swarmform.hil_sim.config import DEFAULT, SensorNoise, horizon_for
 from swarmform.hil_sim.errors import InputError
+from swarmform.hil_sim.limits import TEAM_MAX
 from swarmform.hil_sim.scoring import summarize
 from swarmform.hil_sim.server import EpisodeServer, RadioConfig
 from swarmform.hil_sim.templates import Template
@@ -34,6 +37,18 @@ from .world import WorldPeer
 
 class RunError(InputError):
     """A run that cannot start or finish as asked (boards missing, a model mismatch)."""
+
+
+class RunSpecError(RunError):
+    """A run setting out of its range (team size, board indices, workers, rate, ticks...)."""
+
+
+class ModelFolderError(RunError):
+    """An export folder that lacks a file the boards' backend needs."""
+
+
+class WorkerError(RunError):
+    """A board worker process that died before the run ended: names it, its boards and its error."""
 
 
 def free_port() -> int:
@@ -69,11 +84,71 @@ class RunSpec:
     on_tick: object = None  # called as on_tick(server, row) after every tick (tests, tools)
 
     def __post_init__(self):
+        check_limits(self)
         self.horizon = horizon_for(self.n) if self.horizon is None else self.horizon
         if self.layer_timeout_ms is None:
             # lockstep: the radio's close ends a layer; the board's own deadline only guards a
             # stalled world.  realtime: two layers must fit a tick with room for the ACTION.
             self.layer_timeout_ms = 5000 if self.mode == "lockstep" else max(1, int(400 / self.rate))
+
+
+def check_limits(spec: RunSpec) -> None:
+    """Every setting inside its range, before anything starts: past one, a board would refuse its
+    EPISODE frame (team size above the wire's TEAM_MAX) or the run would wait for nothing."""
+    if not 3 <= spec.n <= TEAM_MAX:
+        raise RunSpecError(f"--boards {spec.n}: a team has 3 to {TEAM_MAX} robots (TEAM_MAX: an "
+                           "EPISODE frame's team_size and d_row are bounded by it)")
+    bad = sorted({i for i in spec.external if not 0 <= i < spec.n})
+    if bad:
+        raise RunSpecError(f"--external: indices {bad} are not robots of a team of {spec.n} "
+                           f"(0..{spec.n - 1})")
+    positive = {"--workers": spec.workers, "--episodes": spec.episodes, "--horizon": spec.horizon}
+    for flag, value in positive.items():
+        if value is not None and value < 1:
+            raise RunSpecError(f"{flag} {value}: must be >= 1")
+    for flag, value in {"--rate": spec.rate, "--deadline": spec.deadline_s,
+                        "--join-timeout": spec.join_timeout_s}.items():
+        if not value > 0:  # also refuses NaN
+            raise RunSpecError(f"{flag} {value}: must be > 0")
+    if spec.seed < 0:
+        raise RunSpecError(f"--seed {spec.seed}: must be >= 0")
+    sigmas = (spec.noise.range_std, spec.noise.bearing_std, spec.noise.heading_std) if spec.noise else ()
+    if any(not sigma >= 0 for sigma in sigmas):
+        raise RunSpecError(f"--noise {spec.noise}: a standard deviation must be >= 0")
+    if spec.layer_timeout_ms is not None and not 1 <= spec.layer_timeout_ms < 2**31:
+        raise RunSpecError(f"layer timeout {spec.layer_timeout_ms} ms: must be 1 ms .. 2^31 ms")
+
+
+_NEEDS = {"native": ("policy_contract.h", "policy_model.h", "policy_model.c"),
+          "onnx": ("policy_contract.h",)}
+
+
+def check_model(backend: str, model: Path) -> None:
+    """The files the boards' backend reads, checked (and the native board core built) here, once,
+    before a board starts: a broken folder is one line naming the file, not a traceback per worker
+    and a join timeout."""
+    from swarmform.toolchain import manifest
+
+    model = Path(model)
+    if backend == "torch":
+        from swarmform.trainer.checkpoint import load_model
+
+        load_model(manifest.read(model).model_file if model.is_dir() else model)
+        return
+    man = manifest.read(model)
+    for name in _NEEDS[backend]:
+        if not (model / name).is_file():
+            raise ModelFolderError(f"{model / name}: no such file (--backend {backend} needs "
+                                   f"{', '.join(_NEEDS[backend])} of a `swarmform export` folder)")
+    if backend == "onnx":
+        from swarmform.toolchain.onnx_stages import STAGES
+
+        for stage in STAGES:
+            man.onnx_stage(stage)  # names the missing .onnx file
+    else:
+        from swarmform.toolchain import board_lib
+
+        board_lib.native_lib(model)  # a gcc failure is reported here; the workers reuse the build
 
 
 @dataclass
@@ -92,6 +167,7 @@ class StatusLine:
         self.hook = hook
         self.misses = 0
         self.match = float("nan")
+        self.drawn = False  # a line is on the terminal, not yet ended
 
     def __call__(self, server: EpisodeServer, row: dict) -> None:
         self.misses += row["misses"]
@@ -107,26 +183,93 @@ class StatusLine:
                          f"{server.horizon}  alive {row['alive']:>3}  misses {self.misses:>5}  "
                          f"match_d {self.match:6.3f}   ")
         sys.stderr.flush()
+        self.drawn = True
 
     def done(self) -> None:
-        if self.enabled:
+        if self.drawn:
             sys.stderr.write("\n")
+            self.drawn = False
 
 
-def start_workers(spec: RunSpec, endpoint: str) -> list[mp.Process]:
-    local = [i for i in range(spec.n) if i not in spec.external]
-    w = spec.workers or min(len(local), os.cpu_count() or 1)
-    ctx = mp.get_context("spawn")  # never fork a process that holds a zenoh runtime
-    procs = []
-    for k in range(w):
-        share = local[k::w]
-        if share:
-            p = ctx.Process(target=worker_main, daemon=True,
-                            args=(endpoint, spec.run, share, spec.backend, str(spec.model),
-                                  spec.layer_timeout_ms, os.getpid()))
-            p.start()
-            procs.append(p)
-    return procs
+@dataclass
+class Worker:
+    """A board worker process and the read end of the pipe it sends its exception text down."""
+
+    index: int
+    boards: list[int]
+    proc: mp.Process
+    last_words: object  # multiprocessing Connection
+
+    def failure(self) -> str:
+        """Why it ended, once it has: its exception ("Type: message"), or else its exit code."""
+        text = None
+        try:
+            if self.last_words.poll():
+                text = self.last_words.recv()
+        except (EOFError, OSError):
+            pass
+        self.proc.join(timeout=1)  # its sentinel fired: it is ending, so its exit code is moments away
+        code = self.proc.exitcode
+        if text is None:
+            killed = f" (killed by signal {-code})" if code is not None and code < 0 else ""
+            text = f"exit code {code}{killed}"
+        shown = ", ".join(map(str, self.boards[:8])) + (", ..." if len(self.boards) > 8 else "")
+        return f"board worker {self.index} (pid {self.proc.pid}, boards {shown}) died: {text}"
+
+
+class Workers:
+    """The board worker processes of a run, and a thread that tells the world at once when one of
+    them ends before the run stops them: a worker's error ends the run with its text (its boards'
+    tokens going away alone would read as boards lost, and the run would go on without them)."""
+
+    def __init__(self, spec: RunSpec, endpoint: str):
+        local = [i for i in range(spec.n) if i not in spec.external]
+        w = spec.workers or min(len(local), os.cpu_count() or 1)
+        ctx = mp.get_context("spawn")  # never fork a process that holds a zenoh runtime
+        self.all: list[Worker] = []
+        self.crash: str | None = None  # the first worker death, as WorkerError's message
+        self._stopping = threading.Event()
+        self._watcher: threading.Thread | None = None
+        for k in range(w):
+            share = local[k::w]
+            if share:
+                reader, writer = ctx.Pipe(duplex=False)
+                p = ctx.Process(target=worker_main, daemon=True,
+                                args=(endpoint, spec.run, share, spec.backend, str(spec.model),
+                                      spec.layer_timeout_ms, os.getpid(), writer))
+                p.start()
+                writer.close()  # only the worker writes
+                self.all.append(Worker(k, share, p, reader))
+
+    @property
+    def procs(self) -> list[mp.Process]:
+        return [w.proc for w in self.all]
+
+    def watch(self, on_crash) -> None:
+        """Call on_crash(WorkerError) from a thread as soon as a worker ends while the run needs it."""
+        def loop():
+            pending = {w.proc.sentinel: w for w in self.all}
+            while pending and not self._stopping.is_set():
+                for sentinel in wait_any(list(pending), timeout=0.25):
+                    w = pending.pop(sentinel)
+                    if not self._stopping.is_set() and self.crash is None:
+                        self.crash = w.failure()
+                        on_crash(WorkerError(self.crash))
+
+        self._watcher = threading.Thread(target=loop, name="swarmform-workers", daemon=True)
+        self._watcher.start()
+
+    def check(self) -> None:
+        """Raise the first worker's death, if there was one (the last episode may have ended before
+        the world saw it)."""
+        if self.crash is not None:
+            raise WorkerError(self.crash)
+
+    def stop_watching(self) -> None:
+        """The run is over: workers may exit now (shutdown joins them)."""
+        self._stopping.set()
+        if self._watcher is not None:
+            self._watcher.join(timeout=2)
 
 
 def check_team(world: WorldPeer, ready: set[int], spec: RunSpec) -> None:
@@ -154,6 +297,7 @@ def shutdown(world: WorldPeer, session, procs: list, join_s: float = 5.0) -> Non
 
 
 def run(spec: RunSpec, log_path: str | None = None) -> RunResult:
+    check_model(spec.backend, spec.model)
     if spec.connect:
         session = zenoh.open(config("client", connect=[spec.connect]))
         endpoint = spec.connect
@@ -164,11 +308,13 @@ def run(spec: RunSpec, log_path: str | None = None) -> RunResult:
     status = StatusLine(spec.status, spec.on_tick)
     world = WorldPeer(session, keys, spec.n, spec.mode, spec.rate, spec.deadline_s, slots=spec.slots,
                       on_tick=status)
-    procs = start_workers(spec, endpoint)
+    workers: Workers | None = None
     log = open(log_path, "w") if log_path else None
     t0 = time.monotonic()
     ticks = 0
     try:
+        workers = Workers(spec, endpoint)
+        workers.watch(world.abort)  # a worker's death ends whatever wait the world is in
         check_team(world, world.wait_for_boards(spec.join_timeout_s), spec)
         results, episodes = [], []
         for template in spec.templates:
@@ -193,9 +339,13 @@ def run(spec: RunSpec, log_path: str | None = None) -> RunResult:
                     log.flush()
             metrics = summarize(scores, np.asarray(coll), spec.n)
             results.append(ShapeResult(template, metrics, np.stack(finals), scores))
+        workers.check()
         return RunResult(results, episodes, time.monotonic() - t0, ticks)
     finally:
-        shutdown(world, session, procs)
+        status.done()
+        if workers is not None:
+            workers.stop_watching()
+        shutdown(world, session, workers.procs if workers is not None else [])
         if log:
             log.close()
 

@@ -101,7 +101,13 @@ class TickRouter:
     closed: set[int] = field(default_factory=set)
     pending: dict[int, list[tuple[int, bytes]]] = field(default_factory=lambda: defaultdict(list))
     stale: int = 0  # broadcasts of an earlier tick (a late board): not relayed
-    delivered: int = 0
+    delivered: int = 0  # (receiver, message) deliveries in the tick they were sent
+    late: int = 0  # deliveries the radio's latency or jitter put off to a later tick
+    lost: int = 0  # receivers in range that the radio's loss draw dropped
+
+    def counts(self) -> dict[str, int]:
+        """The radio's message counts of the episode so far (a run's summary reports them)."""
+        return {"delivered": self.delivered, "late": self.late, "lost": self.lost, "stale": self.stale}
 
     def begin(self, tick: int) -> list[tuple[int, bytes]]:
         """Start a tick; returns the delayed deliveries now due."""
@@ -115,14 +121,18 @@ class TickRouter:
             self.stale += 1
             return []
         self.sent[layer].add(sender)
+        radio = self.server.radio
+        heard = radio.route(sender, layer)
+        self.lost += int(radio.in_range[sender].sum()) - len(heard)
         now = []
-        for j, delay in self.server.radio.route(sender, layer):
+        for j, delay in heard:
             if j not in self.alive:
                 continue
             if delay == 0:
                 now.append((j, wire))
-            else:
+            else:  # the board gets it in a later tick and refuses it (ORDER): counted as late
                 self.pending[tick + delay].append((j, wire))
+                self.late += 1
         self.delivered += len(now)
         return now
 
@@ -151,6 +161,7 @@ class WorldPeer:
         self.hello: dict[int, dict] = {}
         self.errors: dict[int, int] = defaultdict(int)
         self._pub = {}
+        self._abort: Exception | None = None
 
         def queue_as(kind):
             return lambda s: self.q.put((kind, keys.index_of(s.key_expr), s.payload.to_bytes()))
@@ -160,6 +171,12 @@ class WorldPeer:
                        ("status", keys.all_status))]
         self._subs.append(session.liveliness().declare_subscriber(keys.all_alive, self._on_alive,
                                                                   history=True))
+
+    def abort(self, exc: Exception) -> None:
+        """End the run from another thread (a board worker died): every wait of the world takes
+        its events from the queue, so the next one taken raises exc."""
+        self._abort = exc
+        self.q.put(("abort", -1, b""))
 
     def _on_alive(self, sample) -> None:
         i = self.k.index_of(sample.key_expr)
@@ -180,6 +197,8 @@ class WorldPeer:
     # ---- events -----------------------------------------------------------------------------
     def _membership(self, kind: str, i: int, payload: bytes) -> dict | None:
         """Presence and status events, handled alike in every phase; a status event's message."""
+        if kind == "abort":
+            raise self._abort
         if kind == "alive":
             self.alive.add(i)
             if i not in self.hello:
@@ -227,7 +246,8 @@ class WorldPeer:
         self._drain()
         team = {i for i in self.alive if i in self.hello and i < self.n}
         stats = {"episode": server.episode, "shape": server.template.name, "boards": len(team),
-                 "misses": 0, "stale": 0, "errors": 0, "died": [], "slots_ok": None, "flood_s": 0.0}
+                 "misses": 0, "stale": 0, "errors": 0, "rejected": defaultdict(int), "died": [],
+                 "slots_ok": None, "flood_s": 0.0}
         truth = server.slots
         d = server.shape_distances().tolist()
         for i in sorted(team):
@@ -277,10 +297,33 @@ class WorldPeer:
             if self.on_tick is not None:
                 self.on_tick(server, row)
             t_next += period
-        stats["stale"] = router.stale
+        stats.update(router.counts())
         for i in sorted(self.alive & team):
             self._ctl(i, {"type": "end", "episode": server.episode})
+        stats["ignored"] = self._board_counts(server.episode, team & self.alive, stats)
+        stats["rejected"] = dict(sorted(stats["rejected"].items()))
         return server.result(stats["misses"], log), stats
+
+    def _board_counts(self, episode: int, team: set[int], stats: dict, timeout_s: float = 2.0) -> int | None:
+        """The messages the boards ignored this episode (not kept, repeated), as each board answers
+        `end` with its counts; None if a board did not answer in time (a board of older code).
+        ERROR frames still on the way (the last tick's) are counted in stats."""
+        ignored: dict[int, int] = {}
+        end = time.monotonic() + timeout_s
+        while not team <= set(ignored) and (left := end - time.monotonic()) > 0:
+            try:
+                kind, i, payload = self.q.get(timeout=min(left, 0.2))
+            except queue.Empty:
+                continue
+            if kind == "out":
+                self._board_frame(i, payload, stats)
+                continue
+            st = self._membership(kind, i, payload)
+            if kind == "dead":
+                team = team - {i}
+            elif st is not None and st.get("type") == "counts" and st.get("episode") == episode:
+                ignored[i] = int(st.get("ignored") or 0)
+        return sum(ignored.values()) if team <= set(ignored) else None
 
     def _handshake(self, server: EpisodeServer, team: set[int], truth: np.ndarray, stats: dict) -> np.ndarray:
         """Relay the flood until every board of the team has claimed a slot (or the timeout)."""
@@ -359,22 +402,30 @@ class WorldPeer:
             except P.ProtocolError:
                 stats["errors"] += 1
         elif kind == "out":
-            try:
-                name, v = P.decode(payload)
-            except P.ProtocolError:
-                stats["errors"] += 1
-                return
-            if name == "ACTION" and v["tick"] == tick and i in router.alive:
-                actions[i] = [v["u"], v["w"]]
+            frame = self._board_frame(i, payload, stats)
+            if frame is not None and frame[0] == "ACTION" and frame[1]["tick"] == tick and i in router.alive:
+                actions[i] = [frame[1]["u"], frame[1]["w"]]
                 got.add(i)
-            elif name == "ERROR":
-                self.errors[i] += 1
-                stats["errors"] += 1
         else:
             self._membership(kind, i, payload)
             if kind == "dead" and i in router.alive:  # its robot stops; no layer waits for it
                 router.alive.discard(i)
                 stats["died"].append([tick, i])
+
+    def _board_frame(self, i: int, payload: bytes, stats: dict) -> tuple[str, dict] | None:
+        """A board's frame on `out`, decoded; an ERROR (the board rejected a frame) or a frame that
+        does not decode is counted in stats and gives None."""
+        try:
+            name, v = P.decode(payload)
+        except P.ProtocolError:
+            stats["errors"] += 1
+            return None
+        if name != "ERROR":
+            return name, v
+        self.errors[i] += 1
+        stats["errors"] += 1
+        stats["rejected"][P.ERRORS[v["code"]][0]] += 1  # decode checked the code
+        return None
 
     def stop_boards(self) -> None:
         for i in sorted(self.alive):

@@ -48,6 +48,17 @@ def version() -> str:
         return __version__
 
 
+class _Version(argparse.Action):
+    """--version, read only when asked (importlib.metadata costs as much as the rest of --help)."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(f"swarmform {version()}")
+        parser.exit(0)
+
+
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
     """Every option's help ends with its default, unless the help already names it, the option is
     required, a flag, or has no default (None: off/unset); an option without help text gets the
@@ -105,7 +116,7 @@ def _add_eval_args(p: argparse.ArgumentParser, n_default: int | None = 10) -> No
 def build_parser() -> argparse.ArgumentParser:
     ap = Parser(prog="swarmform", description=__doc__.splitlines()[0],
                 epilog="example: swarmform demo   (the whole chain in a minute; then `swarmform CMD -h`)")
-    ap.add_argument("--version", action="version", version=f"swarmform {version()}")
+    ap.add_argument("--version", action=_Version, help="print the installed version and exit")
     sub = ap.add_subparsers(dest="command", required=True, parser_class=Parser)
 
     p = sub.add_parser("teacher", help="run the BENCHMARK protocol with the spring teacher")
@@ -165,10 +176,19 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("firmware", help="build the board firmware for a target")
     fw = p.add_subparsers(dest="firmware_command", required=True)
     p = fw.add_parser("build", help="core + exported policy (+ port) for one target; prints sizes")
-    p.add_argument("--target", required=True, choices=["host", "qemu-m3", "rp2040", "rp2350", "esp32c3"],
-                   help="host/qemu-m3: the port program/image; boards: a static library of the core")
+    p.add_argument("--target", required=True,
+                   choices=["host", "qemu-m3", "rp2040", "rp2350", "esp32c3", "pico", "pico2"],
+                   help="host/qemu-m3: the port program/image; rp2040/rp2350/esp32c3: a static library "
+                        "of the core; pico/pico2: the Pico SDK app (.elf, .bin, .uf2)")
     p.add_argument("--policy", required=True, help="a `swarmform export` folder")
     p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--link", default=None, choices=["usb", "uart"],
+                   help="pico/pico2: the host link, USB CDC or UART0 on GP0/GP1 (default usb)")
+    p.add_argument("--sdk", default=None,
+                   help="pico/pico2: a Pico SDK folder or pico-sdk .tar.gz (default PICO_SDK_PATH, "
+                        "else pico-sdk-*.tar.gz in $SWARMFORM_DEPS or ../shared/deps)")
+    p.add_argument("--core", type=int, default=None, choices=[0, 1],
+                   help="pico/pico2: the core the port loop runs on (default 1; 0 for one-core emulators)")
 
     p = sub.add_parser("flash", help="check an image is for a board, then write it (esptool / UF2 drive)")
     p.add_argument("--board", required=True, choices=["esp32", "esp32c3", "rp2040", "rp2350"])

@@ -44,5 +44,6 @@ def n10_export(tmp_path_factory):
 # `pytest --hypothesis-seed=N` or a larger max_examples.
 from hypothesis import settings as _hyp_settings  # noqa: E402
 
-_hyp_settings.register_profile("swarmform", derandomize=True)
+# deadline=None: no example may fail because the machine is slow (hypothesis's default is 200 ms).
+_hyp_settings.register_profile("swarmform", derandomize=True, deadline=None)
 _hyp_settings.load_profile("swarmform")

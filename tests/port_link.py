@@ -10,6 +10,7 @@ import time
 
 import numpy as np
 from test_obs import py_observe
+from tools import HANG_GUARD_S
 
 from swarmform.runtime import protocol as P
 
@@ -26,7 +27,7 @@ class Link:
         wire = P.encode(name_or_wire, values) if values is not None else name_or_wire
         os.write(self.wfd, wire)
 
-    def frame(self, timeout: float = 5.0) -> tuple[str, dict]:
+    def frame(self, timeout: float = HANG_GUARD_S) -> tuple[str, dict]:
         end = time.monotonic() + timeout
         while b"\x00" not in self.buf:
             left = end - time.monotonic()
@@ -109,7 +110,7 @@ def reference_actions(policy, robots) -> np.ndarray:
     return np.array(acts, np.float32)
 
 
-def one_tick(links: list[Link], robots, tick: int = 1, timeout: float = 5.0) -> np.ndarray:
+def one_tick(links: list[Link], robots, tick: int = 1, timeout: float = HANG_GUARD_S) -> np.ndarray:
     """EPISODE and SENSE to every board, each board's m0 then m1 forwarded to the others (the test
     is the radio), and every board's ACTION back as (u, w)."""
     for link, r in zip(links, robots, strict=True):
@@ -138,7 +139,7 @@ def stop_processes(procs) -> None:
     for p in procs:
         if p.poll() is None:
             p.kill()
-        p.wait(timeout=5)
+        p.wait(timeout=HANG_GUARD_S)  # hang guard: killed above
         for f in (p.stdin, p.stdout, p.stderr):
             if f is not None:
                 f.close()

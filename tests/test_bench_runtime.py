@@ -14,7 +14,10 @@ NUM = r"[0-9]+(?:\.[0-9]+)?"
 def test_quick_run_prints_every_table(n10_export):
     export = n10_export("f32")
     cmd = [sys.executable, str(REPO / "bench" / "runtime.py"), "--quick", "--export", str(export)]
-    r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=55)
+    from tools import HANG_GUARD_S
+
+    # a hang guard, not a speed check: 21 s alone, 55+ s under load (it once failed at a fixed 55 s)
+    r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=HANG_GUARD_S)
     assert r.returncode == 0, r.stdout + r.stderr
     out = r.stdout
     # lockstep: N, Zenoh ticks/s, local ticks/s, ratio, join s, handshake s, deliveries/tick

@@ -30,6 +30,7 @@ import tty
 import numpy as np
 import pytest
 from port_link import stop_processes
+from tools import HANG_GUARD_S
 
 from swarmform.hil_sim.benchmark import EVAL_SEED_BASE
 from swarmform.hil_sim.server import EpisodeServer, RadioConfig
@@ -78,9 +79,9 @@ def host_on_pty(exe, board_id: int, procs: list) -> SerialEngine:
     finally:
         os.close(master)
         os.close(slave)  # SerialEngine holds its own fd on the slave
-    if not eng.wait_hello(10):
+    if not eng.wait_hello(HANG_GUARD_S):
         eng.close()
-        raise TimeoutError("the host firmware sent no HELLO within 10 s")
+        raise TimeoutError(f"the host firmware sent no HELLO within {HANG_GUARD_S:.0f} s")
     return eng
 
 
@@ -100,11 +101,11 @@ def test_serial_engine_talks_to_the_host_firmware(serial_mod, host_exe):
             {"id": 2, "rel_pos": [0.0, 0.1], "rel_heading": 0.5}]}), 0)
         time.sleep(0.2)  # the answer is read before attach: it must be queued, not lost
         eng.attach(got.put)
-        name, v = P.decode(got.get(timeout=10))
+        name, v = P.decode(got.get(timeout=HANG_GUARD_S))
         assert name == "NEIGHBOUR_MSG" and (v["tick"], v["layer"], v["sender"]) == (7, 0, 0), v
         # A frame the board refuses comes back as an ERROR, counted.
         eng.feed(P.encode("SENSE", {"tick": 8, "vel_body": [0.0, 0.0], "nbr": []}), 0)
-        name, v = P.decode(got.get(timeout=10))
+        name, v = P.decode(got.get(timeout=HANG_GUARD_S))
         assert name == "ERROR" and v["code"] == P.ERROR_CODE["ORDER"], v
         assert eng.errors == 1
         assert got.empty()
@@ -137,7 +138,7 @@ def test_a_missing_port_is_an_input_error_naming_it(serial_mod):
 def test_bridge_command_on_a_missing_port_exits_2():
     p = subprocess.run([sys.executable, "-m", "swarmform.cli", "bridge", "--port", "/dev/nonexistent",
                         "--id", "0", "--connect", "tcp/127.0.0.1:1"],
-                       capture_output=True, text=True, timeout=60)
+                       capture_output=True, text=True, timeout=HANG_GUARD_S)
     assert p.returncode == 2, (p.returncode, p.stdout, p.stderr)
     assert "/dev/nonexistent" in p.stderr and "bridge" in p.stderr
 
@@ -147,7 +148,7 @@ def _wait_listening(port: int, timeout: float) -> None:
     end = time.monotonic() + timeout
     while True:
         try:
-            socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
+            socket.create_connection(("127.0.0.1", port), timeout=0.5).close()  # one try: not a limit
             return
         except OSError:
             if time.monotonic() > end:
@@ -162,12 +163,12 @@ def _qemu_on_pty(qemu, image, qmp, procs) -> SerialEngine:
         [qemu, "-M", "mps2-an385", "-nodefaults", "-display", "none", "-S",
          "-qmp", f"unix:{qmp},server=on,wait=off", "-serial", "pty", "-kernel", str(image)],
         stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT))
-    pts = _read_line(procs[-1].stdout.fileno(), 10, rb"char device redirected to (/dev/pts/\d+)")
+    pts = _read_line(procs[-1].stdout.fileno(), HANG_GUARD_S, rb"char device redirected to (/dev/pts/\d+)")
     eng = SerialEngine(pts.group(1).decode(), hello_timeout_s=0)
     _qmp_cont(qmp)
-    if not eng.wait_hello(10):
+    if not eng.wait_hello(HANG_GUARD_S):
         eng.close()
-        raise TimeoutError("the QEMU board sent no HELLO within 10 s")
+        raise TimeoutError(f"the QEMU board sent no HELLO within {HANG_GUARD_S:.0f} s")
     return eng
 
 
@@ -198,7 +199,7 @@ def test_mixed_team_flies_like_the_emulated_one(scheme, serial_mod, n10_export, 
     endpoint = f"tcp/127.0.0.1:{port}"
     spec = RunSpec(n=N, templates=[template], model=export, backend="native", external=(8, 9),
                    listen=endpoint, horizon=TICKS, run=f"bridge-{scheme}", status=False,
-                   join_timeout_s=60, layer_timeout_ms=LAYER_MS)
+                   join_timeout_s=HANG_GUARD_S, layer_timeout_ms=LAYER_MS)
     out: dict = {}
 
     def world():
@@ -208,7 +209,7 @@ def test_mixed_team_flies_like_the_emulated_one(scheme, serial_mod, n10_export, 
             out["exc"] = exc
 
     procs, engines, threads = [], [], []
-    budget = 60 + TICKS * 2.0  # QEMU's ~0.35 s a tick at worst, with a wide margin
+    budget = HANG_GUARD_S + TICKS * 2.0  # a hang guard: QEMU takes ~0.35 s a tick
     try:
         engines.append(host_on_pty(host, 8, procs))
         engines.append(_qemu_on_pty(qemu, image, tmp_path / "qmp.sock", procs))
@@ -216,7 +217,7 @@ def test_mixed_team_flies_like_the_emulated_one(scheme, serial_mod, n10_export, 
         t0 = time.monotonic()
         w = threading.Thread(target=world, name="world", daemon=True)
         w.start()
-        _wait_listening(port, 20)
+        _wait_listening(port, HANG_GUARD_S)
 
         def bridge(index, eng):
             try:
@@ -235,7 +236,7 @@ def test_mixed_team_flies_like_the_emulated_one(scheme, serial_mod, n10_export, 
             if key in out:
                 raise out[key]
         for t in threads:  # the world's ctl stop ends the bridges
-            t.join(timeout=10)
+            t.join(timeout=HANG_GUARD_S)  # hang guard
             assert not t.is_alive(), t.name
         rr = out["rr"]
         stats = rr.episodes[0]
@@ -262,4 +263,4 @@ def test_mixed_team_flies_like_the_emulated_one(scheme, serial_mod, n10_export, 
             eng.close()
         stop_processes(procs)
         for t in threads:
-            t.join(timeout=10)
+            t.join(timeout=HANG_GUARD_S)  # hang guard

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from tools import HANG_GUARD_S
 
 from swarmform.cli import main
 from swarmform.toolchain import flash
@@ -269,7 +270,7 @@ def test_installed_esptool_accepts_the_planned_argv(tmp_path):
     img = write(tmp_path / "app.bin", esp_image(5))
     port = str(tmp_path / "ttyNONE")
     for step in flash.plan("esp32c3", img, port, dry_run=True):
-        r = subprocess.run(step.argv, capture_output=True, text=True, timeout=60)
+        r = subprocess.run(step.argv, capture_output=True, text=True, timeout=HANG_GUARD_S)  # hang guard
         out = r.stdout + r.stderr
         assert r.returncode != 0
         assert "No such option" not in out and "No such command" not in out, out

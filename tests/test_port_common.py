@@ -250,4 +250,4 @@ def test_a_chip_without_an_fpu_refuses_a_float_export(tmp_path, n10_export):
     rc, out = _configure(tmp_path, n10_export("f32"), "ESP32", "esp32", "ON")  # exported for host
     assert rc == 0 and "scheme=f32" in out and "exported for 'host'" in out
     rc, out = _configure(tmp_path, tmp_path / "nowhere", "ESP32-C3", "esp32c3", "OFF")
-    assert rc != 0 and "holds no policy_model.h/.c" in out and "--target esp32c3" in out
+    assert rc != 0 and "holds no policy_contract.h, policy_model.h/.c" in out and "--target esp32c3" in out

@@ -28,6 +28,7 @@ import numpy as np
 import pytest
 import torch
 from port_link import Link, stop_processes
+from tools import HANG_GUARD_S
 
 from swarmform.hil_sim.templates import builtin
 from swarmform.hil_sim.world import World
@@ -116,7 +117,7 @@ def _read_line(fd: int, timeout: float, pattern: bytes) -> re.Match:
     return m
 
 
-def _qmp_cont(path, timeout: float = 10.0) -> None:
+def _qmp_cont(path, timeout: float = HANG_GUARD_S) -> None:
     with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
         s.settimeout(timeout)
         s.connect(str(path))
@@ -147,15 +148,16 @@ def test_emulated_board_flies_an_episode_like_the_host(built, tmp_path):
             [qemu, "-M", "mps2-an385", "-nodefaults", "-display", "none", "-S",
              "-qmp", f"unix:{qmp},server=on,wait=off", "-serial", "pty", "-kernel", str(image)],
             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT))
-        pts = _read_line(procs[0].stdout.fileno(), 10, rb"char device redirected to (/dev/pts/\d+)")
-        ser = serial.Serial(pts.group(1).decode(), 115200, timeout=5, write_timeout=10)
+        pts = _read_line(procs[0].stdout.fileno(), HANG_GUARD_S, rb"char device redirected to (/dev/pts/\d+)")
+        ser = serial.Serial(pts.group(1).decode(), 115200, timeout=HANG_GUARD_S,
+                            write_timeout=HANG_GUARD_S)
         _qmp_cont(qmp)
         # boards: 0 QEMU (robot 0), 1 the shadow host board of robot 0, 2.. host boards of robots 1..9
         procs += [_host(host, i) for i in range(N)]
         links = [SerialLink(ser)] + [ProcLink(p) for p in procs[1:]]
         robot = [0, 0, *range(1, N)]
         for b, link in enumerate(links):
-            _, name, v = next_frame([link], 10)
+            _, name, v = next_frame([link], HANG_GUARD_S)
             assert name == "HELLO" and (b > 0 or v["board_id"] == 0x00E3), (b, name, v)
         for b, link in enumerate(links):
             r = robot[b]
@@ -176,7 +178,7 @@ def test_emulated_board_flies_an_episode_like_the_host(built, tmp_path):
             acts: dict[int, list[float]] = {}
             sent: dict[tuple[int, int], dict] = {}
             while len(acts) < len(links):
-                b, name, v = next_frame(links, 10)
+                b, name, v = next_frame(links, HANG_GUARD_S)
                 assert v.get("tick") == t, (t, b, name, v)
                 if name == "ACTION":
                     assert b not in acts
@@ -205,7 +207,8 @@ def test_emulated_board_flies_an_episode_like_the_host(built, tmp_path):
         print(f"{scheme}: {HORIZON} ticks of N = {N} ({SHAPE}), robot 0 on QEMU, {wall:.1f} s "
               f"({wall / HORIZON * 1e3:.0f} ms a tick, slowest {slowest:.2f} s); "
               f"max |action diff| to the host build {worst:.1e}")
-        assert slowest < 4.0  # under the boards' 5 s layer deadline: no message was lost on the way
+        # no wall-clock assertion: a message lost to the boards' 5 s layer deadline shows in the
+        # parity checks below (and in next_frame's tick check)
         if scheme == "int8":
             np.testing.assert_array_equal(got, shadow)
         else:

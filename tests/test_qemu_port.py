@@ -13,6 +13,7 @@ import time
 import numpy as np
 import pytest
 from port_link import Link, one_tick, reference_actions, scene, stop_processes
+from tools import HANG_GUARD_S
 
 from swarmform.runtime import protocol as P
 from swarmform.trainer import contract
@@ -83,14 +84,14 @@ def test_emulated_board_runs_ticks_like_the_host(built):
     try:
         procs += [_host(host, i) for i in (1, 2)]
         links = [_link(p) for p in procs]
-        name, v = links[0].frame(timeout=10)
+        name, v = links[0].frame(timeout=HANG_GUARD_S)
         assert name == "HELLO" and v["board_id"] == 0x00E3
         assert bytes(v["model_hash"]).hex() == policy.model_hash[:16]
         assert v["contract_version"] == contract.CONTRACT_VERSION
         assert all(link.frame()[0] == "HELLO" for link in links[1:])
         for t, robots in enumerate(scenes):
             start = time.monotonic()
-            got = one_tick(links, robots, tick=t + 1, timeout=10)
+            got = one_tick(links, robots, tick=t + 1, timeout=HANG_GUARD_S)
             diff = np.abs(got[0] - want[t][0]).max()
             print(f"{scheme} tick {t + 1} through the emulated board: {time.monotonic() - start:.3f} s, "
                   f"action {got[0]}, max |diff| to the host {diff:.1e}")
@@ -101,10 +102,10 @@ def test_emulated_board_runs_ticks_like_the_host(built):
                 np.testing.assert_array_equal(got, want[t])
             assert np.abs(got[0]).max() > 1e-3
         links[0].send(b"\x13\x37garbage\x00")  # corrupt input: an ERROR frame, and it goes on
-        name, v = links[0].frame(timeout=10)
+        name, v = links[0].frame(timeout=HANG_GUARD_S)
         assert name == "ERROR" and v["count"] == 1
         links[0].send(b"\x01" * 600 + b"\x00")
-        name, v = links[0].frame(timeout=10)
+        name, v = links[0].frame(timeout=HANG_GUARD_S)
         assert name == "ERROR" and v["code"] == P.ERROR_CODE["OVERSIZE"] and v["count"] == 2
         assert procs[0].poll() is None
     finally:

@@ -30,3 +30,10 @@ def require(tool: str) -> str:
             pytest.fail(f"{msg} and {ENV}=1", pytrace=False)
         pytest.skip(msg)
     return path
+
+
+# A wall-clock limit in a test is a hang guard only, never a speed check: a loaded machine (two cores
+# shared with other work) runs 5-20x slower than an idle one, and no test may fail for that.  Every
+# subprocess/join/read timeout in tests/ is this, or a literal >= 300 s (test_first_hour_cli.py
+# holds tests/ to that); speed is measured by bench/, not asserted by tests.
+HANG_GUARD_S = 600.0

@@ -60,7 +60,7 @@ def native_lib(export_dir: Path) -> ctypes.CDLL:
     """The board core with the export's own C policy."""
     export_dir = Path(export_dir)
     src = [*board_sources(export_dir), PORTS / "host" / "board_lib.c"]
-    for s in [*src, export_dir / CALLBACK_HEADER, export_dir / CONTRACT_HEADER]:
+    for s in [*src, *(export_dir / n for n in manifest.C_FILES)]:
         if not s.is_file():
             raise manifest.ManifestError(f"{s}: no such file (the native backend builds an export's "
                                          "policy_model.c with its headers)")

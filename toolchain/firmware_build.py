@@ -2,10 +2,11 @@
 
   host     firmware/ports/host as a POSIX program (gcc)               -> swarmform-board
   qemu-m3  firmware/ports/qemu as an mps2-an385 image (Cortex-M3)     -> image.elf
+  qemu-rv32 firmware/ports/sifive as a sifive_e image (rv32imc, int8)  -> image.elf
   rp2040 / rp2350 / esp32c3: the portable core + policy as a static library (the Pico SDK and
            ESP-IDF projects link it; the SDKs are not on this machine)  -> libswarmform.a
-Compiler flags come from toolchain/host.py (host, qemu) and toolchain/targets.py TARGETS (boards);
-sizes from the matching `size` tool.
+Compiler flags come from toolchain/host.py (host, qemu), toolchain/rv32.py (qemu-rv32) and
+toolchain/targets.py TARGETS (boards); sizes from the matching `size` tool.
 """
 
 from __future__ import annotations
@@ -17,10 +18,11 @@ from pathlib import Path
 
 from swarmform.hil_sim.errors import InputError
 
-from . import host
+from . import host, manifest, rv32
 from .targets import TARGETS
 
-BUILD_TARGETS = ("host", "qemu-m3", "rp2040", "rp2350", "esp32c3")
+BUILD_TARGETS = ("host", "qemu-m3", "qemu-rv32", "rp2040", "rp2350", "esp32c3", "pico", "pico2")
+SDK_TARGETS = ("pico", "pico2")  # whole board images through the vendor SDK (toolchain/pico_build.py)
 LIB_TARGETS = ("rp2040", "rp2350", "esp32c3")
 # the portable core: everything but the port (no I/O, no clock)
 LIB_FLAGS = ("-ffunction-sections", "-fdata-sections")
@@ -39,6 +41,8 @@ def toolchain(target: str) -> tuple[str, str, str | None]:
         return host.gcc(), _tool("size", target), None
     if target == "qemu-m3":
         return _tool("arm-none-eabi-gcc", target), _tool("arm-none-eabi-size", target), None
+    if target == "qemu-rv32":
+        return _tool("riscv64-unknown-elf-gcc", target), _tool("riscv64-unknown-elf-size", target), None
     t = TARGETS[target]
     assert t.cc is not None
     ar = re.sub(r"gcc$", "ar", t.cc)
@@ -47,7 +51,7 @@ def toolchain(target: str) -> tuple[str, str, str | None]:
 
 def check_policy(policy: Path) -> Path:
     policy = Path(policy)
-    missing = [n for n in ("policy_model.h", "policy_model.c") if not (policy / n).is_file()]
+    missing = [n for n in manifest.C_FILES if not (policy / n).is_file()]
     if missing:
         raise InputError(f"--policy {policy}: not a `swarmform export` folder (no {', '.join(missing)})")
     return policy
@@ -99,18 +103,29 @@ def sizes(size_tool: str, artifact: Path) -> list[dict]:
     return rows
 
 
-def build(target: str, policy: Path, out: Path) -> tuple[Path, list[dict]]:
-    """Build one target into `out`; (artifact, size rows)."""
+def build(target: str, policy: Path, out: Path, **sdk_options) -> tuple[Path, list[dict]]:
+    """Build one target into `out`; (artifact, size rows).  sdk_options (link, sdk, core) go to
+    the SDK targets' build."""
     if target not in BUILD_TARGETS:
         raise InputError(f"--target {target}: one of {', '.join(BUILD_TARGETS)}")
     policy = check_policy(policy)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    if target in SDK_TARGETS:
+        from .pico_build import build_pico
+
+        paths = build_pico(target, policy, out, **sdk_options)
+        return paths["uf2"], sizes(_tool("arm-none-eabi-size", target), paths["elf"])
     cc, size_tool, _ = toolchain(target)
     if target in LIB_TARGETS:
         art = build_static_lib(target, policy, out)
     else:
-        built = host.build_host_port(policy) if target == "host" else host.build_qemu_port(policy, cc)
+        if target == "host":
+            built = host.build_host_port(policy)
+        elif target == "qemu-rv32":
+            built = rv32.build_sifive_port(policy, cc)
+        else:
+            built = host.build_qemu_port(policy, cc)
         art = out / built.name
         shutil.copy2(built, art)
     return art, sizes(size_tool, art)
@@ -123,6 +138,7 @@ def format_table(target: str, artifact: Path, rows: list[dict]) -> str:
 
 
 def cmd_firmware(args) -> int:
-    art, rows = build(args.target, Path(args.policy), Path(args.out))
+    opts = {k: getattr(args, k) for k in ("link", "sdk", "core") if getattr(args, k, None) is not None}
+    art, rows = build(args.target, Path(args.policy), Path(args.out), **opts)
     print(format_table(args.target, art, rows))
     return 0

@@ -51,15 +51,12 @@ from pathlib import Path
 
 from swarmform.hil_sim.errors import InputError
 
+from . import uf2
+
 ESP_BOARDS = {"esp32": 0x0000, "esp32c3": 0x0005}  # board -> image header chip id
-PICO_BOARDS = {
-    "rp2040": {0xE48BFF56: "RP2040"},
-    "rp2350": {0xE48BFF59: "RP2350 Arm-S", 0xE48BFF5A: "RP2350 RISC-V", 0xE48BFF57: "absolute"},
-}
+PICO_BOARDS = uf2.FAMILIES
 BOARDS = (*ESP_BOARDS, *PICO_BOARDS)
 UF2_FAMILIES = {k: v for fam in PICO_BOARDS.values() for k, v in fam.items()}
-UF2_MAGIC0, UF2_MAGIC1, UF2_MAGIC_END = 0x0A324655, 0x9E5D5157, 0x0AB16F30
-UF2_FLAG_NOT_MAIN_FLASH, UF2_FLAG_FAMILY = 0x1, 0x2000
 BOARD_IDS = {"RPI-RP2": "rp2040", "RP2350": "rp2350"}  # INFO_UF2.TXT Board-ID -> board
 ESP_MAGIC = 0xE9
 APP_DESC_MAGIC = 0xABCD5432
@@ -223,23 +220,18 @@ def check_chip(output: str, board: str, port: str) -> None:
 
 def uf2_families(path: Path) -> set[int]:
     """Family ids of a valid UF2's main-flash blocks; FlashError naming the file, block and field."""
-    data = _read(path)
-    if not data or len(data) % 512:
-        raise FlashError(f"{path}: {len(data)} bytes is not a whole number of 512-byte UF2 blocks")
+    try:
+        found = uf2.blocks(_read(path))
+    except ValueError as exc:
+        raise FlashError(f"{path}: {exc}; not a UF2 file") from None
     fams: set[int] = set()
-    for i in range(len(data) // 512):
-        b = data[i * 512:(i + 1) * 512]
-        m0, m1, flags = (int.from_bytes(b[k:k + 4], "little") for k in (0, 4, 8))
-        end = int.from_bytes(b[508:512], "little")
-        if (m0, m1) != (UF2_MAGIC0, UF2_MAGIC1) or end != UF2_MAGIC_END:
-            raise FlashError(f"{path}: block {i} has bad UF2 magic (start 0x{m0:08X} 0x{m1:08X}, "
-                             f"end 0x{end:08X}); not a UF2 file")
-        if flags & UF2_FLAG_NOT_MAIN_FLASH:
+    for i, b in enumerate(found):
+        if b["flags"] & uf2.FLAG_NOT_MAIN_FLASH:
             continue
-        if not flags & UF2_FLAG_FAMILY:
+        if not b["flags"] & uf2.FLAG_FAMILY:
             raise FlashError(f"{path}: block {i} has no familyID (flag 0x2000 unset); "
                              "cannot tell which chip it is for")
-        fams.add(int.from_bytes(b[28:32], "little"))
+        fams.add(b["family"])
     if not fams:
         raise FlashError(f"{path}: no main-flash blocks")
     return fams

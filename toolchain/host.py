@@ -33,6 +33,14 @@ class ToolchainMissing(InputError):
     """No host C compiler: verify and the C tests need gcc."""
 
 
+class BuildFailed(InputError):
+    """gcc refused a build (a generated file edited or cut short, a header missing): the message
+    has the compiler's first lines; the whole output is in the build folder's log."""
+
+
+BUILD_ERROR_LINES = 6  # of the compiler's stderr, in a BuildFailed message
+
+
 def gcc() -> str:
     path = shutil.which(os.environ.get("CC", "gcc"))
     if path is None:
@@ -75,9 +83,18 @@ def compile_cached(cc: str, flags: list[str], sources: list[Path], include_dirs:
                *link]
         res = subprocess.run(cmd, capture_output=True, text=True)
         if res.returncode != 0:
-            raise RuntimeError(f"build failed:\n{' '.join(cmd)}\n{res.stderr}")
+            raise _build_failed(cmd, res.stderr, out.parent / f"{name}.log")
         os.replace(tmp_out, out)
     return out
+
+
+def _build_failed(cmd: list[str], stderr: str, log: Path) -> BuildFailed:
+    """The compiler's first lines (errors first: they name the file at fault), the rest in `log`."""
+    log.write_text(" ".join(cmd) + "\n" + stderr)
+    lines = stderr.strip().splitlines()
+    first = [ln for ln in lines if "error" in ln][:BUILD_ERROR_LINES] or lines[:BUILD_ERROR_LINES]
+    more = f"\n  ({len(lines) - len(first)} more lines in {log})" if len(lines) > len(first) else ""
+    return BuildFailed(f"{Path(cmd[0]).name} failed to build {log.stem}:\n  " + "\n  ".join(first) + more)
 
 
 def compile_shared(sources: list[Path], include_dirs: list[Path], name: str,

@@ -16,6 +16,8 @@ from swarmform.hil_sim.errors import InputError
 from swarmform.hil_sim.limits import SCHEMES
 
 FILE = "manifest.json"
+# the generated C an export folder holds for the firmware build (contract, then model)
+C_FILES = ("policy_contract.h", "policy_model.h", "policy_model.c")
 FORMAT = "swarmform-export"
 # 2: policy_contract.h beside policy_model.h; onnx.stages name each graph's inputs and outputs
 VERSION = 2

@@ -124,8 +124,8 @@ def write_card(path, model_path, meta: dict, table: str) -> None:
     Path(path).write_text("\n".join(lines))
 
 
-STAGES = (("bc", "tab:blue", "BC (DAgger from the teacher)", "loss", "BC loss"),
-          ("ppo", "tab:orange", "PPO (MAPPO, frozen-BC anchor)", "return", "PPO mean episode return"))
+STAGES = (("bc", "tab:blue", "BC (DAgger)", "loss", "BC loss"),
+          ("ppo", "tab:orange", "PPO (MAPPO)", "return", "PPO mean episode return"))
 
 
 def curves_figure(recs: list[dict]):
@@ -145,10 +145,10 @@ def curves_figure(recs: list[dict]):
         t = [r["time"] / 60 for r in rs]
         for ax in axes:
             ax.axvspan(min(t), max(t), color=colour, alpha=0.07, lw=0)
-        axes[1].text((min(t) + max(t)) / 2, 1.02, stage.upper(), color=colour, ha="center", va="bottom",
-                     transform=axes[1].get_xaxis_transform(), fontsize=8, fontweight="bold")
+            ax.text((min(t) + max(t)) / 2, 1.01, name, color=colour, ha="center", va="bottom",
+                    transform=ax.get_xaxis_transform(), fontsize=7, fontweight="bold")
         lines += signal[stage].plot(t, [r.get(key, float("nan")) for r in rs], color=colour,
-                                    label=f"{name}: {ylabel}")
+                                    label=ylabel)
         signal[stage].set_ylabel(ylabel, color=colour)
         ev = [r for r in rs if "succ@0.25d" in r]
         te = [r["time"] / 60 for r in ev]
@@ -165,7 +165,7 @@ def curves_figure(recs: list[dict]):
               "validation match_d (lower is better)")
     for k, (ax, title) in enumerate(zip(axes, titles, strict=True)):
         ax.set_xlabel("training wall time [min]")
-        ax.set_title(title, fontsize=10, pad=14 if k == 1 else 6)
+        ax.set_title(title, fontsize=10, pad=16)
         if k:
             ax.legend(fontsize=7)
     fig.tight_layout()

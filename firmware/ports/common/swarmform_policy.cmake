@@ -1,12 +1,14 @@
 # swarmform_policy(DIR CHIP EXPORT_TARGET HAS_FPU): the configure-time check both SDK ports run on
-# a `swarmform export` folder.  Stops with a message naming the fix when policy_model.h/.c are
+# a `swarmform export` folder.  Stops with a message naming the fix when its generated C
+# (policy_contract.h, policy_model.h/.c) is
 # missing, or when a chip without an FPU gets a float scheme (f32, w8a32: software float there,
 # several times too slow for a tick); warns when the export's budget was checked for another
 # target.  Sets SWARMFORM_SCHEME in the caller.  Plain CMake: tests/test_port_common.py runs it
 # with `cmake -P`.
 function(swarmform_policy dir chip export_target has_fpu)
-  if(NOT EXISTS "${dir}/policy_model.h" OR NOT EXISTS "${dir}/policy_model.c")
-    message(FATAL_ERROR "SWARMFORM_POLICY='${dir}' holds no policy_model.h/.c: make one with "
+  if(NOT EXISTS "${dir}/policy_contract.h" OR NOT EXISTS "${dir}/policy_model.h"
+     OR NOT EXISTS "${dir}/policy_model.c")
+    message(FATAL_ERROR "SWARMFORM_POLICY='${dir}' holds no policy_contract.h, policy_model.h/.c: make one with "
             "`swarmform export --model M.pt --quant int8 --target ${export_target} --out DIR`")
   endif()
   file(STRINGS "${dir}/policy_model.h" lines REGEX "^#define POLICY_(SCHEME_NAME|TARGET) ")

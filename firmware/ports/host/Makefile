@@ -1,6 +1,6 @@
 # make POLICY=<swarmform export dir> [OUT=build/host] [CC=gcc]
 # The tests build the same sources with the same flags through export/host.py (ports.build_host).
-POLICY ?= $(error set POLICY to a `swarmform export` folder (policy_model.h, policy_model.c))
+POLICY ?= $(error set POLICY to a `swarmform export` folder (policy_contract.h, policy_model.h, policy_model.c))
 OUT ?= ../../../build/firmware-host
 CORE := ../../core
 CFLAGS := -std=c99 -Wall -Wextra -Werror -pedantic -O2

@@ -17,9 +17,11 @@ project(swarmform_pico C CXX ASM)
 set(CMAKE_C_STANDARD 11) # the SDK headers use C11 static_assert; the core is C99 and builds as C11 too
 pico_sdk_init()
 
-set(SWARMFORM_POLICY "" CACHE PATH "a `swarmform export` folder (policy_model.h, policy_model.c)")
+set(SWARMFORM_POLICY "" CACHE PATH "a `swarmform export` folder (policy_contract.h, policy_model.h/.c)")
 set(SWARMFORM_LINK usb CACHE STRING "host link: usb (USB CDC) or uart (UART0 on GP0/GP1)")
 set(SWARMFORM_BOARD_ID 1 CACHE STRING "the board id HELLO reports")
+set(SWARMFORM_CORE 1 CACHE STRING "core the port loop runs on: 1 (core 0 keeps USB), or 0 (one core: emulators)")
+set(SWARMFORM_LAYER_TIMEOUT_MS "" CACHE STRING "override board_config.h's layer timeout (ms)")
 # The scheme must suit the chip: the RP2040 (Cortex-M0+) and the RP2350's RISC-V cores (Hazard3)
 # have no FPU, so only int8; the RP2350's Cortex-M33 (rp2350-arm-s, PICO_BOARD=pico2's default)
 # has a single-precision FPU, so f32 and w8a32 run too.
@@ -31,7 +33,8 @@ elseif(PICO_PLATFORM STREQUAL "rp2350-riscv")
 else()
   swarmform_policy("${SWARMFORM_POLICY}" "RP2350 (Cortex-M33)" rp2350 ON)
 endif()
-message(STATUS "swarmform: PICO_BOARD=${PICO_BOARD} (${PICO_PLATFORM}), link ${SWARMFORM_LINK}")
+message(STATUS "swarmform: PICO_BOARD=${PICO_BOARD} (${PICO_PLATFORM}), link ${SWARMFORM_LINK}, "
+               "loop on core ${SWARMFORM_CORE}")
 
 set(FW ${CMAKE_CURRENT_LIST_DIR}/../..)
 file(GLOB NN_SRC ${FW}/core/nn/*.c)
@@ -44,7 +47,19 @@ add_executable(swarmform_pico
 target_include_directories(swarmform_pico PRIVATE ${CMAKE_CURRENT_LIST_DIR} ${FW}/core ${FW}/ports/common
                            ${SWARMFORM_POLICY})
 target_compile_definitions(swarmform_pico PRIVATE SWARMFORM_BOARD_ID=${SWARMFORM_BOARD_ID}u)
-target_link_libraries(swarmform_pico pico_stdlib pico_multicore hardware_pwm hardware_uart m) # m: ldexpf
+if(NOT SWARMFORM_LAYER_TIMEOUT_MS STREQUAL "")
+  target_compile_definitions(swarmform_pico PRIVATE SWARMFORM_LAYER_TIMEOUT_MS=${SWARMFORM_LAYER_TIMEOUT_MS}u)
+endif()
+target_link_libraries(swarmform_pico pico_stdlib hardware_pwm hardware_uart m) # m: ldexpf
+if(SWARMFORM_CORE STREQUAL "1")
+  target_link_libraries(swarmform_pico pico_multicore)
+elseif(SWARMFORM_CORE STREQUAL "0")
+  # core 0's stack is the top of SCRATCH_Y and, with core 1 unused, grows into SCRATCH_X: 8 KB for
+  # the loop's deepest chain (about 3 KB)
+  target_compile_definitions(swarmform_pico PRIVATE SWARMFORM_LOOP_ON_CORE0=1)
+else()
+  message(FATAL_ERROR "SWARMFORM_CORE must be 0 or 1, not '${SWARMFORM_CORE}'")
+endif()
 
 if(SWARMFORM_LINK STREQUAL "uart")
   # UART0 carries the protocol, so stdio must stay off it (and off USB: nothing prints).

@@ -1,12 +1,15 @@
 /*
  * pico/main.c - the board core on a Raspberry Pi Pico (RP2040) or Pico 2 (RP2350), Pico SDK 2.x:
  * the shared port loop over USB CDC (default) or UART0 (-DSWARMFORM_LINK_UART), a millisecond
- * clock from the SDK timer, and each ACTION driven to two wheel PWM outputs through core/mixer.
+ * clock from the SDK timer, and each ACTION driven to two wheel PWM outputs through
+ * ports/common/drive.c.
  *
- * The loop runs on core 1 with a stack of its own: a tick's deepest call chain (port_loop's
- * output buffer, a decoded frame, the policy's scratch) needs more than the stack the SDK gives core 0
- * (PICO_STACK_SIZE, 2 KB by default, in the 4 KB SCRATCH_Y bank).  Core 0 keeps the USB stack's
- * interrupt and otherwise sleeps.
+ * By default the loop runs on core 1 with a stack of its own: a tick's deepest call chain
+ * (port_loop's output buffer, a decoded frame, the policy's scratch) needs more than the stack the
+ * SDK reserves for core 0 (PICO_STACK_SIZE, 2 KB by default, in the 4 KB SCRATCH_Y bank).  Core 0
+ * keeps the USB stack's interrupt and otherwise sleeps.  With -DSWARMFORM_LOOP_ON_CORE0 (CMake
+ * SWARMFORM_CORE=0: emulators with one core, or a user who wants core 1) the loop runs on core 0,
+ * whose stack then has SCRATCH_Y and the unused SCRATCH_X below it, 8 KB.
  */
 #include <stdint.h>
 
@@ -15,7 +18,6 @@
 #include "hardware/gpio.h"
 #include "hardware/pwm.h"
 #include "drive.h"
-#include "pico/multicore.h"
 #include "pico/stdlib.h"
 #include "port_loop.h"
 #ifdef SWARMFORM_LINK_UART
@@ -24,9 +26,12 @@
 #include "pico/stdio_usb.h"
 #endif
 
+#ifndef SWARMFORM_LOOP_ON_CORE0
+#include "pico/multicore.h"
 #define LOOP_STACK_WORDS 4096u /* 16 KB */
-
 static uint32_t loop_stack[LOOP_STACK_WORDS];
+#endif
+
 static board_t board;
 static proto_rx_t rx;
 static route_out_t route;
@@ -164,8 +169,12 @@ int main(void)
         sleep_ms(10);
     }
 #endif
+#ifdef SWARMFORM_LOOP_ON_CORE0
+    run_loop(); /* one core (an emulator, or core 1 left to the user); the USB IRQ preempts it */
+#else
     multicore_launch_core1_with_stack(run_loop, loop_stack, sizeof loop_stack);
     for (;;) {
         sleep_ms(1000); /* core 0: only the USB interrupt (and the SDK's timer) run here */
     }
+#endif
 }

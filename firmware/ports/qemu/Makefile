@@ -1,7 +1,7 @@
 # make POLICY=<swarmform export dir> [OUT=build/qemu]   (arm-none-eabi-gcc with newlib)
 # The tests build the same sources with the same flags through export/host.py (build_qemu_port).
 # Run: qemu-system-arm -M mps2-an385 -nographic -monitor none -serial stdio -kernel $(OUT)/image.elf
-POLICY ?= $(error set POLICY to a `swarmform export` folder (policy_model.h, policy_model.c))
+POLICY ?= $(error set POLICY to a `swarmform export` folder (policy_contract.h, policy_model.h, policy_model.c))
 OUT ?= ../../../build/firmware-qemu
 CC := arm-none-eabi-gcc
 CORE := ../../core

@@ -1,0 +1,175 @@
+"""firmware/ports/sifive: the board core as a bare-metal rv32imc image (the ESP32-C3's ISA and
+flags, int8) under qemu-system-riscv32 -machine sifive_e, speaking the protocol over the emulated
+SiFive UART0 on QEMU's stdio.  It sends HELLO with the model's hash and runs ticks of a 3-robot
+exchange against two host-port boards (the test wires the messages between them); every action
+equals three host-port boards' bit for bit, also after corrupt input got ERROR frames.  The 16 KB
+DTIM holds .data, .bss and the stack: QEMU's memory after the run shows how deep the stack went."""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import time
+
+import numpy as np
+import pytest
+from port_link import Link, one_tick, scene, stop_processes
+from tools import HANG_GUARD_S
+
+from swarmform.runtime import protocol as P
+from swarmform.trainer import contract
+
+pytestmark = pytest.mark.toolchain
+
+BOARD_ID = 0x00C3
+RAM, RAM_SIZE = 0x80000000, 16 << 10  # the sifive_e DTIM (QEMU refuses any other size)
+
+
+@pytest.fixture(scope="module")
+def built(n10_export):
+    from tools import require
+
+    require("gcc")
+    qemu = require("qemu-system-riscv32")
+    cc = require("riscv64-unknown-elf-gcc")
+    from swarmform.toolchain.host import PolicyLib, build_host_port
+    from swarmform.toolchain.rv32 import build_sifive_port
+
+    d = n10_export("int8")
+    return qemu, build_sifive_port(d, cc), build_host_port(d), PolicyLib(d)
+
+
+def _qemu(qemu, image, qmp=None):
+    # the UART on a plain stdio chardev (no monitor mux: 0x01 is data, not an escape)
+    cmd = [qemu, "-machine", "sifive_e", "-nodefaults", "-display", "none",
+           "-chardev", "stdio,id=uart0,signal=off", "-serial", "chardev:uart0", "-kernel", str(image)]
+    if qmp is not None:
+        cmd += ["-qmp", f"unix:{qmp},server=on,wait=off"]
+    return subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+
+def _host(exe, i):
+    return subprocess.Popen([str(exe), "--id", str(i), "--timeout", "5000"], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+
+def _link(p) -> Link:
+    return Link(p.stdout.fileno(), p.stdin.fileno())
+
+
+def _host_reference(exe, scenes) -> list[np.ndarray]:
+    """The same ticks on three host-port boards."""
+    procs = [_host(exe, i) for i in range(3)]
+    try:
+        links = [_link(p) for p in procs]
+        assert all(link.frame()[0] == "HELLO" for link in links)
+        return [one_tick(links, robots, tick=t + 1) for t, robots in enumerate(scenes)]
+    finally:
+        stop_processes(procs)
+
+
+def _symbols(image) -> dict[str, int]:
+    from tools import require
+
+    out = subprocess.run([require("riscv64-unknown-elf-nm"), str(image)], capture_output=True, text=True,
+                         check=True).stdout
+    return {f[2]: int(f[0], 16) for f in (line.split() for line in out.splitlines()) if len(f) == 3}
+
+
+def _qmp(path, *commands) -> list[dict]:
+    """Each command's answer from QEMU's QMP socket (after the capabilities handshake)."""
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
+        s.settimeout(HANG_GUARD_S)
+        s.connect(str(path))
+        f = s.makefile("rw")
+        json.loads(f.readline())  # the greeting
+        answers = []
+        for cmd in [{"execute": "qmp_capabilities"}, *commands]:
+            f.write(json.dumps(cmd) + "\n")
+            f.flush()
+            while "return" not in (msg := json.loads(f.readline())) and "error" not in msg:
+                pass  # events
+            answers.append(msg)
+        return answers[1:]
+
+
+def test_image_fits_the_fe310(built):
+    """Everything in RAM (.data, .bss, the stack reservation) fits the 16 KB DTIM: the link checks
+    it (picolibc.ld's .stack section), this reads it back."""
+    from tools import require
+
+    _, image, _, _ = built
+    size = require("riscv64-unknown-elf-size")
+    text, data, bss = map(int, subprocess.run([size, str(image)], capture_output=True, text=True,
+                                              check=True).stdout.splitlines()[1].split()[:3])
+    sym = _symbols(image)
+    print(f"int8 image: text {text}, data {data}, bss {bss}, stack reserved {sym['__stack_size']}")
+    assert sym["_start"] == 0x20400000  # where QEMU's mask ROM jumps
+    assert sym["__stack"] == RAM + RAM_SIZE
+    assert data + bss + sym["__stack_size"] <= RAM_SIZE
+
+
+def test_firmware_build_target(built, n10_export, tmp_path):
+    from tools import require
+
+    require("riscv64-unknown-elf-size")
+    from swarmform.toolchain import firmware_build
+
+    assert "qemu-rv32" in firmware_build.BUILD_TARGETS
+    art, rows = firmware_build.build("qemu-rv32", n10_export("int8"), tmp_path)
+    assert art == tmp_path / "image.elf" and art.is_file()
+    assert rows[-1]["text"] > 0 and rows[-1]["bss"] > 0
+    print(firmware_build.format_table("qemu-rv32", art, rows))
+
+
+def test_emulated_board_runs_ticks_like_the_host(built, tmp_path):
+    qemu, image, host, policy = built
+    scenes = [scene(seed) for seed in range(4)]  # a fresh EPISODE each time; the 4th after the errors
+    want = _host_reference(host, scenes)
+    qmp = tmp_path / "qmp.sock"
+    procs = [_qemu(qemu, image, qmp)]
+    try:
+        procs += [_host(host, i) for i in (1, 2)]
+        links = [_link(p) for p in procs]
+        name, v = links[0].frame(timeout=HANG_GUARD_S)
+        assert name == "HELLO" and v["board_id"] == BOARD_ID
+        assert bytes(v["model_hash"]).hex() == policy.model_hash[:16]
+        assert v["contract_version"] == contract.CONTRACT_VERSION
+        assert all(link.frame()[0] == "HELLO" for link in links[1:])
+
+        def tick(t):
+            start = time.monotonic()
+            got = one_tick(links, scenes[t], tick=t + 1, timeout=HANG_GUARD_S)
+            print(f"int8 tick {t + 1} through the emulated rv32 board: {time.monotonic() - start:.3f} s, "
+                  f"action {got[0]}")
+            np.testing.assert_array_equal(got, want[t])
+            assert np.abs(got[0]).max() > 1e-3
+
+        for t in range(3):
+            tick(t)
+        links[0].send(b"\x13\x37garbage\x00")  # corrupt input: an ERROR frame, and it goes on
+        name, v = links[0].frame(timeout=HANG_GUARD_S)
+        assert name == "ERROR" and v["count"] == 1
+        links[0].send(b"\x01" * 600 + b"\x00")
+        name, v = links[0].frame(timeout=HANG_GUARD_S)
+        assert name == "ERROR" and v["code"] == P.ERROR_CODE["OVERSIZE"] and v["count"] == 2
+        tick(3)
+        assert procs[0].poll() is None
+
+        # how deep the stack went: QEMU's RAM starts zeroed, so the lowest non-zero word between
+        # .bss and the top of RAM is as far down as the stack was ever written
+        dump = tmp_path / "ram.bin"
+        ans = _qmp(qmp, {"execute": "pmemsave", "arguments": {"val": RAM, "size": RAM_SIZE,
+                                                               "filename": str(dump)}})
+        assert "return" in ans[0], ans
+        sym = _symbols(image)
+        words = np.frombuffer(dump.read_bytes(), np.uint32)
+        lo = (sym["__bss_end"] - RAM) // 4
+        used = np.flatnonzero(words[lo:])
+        depth = RAM_SIZE - (lo + used[0]) * 4 if used.size else 0
+        print(f"stack high water {depth} B of the {sym['__stack_size']} B reserved "
+              f"({RAM + RAM_SIZE - sym['__bss_end']} B free above .bss)")
+        assert 0 < depth <= sym["__stack_size"]
+    finally:
+        stop_processes(procs)

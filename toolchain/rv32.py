@@ -1,0 +1,27 @@
+"""Build firmware/ports/sifive: the board core + one exported policy + the shared port loop as a
+bare-metal rv32imc image for `qemu-system-riscv32 -machine sifive_e` (the ESP32-C3's ISA and
+flags, toolchain/targets.py TARGETS["esp32c3"]; int8 is the scheme a core without an FPU runs).
+
+Start-up and the link come from picolibc (`--specs=picolibc.specs`, `--crt0=minimal`: sp, gp,
+.data copied, .bss zeroed, main) with firmware/ports/sifive/sifive_e.ld giving picolibc.ld the
+sifive_e memory map.  Cached like every port build (toolchain/host.py compile_cached).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .host import CORE, PORTS, STRICT, board_sources, compile_cached
+from .targets import TARGETS
+
+SIFIVE = PORTS / "sifive"
+SIFIVE_FLAGS = [*TARGETS["esp32c3"].flags, "-ffunction-sections", "-fdata-sections", *STRICT]
+SIFIVE_LINK = ("--crt0=minimal", f"-T{SIFIVE / 'sifive_e.ld'}", "-Wl,--gc-sections", "-lm")
+
+
+def build_sifive_port(export_dir: Path, cc: str = "riscv64-unknown-elf-gcc") -> Path:
+    """firmware/ports/sifive as an ELF image for qemu-system-riscv32 -machine sifive_e."""
+    export_dir = Path(export_dir)
+    src = [SIFIVE / "main.c", SIFIVE / "uart.c", *board_sources(export_dir)]
+    return compile_cached(cc, SIFIVE_FLAGS, src, [CORE, PORTS / "common", SIFIVE, export_dir], "image.elf",
+                          SIFIVE_LINK, (SIFIVE / "sifive_e.ld",))
