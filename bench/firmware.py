@@ -246,7 +246,7 @@ def main(argv=None) -> int:
         for target, scheme in RUNS:
             key = (target if scheme == "int8" else "host", scheme)  # the int8 calibration is per model
             if key not in exported:
-                exported[key] = Path(tmp) / f"{scheme}"
+                exported[key] = Path(tmp) / f"{key[0]}-{scheme}"  # one folder per export
                 export(args.model, scheme, exported[key], key[0], args.calib, False, log=lambda *a: None)
             k_max = int(header_defines(exported[key])["POLICY_K_MAX"])
             for k in sorted({k_max, K_CHECK}, reverse=True):

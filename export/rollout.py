@@ -162,8 +162,12 @@ def rollouts(actor: Actor, n: int, templates: list[Template], episodes: int, see
 def calibrate(actor: Actor, n: int, templates: list[Template], episodes: int, horizon: int,
               seed_base: int = CALIB_SEED_BASE) -> dict[str, float]:
     """max |x| of every format key over `episodes` closed-loop episodes of `horizon` ticks."""
+    from swarmform.hil_sim.progress import progress
+
     out: dict[str, float] = {}
-    for batch in rollouts(actor, n, templates, episodes, seed_base, horizon):
-        for k, v in ranges_of(trace(actor, batch)[0]).items():
-            out[k] = max(out.get(k, 0.0), v)
+    with progress(total=len(templates) * horizon, desc="export calibration", unit="tick") as bar:
+        for batch in rollouts(actor, n, templates, episodes, seed_base, horizon):
+            for k, v in ranges_of(trace(actor, batch)[0]).items():
+                out[k] = max(out.get(k, 0.0), v)
+            bar.update(1)
     return out

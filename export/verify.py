@@ -22,6 +22,7 @@ import torch
 
 from swarmform.hil_sim.benchmark import EvalSpec, format_table, run_protocol
 from swarmform.hil_sim.config import horizon_for
+from swarmform.hil_sim.progress import progress as bar
 from swarmform.hil_sim.scoring import mean_row
 from swarmform.hil_sim.templates import resolve
 from swarmform.toolchain import manifest as manifest_io
@@ -197,8 +198,10 @@ def verify(folder: Path, seeds: int = 5, episodes: int | None = None, horizon: i
 
     # recorded inputs: held-out float closed-loop rollouts, every PARITY_EVERY-th tick
     t0 = time.perf_counter()
-    batches = list(rollouts(actor, n, templates, parity_episodes, PARITY_SEED_BASE, horizon_for(n),
-                            every=PARITY_EVERY))
+    per_tpl = -(-horizon_for(n) // PARITY_EVERY)  # recorded ticks per template
+    batches = list(bar(rollouts(actor, n, templates, parity_episodes, PARITY_SEED_BASE, horizon_for(n),
+                                every=PARITY_EVERY), total=len(templates) * per_tpl,
+                       desc="verify parity inputs", unit="tick", disable=not progress))
     refs = [reference_step(actor, b) for b in batches]
     boards = sum(b.size for b in batches)
     rep.lines.append(f"parity inputs: {len(batches)} ticks x boards = {boards} board-ticks from "
@@ -208,7 +211,8 @@ def verify(folder: Path, seeds: int = 5, episodes: int | None = None, horizon: i
     # 1. onnxruntime, stage by stage with torch's inputs
     ort = OnnxStages(manifest, check=True)  # onnx.checker on load
     worst = {"m0": 0.0, "m1": 0.0, "action": 0.0, "h_out": 0.0}
-    for b, r in zip(batches, refs, strict=True):
+    for b, r in bar(zip(batches, refs, strict=True), total=len(batches), desc="verify onnxruntime",
+                    unit="tick", disable=not progress):
         m0 = ort.stage_a(b.node.numpy())
         m1 = ort.stage_b(r.m0.numpy(), b.gather(r.m0).numpy(), b.edge.numpy(), b.mask.numpy())
         act, h = ort.stage_c(r.m1.numpy(), b.gather(r.m1).numpy(), b.edge.numpy(), b.mask.numpy(),
@@ -225,7 +229,8 @@ def verify(folder: Path, seeds: int = 5, episodes: int | None = None, horizon: i
         raise ArtefactError(f"{folder}: policy_model.c is for model {lib.model_hash[:12]} "
                             f"({lib.scheme}), the manifest says {meta['hash'][:12]} ({scheme})")
     errs, ref_err = [], 0.0
-    for b, r in zip(batches, refs, strict=True):
+    for b, r in bar(zip(batches, refs, strict=True), total=len(batches), desc="verify host C",
+                    unit="tick", disable=not progress):
         h = b.h.numpy()
         if scheme == "int8":
             h = ref.quantize_state(h).astype(np.int16)
@@ -253,10 +258,10 @@ def verify(folder: Path, seeds: int = 5, episodes: int | None = None, horizon: i
     if closed_loop:
         spec = EvalSpec(n, seeds=seeds, episodes=episodes, horizon=horizon)
         t0 = time.perf_counter()
-        torch_res = run_protocol(ActorPolicy(actor), templates, spec, progress)
+        torch_res = run_protocol(ActorPolicy(actor), templates, spec, progress, label="verify torch")
         t_torch = time.perf_counter() - t0
         t0 = time.perf_counter()
-        c_res = run_protocol(CPolicy(lib, fracs), templates, spec, progress)
+        c_res = run_protocol(CPolicy(lib, fracs), templates, spec, progress, label=f"verify C {scheme}")
         t_c = time.perf_counter() - t0
         rows_t = [r.metrics for r in torch_res]
         label = f"C {scheme}"

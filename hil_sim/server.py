@@ -146,6 +146,10 @@ class EpisodeServer:
     def positions(self) -> np.ndarray:
         return self.world.positions()[0]
 
+    def headings(self) -> np.ndarray:
+        """(N,) world headings, radians (the log's; a board senses only relative headings)."""
+        return self.world.heading[0].detach().cpu().numpy()
+
     def sense_all(self) -> list[Sensed]:
         s = self.world.sense()
         vb = body_velocity(self.world.heading, self.world.vel)[0].numpy()

@@ -164,7 +164,7 @@ class BoardPeer:
     def _on_ctl(self, msg: dict) -> None:
         t = msg.get("type")
         if t == "start":
-            self.ignored_before = self._ignored()
+            self.ignored_before = self._ignored() or 0
             self.episode = msg
             self.mode = msg.get("mode", "lockstep")
             self.waiting, self.sensed_tick, self.early = None, None, []
@@ -178,15 +178,21 @@ class BoardPeer:
         elif t == "end":
             self.episode, self.flood, self.waiting = None, None, None
             self._status.put(json.dumps({"type": "counts", "episode": msg.get("episode"),
-                                         "ignored": self._ignored() - self.ignored_before}).encode())
+                                         "ignored": self._ignored_this_episode()}).encode())
         elif t == "hello":
             self.announce()
         elif t == "stop":
             self.stopped = True
 
-    def _ignored(self) -> int:
-        """Messages the engine did not take (not kept this tick, or repeated); 0 if it does not say."""
-        return int(getattr(self.engine, "ignored", 0) or 0)
+    def _ignored(self) -> int | None:
+        """Messages the engine did not take (not kept this tick, or repeated); None if it does not
+        count them (a board on a serial line)."""
+        n = getattr(self.engine, "ignored", None)
+        return None if n is None else int(n)
+
+    def _ignored_this_episode(self) -> int | None:
+        n = self._ignored()
+        return None if n is None else n - self.ignored_before
 
     def _begin(self, slot: int, rounds: int, claim: bool = True) -> None:
         e = self.episode

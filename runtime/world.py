@@ -290,8 +290,9 @@ class WorldPeer:
             for i in set(range(self.n)) - router.alive:
                 actions[i] = 0.0  # a robot without a live board stops
             pos = server.positions().tolist()  # where the radio routed this tick
+            heading = server.headings().tolist()
             onsets = server.step(actions)
-            row = {"tick": tick, "pos": pos, "alive": len(router.alive), "misses": misses,
+            row = {"tick": tick, "pos": pos, "heading": heading, "alive": len(router.alive), "misses": misses,
                    "onsets": onsets, "stale": router.stale, "delivered": router.delivered}
             log.append(row)
             if self.on_tick is not None:
@@ -322,8 +323,9 @@ class WorldPeer:
             if kind == "dead":
                 team = team - {i}
             elif st is not None and st.get("type") == "counts" and st.get("episode") == episode:
-                ignored[i] = int(st.get("ignored") or 0)
-        return sum(ignored.values()) if team <= set(ignored) else None
+                ignored[i] = st.get("ignored")
+        known = team <= set(ignored) and all(isinstance(k, int) for k in ignored.values())
+        return sum(ignored.values()) if known else None
 
     def _handshake(self, server: EpisodeServer, team: set[int], truth: np.ndarray, stats: dict) -> np.ndarray:
         """Relay the flood until every board of the team has claimed a slot (or the timeout)."""

@@ -24,12 +24,13 @@ EXAMPLES = {
     "export": "swarmform export --model models/n10.pt --quant int8 --target rp2040 --out n10_int8",
     "verify": "swarmform verify n10_int8 --json parity.json",
     "firmware": "swarmform firmware build --target host --policy n10_int8 --out fw_host",
-    "firmware build": "swarmform firmware build --target rp2040 --policy n10_int8 --out fw_rp2040",
-    "flash": "swarmform flash --board rp2040 --image fw_rp2040/app.uf2 --port /media/$USER/RPI-RP2",
+    "firmware build": "swarmform firmware build --target pico --link usb --policy n10_int8 --out fw_pico",
+    "flash": "swarmform flash --board rp2040 --image fw_pico/swarmform_pico.uf2 --port /media/$USER/RPI-RP2",
     "bridge": "swarmform bridge --port /dev/ttyUSB0 --id 3 --connect tcp/10.0.0.2:7447",
     "run": "swarmform run --boards 10 --model n10_int8 --shape circular --loss 0.1",
     "board": "swarmform board --id 3 --connect tcp/127.0.0.1:7447 --model n10_int8",
     "demo": "swarmform demo --out demo_out",
+    "replay": "swarmform replay demo_out/demo_log.jsonl --shape circular --out circular.gif",
 }
 # Subcommands that run small batches of torch work: one torch thread unless --threads says more.
 THREADED = ("teacher", "eval", "export", "verify", "run", "demo")
@@ -177,9 +178,9 @@ def build_parser() -> argparse.ArgumentParser:
     fw = p.add_subparsers(dest="firmware_command", required=True)
     p = fw.add_parser("build", help="core + exported policy (+ port) for one target; prints sizes")
     p.add_argument("--target", required=True,
-                   choices=["host", "qemu-m3", "rp2040", "rp2350", "esp32c3", "pico", "pico2"],
-                   help="host/qemu-m3: the port program/image; rp2040/rp2350/esp32c3: a static library "
-                        "of the core; pico/pico2: the Pico SDK app (.elf, .bin, .uf2)")
+                   choices=["host", "qemu-m3", "qemu-rv32", "rp2040", "rp2350", "esp32c3", "pico", "pico2"],
+                   help="host/qemu-m3/qemu-rv32: the port program/image; rp2040/rp2350/esp32c3: a static "
+                        "library of the core; pico/pico2: the Pico SDK app (.elf, .bin, .uf2)")
     p.add_argument("--policy", required=True, help="a `swarmform export` folder")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--link", default=None, choices=["usb", "uart"],
@@ -210,10 +211,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--hello-timeout", type=float, default=3.0,
                    help="seconds to wait for the board's HELLO after the port opens (default 3)")
     from swarmform.demo import add_parser as add_demo_parser
+    from swarmform.hil_sim.replay import add_parser as add_replay_parser
     from swarmform.runtime.commands import add_parsers as add_runtime_parsers
 
     add_runtime_parsers(sub)
     add_demo_parser(sub)
+    add_replay_parser(sub)
     for name in THREADED:
         sub.choices[name].add_argument(
             "--threads", type=_threads, default=1,
@@ -281,6 +284,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "demo":
             from swarmform.demo import cmd_demo
             return cmd_demo(args)
+        if args.command == "replay":
+            from swarmform.hil_sim.replay import cmd_replay
+            return cmd_replay(args)
         if args.command in ("run", "board"):
             from swarmform.runtime.commands import dispatch
             return dispatch(args)

@@ -45,7 +45,11 @@ def cmd_demo(args) -> int:
     rr = run(spec, log_path=str(out / "demo_log.jsonl"))
     args.json, args.dump_final, args.plot = str(out / "demo.json"), None, str(out / "demo_final.png")
     report(spec, rr, args)
-    print(f"wrote {args.plot}, {args.json}, {out / 'demo_log.jsonl'}; "
+    from swarmform.hil_sim.replay import write_replay
+
+    gif = out / "demo_episode.gif"  # the first episode (triangular), 60 frames of its 300 ticks
+    write_replay(out / "demo_log.jsonl", gif, shape="triangular", episode=0, seed=args.seed, max_frames=60)
+    print(f"wrote {args.plot}, {gif}, {args.json}, {out / 'demo_log.jsonl'}; "
           f"demo took {time.monotonic() - t0:.0f} s")
     print(next_steps(args.model, exp), flush=True)
     return 0
@@ -59,5 +63,6 @@ def next_steps(model: str, exp: Path) -> str:
         f"  swarmform eval --model {model} --shape all            # the full BENCHMARK protocol",
         f"  swarmform export --model {model} --quant f32 --out {f32} && swarmform verify {f32}",
         f"  swarmform run --boards 10 --model {exp} --loss 0.2      # a lossy radio",
+        f"  swarmform replay {exp.with_name('demo_log.jsonl')} --shape circular --out circular.gif",
         f"  swarmform firmware build --target rp2040 --policy {exp} --out {exp.with_name('fw-rp2040')}",
     ])

@@ -10,8 +10,10 @@ from swarmform.cli import main
 TOOLS = {"host": ("gcc", "size"), "qemu-m3": ("arm-none-eabi-gcc", "arm-none-eabi-size"),
          "rp2040": ("arm-none-eabi-gcc", "arm-none-eabi-ar", "arm-none-eabi-size"),
          "rp2350": ("arm-none-eabi-gcc", "arm-none-eabi-ar", "arm-none-eabi-size"),
-         "esp32c3": ("riscv64-unknown-elf-gcc", "riscv64-unknown-elf-ar", "riscv64-unknown-elf-size")}
-SCHEME = {"host": "int8", "qemu-m3": "int8", "rp2040": "int8", "rp2350": "f32", "esp32c3": "w8a32"}
+         "esp32c3": ("riscv64-unknown-elf-gcc", "riscv64-unknown-elf-ar", "riscv64-unknown-elf-size"),
+         "qemu-rv32": ("riscv64-unknown-elf-gcc", "riscv64-unknown-elf-size")}
+SCHEME = {"host": "int8", "qemu-m3": "int8", "rp2040": "int8", "rp2350": "f32", "esp32c3": "w8a32",
+          "qemu-rv32": "int8"}
 
 
 @pytest.mark.parametrize("target", list(TOOLS))

@@ -313,6 +313,7 @@ def test_every_subcommand_shows_an_example():
 
 def test_the_demo_ends_with_the_next_commands(monkeypatch, tmp_path, capsys):
     import swarmform.export.commands as ec
+    import swarmform.hil_sim.replay as rp
     import swarmform.runtime.commands as rc
     import swarmform.runtime.run as rr
     import swarmform.toolchain.host as th
@@ -323,12 +324,13 @@ def test_the_demo_ends_with_the_next_commands(monkeypatch, tmp_path, capsys):
     monkeypatch.setattr(th, "build_host_port", lambda *a, **k: prog)
     monkeypatch.setattr(rr, "run", lambda *a, **k: None)
     monkeypatch.setattr(rc, "report", lambda *a, **k: None)
+    monkeypatch.setattr(rp, "write_replay", lambda *a, **k: {})
     assert main(["demo", "--out", str(tmp_path / "d")]) == 0
     lines = capsys.readouterr().out.rstrip().splitlines()
     tail = lines[lines.index("next, try:") + 1:]
-    assert 3 <= len(tail) <= 4, tail
+    assert 3 <= len(tail) <= 5, tail
     for want in ("swarmform eval --model", "swarmform export", "swarmform verify",
-                 "swarmform run --boards 10", "--loss", "swarmform firmware build"):
+                 "swarmform run --boards 10", "--loss", "swarmform replay", "swarmform firmware build"):
         assert any(want in line for line in tail), (want, tail)
     for line in tail:  # each one parses as a swarmform command line
         for cmd in line.split("#")[0].split("&&"):

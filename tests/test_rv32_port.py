@@ -10,11 +10,13 @@ from __future__ import annotations
 import json
 import socket
 import subprocess
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
-from port_link import Link, one_tick, scene, stop_processes
+from port_link import Link, episode, one_tick, scene, sense, stop_processes
 from tools import HANG_GUARD_S
 
 from swarmform.runtime import protocol as P
@@ -49,8 +51,8 @@ def _qemu(qemu, image, qmp=None):
     return subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
 
 
-def _host(exe, i):
-    return subprocess.Popen([str(exe), "--id", str(i), "--timeout", "5000"], stdin=subprocess.PIPE,
+def _host(exe, i, timeout_ms=5000):
+    return subprocess.Popen([str(exe), "--id", str(i), "--timeout", str(timeout_ms)], stdin=subprocess.PIPE,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
 
 
@@ -67,6 +69,18 @@ def _host_reference(exe, scenes) -> list[np.ndarray]:
         return [one_tick(links, robots, tick=t + 1) for t, robots in enumerate(scenes)]
     finally:
         stop_processes(procs)
+
+
+def _lone_tick(link, robot, tick) -> np.ndarray:
+    """A tick whose neighbours never answer: m0, m1 each at the layer deadline, then the ACTION."""
+    link.send("EPISODE", episode(robot))
+    link.send("SENSE", sense(robot, tick))
+    for layer in (0, 1):
+        name, v = link.frame(HANG_GUARD_S)
+        assert name == "NEIGHBOUR_MSG" and v["layer"] == layer and v["tick"] == tick, (name, v)
+    name, v = link.frame(HANG_GUARD_S)
+    assert name == "ACTION" and v["tick"] == tick, (name, v)
+    return np.array([v["u"], v["w"]], np.float32)
 
 
 def _symbols(image) -> dict[str, int]:
@@ -103,11 +117,12 @@ def test_image_fits_the_fe310(built):
     size = require("riscv64-unknown-elf-size")
     text, data, bss = map(int, subprocess.run([size, str(image)], capture_output=True, text=True,
                                               check=True).stdout.splitlines()[1].split()[:3])
-    sym = _symbols(image)
-    print(f"int8 image: text {text}, data {data}, bss {bss}, stack reserved {sym['__stack_size']}")
+    sym = _symbols(image)  # size's bss counts the .stack reservation (a NOLOAD section) too
+    print(f"int8 image: text {text}, data {data}, bss {bss} (.bss {sym['__bss_size']} + stack "
+          f"{sym['__stack_size']}); RAM used {sym['__bss_end'] - RAM + sym['__stack_size']} of {RAM_SIZE}")
     assert sym["_start"] == 0x20400000  # where QEMU's mask ROM jumps
-    assert sym["__stack"] == RAM + RAM_SIZE
-    assert data + bss + sym["__stack_size"] <= RAM_SIZE
+    assert sym["__stack"] == RAM + RAM_SIZE and sym["__data_start"] == RAM
+    assert data + bss == sym["__bss_end"] - RAM + sym["__stack_size"] <= RAM_SIZE
 
 
 def test_firmware_build_target(built, n10_export, tmp_path):
@@ -127,7 +142,14 @@ def test_emulated_board_runs_ticks_like_the_host(built, tmp_path):
     qemu, image, host, policy = built
     scenes = [scene(seed) for seed in range(4)]  # a fresh EPISODE each time; the 4th after the errors
     want = _host_reference(host, scenes)
-    qmp = tmp_path / "qmp.sock"
+    lone = [_host(host, 0, timeout_ms=50)]  # the same board alone: only the deadline differs
+    try:
+        assert _link(lone[0]).frame()[0] == "HELLO"
+        want_lone = _lone_tick(_link(lone[0]), scenes[0][0], 5)
+    finally:
+        stop_processes(lone)
+    sockdir = tempfile.TemporaryDirectory()  # a short path: a unix socket's is at most 107 bytes
+    qmp = Path(sockdir.name) / "qmp"
     procs = [_qemu(qemu, image, qmp)]
     try:
         procs += [_host(host, i) for i in (1, 2)]
@@ -155,6 +177,12 @@ def test_emulated_board_runs_ticks_like_the_host(built, tmp_path):
         name, v = links[0].frame(timeout=HANG_GUARD_S)
         assert name == "ERROR" and v["code"] == P.ERROR_CODE["OVERSIZE"] and v["count"] == 2
         tick(3)
+        # neighbours that never answer: the mtime clock brings both layer deadlines (5 s each)
+        start = time.monotonic()
+        got = _lone_tick(links[0], scenes[0][0], 5)
+        print(f"int8 tick 5, no neighbour answers: {time.monotonic() - start:.1f} s (two 5 s deadlines), "
+              f"action {got}")
+        np.testing.assert_array_equal(got, want_lone)
         assert procs[0].poll() is None
 
         # how deep the stack went: QEMU's RAM starts zeroed, so the lowest non-zero word between
@@ -173,3 +201,12 @@ def test_emulated_board_runs_ticks_like_the_host(built, tmp_path):
         assert 0 < depth <= sym["__stack_size"]
     finally:
         stop_processes(procs)
+        sockdir.cleanup()
+
+
+def test_float_export_is_refused(n10_export):
+    from swarmform.hil_sim.errors import InputError
+    from swarmform.toolchain.rv32 import build_sifive_port
+
+    with pytest.raises(InputError, match="int8 only"):
+        build_sifive_port(n10_export("f32"))

@@ -67,10 +67,10 @@ def lib_sources(policy: Path) -> list[Path]:
             Path(policy) / "policy_model.c"]
 
 
-def _run(cmd: list[str]) -> str:
+def _run(cmd: list[str], log: Path | None = None) -> str:
     res = subprocess.run(cmd, capture_output=True, text=True)
     if res.returncode != 0:
-        raise RuntimeError(f"build failed:\n{' '.join(cmd)}\n{res.stderr}")
+        raise host.build_failed(cmd, res.stderr, log or Path(cmd[-1]).with_suffix(".log"))
     return res.stdout
 
 

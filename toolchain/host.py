@@ -83,12 +83,12 @@ def compile_cached(cc: str, flags: list[str], sources: list[Path], include_dirs:
                *link]
         res = subprocess.run(cmd, capture_output=True, text=True)
         if res.returncode != 0:
-            raise _build_failed(cmd, res.stderr, out.parent / f"{name}.log")
+            raise build_failed(cmd, res.stderr, out.parent / f"{name}.log")
         os.replace(tmp_out, out)
     return out
 
 
-def _build_failed(cmd: list[str], stderr: str, log: Path) -> BuildFailed:
+def build_failed(cmd: list[str], stderr: str, log: Path) -> BuildFailed:
     """The compiler's first lines (errors first: they name the file at fault), the rest in `log`."""
     log.write_text(" ".join(cmd) + "\n" + stderr)
     lines = stderr.strip().splitlines()

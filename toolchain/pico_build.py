@@ -20,7 +20,7 @@ from pathlib import Path
 from swarmform.hil_sim.errors import InputError
 
 from . import manifest, uf2
-from .host import PORTS, ROOT, build_root
+from .host import PORTS, ROOT, build_failed, build_root
 
 PICO_TARGETS = {"pico": ("rp2040", "RP2040"), "pico2": ("rp2350", "RP2350")}  # target -> (board, chip)
 LINKS = ("usb", "uart")
@@ -88,17 +88,20 @@ def find_sdk(sdk: str | Path | None = None) -> Path:
                      "pico-sdk-*.tar.gz in $SWARMFORM_DEPS")
 
 
-def _run(cmd: list[str], what: str) -> str:
+def _run(cmd: list[str], log: Path) -> str:
+    """cmd, or BuildFailed with the first error lines (CMake and make print them to both streams)
+    and the whole output in `log`."""
     res = subprocess.run(cmd, capture_output=True, text=True)
     if res.returncode != 0:
-        tail = "\n".join((res.stdout + res.stderr).strip().splitlines()[-25:])
-        raise RuntimeError(f"{what} failed ({' '.join(cmd[:3])} ...):\n{tail}")
+        raise build_failed(cmd, res.stdout + res.stderr, log)
     return res.stdout
 
 
 def build_pico(target: str, policy: Path, out: Path, link: str = "usb", sdk: str | Path | None = None,
-               core: int = 1, layer_timeout_ms: int | None = None) -> dict[str, Path]:
-    """Configure and build the pico port for `target` (pico | pico2); {"elf", "bin", "uf2"} paths."""
+               core: int = 1, layer_timeout_ms: int | None = None,
+               copy_to_ram: bool = False) -> dict[str, Path]:
+    """Configure and build the pico port for `target` (pico | pico2); {"elf", "bin", "uf2"} paths.
+    copy_to_ram: the SDK's copy_to_ram binary type (the image runs from SRAM, not through XIP)."""
     if target not in PICO_TARGETS:
         raise InputError(f"--target {target}: one of {', '.join(PICO_TARGETS)}")
     if link not in LINKS:
@@ -115,10 +118,12 @@ def build_pico(target: str, policy: Path, out: Path, link: str = "usb", sdk: str
     tree = out / "build"
     defs = {"PICO_SDK_PATH": sdk_dir, "PICO_BOARD": target, "SWARMFORM_POLICY": policy,
             "SWARMFORM_LINK": link, "SWARMFORM_CORE": core, "PICO_NO_PICOTOOL": 1,
-            "SWARMFORM_LAYER_TIMEOUT_MS": "" if layer_timeout_ms is None else int(layer_timeout_ms)}
+            "SWARMFORM_LAYER_TIMEOUT_MS": "" if layer_timeout_ms is None else int(layer_timeout_ms),
+            "SWARMFORM_COPY_TO_RAM": "ON" if copy_to_ram else "OFF"}
+    tree.mkdir(parents=True, exist_ok=True)
     _run([cmake, "-S", str(PORTS / "pico"), "-B", str(tree), *(f"-D{k}={v}" for k, v in defs.items())],
-         "CMake configure of ports/pico")
-    _run([cmake, "--build", str(tree), "-j", str(os.cpu_count() or 1)], "the Pico SDK build")
+         tree / "configure.log")
+    _run([cmake, "--build", str(tree), "-j", str(os.cpu_count() or 1)], tree / "build.log")
     paths = {}
     for ext in ("elf", "bin"):
         src = tree / f"{APP}.{ext}"

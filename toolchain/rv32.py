@@ -9,7 +9,10 @@ sifive_e memory map.  Cached like every port build (toolchain/host.py compile_ca
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
+
+from swarmform.hil_sim.errors import InputError
 
 from .host import CORE, PORTS, STRICT, board_sources, compile_cached
 from .targets import TARGETS
@@ -22,6 +25,11 @@ SIFIVE_LINK = ("--crt0=minimal", f"-T{SIFIVE / 'sifive_e.ld'}", "-Wl,--gc-sectio
 def build_sifive_port(export_dir: Path, cc: str = "riscv64-unknown-elf-gcc") -> Path:
     """firmware/ports/sifive as an ELF image for qemu-system-riscv32 -machine sifive_e."""
     export_dir = Path(export_dir)
+    scheme = re.search(r'#define POLICY_SCHEME_NAME "(\w+)"', (export_dir / "policy_model.h").read_text())
+    if scheme is None or scheme.group(1) != "int8":
+        raise InputError(f"{export_dir}: a {scheme.group(1) if scheme else 'unknown'} export; the sifive_e "
+                         "image is int8 only (its 16 KB DTIM holds an int8 board_t and the stack, "
+                         "not a float one); export with --quant int8")
     src = [SIFIVE / "main.c", SIFIVE / "uart.c", *board_sources(export_dir)]
     return compile_cached(cc, SIFIVE_FLAGS, src, [CORE, PORTS / "common", SIFIVE, export_dir], "image.elf",
                           SIFIVE_LINK, (SIFIVE / "sifive_e.ld",))

@@ -22,6 +22,7 @@ set(SWARMFORM_LINK usb CACHE STRING "host link: usb (USB CDC) or uart (UART0 on 
 set(SWARMFORM_BOARD_ID 1 CACHE STRING "the board id HELLO reports")
 set(SWARMFORM_CORE 1 CACHE STRING "core the port loop runs on: 1 (core 0 keeps USB), or 0 (one core: emulators)")
 set(SWARMFORM_LAYER_TIMEOUT_MS "" CACHE STRING "override board_config.h's layer timeout (ms)")
+set(SWARMFORM_COPY_TO_RAM OFF CACHE BOOL "copy the whole image to SRAM at boot and run it there (copy_to_ram)")
 # The scheme must suit the chip: the RP2040 (Cortex-M0+) and the RP2350's RISC-V cores (Hazard3)
 # have no FPU, so only int8; the RP2350's Cortex-M33 (rp2350-arm-s, PICO_BOARD=pico2's default)
 # has a single-precision FPU, so f32 and w8a32 run too.
@@ -73,4 +74,7 @@ else()
   message(FATAL_ERROR "SWARMFORM_LINK must be usb or uart, not '${SWARMFORM_LINK}'")
 endif()
 
+if(SWARMFORM_COPY_TO_RAM)
+  pico_set_binary_type(swarmform_pico copy_to_ram) # code runs from SRAM: no XIP fetches in a tick
+endif()
 pico_add_extra_outputs(swarmform_pico) # .uf2 (drag onto RPI-RP2 / RP2350), .bin, .hex, .dis, .map

@@ -1,0 +1,172 @@
+"""The RP2040 in the loop (runtime/emulated.py): the Pico SDK image of firmware/ports/pico, booted by
+rp2040js with the B1 boot ROM, is a board of a Zenoh team.
+
+1. One emulated board alone: its HELLO carries the export's model hash; EPISODE + SENSE give its
+   layer-0 NEIGHBOUR_MSG; the runner's stats show the firmware set UART0 to the link's baud rate
+   and the wire was paced at it (emulated time >= the bytes' character times).
+2. A lockstep N = 10 episode on `swarmform run`'s machinery (runtime.run.run) with boards 0 and 3
+   emulated RP2040s (Rp2040Engine + runtime.board.serve, as `--emulate rp2040:0,3` starts them)
+   and the other eight native engines in worker processes: int8 final positions bit-exact
+   against the all-native team in one process (runtime.local.run_local), over TICKS >= 100 ticks,
+   UART0 paced at 115200 8N1 in emulated time.
+
+The SDK tarball and the boot ROM are no registry packages: found in $SWARMFORM_DEPS or ../shared/deps
+beside the checkout (as tests/test_pico_build.py), else the tests skip, even under
+SWARMFORM_REQUIRE_TOOLCHAINS; node, cmake and arm-none-eabi-gcc are required as usual.  The runner's
+node_modules are installed by `npm ci` on first use.  Every wait is bounded (HANG_GUARD_S).
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import threading
+import time
+
+import numpy as np
+import pytest
+from tools import HANG_GUARD_S, require
+
+from swarmform.hil_sim.benchmark import EVAL_SEED_BASE
+from swarmform.hil_sim.errors import InputError
+from swarmform.hil_sim.server import EpisodeServer, RadioConfig
+from swarmform.hil_sim.templates import builtin
+from swarmform.runtime import protocol as P
+
+pytestmark = pytest.mark.toolchain
+
+N = 10
+SHAPE = "circular"
+EMULATED = (0, 3)
+TICKS = int(os.environ.get("SWARMFORM_RP2040_EPISODE_TICKS", "100"))
+LAYER_MS = 5000  # the run's lockstep default; the image is built with it
+
+
+@pytest.fixture(scope="session")
+def rp2040_image(n10_export):
+    """The int8 n10 export as an SDK image for rp2040js (UART link, loop on core 0), built once."""
+    require("node")
+    require("cmake")
+    require("arm-none-eabi-gcc")
+    from swarmform.runtime import emulated
+    from swarmform.toolchain import pico_build
+
+    try:
+        pico_build.find_sdk()
+        emulated.find_bootrom()
+    except InputError as exc:
+        pytest.skip(f"no Pico SDK tarball or RP2040 boot ROM here ({exc})")
+    emulated.ensure_runner()
+    return emulated.build_image(n10_export("int8"), LAYER_MS)
+
+
+def test_one_emulated_board_says_hello_and_answers(rp2040_image, n10_export):
+    from swarmform.runtime.emulated import Rp2040Engine
+    from swarmform.toolchain import manifest
+
+    eng = Rp2040Engine(rp2040_image, layer_timeout_ms=LAYER_MS, hello_timeout_s=HANG_GUARD_S)
+    try:
+        name, hello = P.decode(eng.hello())
+        full = manifest.read(n10_export("int8")).doc["model"]["hash"]
+        assert name == "HELLO" and bytes(hello["model_hash"]).hex() == full[:2 * P.MODEL_HASH_BYTES]
+        assert eng.backend == "rp2040js"
+        got: queue.Queue = queue.Queue()
+        eng.attach(got.put)
+        eng.feed(P.encode("EPISODE", {"team_size": 3, "slot": 0, "z": [0.1, 0.2, 0.3, 0.4],
+                                      "d_row": [0.0, 0.3, 0.3]}), 0)
+        eng.feed(P.encode("SENSE", {"tick": 7, "vel_body": [0.0, 0.0], "nbr": [
+            {"id": 1, "rel_pos": [0.1, 0.0], "rel_heading": 0.0},
+            {"id": 2, "rel_pos": [0.0, 0.1], "rel_heading": 0.5}]}), 0)
+        name, v = P.decode(got.get(timeout=HANG_GUARD_S))
+        assert name == "NEIGHBOUR_MSG" and (v["tick"], v["layer"], v["sender"]) == (7, 0, 0), v
+    finally:
+        eng.close()
+    s = eng.stats
+    assert s is not None and s["clk_sys"] == 125_000_000, s
+    assert abs(s["fw_baud"] - 115200) < 115200 * 0.01, s  # uart_init(uart0, 115200)'s divider
+    # every byte spent its character time on the wire, in emulated time
+    assert s["nanos"] >= (s["rx_bytes"] + s["tx_bytes"]) * 10e9 / 115200, s
+
+
+def test_a_team_with_two_emulated_rp2040s_flies_like_the_native_one(rp2040_image, n10_export):
+    from swarmform.runtime.board import serve
+    from swarmform.runtime.emulated import Rp2040Engine
+    from swarmform.runtime.engine import open_engine
+    from swarmform.runtime.local import run_local
+    from swarmform.runtime.run import RunSpec, free_port, run
+    from test_bridge import _wait_listening
+
+    export = n10_export("int8")
+    template = builtin(SHAPE, N)
+    server = EpisodeServer(template, EVAL_SEED_BASE, 0, TICKS, noise=None, radio=RadioConfig())
+    ref, ref_stats = run_local(server, [open_engine("native", export, i, LAYER_MS) for i in range(N)],
+                               layer_timeout_ms=LAYER_MS)
+
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    spec = RunSpec(n=N, templates=[template], model=export, backend="native", external=EMULATED,
+                   listen=endpoint, horizon=TICKS, run="rp2040js", status=False,
+                   join_timeout_s=HANG_GUARD_S, layer_timeout_ms=LAYER_MS, deadline_s=HANG_GUARD_S)
+    out: dict = {}
+
+    def world():
+        try:
+            out["rr"] = run(spec)
+        except BaseException as exc:  # noqa: BLE001 - reported by the test thread
+            out["exc"] = exc
+
+    engines, threads = [], []
+    budget = HANG_GUARD_S + TICKS * 10.0  # a hang guard only
+    try:
+        for _ in EMULATED:
+            engines.append(Rp2040Engine(rp2040_image, layer_timeout_ms=LAYER_MS,
+                                        hello_timeout_s=HANG_GUARD_S))
+        t0 = time.monotonic()
+        w = threading.Thread(target=world, name="world", daemon=True)
+        w.start()
+        _wait_listening(port, HANG_GUARD_S)
+
+        def bridge(index, eng):
+            try:
+                serve(endpoint, spec.run, [(index, eng)], LAYER_MS, max_s=budget)
+            except BaseException as exc:  # noqa: BLE001 - reported by the test thread
+                out[f"board {index}"] = exc
+
+        for index, eng in zip(EMULATED, engines, strict=True):
+            threads.append(threading.Thread(target=bridge, args=(index, eng), name=f"rp2040 {index}",
+                                            daemon=True))
+            threads[-1].start()
+        w.join(timeout=budget)
+        assert not w.is_alive(), f"the run did not finish within {budget:.0f} s"
+        wall = time.monotonic() - t0
+        for key in [*(f"board {i}" for i in EMULATED), "exc"]:
+            if key in out:
+                raise out[key]
+        for t in threads:
+            t.join(timeout=HANG_GUARD_S)  # hang guard: the world's stop ends serve
+            assert not t.is_alive(), t.name
+    finally:
+        for eng in engines:
+            eng.close()
+        for t in threads:
+            t.join(timeout=HANG_GUARD_S)  # hang guard
+    rr = out["rr"]
+    stats = rr.episodes[0]
+    final = rr.results[0].finals[0]
+    d = float(np.abs(final - ref.final).max())
+    cyc = [e.stats["cycles"] for e in engines]
+    print(f"\nint8: {TICKS} ticks of N = {N} ({SHAPE}), boards {EMULATED} rp2040js, run {wall:.1f} s; "
+          f"max |dpos| to the all-native team {d:.3e} m; emulated cycles {cyc}, "
+          f"{sum(cyc) / max(wall, 1e-9) / 1e6:.1f} M cycles per wall s (both boards); "
+          f"frames from the boards {[e.frames_in for e in engines]}")
+    assert stats["ticks"] == TICKS and stats["misses"] == 0 and stats["died"] == [], stats
+    assert stats["slots_ok"] is True and ref_stats["slots_ok"] is True
+    for e in engines:  # two messages and an ACTION every tick, no ERROR, the runner exited cleanly
+        assert e.frames_in >= 3 * TICKS + 1 and e.failure is None and e.errors == 0, (e.port, e.frames_in)
+        assert e.stats is not None and e.stats["fw_baud"] > 0
+        # the UART was paced: emulated time covers every byte's 10 bit times at 115200
+        assert e.stats["nanos"] >= (e.stats["rx_bytes"] + e.stats["tx_bytes"]) * 10e9 / 115200
+    assert stats["errors"] == ref_stats["errors"]
+    moved = float(np.abs(ref.final - EpisodeServer(template, EVAL_SEED_BASE, 0, TICKS).positions()).max())
+    assert moved > 0.05, moved  # the team does fly: the comparison is not between two starts
+    assert d == 0.0  # int8 is integer arithmetic: the emulated RP2040s are bit-exact

@@ -1,0 +1,307 @@
+#!/usr/bin/env node
+// run_image.mjs - one RP2040 in rp2040js: boot ROM + a Pico SDK flash image, UART0 on stdin/stdout.
+//
+//   node run_image.mjs --bootrom rp2040-bootrom-b1.bin --image swarmform_pico.bin|.uf2
+//                      [--baud 115200|0] [--idle freeze|wall] [--trace] [--fn name=0xADDR,...]
+//
+// Bytes read from stdin enter UART0's RX FIFO one per character time (10 bit times, 8N1) of
+// --baud in EMULATED time; bytes the firmware writes to UART0 leave on stdout one per character
+// time as well (rp2040js itself has no TX FIFO: the firmware's writes take no time, the wire does).
+// --baud 0: no wire time: RX bytes enter the FIFO as soon as it has room, TX bytes leave at once
+// (bench/firmware.py measures the board's own cycles that way).
+//
+// Emulated time is the CPU's cycles at clk_sys (as the firmware set the PLL up: 125 MHz with the
+// SDK's defaults).  When the firmware only polls an empty RX FIFO:
+//   - with bytes still due (RX or TX on the wire), the clock jumps to the next byte's time (the
+//     poll loop has no other effect, so this is the same run, only faster);
+//   - with nothing due, --idle freeze (default) stops the clock until stdin brings bytes: the
+//     board's timeouts do not run while the host is silent, as in a lockstep run; --idle wall lets
+//     the clock run on by the wall time that passed (the board's layer timeouts fire in real time).
+//
+// --control-fd N: lines read from that fd steer the clock: "advance MS AFTER FRAMES" lets it run MS
+// milliseconds further even while the board waits for the host, once the first AFTER bytes of
+// stdin have entered the RX FIFO and the board waits again, if by then the board has written no
+// more than FRAMES frames (a lockstep world's layer close: the board's own layer deadline passes,
+// as on the native engines' clock, after the frames the host sent before the close; a close the
+// board has already moved past, by a frame the host had not yet read, is dropped).
+//
+// --trace writes lines to stderr: "rx <cycles> <nanos>" when the first byte of an input frame (the
+// byte after a 0x00, and the first one) enters the FIFO, "tx <cycles> <nanos>" when the firmware
+// writes a frame's 0x00; with --fn, "fn <name> <cycles>" each time one of those functions returns
+// (cycles from its entry to the return).  At exit (stdin closed) and on SIGTERM a line
+// "stats {json}" (cycles, emulated nanos, wall ms, clk_sys, the firmware's baud rate) goes to
+// stderr.
+//
+// Cycle model (rp2040js): one cycle per instruction plus its documented extras (loads/stores +1,
+// APB peripheral access +3/+4, SIO 0, taken branches, multi-cycle instructions); instruction
+// fetch costs nothing, wherever the code is: no XIP cache, no QSPI flash wait states, no bus
+// contention between the core, DMA and the second core (not emulated).
+import { readFileSync } from 'node:fs';
+import { Socket } from 'node:net';
+import { RP2040, ConsoleLogger, LogLevel } from 'rp2040js';
+
+const FLASH_START = 0x10000000;
+const UARTDR = 0x0;
+const UARTFR = 0x18;
+const IDLE_POLLS = 64; // consecutive reads of an empty RX FIFO's flags that mean "waiting for input"
+
+function parseArgs(argv) {
+  const a = { baud: 115200, idle: 'freeze', trace: false, fn: [], controlFd: -1 };
+  for (let i = 0; i < argv.length; i++) {
+    const [k, inline] = argv[i].split('=', 2);
+    const val = () => (argv[i].includes('=') ? argv[i].slice(k.length + 1) : argv[++i]);
+    if (k === '--bootrom') a.bootrom = val();
+    else if (k === '--image') a.image = val();
+    else if (k === '--baud') a.baud = Number(val());
+    else if (k === '--idle') a.idle = val();
+    else if (k === '--trace') a.trace = true;
+    else if (k === '--control-fd') a.controlFd = Number(val());
+    else if (k === '--fn') {
+      for (const item of val().split(',').filter(Boolean)) {
+        const [name, addr] = item.split('=');
+        a.fn.push([name, Number(addr) & ~1]);
+      }
+    } else {
+      void inline;
+      throw new Error(`unknown argument ${argv[i]}`);
+    }
+  }
+  if (!a.bootrom || !a.image) throw new Error('--bootrom and --image are required');
+  if (!(a.baud >= 0)) throw new Error('--baud: a rate in bit/s, or 0 for no wire time');
+  if (!['freeze', 'wall'].includes(a.idle)) throw new Error('--idle: freeze or wall');
+  return a;
+}
+
+function loadImage(mcu, path) {
+  const data = readFileSync(path);
+  if (path.endsWith('.uf2')) {
+    for (let off = 0; off + 512 <= data.length; off += 512) {
+      const b = data.subarray(off, off + 512);
+      if (b.readUInt32LE(0) !== 0x0a324655 || b.readUInt32LE(4) !== 0x9e5d5157) continue;
+      const addr = b.readUInt32LE(12);
+      const size = b.readUInt32LE(16);
+      mcu.flash.set(b.subarray(32, 32 + size), addr - FLASH_START);
+    }
+  } else {
+    mcu.flash.set(data, 0); // a .bin: the flash image from 0x10000000
+  }
+}
+
+const args = parseArgs(process.argv.slice(2));
+const mcu = new RP2040();
+mcu.logger = new ConsoleLogger(LogLevel.Error);
+const rom = readFileSync(args.bootrom);
+mcu.loadBootrom(new Uint32Array(rom.buffer, rom.byteOffset, rom.byteLength >> 2));
+loadImage(mcu, args.image);
+const { core, clock } = mcu;
+// As rp2040js's own demo: start at boot2 in flash (the ROM's reset path would have the core wait
+// for the SSI boot it does not fully model); boot2 sets XIP up and enters the SDK's crt0.
+core.PC = FLASH_START;
+const uart = mcu.uart[0];
+let fwBaud = 0;
+uart.onBaudRateChange = (b) => { fwBaud = b; };
+
+// ---- the wire ------------------------------------------------------------------------------------
+const charNanos = () => (args.baud > 0 ? 10e9 / args.baud : 0);
+const rxQueue = []; // input bytes not yet on the wire (chunks of Buffer)
+let rxHead = null; let rxPos = 0; let rxPending = 0;
+let rxInFlight = false; // a byte is on the wire (its alarm is set)
+let rxAtFrameStart = true;
+let stdinEnded = false;
+const txQueue = []; // bytes written by the firmware, not yet off the wire
+let txInFlight = false;
+let outBuf = [];
+const trace = args.trace ? (s) => process.stderr.write(s + '\n') : null;
+
+function nextRxByte() {
+  while (rxHead === null || rxPos >= rxHead.length) {
+    if (!rxQueue.length) return -1;
+    rxHead = rxQueue.shift(); rxPos = 0;
+  }
+  rxPending--;
+  return rxHead[rxPos++];
+}
+
+function deliver(byte) {
+  if (trace && rxAtFrameStart) trace(`rx ${core.cycles} ${clock.nanos}`);
+  rxAtFrameStart = byte === 0;
+  uart.feedByte(byte);
+}
+
+const rxAlarm = clock.createAlarm(() => {
+  rxInFlight = false;
+  if (uart.rxFIFO.full) { // the firmware is behind: hold the line (as RTS would), count it
+    stats.rxStalls++;
+    rxInFlight = true; rxAlarm.schedule(charNanos());
+    return;
+  }
+  const b = nextRxByte();
+  if (b >= 0) deliver(b);
+  startRx();
+});
+
+function startRx() {
+  if (rxInFlight || rxPending === 0) return;
+  if (args.baud === 0) {
+    while (rxPending > 0 && !uart.rxFIFO.full) deliver(nextRxByte());
+    return;
+  }
+  rxInFlight = true;
+  rxAlarm.schedule(charNanos());
+}
+
+const txAlarm = clock.createAlarm(() => {
+  outBuf.push(txQueue.shift());
+  if (txQueue.length) txAlarm.schedule(charNanos()); else txInFlight = false;
+});
+
+const stats = { cycles: 0, nanos: 0, wall_ms: 0, clk_sys: 0, fw_baud: 0, rx_bytes: 0, tx_bytes: 0,
+  rxStalls: 0, skipped_nanos: 0, frozen_ms: 0, tx_frames: 0, advances: 0 };
+
+uart.onByte = (b) => {
+  stats.tx_bytes++;
+  if (b === 0) stats.tx_frames++;
+  if (trace && b === 0) trace(`tx ${core.cycles} ${clock.nanos}`);
+  if (args.baud === 0) { outBuf.push(b); return; }
+  txQueue.push(b);
+  if (!txInFlight) { txInFlight = true; txAlarm.schedule(charNanos()); }
+};
+
+let emptyPolls = 0;
+const uartRead = uart.readUint32.bind(uart);
+uart.readUint32 = (offset) => {
+  if (offset === UARTFR) {
+    if (uart.rxFIFO.empty) emptyPolls++; else emptyPolls = 0;
+  } else if (offset === UARTDR) {
+    emptyPolls = 0;
+    const v = uartRead(offset);
+    if (args.baud === 0) startRx(); // top the FIFO up at once
+    return v;
+  }
+  return uartRead(offset);
+};
+
+// ---- function cycle counts (--fn) ------------------------------------------------------------------
+const fnAt = new Map(args.fn.map(([n, a]) => [a, n]));
+const open = []; // [name, startCycles, returnPC]
+
+// ---- the execution loop ----------------------------------------------------------------------------
+let frozen = false; // waiting for the host: no run() scheduled
+let frozenSince = 0;
+let wallTimer = null;
+const t0 = performance.now();
+
+function flushOut() {
+  if (outBuf.length) {
+    process.stdout.write(Buffer.from(outBuf));
+    outBuf = [];
+  }
+}
+
+function finish(code) {
+  flushOut();
+  Object.assign(stats, { cycles: core.cycles, nanos: clock.nanos, wall_ms: performance.now() - t0,
+    clk_sys: mcu.clkSys, fw_baud: fwBaud });
+  process.stderr.write(`stats ${JSON.stringify(stats)}\n`);
+  process.exit(code); // stdout and stderr on pipes are synchronous on Linux: nothing is lost
+}
+
+function run() {
+  const until = performance.now() + 10;
+  const profiling = fnAt.size > 0;
+  for (;;) {
+    for (let i = 0; i < 20000; i++) {
+      if (core.waiting) { // WFI/WFE: on to the next alarm
+        const dn = clock.nanosToNextAlarm;
+        if (!(dn > 0 && Number.isFinite(dn))) { emptyPolls = IDLE_POLLS; break; }
+        clock.tick(dn);
+        stats.skipped_nanos += dn;
+        continue;
+      }
+      if (profiling) {
+        const pc = core.PC;
+        const name = fnAt.get(pc);
+        if (name !== undefined) open.push([name, core.cycles, (core.LR & ~1) >>> 0]);
+        else if (open.length && pc === open[open.length - 1][2]) {
+          const [n, c0] = open.pop();
+          trace?.(`fn ${n} ${core.cycles - c0}`);
+        }
+      }
+      const cyc = core.executeInstruction();
+      clock.tick(cyc * 1e9 / mcu.clkSys);
+      if (emptyPolls >= IDLE_POLLS) break;
+    }
+    if (emptyPolls >= IDLE_POLLS) {
+      emptyPolls = 0;
+      if (rxInFlight || txInFlight) { // bytes due on the wire: jump to the next one
+        const dn = clock.nanosToNextAlarm;
+        if (dn > 0 && Number.isFinite(dn)) { clock.tick(dn); stats.skipped_nanos += dn; }
+      } else if (rxPending === 0 && advanceDue()) { // a layer close, after the bytes it follows
+        if (stats.tx_frames === advanceTx) { // the board still waits in the layer that was closed
+          clock.tick(advanceNanos);
+          stats.skipped_nanos += advanceNanos;
+          stats.advances++;
+        }
+        advanceNanos = 0;
+      } else if (rxPending === 0) { // waiting for the host
+        flushOut();
+        if (stdinEnded) return finish(0);
+        frozen = true;
+        frozenSince = performance.now();
+        if (args.idle === 'wall') wallTimer = setTimeout(resume, 2);
+        return; // resume() goes on: stdin's data, its end, or the wall timer
+      }
+    }
+    if (performance.now() > until) break;
+  }
+  flushOut();
+  setImmediate(run);
+}
+
+function resume() {
+  if (!frozen) return;
+  frozen = false;
+  if (wallTimer !== null) { clearTimeout(wallTimer); wallTimer = null; }
+  const wall = performance.now() - frozenSince;
+  stats.frozen_ms += wall;
+  const dn = (args.idle === 'wall' ? wall * 1e6 : 0);
+  if (dn > 0) {
+    clock.tick(dn);
+    stats.skipped_nanos += dn;
+  }
+  startRx();
+  setImmediate(run);
+}
+
+process.stdin.on('data', (chunk) => {
+  rxQueue.push(chunk); rxPending += chunk.length; stats.rx_bytes += chunk.length;
+  startRx();
+  resume();
+});
+process.stdin.on('end', () => { stdinEnded = true; resume(); });
+process.on('SIGTERM', () => finish(0));
+// "advance MS [AFTER]": applied when the board next waits with the first AFTER input bytes all
+// delivered (the host wrote them before it closed the layer: they are on the wire, not lost)
+let advanceNanos = 0;
+let advanceAfter = 0;
+let advanceTx = 0;
+function advanceDue() { return advanceNanos > 0 && stats.rx_bytes - rxPending >= advanceAfter; }
+if (args.controlFd >= 0) {
+  let text = '';
+  // a libuv pipe, not fs.createReadStream: a thread blocked in read() would hold process.exit
+  new Socket({ fd: args.controlFd, readable: true, writable: false }).on('data', (chunk) => {
+    text += chunk.toString();
+    let nl;
+    while ((nl = text.indexOf('\n')) >= 0) {
+      const [cmd, ms, after, txFrames] = text.slice(0, nl).trim().split(/\s+/);
+      text = text.slice(nl + 1);
+      if (cmd === 'advance' && Number(ms) > 0) {
+        advanceNanos = Number(ms) * 1e6; // a later close supersedes an earlier one
+        advanceAfter = Number(after) || 0;
+        advanceTx = Number(txFrames) || 0;
+        if (advanceDue()) resume();
+      }
+    }
+  }).on('error', () => {});
+}
+setImmediate(run);
