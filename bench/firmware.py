@@ -230,6 +230,136 @@ def run_tick(target: str, policy: Path, k: int, seed: int = 0, profile: bool = F
             **({"functions": emu.per_function()} if profile else {})}
 
 
+# ---- rp2040js: cycles of the SDK image (issue 12) -------------------------------------------------
+RP2040JS_KS = (2, 8, 16)
+RP2040JS_TICKS = 3  # ticks per K; the last one is reported (the GRU state is no longer zero)
+RP2040JS_NOTE = (
+    "rp2040js cycle model: 1 cycle per instruction plus its extras (loads/stores +1, APB +3/+4, SIO 0, "
+    "taken branches, multi-cycle ops); instruction fetch is free wherever the code is: NOT modelled "
+    "are the XIP cache (16 KB; misses cost a QSPI read of ~tens of cycles), flash wait states, bus "
+    "contention (DMA, core 1) and the UART TX FIFO (writes take no time).  So flash and RAM images "
+    "count alike here, and the figures are a lower bound for code in flash.")
+
+
+def _scene(team: int, seed: int = 0):
+    """`team` robots on a ring of 0.3 m (all within sensing range of each other): per robot the
+    EPISODE and a tick's SENSE values (rel_pos in the body frame)."""
+    rng = np.random.default_rng(seed)
+    ang = np.linspace(0, 2 * np.pi, team, endpoint=False) + rng.uniform(-0.1, 0.1, team)
+    pos = 0.3 * np.stack([np.cos(ang), np.sin(ang)], 1)
+    th = rng.uniform(-np.pi, np.pi, team)
+    vel = rng.normal(0, 0.1, (team, 2))
+    z = rng.normal(0, 1, (team, 4))
+    d = rng.uniform(0.1, 1.0, (team, team))
+    d = (d + d.T) / 2
+    np.fill_diagonal(d, 0)
+
+    def body(i, v):
+        c, s_ = np.cos(th[i]), np.sin(th[i])
+        return [float(c * v[0] + s_ * v[1]), float(-s_ * v[0] + c * v[1])]
+
+    out = []
+    for i in range(team):
+        nbr = [{"id": j, "rel_pos": body(i, pos[j] - pos[i]), "rel_heading": float(th[j] - th[i])}
+               for j in range(team) if j != i]
+        out.append(({"team_size": team, "slot": i, "z": z[i].tolist(), "d_row": d[i].tolist()},
+                    {"vel_body": body(i, vel[i]), "nbr": nbr}))
+    return out
+
+
+def _symbols(elf: Path, names) -> dict[str, int]:
+    from elftools.elf.elffile import ELFFile
+
+    with open(elf, "rb") as f:
+        syms = {s.name: s["st_value"] for s in ELFFile(f).get_section_by_name(".symtab").iter_symbols()}
+    return {n: syms[n] for n in names}
+
+
+def rp2040js_ticks(policy: Path, ks=RP2040JS_KS, copy_to_ram: bool = False, ticks: int = RP2040JS_TICKS):
+    """The whole board tick of the SDK image in rp2040js cycles, K neighbours each: robot 0 is the
+    emulated board, robots 1..K native engines (runtime/engine.py) that make its neighbours'
+    messages.  Each tick's frames (SENSE, then the K layer-0 and K layer-1 messages) are queued at
+    once on a UART without wire time (--baud 0), so the window from the SENSE's first byte entering
+    the RX FIFO to the ACTION's last byte written is the board's own work: frame decoding, features,
+    the three policy stages, encoding.  Per K: {"k", "tick_cycles", "stages": [a, b, c] cycles,
+    "exact": the board's frames equal native board 0's}."""
+    from swarmform.runtime import protocol as P
+    from swarmform.runtime.emulated import Rp2040Engine, build_image
+    from swarmform.runtime.engine import open_engine
+
+    image = build_image(policy, None, copy_to_ram=copy_to_ram)
+    fns = _symbols(image.with_suffix(".elf"), ("policy_stage_a", "policy_stage_b", "policy_stage_c"))
+    rows = []
+    for k in ks:
+        team = _scene(k + 1)
+        natives = [open_engine("native", Path(policy), i, 5000) for i in range(k + 1)]
+        eng = Rp2040Engine(image, baud=0, trace=True,
+                           extra=("--fn", ",".join(f"{n[-1]}={a:#x}" for n, a in fns.items())))
+        frames: list = []
+        got = __import__("queue").Queue()
+        eng.attach(got.put)
+        exact = True
+        try:
+            for i, (ep, _) in enumerate(team):
+                natives[i].feed(P.encode("EPISODE", ep), 0)
+            eng.feed(P.encode("EPISODE", team[0][0]), 0)
+            for t in range(1, ticks + 1):
+                sense = [P.encode("SENSE", {"tick": t, **se}) for _, se in team]
+                m0 = [natives[i].feed(sense[i], 0) for i in range(k + 1)]
+                m0 = [next(w for w in ws if P.frame_head(w)[2] == 0) for ws in m0]
+                m1 = []
+                for i in range(k + 1):
+                    out = []
+                    for j in range(k + 1):
+                        if j != i:
+                            out += natives[i].feed(m0[j], 0)
+                    m1.append(out)
+                want = list(m1[0])
+                m1w = [next(w for w in ws if P.frame_head(w)[2] == 1) for ws in m1]
+                act = []
+                for i in range(k + 1):
+                    out = []
+                    for j in range(k + 1):
+                        if j != i:
+                            out += natives[i].feed(m1w[j], 0)
+                    act.append(out)
+                want = [m0[0], *want, *act[0]]
+                eng.feed(sense[0] + b"".join(m0[1:]) + b"".join(m1w[1:]), 0)
+                mine = [got.get(timeout=600) for _ in want]
+                exact &= [P.decode(w) for w in mine] == [P.decode(w) for w in want]
+                frames.append(mine)
+        finally:
+            eng.close()
+            for n in natives:
+                n.close() if hasattr(n, "close") else None
+        rx = [ln.split() for ln in eng.stderr_text().splitlines() if ln.startswith("rx ")]
+        tx = [ln.split() for ln in eng.stderr_text().splitlines() if ln.startswith("tx ")]
+        fn = [ln.split() for ln in eng.stderr_text().splitlines() if ln.startswith("fn ")]
+        per_tick_in, per_tick_out = 1 + 2 * k, 3
+        t = ticks - 1  # the last tick
+        start = int(rx[1 + t * per_tick_in][1])  # after EPISODE: SENSE, 2K messages per tick
+        end = int(tx[1 + t * per_tick_out + 2][1])  # after HELLO: m0, m1, ACTION per tick
+        stages = [int(c) for _, _, c in fn[3 * t:3 * t + 3]]
+        rows.append({"k": k, "tick_cycles": end - start, "stages": stages, "exact": bool(exact),
+                     "ram": copy_to_ram})
+    return rows
+
+
+def rp2040js_section(policy: Path, ks=RP2040JS_KS) -> tuple[list[dict], str | None]:
+    """Both images' rows, or ([], why) where rp2040js, the SDK or the boot ROM is missing."""
+    from swarmform.runtime import emulated
+    from swarmform.toolchain import pico_build
+
+    try:
+        emulated.node()
+        emulated.find_bootrom()
+        pico_build.find_sdk()
+        emulated.ensure_runner()
+    except InputError as exc:
+        return [], str(exc)
+    return [*rp2040js_ticks(policy, ks), *rp2040js_ticks(policy, ks, copy_to_ram=True)], None
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--model", default=str(MODELS / "n10.pt"))
@@ -237,6 +367,8 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default=None)
     ap.add_argument("--profile", action="store_true",
                     help="also print each run's instructions per function symbol")
+    ap.add_argument("--no-rp2040js", action="store_true",
+                    help="skip the rp2040js cycle count of the SDK image (node, SDK, boot ROM)")
     args = ap.parse_args(argv)
     from swarmform.export.commands import export
 
@@ -253,6 +385,8 @@ def main(argv=None) -> int:
                 r = run_tick(target, exported[key], k, profile=args.profile)
                 r.pop("inputs"), r.pop("outputs")
                 rows.append(r)
+        keep = Path(tempfile.mkdtemp(prefix="swarmform-bench-"))  # the SDK image's export outlives tmp
+        rp2040_policy = Path(shutil.copytree(exported[("rp2040", "int8")], keep / "rp2040-int8"))
     print("one control tick (policy stages a+b+c), unicorn instruction counts; ms assumes ~1 "
           "instruction/cycle at the chip clock\n(soft float on the M0+ and rv32imc: each float op "
           "is a library call)")
@@ -271,8 +405,30 @@ def main(argv=None) -> int:
                 if n * 200 >= r["instructions"]:  # >= 0.5 % of the tick
                     print(f"  {n:>9} {100 * n / r['instructions']:5.1f}%  {name}")
     chk = next(r for r in rows if r["target"] == "rp2040" and r["neighbours"] == K_CHECK)
-    ok = True
-    for what, val, lim, unit in (("tick at K=8", chk["ms"], TICK_MS_MAX, "ms"),
+    cyc, why = ([], "--no-rp2040js") if args.no_rp2040js else rp2040js_section(rp2040_policy)
+    tick_check = ("tick at K=8 (unicorn instructions, ~1/cycle)", chk["ms"], TICK_MS_MAX, "ms")
+    if cyc:
+        instr = {k: run_tick("rp2040", rp2040_policy, k)["instructions"] for k in RP2040JS_KS}
+        print(f"\nRP2040 int8 board tick in rp2040js cycles (SDK image, firmware/ports/pico, UART link; "
+              f"SENSE's first byte in -> ACTION's last byte out; ms at {CLOCK_MHZ['rp2040']} MHz)")
+        print(f"{'nbrs':>4} {'code':>5} {'tick cycles':>11} {'ms':>6} {'stages a/b/c cycles':>24} "
+              f"{'stages':>7} {'unicorn instr a+b+c':>19} {'exact':>5}")
+        for r in cyc:
+            st = sum(r["stages"])
+            print(f"{r['k']:>4} {'RAM' if r['ram'] else 'flash':>5} {r['tick_cycles']:>11} "
+                  f"{r['tick_cycles'] / (CLOCK_MHZ['rp2040'] * 1e3):>6.3f} "
+                  f"{'/'.join(map(str, r['stages'])):>24} {st:>7} {instr[r['k']]:>19} "
+                  f"{'yes' if r['exact'] else 'NO':>5}")
+        print(RP2040JS_NOTE)
+        c8 = next(r for r in cyc if r["k"] == K_CHECK and not r["ram"])
+        tick_check = ("board tick at K=8 (rp2040js cycles, code in flash)",
+                      c8["tick_cycles"] / (CLOCK_MHZ["rp2040"] * 1e3), TICK_MS_MAX, "ms")
+        ok_exact = all(r["exact"] for r in cyc)
+    else:
+        print(f"\nrp2040js cycles: not measured ({why}); the tick is judged on instructions")
+        ok_exact = True
+    ok = ok_exact
+    for what, val, lim, unit in (tick_check,
                                  ("flash", chk["flash"] / KB, FLASH_MAX / KB, "KB"),
                                  ("static RAM", chk["static_ram"] / KB, RAM_MAX / KB, "KB")):
         verdict = "PASS" if val <= lim else "FAIL"

@@ -34,6 +34,7 @@ import tempfile
 import threading
 from pathlib import Path
 
+import swarmform.toolchain as _toolchain  # its folder holds the Node runner
 from swarmform.hil_sim.errors import InputError
 
 from . import protocol as P
@@ -41,7 +42,6 @@ from .bridge import SerialEngine
 
 BACKEND = "rp2040js"
 EMULATORS = ("rp2040",)
-import swarmform.toolchain as _toolchain  # noqa: E402 - the room's folder holds the runner
 
 RUNNER_DIR = Path(_toolchain.__file__).resolve().parent / "rp2040js"
 RUNNER = RUNNER_DIR / "run_image.mjs"
@@ -105,8 +105,9 @@ def ensure_runner() -> Path:
     if npm is None:
         raise EmulatorError(f"{marker.parent} is not installed and npm is not on PATH "
                             f"(run `npm ci` in {RUNNER_DIR})")
-    with open(RUNNER_DIR / ".npm-ci.lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
+    from swarmform.toolchain.host import build_root
+
+    with _lock(build_root() / "rp2040js" / "npm-ci.lock"):
         if not marker.is_file():
             res = subprocess.run([npm, "ci", "--no-audit", "--no-fund"], cwd=RUNNER_DIR,
                                  capture_output=True, text=True)
@@ -194,8 +195,8 @@ class Rp2040Engine(SerialEngine):
         self._stderr = tempfile.TemporaryFile()
         ctl_r, self._ctl = os.pipe()
         cmd = [node(), str(runner), "--bootrom", str(bootrom or find_bootrom()), "--image", str(image),
-               "--baud", str(baud), "--idle", idle, "--control-fd", str(ctl_r), *(["--trace"] if trace else []),
-               *extra]
+               "--baud", str(baud), "--idle", idle, "--control-fd", str(ctl_r),
+               *(["--trace"] if trace else []), *extra]
         try:
             self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                          stderr=self._stderr, pass_fds=(ctl_r,))
@@ -305,6 +306,12 @@ class EmulatedBoards:
     def __init__(self, spec, endpoint: str, indices: tuple[int, ...]):
         from .board import serve
 
+        bad = sorted({i for i in indices if not 0 <= i < spec.n} | set(indices) & set(spec.external))
+        if bad:
+            raise EmulatorError(f"--emulate: indices {bad} are not robots of a team of {spec.n} "
+                                f"(0..{spec.n - 1}), or are --external too")
+        if spec.backend != "native":
+            raise EmulatorError(f"--emulate needs --backend native (an int8 export), not {spec.backend}")
         image = build_image(spec.model, spec.layer_timeout_ms)
         idle = "wall" if spec.mode == "realtime" else "freeze"
         self.engines: list[Rp2040Engine] = []
@@ -318,8 +325,9 @@ class EmulatedBoards:
 
         def main():
             try:
-                serve(endpoint, spec.run, list(zip(indices, self.engines, strict=True)), spec.layer_timeout_ms)
-            except BaseException as exc:  # noqa: BLE001 - close() re-raises it
+                serve(endpoint, spec.run, list(zip(indices, self.engines, strict=True)),
+                      spec.layer_timeout_ms)
+            except BaseException as exc:  # noqa: BLE001 - kept: the world sees the boards go silent
                 self.error = exc
 
         self.thread = threading.Thread(target=main, name="swarmform-rp2040js", daemon=True)

@@ -73,6 +73,7 @@ class RunSpec:
     connect: str | None = None
     listen: str | None = None
     external: tuple[int, ...] = ()
+    emulate: tuple[int, ...] = ()  # boards run here as emulated RP2040s (runtime/emulated.py)
     workers: int | None = None
     layer_timeout_ms: int | None = None
     slots: str = "handshake"
@@ -223,7 +224,7 @@ class Workers:
     tokens going away alone would read as boards lost, and the run would go on without them)."""
 
     def __init__(self, spec: RunSpec, endpoint: str):
-        local = [i for i in range(spec.n) if i not in spec.external]
+        local = [i for i in range(spec.n) if i not in spec.external and i not in spec.emulate]
         w = spec.workers or min(len(local), os.cpu_count() or 1)
         ctx = mp.get_context("spawn")  # never fork a process that holds a zenoh runtime
         self.all: list[Worker] = []
@@ -309,10 +310,15 @@ def run(spec: RunSpec, log_path: str | None = None) -> RunResult:
     world = WorldPeer(session, keys, spec.n, spec.mode, spec.rate, spec.deadline_s, slots=spec.slots,
                       on_tick=status)
     workers: Workers | None = None
+    emulated = None
     log = open(log_path, "w") if log_path else None
     t0 = time.monotonic()
     ticks = 0
     try:
+        if spec.emulate:  # the SDK image built and booted in rp2040js before the join wait starts
+            from .emulated import EmulatedBoards
+
+            emulated = EmulatedBoards(spec, endpoint, spec.emulate)
         workers = Workers(spec, endpoint)
         workers.watch(world.abort)  # a worker's death ends whatever wait the world is in
         check_team(world, world.wait_for_boards(spec.join_timeout_s), spec)
@@ -346,6 +352,8 @@ def run(spec: RunSpec, log_path: str | None = None) -> RunResult:
         if workers is not None:
             workers.stop_watching()
         shutdown(world, session, workers.procs if workers is not None else [])
+        if emulated is not None:
+            emulated.close()
         if log:
             log.close()
 

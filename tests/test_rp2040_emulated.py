@@ -84,17 +84,18 @@ def test_one_emulated_board_says_hello_and_answers(rp2040_image, n10_export):
     s = eng.stats
     assert s is not None and s["clk_sys"] == 125_000_000, s
     assert abs(s["fw_baud"] - 115200) < 115200 * 0.01, s  # uart_init(uart0, 115200)'s divider
-    # every byte spent its character time on the wire, in emulated time
-    assert s["nanos"] >= (s["rx_bytes"] + s["tx_bytes"]) * 10e9 / 115200, s
+    # every byte spent its character time on the wire (each direction its own), in emulated time
+    assert s["nanos"] >= max(s["rx_bytes"], s["tx_bytes"]) * 10e9 / 115200, s
 
 
 def test_a_team_with_two_emulated_rp2040s_flies_like_the_native_one(rp2040_image, n10_export):
+    from test_bridge import _wait_listening
+
     from swarmform.runtime.board import serve
     from swarmform.runtime.emulated import Rp2040Engine
     from swarmform.runtime.engine import open_engine
     from swarmform.runtime.local import run_local
     from swarmform.runtime.run import RunSpec, free_port, run
-    from test_bridge import _wait_listening
 
     export = n10_export("int8")
     template = builtin(SHAPE, N)
@@ -164,8 +165,8 @@ def test_a_team_with_two_emulated_rp2040s_flies_like_the_native_one(rp2040_image
     for e in engines:  # two messages and an ACTION every tick, no ERROR, the runner exited cleanly
         assert e.frames_in >= 3 * TICKS + 1 and e.failure is None and e.errors == 0, (e.port, e.frames_in)
         assert e.stats is not None and e.stats["fw_baud"] > 0
-        # the UART was paced: emulated time covers every byte's 10 bit times at 115200
-        assert e.stats["nanos"] >= (e.stats["rx_bytes"] + e.stats["tx_bytes"]) * 10e9 / 115200
+        # the UART was paced: emulated time covers each direction's bytes at 10 bit times of 115200
+        assert e.stats["nanos"] >= max(e.stats["rx_bytes"], e.stats["tx_bytes"]) * 10e9 / 115200
     assert stats["errors"] == ref_stats["errors"]
     moved = float(np.abs(ref.final - EpisodeServer(template, EVAL_SEED_BASE, 0, TICKS).positions()).max())
     assert moved > 0.05, moved  # the team does fly: the comparison is not between two starts
