@@ -116,6 +116,9 @@ def test_the_wheel_holds_every_source_under_one_import_name(installed):
             assert f"swarmform/{folder}/{rel.as_posix()}" in files, f"{folder}/{rel} is not in the wheel"
     for c in sorted((src / "toolchain").glob("*.c")):
         assert f"swarmform/toolchain/{c.name}" in files, f"toolchain/{c.name} is not in the wheel"
+    for name in ("package.json", "package-lock.json", "run_image.mjs"):  # the RP2040 emulator's runner
+        assert f"swarmform/toolchain/rp2040js/{name}" in files, f"toolchain/rp2040js/{name}: not in the wheel"
+    assert not any("node_modules" in f for f in files)  # installed by npm ci on first use
     for must in ("swarmform/firmware/ports/host/Makefile", "swarmform/firmware/ports/qemu/mps2_an385.ld",
                  "swarmform/firmware/ports/esp32/sdkconfig.defaults",
                  "swarmform/firmware/ports/esp32/main/Kconfig.projbuild",

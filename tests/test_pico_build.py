@@ -74,17 +74,20 @@ def _sdk_or_skip():
 
 @pytest.mark.toolchain
 @pytest.mark.slow
-def test_the_sdk_app_builds_for_the_rp2040_and_flashes(tmp_path, n10_export):
+@pytest.mark.parametrize("target,link,core,scheme", [("pico", "uart", 0, "int8"), ("pico", "usb", 1, "int8"),
+                                                     ("pico2", "uart", 1, "f32")])
+def test_the_sdk_app_builds_and_flashes(tmp_path, n10_export, target, link, core, scheme):
     sdk = _sdk_or_skip()
     from swarmform.toolchain.firmware_build import build
 
-    art, rows = build("pico", n10_export("int8"), tmp_path / "pico", link="uart", sdk=sdk, core=0)
+    art, rows = build(target, n10_export(scheme), tmp_path / "pico", link=link, sdk=sdk, core=core)
     assert art.name == "swarmform_pico.uf2" and (tmp_path / "pico" / "swarmform_pico.elf").is_file()
     text, bss = rows[0]["text"], rows[0]["bss"]
     assert 20_000 < text < 256 * 1024 and bss < 64 * 1024  # the core, the policy and the SDK's stdlib
     image = (tmp_path / "pico" / "swarmform_pico.bin").read_bytes()
     blocks = uf2.blocks(art.read_bytes())
     assert b"".join(b["payload"] for b in blocks)[:len(image)] == image
-    drive = _drive(tmp_path, "RPI-RP2")
-    steps = flash.plan("rp2040", art, str(drive), 0, None, True)  # what `swarmform flash --dry-run` runs
+    board = pico_build.PICO_TARGETS[target][0]
+    drive = _drive(tmp_path, {"rp2040": "RPI-RP2", "rp2350": "RP2350"}[board])
+    steps = flash.plan(board, art, str(drive), 0, None, True)  # what `swarmform flash --dry-run` runs
     assert steps and str(art) in steps[0].line()
