@@ -3,9 +3,10 @@ written here and accepted by `swarmform flash`; the SDK found as documented, or 
 what was tried.
 
 The SDK is no Debian or PyPI package: the build test runs where one can be found (--sdk,
-PICO_SDK_PATH, or a pico-sdk-*.tar.gz in $SWARMFORM_DEPS or ../shared/deps) and is skipped, even
-under SWARMFORM_REQUIRE_TOOLCHAINS, where none is (a user's clone); cmake and arm-none-eabi-gcc are
-required as usual."""
+PICO_SDK_PATH, or a pico-sdk-*.tar.gz in $SWARMFORM_DEPS or ../shared/deps) and is skipped where
+none is (a user's clone), but fails under SWARMFORM_REQUIRE_TOOLCHAINS on a machine that names its
+deps folder (tools.require_dep; .ci/run sets SWARMFORM_DEPS when one exists); cmake and
+arm-none-eabi-gcc are required as usual."""
 
 from __future__ import annotations
 
@@ -62,14 +63,11 @@ def test_bad_options_are_refused_before_building(tmp_path, n10_export):
 
 
 def _sdk_or_skip():
-    from tools import require
+    from tools import require, require_dep
 
     require("cmake")
     require("arm-none-eabi-gcc")
-    try:
-        return pico_build.find_sdk()
-    except InputError as exc:
-        pytest.skip(f"no Pico SDK here ({exc})")
+    return require_dep(pico_build.find_sdk, "Pico SDK")
 
 
 @pytest.mark.toolchain

@@ -37,3 +37,22 @@ def require(tool: str) -> str:
 # subprocess/join/read timeout in tests/ is this, or a literal >= 300 s (test_first_hour_cli.py
 # holds tests/ to that); speed is measured by bench/, not asserted by tests.
 HANG_GUARD_S = 600.0
+
+
+DEPS_ENV = "SWARMFORM_DEPS"
+
+
+def require_dep(find, what: str):
+    """find() of something no registry offers (the Pico SDK, the RP2040 boot ROM), or skip where
+    it is not on this machine.  A machine that names its deps folder ($SWARMFORM_DEPS, which
+    .ci/run sets when one exists) promises them: there, with SWARMFORM_REQUIRE_TOOLCHAINS=1, a
+    missing one fails."""
+    from swarmform.hil_sim.errors import InputError
+
+    try:
+        return find()
+    except InputError as exc:
+        msg = f"no {what} here ({exc})"
+        if required() and os.environ.get(DEPS_ENV):
+            pytest.fail(f"{msg}, though {DEPS_ENV}={os.environ[DEPS_ENV]} and {ENV}=1", pytrace=False)
+        pytest.skip(msg)
