@@ -164,9 +164,10 @@ def add_parsers(sub) -> None:
     p.add_argument("--connect", default=None, help="use this router (e.g. tcp/192.168.1.5:7447)")
     p.add_argument("--listen", default=None, help="endpoint of the in-process router (default: a free port)")
     p.add_argument("--external", default=None, help="comma-separated board indices started elsewhere")
-    p.add_argument("--emulate", default=None, metavar="rp2040:I,J",
+    p.add_argument("--emulate", default=None, metavar="rp2040[-usb]:I,J",
                    help="boards run here on emulated RP2040s: the Pico SDK image of the (int8) export "
-                        "in rp2040js, UART0 at 115200 baud in emulated time (runtime/emulated.py)")
+                        "in rp2040js; rp2040: over UART0 at 115200 baud in emulated time, rp2040-usb: "
+                        "over USB CDC, full-speed packet timing (runtime/emulated.py)")
     p.add_argument("--workers", type=int, default=None, help="board worker processes (default: cores)")
     p.add_argument("--slots", default="handshake", choices=["handshake", "world"])
     p.add_argument("--deadline", type=float, default=10.0, help="lockstep: seconds a tick may wait")

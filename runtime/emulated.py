@@ -1,15 +1,20 @@
 """RP2040s in the loop: the Pico SDK image of firmware/ports/pico run by rp2040js as a board.
 
-`Rp2040Engine` boots the SDK-built image (`toolchain/pico_build.py`, `--link uart --core 0`: rp2040js
-emulates one core) in rp2040js with the RP2040 B1 boot ROM, under the Node runner
-toolchain/rp2040js/run_image.mjs, and joins its UART0 to a run like SerialEngine (runtime/bridge.py)
-joins a board on a serial port: the same engine interface (hello / feed / poll / attach / close),
-the board's frames read on a thread and handed to the callback `runtime.board.serve` attaches.
+`Rp2040Engine` boots the SDK-built image (`toolchain/pico_build.py`, `--link uart|usb --core 0`:
+rp2040js emulates one core) in rp2040js with the RP2040 B1 boot ROM, under the Node runner
+toolchain/rp2040js/run_image.mjs, and joins its UART0 (`link="uart"`) or its USB CDC port
+(`link="usb"`) to a run like SerialEngine (runtime/bridge.py) joins a board on a serial port: the
+same engine interface (hello / feed / poll / attach / close), the board's frames read on a thread
+and handed to the callback `runtime.board.serve` attaches.
 
-  swarmform run --boards 10 --model EXPORT --emulate rp2040:0,3
+  swarmform run --boards 10 --model EXPORT --emulate rp2040:0,3       # UART0
+  swarmform run --boards 10 --model EXPORT --emulate rp2040-usb:0,3   # USB CDC
 
 The runner paces UART0 at the link's baud rate (115200 8N1: one byte per 86.8 us) in EMULATED time,
-both ways, and counts the CPU's cycles at the firmware's clk_sys.  Emulated time is not wall time:
+both ways, and counts the CPU's cycles at the firmware's clk_sys.  USB CDC has no baud rate:
+rp2040js's USB host model enumerates the device and raises DTR (what the firmware waits for before
+its HELLO), and each full-speed packet takes its bus time at 12 Mbit/s, nothing more (see
+run_image.mjs).  Emulated time is not wall time:
 rp2040js runs the firmware slower than the chip, and while the board only waits for the host
 its clock is frozen (`idle="freeze"`, lockstep runs) or runs on with the wall clock
 (`idle="wall"`, realtime runs).  In a frozen wait a lockstep world's layer close (`poll`) lets the
@@ -41,7 +46,8 @@ from . import protocol as P
 from .bridge import SerialEngine
 
 BACKEND = "rp2040js"
-EMULATORS = ("rp2040",)
+EMULATORS = {"rp2040": "uart", "rp2040-usb": "usb"}  # --emulate kind -> the image's host link
+LINKS = ("uart", "usb")
 
 RUNNER_DIR = Path(_toolchain.__file__).resolve().parent / "rp2040js"
 RUNNER = RUNNER_DIR / "run_image.mjs"
@@ -54,8 +60,22 @@ class EmulatorError(InputError):
     """What an emulated board needs and lacks (node, npm, the boot ROM, an int8 export...)."""
 
 
+class Emulate(tuple):
+    """parse_emulate's board indices (a tuple, as RunSpec.emulate), with the host link of their
+    images as `.link`: "uart" (`rp2040:`) or "usb" (`rp2040-usb:`)."""
+
+    def __new__(cls, indices=(), link: str = "uart"):
+        self = super().__new__(cls, indices)
+        self.link = link
+        return self
+
+    def __getnewargs__(self):  # pickled with its link (RunSpec travels to the worker processes)
+        return tuple(self), self.link
+
+
 def parse_emulate(text: str | None) -> tuple[int, ...]:
-    """`--emulate rp2040:0,3` -> (0, 3)."""
+    """`--emulate rp2040:0,3` -> (0, 3) over UART0, `--emulate rp2040-usb:0,3` -> (0, 3) over
+    USB CDC (an `Emulate`: its `.link` says which)."""
     if not text:
         return ()
     kind, _, idx = text.partition(":")
@@ -67,7 +87,7 @@ def parse_emulate(text: str | None) -> tuple[int, ...]:
         raise EmulatorError(f"--emulate {text}: board indices are integers") from None
     if len(set(out)) != len(out):
         raise EmulatorError(f"--emulate {text}: a board index appears twice")
-    return out
+    return Emulate(out, EMULATORS[kind])
 
 
 def find_bootrom() -> Path:
@@ -116,9 +136,10 @@ def ensure_runner() -> Path:
     return RUNNER
 
 
-def build_image(export: Path, layer_timeout_ms: int | None = None, copy_to_ram: bool = False) -> Path:
-    """The SDK image (.bin) of `export` for an emulated RP2040 (UART link, loop on core 0), built
-    into the build cache; the SDK's CMake makes a rebuild of an unchanged tree a no-op."""
+def build_image(export: Path, layer_timeout_ms: int | None = None, copy_to_ram: bool = False,
+                link: str = "uart") -> Path:
+    """The SDK image (.bin) of `export` for an emulated RP2040 (host link `link`, loop on core 0),
+    built into the build cache; the SDK's CMake makes a rebuild of an unchanged tree a no-op."""
     from swarmform.toolchain import manifest
     from swarmform.toolchain.host import build_root
     from swarmform.toolchain.pico_build import build_pico
@@ -130,11 +151,14 @@ def build_image(export: Path, layer_timeout_ms: int | None = None, copy_to_ram: 
     h = hashlib.sha256(str(export).encode())
     for name in manifest.C_FILES:
         h.update((export / name).read_bytes())
-    key = f"{h.hexdigest()[:12]}-t{layer_timeout_ms}{'-ram' if copy_to_ram else ''}"
+    if link not in LINKS:
+        raise EmulatorError(f"link={link!r}: one of {', '.join(LINKS)}")
+    key = f"{h.hexdigest()[:12]}-t{layer_timeout_ms}{'-ram' if copy_to_ram else ''}" + \
+        ("-usb" if link == "usb" else "")
     out = build_root() / "rp2040js" / key
     kw = {"copy_to_ram": True} if copy_to_ram else {}
     with _lock(out.with_suffix(".lock")):
-        return build_pico("pico", export, out, link="uart", core=0, layer_timeout_ms=layer_timeout_ms,
+        return build_pico("pico", export, out, link=link, core=0, layer_timeout_ms=layer_timeout_ms,
                           **kw)["bin"]
 
 
@@ -179,23 +203,28 @@ class _Pipes:
 
 
 class Rp2040Engine(SerialEngine):
-    """The SDK image `image` (.bin or .uf2) on an rp2040js RP2040; frames over its UART0."""
+    """The SDK image `image` (.bin or .uf2) on an rp2040js RP2040; frames over its UART0, or over
+    its USB CDC port with `link="usb"` (an image built with that link; `baud` is then unused)."""
 
     backend = BACKEND
 
     def __init__(self, image: str | Path, baud: int = LINK_BAUD, idle: str = "freeze",
                  layer_timeout_ms: int | None = None, hello_timeout_s: float = 60.0,
-                 bootrom: str | Path | None = None, trace: bool = False, extra: tuple[str, ...] = ()):
+                 bootrom: str | Path | None = None, trace: bool = False, extra: tuple[str, ...] = (),
+                 link: str = "uart"):
         if idle not in ("freeze", "wall"):
             raise EmulatorError(f"idle={idle!r}: freeze or wall")
+        if link not in LINKS:
+            raise EmulatorError(f"link={link!r}: one of {', '.join(LINKS)}")
         runner = ensure_runner()
-        self.port = f"rp2040js:{Path(image).name}"
+        self.link = link
+        self.port = f"rp2040js{'-usb' if link == 'usb' else ''}:{Path(image).name}"
         self.layer_timeout_ms = layer_timeout_ms
         self.stats: dict | None = None
         self._stderr = tempfile.TemporaryFile()
         ctl_r, self._ctl = os.pipe()
         cmd = [node(), str(runner), "--bootrom", str(bootrom or find_bootrom()), "--image", str(image),
-               "--baud", str(baud), "--idle", idle, "--control-fd", str(ctl_r),
+               "--link", link, "--baud", str(baud), "--idle", idle, "--control-fd", str(ctl_r),
                *(["--trace"] if trace else []), *extra]
         try:
             self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
@@ -312,13 +341,15 @@ class EmulatedBoards:
                                 f"(0..{spec.n - 1}), or are --external too")
         if spec.backend != "native":
             raise EmulatorError(f"--emulate needs --backend native (an int8 export), not {spec.backend}")
-        image = build_image(spec.model, spec.layer_timeout_ms)
+        link = getattr(indices, "link", "uart")  # parse_emulate's Emulate; a plain tuple: UART0
+        image = build_image(spec.model, spec.layer_timeout_ms, link=link)
         idle = "wall" if spec.mode == "realtime" else "freeze"
         self.engines: list[Rp2040Engine] = []
         self.error: BaseException | None = None
         try:
             for _ in indices:
-                self.engines.append(Rp2040Engine(image, idle=idle, layer_timeout_ms=spec.layer_timeout_ms))
+                self.engines.append(Rp2040Engine(image, idle=idle, layer_timeout_ms=spec.layer_timeout_ms,
+                                                 link=link))
         except BaseException:
             self.close()
             raise

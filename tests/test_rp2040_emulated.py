@@ -1,18 +1,22 @@
 """The RP2040 in the loop (runtime/emulated.py): the Pico SDK image of firmware/ports/pico, booted by
-rp2040js with the B1 boot ROM, is a board of a Zenoh team.
+rp2040js with the B1 boot ROM, is a board of a Zenoh team.  Each test runs twice, once per host
+link: `uart` (the `--link uart --core 0` image, UART0) and `usb` (`--link usb --core 0`, USB CDC
+through rp2040js's USB host model: TinyUSB's IRQ shares core 0 with the port loop).
 
 1. One emulated board alone: its HELLO carries the export's model hash; EPISODE + SENSE give its
-   layer-0 NEIGHBOUR_MSG; the runner's stats show the firmware set UART0 to the link's baud rate
-   and the wire was paced at it (emulated time >= the bytes' character times).
+   layer-0 NEIGHBOUR_MSG.  UART: the runner's stats show the firmware set UART0 to the link's
+   baud rate and the wire was paced at it (emulated time >= the bytes' character times).  USB: the
+   device was enumerated and DTR raised before the HELLO, and the frames went in bulk packets.
 2. A lockstep N = 10 episode on `swarmform run`'s machinery (runtime.run.run) with boards 0 and 3
-   emulated RP2040s (Rp2040Engine + runtime.board.serve, as `--emulate rp2040:0,3` starts them)
-   and the other eight native engines in worker processes: int8 final positions bit-exact
-   against the all-native team in one process (runtime.local.run_local), over TICKS >= 100 ticks,
-   UART0 paced at 115200 8N1 in emulated time.
+   emulated RP2040s (Rp2040Engine + runtime.board.serve, as `--emulate rp2040:0,3` or
+   `--emulate rp2040-usb:0,3` starts them) and the other eight native engines in worker processes:
+   int8 final positions bit-exact against the all-native team in one process
+   (runtime.local.run_local), over TICKS >= 100 ticks (UART0 paced at 115200 8N1 in emulated time).
 
 The SDK tarball and the boot ROM are no registry packages: found in $SWARMFORM_DEPS or ../shared/deps
-beside the checkout (as tests/test_pico_build.py), else the tests skip, even under
-SWARMFORM_REQUIRE_TOOLCHAINS; node, cmake and arm-none-eabi-gcc are required as usual.  The runner's
+beside the checkout (as tests/test_pico_build.py), else the tests skip, or fail under
+SWARMFORM_REQUIRE_TOOLCHAINS on a machine that names its deps folder (tools.require_dep); node,
+cmake and arm-none-eabi-gcc are required as usual.  The runner's
 node_modules are installed by `npm ci` on first use.  Every wait is bounded (HANG_GUARD_S).
 """
 
@@ -28,7 +32,6 @@ import pytest
 from tools import HANG_GUARD_S, require
 
 from swarmform.hil_sim.benchmark import EVAL_SEED_BASE
-from swarmform.hil_sim.errors import InputError
 from swarmform.hil_sim.server import EpisodeServer, RadioConfig
 from swarmform.hil_sim.templates import builtin
 from swarmform.runtime import protocol as P
@@ -42,29 +45,34 @@ TICKS = int(os.environ.get("SWARMFORM_RP2040_EPISODE_TICKS", "100"))
 LAYER_MS = 5000  # the run's lockstep default; the image is built with it
 
 
+@pytest.fixture(scope="session", params=["uart", "usb"])
+def link(request):
+    return request.param
+
+
 @pytest.fixture(scope="session")
-def rp2040_image(n10_export):
-    """The int8 n10 export as an SDK image for rp2040js (UART link, loop on core 0), built once."""
+def rp2040_image(n10_export, link):
+    """The int8 n10 export as an SDK image for rp2040js (host link `link`, loop on core 0), built
+    once per link."""
     require("node")
     require("cmake")
     require("arm-none-eabi-gcc")
+    from tools import require_dep
+
     from swarmform.runtime import emulated
     from swarmform.toolchain import pico_build
 
-    try:
-        pico_build.find_sdk()
-        emulated.find_bootrom()
-    except InputError as exc:
-        pytest.skip(f"no Pico SDK tarball or RP2040 boot ROM here ({exc})")
+    require_dep(pico_build.find_sdk, "Pico SDK")
+    require_dep(emulated.find_bootrom, "RP2040 boot ROM")
     emulated.ensure_runner()
-    return emulated.build_image(n10_export("int8"), LAYER_MS)
+    return emulated.build_image(n10_export("int8"), LAYER_MS, link=link)
 
 
-def test_one_emulated_board_says_hello_and_answers(rp2040_image, n10_export):
+def test_one_emulated_board_says_hello_and_answers(rp2040_image, link, n10_export):
     from swarmform.runtime.emulated import Rp2040Engine
     from swarmform.toolchain import manifest
 
-    eng = Rp2040Engine(rp2040_image, layer_timeout_ms=LAYER_MS, hello_timeout_s=HANG_GUARD_S)
+    eng = Rp2040Engine(rp2040_image, layer_timeout_ms=LAYER_MS, hello_timeout_s=HANG_GUARD_S, link=link)
     try:
         name, hello = P.decode(eng.hello())
         full = manifest.read(n10_export("int8")).doc["model"]["hash"]
@@ -82,13 +90,18 @@ def test_one_emulated_board_says_hello_and_answers(rp2040_image, n10_export):
     finally:
         eng.close()
     s = eng.stats
-    assert s is not None and s["clk_sys"] == 125_000_000, s
-    assert abs(s["fw_baud"] - 115200) < 115200 * 0.01, s  # uart_init(uart0, 115200)'s divider
-    # every byte spent its character time on the wire (each direction its own), in emulated time
-    assert s["nanos"] >= max(s["rx_bytes"], s["tx_bytes"]) * 10e9 / 115200, s
+    assert s is not None and s["clk_sys"] == 125_000_000 and s["link"] == link, s
+    if link == "uart":
+        assert abs(s["fw_baud"] - 115200) < 115200 * 0.01, s  # uart_init(uart0, 115200)'s divider
+        # every byte spent its character time on the wire (each direction its own), in emulated time
+        assert s["nanos"] >= max(s["rx_bytes"], s["tx_bytes"]) * 10e9 / 115200, s
+    else:  # enumerated, DTR raised (the HELLO waits for it), the frames in bulk packets both ways
+        assert 0 < s["usb_connected_nanos"] < s["nanos"], s
+        assert s["rx_bytes"] > 0 and s["usb_out_packets"] >= -(-s["rx_bytes"] // 64), s
+        assert s["tx_frames"] == 2 and s["usb_in_packets"] >= -(-s["tx_bytes"] // 64), s
 
 
-def test_a_team_with_two_emulated_rp2040s_flies_like_the_native_one(rp2040_image, n10_export):
+def test_a_team_with_two_emulated_rp2040s_flies_like_the_native_one(rp2040_image, link, n10_export):
     from test_bridge import _wait_listening
 
     from swarmform.runtime.board import serve
@@ -121,7 +134,7 @@ def test_a_team_with_two_emulated_rp2040s_flies_like_the_native_one(rp2040_image
     try:
         for _ in EMULATED:
             engines.append(Rp2040Engine(rp2040_image, layer_timeout_ms=LAYER_MS,
-                                        hello_timeout_s=HANG_GUARD_S))
+                                        hello_timeout_s=HANG_GUARD_S, link=link))
         t0 = time.monotonic()
         w = threading.Thread(target=world, name="world", daemon=True)
         w.start()
@@ -156,7 +169,8 @@ def test_a_team_with_two_emulated_rp2040s_flies_like_the_native_one(rp2040_image
     final = rr.results[0].finals[0]
     d = float(np.abs(final - ref.final).max())
     cyc = [e.stats["cycles"] for e in engines]
-    print(f"\nint8: {TICKS} ticks of N = {N} ({SHAPE}), boards {EMULATED} rp2040js, run {wall:.1f} s; "
+    print(f"\nint8: {TICKS} ticks of N = {N} ({SHAPE}), boards {EMULATED} rp2040js over {link}, "
+          f"run {wall:.1f} s; "
           f"max |dpos| to the all-native team {d:.3e} m; emulated cycles {cyc}, "
           f"{sum(cyc) / max(wall, 1e-9) / 1e6:.1f} M cycles per wall s (both boards); "
           f"frames from the boards {[e.frames_in for e in engines]}")
@@ -164,9 +178,13 @@ def test_a_team_with_two_emulated_rp2040s_flies_like_the_native_one(rp2040_image
     assert stats["slots_ok"] is True and ref_stats["slots_ok"] is True
     for e in engines:  # two messages and an ACTION every tick, no ERROR, the runner exited cleanly
         assert e.frames_in >= 3 * TICKS + 1 and e.failure is None and e.errors == 0, (e.port, e.frames_in)
-        assert e.stats is not None and e.stats["fw_baud"] > 0
-        # the UART was paced: emulated time covers each direction's bytes at 10 bit times of 115200
-        assert e.stats["nanos"] >= max(e.stats["rx_bytes"], e.stats["tx_bytes"]) * 10e9 / 115200
+        assert e.stats is not None and e.stats["link"] == link
+        if link == "uart":
+            assert e.stats["fw_baud"] > 0
+            # the UART was paced: emulated time covers each direction's bytes at 10 bit times of 115200
+            assert e.stats["nanos"] >= max(e.stats["rx_bytes"], e.stats["tx_bytes"]) * 10e9 / 115200
+        else:
+            assert e.stats["usb_connected_nanos"] > 0 and e.stats["usb_out_packets"] > TICKS
     assert stats["errors"] == ref_stats["errors"]
     moved = float(np.abs(ref.final - EpisodeServer(template, EVAL_SEED_BASE, 0, TICKS).positions()).max())
     assert moved > 0.05, moved  # the team does fly: the comparison is not between two starts
