@@ -88,7 +88,9 @@ def summary(spec, rr) -> str:
     noise = spec.noise
     sensing = (f"sensing noise range {noise.range_std} m, bearing {noise.bearing_std} rad, heading "
                f"{noise.heading_std} rad" if noise is not None and noise.enabled else "sensing noise off")
-    return (f"{spec.mode}, {spec.backend} boards: {rr.ticks} ticks in {rr.wall_s:.1f} s "
+    from .run import team_label
+
+    return (f"{spec.mode}, {team_label(spec)}: {rr.ticks} ticks in {rr.wall_s:.1f} s "
             f"({rr.ticks / max(rr.wall_s, 1e-9):.1f} ticks/s); deadline misses {_total(eps, 'misses')}; "
             f"messages on time {_total(eps, 'delivered')}, late {_total(eps, 'late')}, "
             f"lost {_total(eps, 'lost')}, stale {_total(eps, 'stale')}; "
@@ -104,7 +106,7 @@ def summary(spec, rr) -> str:
 def report(spec, rr, args) -> None:
     from swarmform.hil_sim.benchmark import write_dump, write_json
 
-    from .run import table
+    from .run import table, team_label
 
     print(table(spec, rr))
     print(summary(spec, rr))
@@ -116,7 +118,7 @@ def report(spec, rr, args) -> None:
         from swarmform.hil_sim.plot import plot_finals
 
         plot_finals(args.plot, rr.results, per_shape=max(1, min(4, spec.episodes)),
-                    title=f"{spec.backend} boards over Zenoh, N = {spec.n}")
+                    title=f"{team_label(spec)} over Zenoh, N = {spec.n}")
 
 
 def cmd_run(args) -> int:

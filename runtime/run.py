@@ -358,6 +358,17 @@ def run(spec: RunSpec, log_path: str | None = None) -> RunResult:
             log.close()
 
 
+def team_label(spec: RunSpec) -> str:
+    """Who the boards are: the backend, and the boards started elsewhere or emulated."""
+    label = f"{spec.backend} boards"
+    if spec.emulate:
+        link = getattr(spec.emulate, "link", "uart")
+        label += f" + RP2040 {','.join(map(str, spec.emulate))} (rp2040js, {link})"
+    if spec.external:
+        label += f" + external {','.join(map(str, spec.external))}"
+    return label
+
+
 def table(spec: RunSpec, rr: RunResult) -> str:
     proto = EvalSpec(spec.n, seeds=1, episodes=spec.episodes, horizon=spec.horizon)
-    return format_table(spec.n, rr.results, proto, f"{spec.backend} boards")
+    return format_table(spec.n, rr.results, proto, f"{spec.backend} boards")  # the summary names the rest
