@@ -166,6 +166,22 @@ def test_crc_and_cobs_known_answers(clib):
     assert clib.host_wire_max() == P.WIRE_MAX
 
 
+def test_the_c_crc_equals_python_on_every_length(clib):
+    """crc16.c (a nibble table) against protocol.py's (binascii) on the check string and random data."""
+    import ctypes
+
+    import numpy as np
+
+    fn = clib.crc16_ccitt_false
+    fn.restype, fn.argtypes = ctypes.c_uint16, [ctypes.c_char_p, ctypes.c_size_t]
+    assert fn(b"123456789", 9) == 0x29B1 and fn(b"", 0) == 0xFFFF
+    rng = np.random.default_rng(5)
+    for n in [*range(0, 40), 254, 255, 256, 537, 538]:
+        for _ in range(5):
+            data = bytes(rng.integers(0, 256, n, dtype=np.uint8))
+            assert fn(data, n) == P.crc16_ccitt_false(data), n
+
+
 # ---- Python and C codecs --------------------------------------------------------------------------
 @FAST
 @given(FRAMES)

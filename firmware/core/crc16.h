@@ -5,7 +5,7 @@
 #include <stddef.h>
 #include <stdint.h>
 
-/* "123456789" -> 0x29B1.  Bitwise, no table: 433-byte frames at most, and flash is scarcer than time. */
+/* "123456789" -> 0x29B1.  Nibble-at-a-time with a 16-entry table (32 bytes of flash). */
 uint16_t crc16_ccitt_false(const uint8_t *data, size_t len);
 
 #endif /* CRC16_H */
