@@ -143,3 +143,66 @@ def stop_processes(procs) -> None:
         for f in (p.stdin, p.stdout, p.stderr):
             if f is not None:
                 f.close()
+
+
+# ---- a Zenoh run with some boards joined from outside (serial, QEMU, rp2040js) -----------------------
+def wait_listening(port: int, timeout: float) -> None:
+    """Until something accepts on 127.0.0.1:port (the run's router), or TimeoutError."""
+    import socket
+
+    end = time.monotonic() + timeout
+    while True:
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=0.5).close()  # one try: not a limit
+            return
+        except OSError:
+            if time.monotonic() > end:
+                raise TimeoutError(f"nothing listens on 127.0.0.1:{port} after {timeout} s") from None
+            time.sleep(0.05)
+
+
+def run_with_outside_boards(spec, port: int, boards: list, budget: float):
+    """runtime.run.run(spec) on a thread, with each (index, engine) of `boards` served into it by
+    runtime.board.serve on a thread of its own (as `swarmform bridge` does); (RunResult, wall s).
+    The first error of the world or of a board is raised; `budget` is a hang guard only."""
+    import threading
+
+    from swarmform.runtime.board import serve
+    from swarmform.runtime.run import run
+
+    endpoint = f"tcp/127.0.0.1:{port}"
+    out: dict = {}
+
+    def world():
+        try:
+            out["rr"] = run(spec)
+        except BaseException as exc:  # noqa: BLE001 - raised below
+            out["world"] = exc
+
+    def bridge(index, eng):
+        try:
+            serve(endpoint, spec.run, [(index, eng)], spec.layer_timeout_ms, max_s=budget)
+        except BaseException as exc:  # noqa: BLE001 - raised below
+            out[f"board {index}"] = exc
+
+    t0 = time.monotonic()
+    w = threading.Thread(target=world, name="world", daemon=True)
+    w.start()
+    threads = []
+    try:
+        wait_listening(port, HANG_GUARD_S)
+        for index, eng in boards:
+            threads.append(threading.Thread(target=bridge, args=(index, eng), name=f"board {index}",
+                                            daemon=True))
+            threads[-1].start()
+        w.join(timeout=budget)
+        assert not w.is_alive(), f"the run did not finish within {budget:.0f} s"
+        wall = time.monotonic() - t0
+        for key in [*(f"board {i}" for i, _ in boards), "world"]:
+            if key in out:
+                raise out[key]
+    finally:
+        for t in threads:
+            t.join(timeout=HANG_GUARD_S)  # hang guard: the world's stop ends serve
+    assert not any(t.is_alive() for t in threads), [t.name for t in threads if t.is_alive()]
+    return out["rr"], wall

@@ -20,16 +20,14 @@ from __future__ import annotations
 
 import os
 import queue
-import socket
 import subprocess
 import sys
-import threading
 import time
 import tty
 
 import numpy as np
 import pytest
-from port_link import stop_processes
+from port_link import run_with_outside_boards, stop_processes
 from tools import HANG_GUARD_S
 
 from swarmform.hil_sim.benchmark import EVAL_SEED_BASE
@@ -144,18 +142,6 @@ def test_bridge_command_on_a_missing_port_exits_2():
 
 
 # ---- 2. the mixed team ---------------------------------------------------------------------------
-def _wait_listening(port: int, timeout: float) -> None:
-    end = time.monotonic() + timeout
-    while True:
-        try:
-            socket.create_connection(("127.0.0.1", port), timeout=0.5).close()  # one try: not a limit
-            return
-        except OSError:
-            if time.monotonic() > end:
-                raise TimeoutError(f"nothing listens on 127.0.0.1:{port} after {timeout} s") from None
-            time.sleep(0.05)
-
-
 def _qemu_on_pty(qemu, image, qmp, procs) -> SerialEngine:
     from test_qemu_episode import _qmp_cont, _read_line
 
@@ -180,10 +166,9 @@ def test_mixed_team_flies_like_the_emulated_one(scheme, serial_mod, n10_export, 
     require("gcc")
     qemu = require("qemu-system-arm")
     cc = require("arm-none-eabi-gcc")
-    from swarmform.runtime.board import serve
     from swarmform.runtime.engine import open_engine
     from swarmform.runtime.local import run_local
-    from swarmform.runtime.run import RunSpec, free_port, run
+    from swarmform.runtime.run import RunSpec, free_port
     from swarmform.toolchain.host import build_host_port, build_qemu_port
 
     export = n10_export(scheme)
@@ -196,49 +181,16 @@ def test_mixed_team_flies_like_the_emulated_one(scheme, serial_mod, n10_export, 
                                layer_timeout_ms=LAYER_MS)
 
     port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
     spec = RunSpec(n=N, templates=[template], model=export, backend="native", external=(8, 9),
-                   listen=endpoint, horizon=TICKS, run=f"bridge-{scheme}", status=False,
+                   listen=f"tcp/127.0.0.1:{port}", horizon=TICKS, run=f"bridge-{scheme}", status=False,
                    join_timeout_s=HANG_GUARD_S, layer_timeout_ms=LAYER_MS)
-    out: dict = {}
-
-    def world():
-        try:
-            out["rr"] = run(spec)
-        except BaseException as exc:  # noqa: BLE001 - reported by the test thread
-            out["exc"] = exc
-
-    procs, engines, threads = [], [], []
+    procs, engines = [], []
     budget = HANG_GUARD_S + TICKS * 2.0  # a hang guard: QEMU takes ~0.35 s a tick
     try:
         engines.append(host_on_pty(host, 8, procs))
         engines.append(_qemu_on_pty(qemu, image, tmp_path / "qmp.sock", procs))
         assert P.decode(engines[1].hello())[1]["board_id"] == 0x00E3  # the QEMU image's id
-        t0 = time.monotonic()
-        w = threading.Thread(target=world, name="world", daemon=True)
-        w.start()
-        _wait_listening(port, HANG_GUARD_S)
-
-        def bridge(index, eng):
-            try:
-                serve(endpoint, spec.run, [(index, eng)], LAYER_MS, max_s=budget)
-            except BaseException as exc:  # noqa: BLE001 - reported by the test thread
-                out[f"bridge {index}"] = exc
-
-        for index, eng in zip((8, 9), engines, strict=True):
-            threads.append(threading.Thread(target=bridge, args=(index, eng), name=f"bridge {index}",
-                                            daemon=True))
-            threads[-1].start()
-        w.join(timeout=budget)
-        assert not w.is_alive(), f"the run did not finish within {budget:.0f} s"
-        wall = time.monotonic() - t0
-        for key in ("bridge 8", "bridge 9", "exc"):
-            if key in out:
-                raise out[key]
-        for t in threads:  # the world's ctl stop ends the bridges
-            t.join(timeout=HANG_GUARD_S)  # hang guard
-            assert not t.is_alive(), t.name
-        rr = out["rr"]
+        rr, wall = run_with_outside_boards(spec, port, list(zip((8, 9), engines, strict=True)), budget)
         stats = rr.episodes[0]
         final = rr.results[0].finals[0]
         d = float(np.abs(final - ref.final).max())
@@ -262,5 +214,3 @@ def test_mixed_team_flies_like_the_emulated_one(scheme, serial_mod, n10_export, 
         for eng in engines:
             eng.close()
         stop_processes(procs)
-        for t in threads:
-            t.join(timeout=HANG_GUARD_S)  # hang guard

@@ -24,8 +24,6 @@ from __future__ import annotations
 
 import os
 import queue
-import threading
-import time
 
 import numpy as np
 import pytest
@@ -102,13 +100,12 @@ def test_one_emulated_board_says_hello_and_answers(rp2040_image, link, n10_expor
 
 
 def test_a_team_with_two_emulated_rp2040s_flies_like_the_native_one(rp2040_image, link, n10_export):
-    from test_bridge import _wait_listening
+    from port_link import run_with_outside_boards
 
-    from swarmform.runtime.board import serve
     from swarmform.runtime.emulated import Rp2040Engine
     from swarmform.runtime.engine import open_engine
     from swarmform.runtime.local import run_local
-    from swarmform.runtime.run import RunSpec, free_port, run
+    from swarmform.runtime.run import RunSpec, free_port
 
     export = n10_export("int8")
     template = builtin(SHAPE, N)
@@ -117,54 +114,19 @@ def test_a_team_with_two_emulated_rp2040s_flies_like_the_native_one(rp2040_image
                                layer_timeout_ms=LAYER_MS)
 
     port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
     spec = RunSpec(n=N, templates=[template], model=export, backend="native", external=EMULATED,
-                   listen=endpoint, horizon=TICKS, run="rp2040js", status=False,
+                   listen=f"tcp/127.0.0.1:{port}", horizon=TICKS, run="rp2040js", status=False,
                    join_timeout_s=HANG_GUARD_S, layer_timeout_ms=LAYER_MS, deadline_s=HANG_GUARD_S)
-    out: dict = {}
-
-    def world():
-        try:
-            out["rr"] = run(spec)
-        except BaseException as exc:  # noqa: BLE001 - reported by the test thread
-            out["exc"] = exc
-
-    engines, threads = [], []
+    engines = []
     budget = HANG_GUARD_S + TICKS * 10.0  # a hang guard only
     try:
         for _ in EMULATED:
             engines.append(Rp2040Engine(rp2040_image, layer_timeout_ms=LAYER_MS,
                                         hello_timeout_s=HANG_GUARD_S, link=link))
-        t0 = time.monotonic()
-        w = threading.Thread(target=world, name="world", daemon=True)
-        w.start()
-        _wait_listening(port, HANG_GUARD_S)
-
-        def bridge(index, eng):
-            try:
-                serve(endpoint, spec.run, [(index, eng)], LAYER_MS, max_s=budget)
-            except BaseException as exc:  # noqa: BLE001 - reported by the test thread
-                out[f"board {index}"] = exc
-
-        for index, eng in zip(EMULATED, engines, strict=True):
-            threads.append(threading.Thread(target=bridge, args=(index, eng), name=f"rp2040 {index}",
-                                            daemon=True))
-            threads[-1].start()
-        w.join(timeout=budget)
-        assert not w.is_alive(), f"the run did not finish within {budget:.0f} s"
-        wall = time.monotonic() - t0
-        for key in [*(f"board {i}" for i in EMULATED), "exc"]:
-            if key in out:
-                raise out[key]
-        for t in threads:
-            t.join(timeout=HANG_GUARD_S)  # hang guard: the world's stop ends serve
-            assert not t.is_alive(), t.name
+        rr, wall = run_with_outside_boards(spec, port, list(zip(EMULATED, engines, strict=True)), budget)
     finally:
         for eng in engines:
             eng.close()
-        for t in threads:
-            t.join(timeout=HANG_GUARD_S)  # hang guard
-    rr = out["rr"]
     stats = rr.episodes[0]
     final = rr.results[0].finals[0]
     d = float(np.abs(final - ref.final).max())
