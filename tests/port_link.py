@@ -206,3 +206,29 @@ def run_with_outside_boards(spec, port: int, boards: list, budget: float):
             t.join(timeout=HANG_GUARD_S)  # hang guard: the world's stop ends serve
     assert not any(t.is_alive() for t in threads), [t.name for t in threads if t.is_alive()]
     return out["rr"], wall
+
+
+# ---- host-port boards as the emulated boards' neighbours and reference ---------------------------------
+def host_board(exe, board_id: int, timeout_ms: int = 5000):
+    """The host port program (`swarmform-board`) on pipes, with its layer timeout."""
+    import subprocess
+
+    return subprocess.Popen([str(exe), "--id", str(board_id), "--timeout", str(timeout_ms)],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+
+def process_link(p) -> Link:
+    """Frames from a process's stdout, bytes to its stdin."""
+    return Link(p.stdout.fileno(), p.stdin.fileno())
+
+
+def host_reference(exe, scenes) -> list[np.ndarray]:
+    """The 3-robot ticks of `scenes` (one EPISODE each) on three host-port boards: what an emulated
+    board in robot 0's place must answer."""
+    procs = [host_board(exe, i) for i in range(3)]
+    try:
+        links = [process_link(p) for p in procs]
+        assert all(link.frame()[0] == "HELLO" for link in links)
+        return [one_tick(links, robots, tick=t + 1) for t, robots in enumerate(scenes)]
+    finally:
+        stop_processes(procs)

@@ -12,7 +12,7 @@ import tty
 
 import numpy as np
 import pytest
-from port_link import Link, episode, one_tick, reference_actions, scene, sense, stop_processes
+from port_link import Link, episode, one_tick, process_link, reference_actions, scene, sense, stop_processes
 from tools import HANG_GUARD_S
 
 from swarmform.runtime import protocol as P
@@ -37,15 +37,12 @@ def _start(exe, *args):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
 
 
-def _link(p) -> Link:
-    return Link(p.stdout.fileno(), p.stdin.fileno())
-
 
 def test_hello_names_the_board_and_the_model(built):
     exe, policy = built
     procs = [_start(exe, "--id", "0x5A17")]
     try:
-        name, v = _link(procs[0]).frame()
+        name, v = process_link(procs[0]).frame()
         assert name == "HELLO" and v["board_id"] == 0x5A17 and v["fw_version"] == 0x000100
         assert bytes(v["model_hash"]).hex() == policy.model_hash[:16]
         assert v["contract_version"] == contract.CONTRACT_VERSION
@@ -59,7 +56,7 @@ def test_three_boards_one_tick_equal_the_reference(built):
     want = reference_actions(policy, robots)
     procs = [_start(exe, "--id", str(i)) for i in range(3)]
     try:
-        links = [_link(p) for p in procs]
+        links = [process_link(p) for p in procs]
         assert all(link.frame()[0] == "HELLO" for link in links)
         got = one_tick(links, robots)
         np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
@@ -75,7 +72,7 @@ def test_corrupt_input_gets_error_frames_not_a_crash(built):
     exe, _ = built
     procs = [_start(exe)]
     try:
-        link = _link(procs[0])
+        link = process_link(procs[0])
         assert link.frame()[0] == "HELLO"
         link.send(b"\x13\x37garbage\x00")
         name, v = link.frame()
@@ -130,7 +127,7 @@ def test_silent_neighbours_are_dropped_at_the_deadline(built):
     procs = [subprocess.Popen([str(exe), "--timeout", "50"], stdin=subprocess.PIPE,
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE)]
     try:
-        link = _link(procs[0])
+        link = process_link(procs[0])
         assert link.frame()[0] == "HELLO"
         r = scene(4)[0]
         link.send("EPISODE", episode(r))

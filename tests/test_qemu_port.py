@@ -12,7 +12,15 @@ import time
 
 import numpy as np
 import pytest
-from port_link import Link, one_tick, reference_actions, scene, stop_processes
+from port_link import (
+    host_board,
+    host_reference,
+    one_tick,
+    process_link,
+    reference_actions,
+    scene,
+    stop_processes,
+)
 from tools import HANG_GUARD_S
 
 from swarmform.runtime import protocol as P
@@ -42,24 +50,7 @@ def _qemu(qemu, image):
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
 
 
-def _host(exe, i):
-    return subprocess.Popen([str(exe), "--id", str(i), "--timeout", "5000"], stdin=subprocess.PIPE,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
 
-
-def _link(p) -> Link:
-    return Link(p.stdout.fileno(), p.stdin.fileno())
-
-
-def _host_reference(exe, scenes) -> list[np.ndarray]:
-    """The same ticks on three host-port boards."""
-    procs = [_host(exe, i) for i in range(3)]
-    try:
-        links = [_link(p) for p in procs]
-        assert all(link.frame()[0] == "HELLO" for link in links)
-        return [one_tick(links, robots, tick=t + 1) for t, robots in enumerate(scenes)]
-    finally:
-        stop_processes(procs)
 
 
 def test_image_fits_the_an385(built):
@@ -79,11 +70,11 @@ def test_emulated_board_runs_ticks_like_the_host(built):
     if scheme == "f32":
         want = [reference_actions(policy, robots) for robots in scenes]
     else:
-        want = _host_reference(host, scenes)
+        want = host_reference(host, scenes)
     procs = [_qemu(qemu, image)]
     try:
-        procs += [_host(host, i) for i in (1, 2)]
-        links = [_link(p) for p in procs]
+        procs += [host_board(host, i) for i in (1, 2)]
+        links = [process_link(p) for p in procs]
         name, v = links[0].frame(timeout=HANG_GUARD_S)
         assert name == "HELLO" and v["board_id"] == 0x00E3
         assert bytes(v["model_hash"]).hex() == policy.model_hash[:16]

@@ -16,7 +16,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from port_link import Link, episode, one_tick, scene, sense, stop_processes
+from port_link import (
+    episode,
+    host_board,
+    host_reference,
+    one_tick,
+    process_link,
+    scene,
+    sense,
+    stop_processes,
+)
 from tools import HANG_GUARD_S
 
 from swarmform.runtime import protocol as P
@@ -51,24 +60,7 @@ def _qemu(qemu, image, qmp=None):
     return subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
 
 
-def _host(exe, i, timeout_ms=5000):
-    return subprocess.Popen([str(exe), "--id", str(i), "--timeout", str(timeout_ms)], stdin=subprocess.PIPE,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
 
-
-def _link(p) -> Link:
-    return Link(p.stdout.fileno(), p.stdin.fileno())
-
-
-def _host_reference(exe, scenes) -> list[np.ndarray]:
-    """The same ticks on three host-port boards."""
-    procs = [_host(exe, i) for i in range(3)]
-    try:
-        links = [_link(p) for p in procs]
-        assert all(link.frame()[0] == "HELLO" for link in links)
-        return [one_tick(links, robots, tick=t + 1) for t, robots in enumerate(scenes)]
-    finally:
-        stop_processes(procs)
 
 
 def _lone_tick(link, robot, tick) -> np.ndarray:
@@ -141,19 +133,19 @@ def test_firmware_build_target(built, n10_export, tmp_path):
 def test_emulated_board_runs_ticks_like_the_host(built, tmp_path):
     qemu, image, host, policy = built
     scenes = [scene(seed) for seed in range(4)]  # a fresh EPISODE each time; the 4th after the errors
-    want = _host_reference(host, scenes)
-    lone = [_host(host, 0, timeout_ms=50)]  # the same board alone: only the deadline differs
+    want = host_reference(host, scenes)
+    lone = [host_board(host, 0, timeout_ms=50)]  # the same board alone: only the deadline differs
     try:
-        assert _link(lone[0]).frame()[0] == "HELLO"
-        want_lone = _lone_tick(_link(lone[0]), scenes[0][0], 5)
+        assert process_link(lone[0]).frame()[0] == "HELLO"
+        want_lone = _lone_tick(process_link(lone[0]), scenes[0][0], 5)
     finally:
         stop_processes(lone)
     sockdir = tempfile.TemporaryDirectory()  # a short path: a unix socket's is at most 107 bytes
     qmp = Path(sockdir.name) / "qmp"
     procs = [_qemu(qemu, image, qmp)]
     try:
-        procs += [_host(host, i) for i in (1, 2)]
-        links = [_link(p) for p in procs]
+        procs += [host_board(host, i) for i in (1, 2)]
+        links = [process_link(p) for p in procs]
         name, v = links[0].frame(timeout=HANG_GUARD_S)
         assert name == "HELLO" and v["board_id"] == BOARD_ID
         assert bytes(v["model_hash"]).hex() == policy.model_hash[:16]
