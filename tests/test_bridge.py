@@ -142,13 +142,15 @@ def test_bridge_command_on_a_missing_port_exits_2():
 
 
 # ---- 2. the mixed team ---------------------------------------------------------------------------
-def _qemu_on_pty(qemu, image, qmp, procs) -> SerialEngine:
+def qemu_on_pty(argv: list[str], qmp, procs) -> SerialEngine:
+    """A QEMU board (argv: the emulator, machine and -kernel image) with its UART on a pty, held at
+    reset (-S) until the engine has the pty open, joined through SerialEngine as `swarmform bridge`
+    would a real board's serial port."""
     from test_qemu_episode import _qmp_cont, _read_line
 
     procs.append(subprocess.Popen(
-        [qemu, "-M", "mps2-an385", "-nodefaults", "-display", "none", "-S",
-         "-qmp", f"unix:{qmp},server=on,wait=off", "-serial", "pty", "-kernel", str(image)],
-        stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT))
+        [*argv, "-nodefaults", "-display", "none", "-S", "-qmp", f"unix:{qmp},server=on,wait=off",
+         "-serial", "pty"], stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT))
     pts = _read_line(procs[-1].stdout.fileno(), HANG_GUARD_S, rb"char device redirected to (/dev/pts/\d+)")
     eng = SerialEngine(pts.group(1).decode(), hello_timeout_s=0)
     _qmp_cont(qmp)
@@ -188,7 +190,8 @@ def test_mixed_team_flies_like_the_emulated_one(scheme, serial_mod, n10_export, 
     budget = HANG_GUARD_S + TICKS * 2.0  # a hang guard: QEMU takes ~0.35 s a tick
     try:
         engines.append(host_on_pty(host, 8, procs))
-        engines.append(_qemu_on_pty(qemu, image, tmp_path / "qmp.sock", procs))
+        engines.append(qemu_on_pty([qemu, "-M", "mps2-an385", "-kernel", str(image)], tmp_path / "qmp.sock",
+                                   procs))
         assert P.decode(engines[1].hello())[1]["board_id"] == 0x00E3  # the QEMU image's id
         rr, wall = run_with_outside_boards(spec, port, list(zip((8, 9), engines, strict=True)), budget)
         stats = rr.episodes[0]

@@ -202,3 +202,46 @@ def test_float_export_is_refused(n10_export):
 
     with pytest.raises(InputError, match="int8 only"):
         build_sifive_port(n10_export("f32"))
+
+
+def test_the_image_joins_a_zenoh_team_like_the_mps2_image(built, n10_export, tmp_path):
+    """Board 9 of an N = 10 lockstep run is the rv32imc image under QEMU, its UART on a pty joined
+    through SerialEngine (as `swarmform bridge` joins a real board): int8 final positions equal the
+    all-native team's exactly."""
+    pytest.importorskip("serial")
+    from port_link import run_with_outside_boards
+    from test_bridge import qemu_on_pty
+
+    from swarmform.hil_sim.benchmark import EVAL_SEED_BASE
+    from swarmform.hil_sim.server import EpisodeServer, RadioConfig
+    from swarmform.hil_sim.templates import builtin
+    from swarmform.runtime.engine import open_engine
+    from swarmform.runtime.local import run_local
+    from swarmform.runtime.run import RunSpec, free_port
+
+    qemu, image, _, _ = built
+    n, ticks, layer_ms = 10, 40, 5000  # the image's layer timeout (QEMU_LAYER_TIMEOUT_MS)
+    export = n10_export("int8")
+    template = builtin("circular", n)
+    server = EpisodeServer(template, EVAL_SEED_BASE, 0, ticks, noise=None, radio=RadioConfig())
+    ref, _ = run_local(server, [open_engine("native", export, i, layer_ms) for i in range(n)],
+                       layer_timeout_ms=layer_ms)
+    port = free_port()
+    spec = RunSpec(n=n, templates=[template], model=export, backend="native", external=(9,),
+                   listen=f"tcp/127.0.0.1:{port}", horizon=ticks, run="rv32", status=False,
+                   join_timeout_s=HANG_GUARD_S, layer_timeout_ms=layer_ms)
+    procs, engines = [], []
+    try:
+        engines.append(qemu_on_pty([qemu, "-machine", "sifive_e", "-kernel", str(image)], tmp_path / "qmp",
+                                   procs))
+        rr, wall = run_with_outside_boards(spec, port, [(9, engines[0])], HANG_GUARD_S + 2.0 * ticks)
+    finally:
+        for eng in engines:
+            eng.close()
+        stop_processes(procs)
+    stats = rr.episodes[0]
+    d = float(np.abs(rr.results[0].finals[0] - ref.final).max())
+    print(f"\nrv32 board 9 in an N = {n} team: {ticks} ticks in {wall:.1f} s, max |dpos| {d:.1e} m")
+    assert stats["ticks"] == ticks and stats["misses"] == 0 and stats["died"] == [], stats
+    assert engines[0].frames_in >= 3 * ticks + 1
+    assert d == 0.0
