@@ -92,7 +92,7 @@ def test_threads_must_be_positive(capsys):
 # ---- 5. wall-clock limits in tests are hang guards ------------------------------------------------
 FLOOR_S = 300  # a literal limit below this is a speed check in disguise
 # Owned by another change of issue 17: drop a name from here once its limits are hang guards.
-PENDING = {"test_runtime.py", "test_first_hour_runtime.py"}
+PENDING: set[str] = set()  # files still to be held to it (none)
 LIMIT = re.compile(r"(?<![\w.])(?:timeout\s*=|timeout\s*:\s*float\s*=|monotonic\(\)\s*\+)\s*([0-9][0-9_.]*)")
 
 

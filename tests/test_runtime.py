@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import torch
 from scipy.sparse.csgraph import shortest_path
+from tools import HANG_GUARD_S
 
 from swarmform.hil_sim.config import DEFAULT
 from swarmform.hil_sim.server import EpisodeServer, Radio, RadioConfig
@@ -109,7 +110,7 @@ def test_the_world_packs_sense_frames_as_the_codec_does():
 # ---- boards over Zenoh ------------------------------------------------------------------------
 def _spec(model, **kw) -> RunSpec:
     kw.setdefault("horizon", 60)
-    return RunSpec(n=N, templates=[SHAPE], model=model, status=False, join_timeout_s=60, **kw)
+    return RunSpec(n=N, templates=[SHAPE], model=model, status=False, join_timeout_s=HANG_GUARD_S, **kw)
 
 
 @pytest.fixture(scope="module")
@@ -176,7 +177,7 @@ def test_a_listening_board_never_hears_a_robot_out_of_range(f32, tmp_path):
     box: dict = {}
     t = threading.Thread(target=lambda: box.update(rr=run(spec, log_path=str(tmp_path / "log.jsonl"))))
     t.start()
-    deadline = time.monotonic() + 30
+    deadline = time.monotonic() + HANG_GUARD_S  # hang guard
     s = None
     while s is None and time.monotonic() < deadline:
         try:
@@ -192,7 +193,7 @@ def test_a_listening_board_never_hears_a_robot_out_of_range(f32, tmp_path):
                 heard.append((keys.index_of(sample.key_expr), f + b"\x00"))
 
     sub = s.declare_subscriber(f"{keys.base}/radio/*/rx", on)
-    t.join(timeout=120)
+    t.join(timeout=HANG_GUARD_S)  # hang guard
     sub.undeclare()
     s.close()
     assert "rr" in box
@@ -218,26 +219,24 @@ def test_loss_and_latency_run_to_the_end_and_report_a_score(f32):
 
 
 def test_realtime_ticks_on_the_clock_and_counts_misses(f32):
-    t0 = time.monotonic()
     rr = run(_spec(f32, mode="realtime", rate=20.0, horizon=40))
     assert rr.ticks == 40
-    assert rr.wall_s >= 40 / 20.0 * 0.9
+    assert rr.wall_s >= 40 / 20.0 * 0.9  # ticks follow the clock: never faster (slower is the load's)
     assert rr.episodes[0]["misses"] <= 40 * N
-    assert time.monotonic() - t0 < 60
 
 
 def test_a_killed_board_stops_its_robot_and_rejoins_next_episode(f32):
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
     cmd = [sys.executable, "-m", "swarmform.cli", "board", "--id", "9", "--connect", ep, "--model", str(f32),
-           "--max-s", "150"]
+           "--max-s", str(HANG_GUARD_S)]  # the board leaves by itself only if the test hangs
     procs = [subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
     frozen = {}
 
     def on_tick(server, row):
         if server.episode == 0 and row["tick"] == 30:  # kill board 9 mid-episode, start a new one
             procs[0].kill()
-            procs[0].wait(timeout=10)
+            procs[0].wait(timeout=HANG_GUARD_S)
             procs.append(subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         if server.episode == 0 and row["alive"] == N - 1:
             frozen.setdefault("heading", float(server.world.heading[0, 9]))
@@ -249,7 +248,7 @@ def test_a_killed_board_stops_its_robot_and_rejoins_next_episode(f32):
     finally:
         for p in procs:
             p.kill()
-            p.wait(timeout=10)
+            p.wait(timeout=HANG_GUARD_S)
     first, second = rr.episodes
     assert [i for _, i in first["died"]] == [9] and first["ticks"] == 120
     assert frozen["heading"] == frozen["last"]  # a robot without a board does not turn (action 0)
@@ -259,7 +258,7 @@ def test_a_killed_board_stops_its_robot_and_rejoins_next_episode(f32):
 def test_run_command_errors_name_the_input(tmp_path):
     def cli(*a):
         return subprocess.run([sys.executable, "-m", "swarmform.cli", *a], capture_output=True, text=True,
-                              timeout=60)
+                              timeout=HANG_GUARD_S)
 
     r = cli("run", "--boards", "10", "--model", str(tmp_path / "nope"))
     assert r.returncode == 2 and "nope" in r.stderr
@@ -278,13 +277,13 @@ def test_run_command_writes_eval_formats(f32, tmp_path):
     r = subprocess.run([sys.executable, "-m", "swarmform.cli", "run", "--boards", "6", "--shape", "hexagonal",
                         "--model", str(f32), "--horizon", "20", "--json", str(out["json"]),
                         "--dump-final", str(out["jsonl"]), "--plot", str(out["png"]),
-                        "--record", str(out["log"])], capture_output=True, text=True, timeout=180)
+                        "--record", str(out["log"])], capture_output=True, text=True, timeout=HANG_GUARD_S)
     assert r.returncode == 0, r.stderr
     assert "native boards" in r.stdout and "slot handshake correct in 1/1" in r.stdout
     doc = json.loads(out["json"].read_text())
     assert doc["n"] == 6 and doc["rows"][0]["shape"].startswith("hexagonal")
     s = subprocess.run([sys.executable, "-m", "swarmform.cli", "score", str(out["jsonl"])],
-                       capture_output=True, text=True, timeout=60)
+                       capture_output=True, text=True, timeout=HANG_GUARD_S)
     assert s.returncode == 0, s.stderr
     assert f"{doc['rows'][0]['match_d']:.3f}" in s.stdout  # the dump re-scores to the same match_d
     assert out["png"].stat().st_size > 1000
