@@ -93,15 +93,14 @@ def parse_emulate(text: str | None) -> tuple[int, ...]:
 def find_bootrom() -> Path:
     """The RP2040 B1 boot ROM: SWARMFORM_RP2040_BOOTROM, else rp2040-bootrom-b1.bin in
     SWARMFORM_DEPS or in ../shared/deps beside the checkout (toolchain/pico_build.py's places)."""
-    from swarmform.toolchain.host import ROOT
+    from swarmform.toolchain.pico_build import deps_folders
 
     if os.environ.get("SWARMFORM_RP2040_BOOTROM"):
         p = Path(os.environ["SWARMFORM_RP2040_BOOTROM"])
         if not p.is_file():
             raise EmulatorError(f"SWARMFORM_RP2040_BOOTROM={p}: no such file")
         return p
-    places = [Path(os.environ["SWARMFORM_DEPS"])] if os.environ.get("SWARMFORM_DEPS") else []
-    places.append(ROOT.parent.parent / "shared" / "deps")
+    places = deps_folders()
     for d in places:
         if (d / BOOTROM_NAME).is_file():
             return d / BOOTROM_NAME

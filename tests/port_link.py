@@ -232,3 +232,13 @@ def host_reference(exe, scenes) -> list[np.ndarray]:
         return [one_tick(links, robots, tick=t + 1) for t, robots in enumerate(scenes)]
     finally:
         stop_processes(procs)
+
+
+def assert_bad_frames_answered(link: Link) -> None:
+    """Garbage and an oversize frame each get an ERROR frame (counted 1 and 2), so the board goes on."""
+    link.send(b"\x13\x37garbage\x00")
+    name, v = link.frame(timeout=HANG_GUARD_S)
+    assert name == "ERROR" and v["count"] == 1
+    link.send(b"\x01" * 600 + b"\x00")
+    name, v = link.frame(timeout=HANG_GUARD_S)
+    assert name == "ERROR" and v["code"] == P.ERROR_CODE["OVERSIZE"] and v["count"] == 2

@@ -13,6 +13,7 @@ import time
 import numpy as np
 import pytest
 from port_link import (
+    assert_bad_frames_answered,
     host_board,
     host_reference,
     one_tick,
@@ -23,7 +24,6 @@ from port_link import (
 )
 from tools import HANG_GUARD_S
 
-from swarmform.runtime import protocol as P
 from swarmform.trainer import contract
 
 pytestmark = pytest.mark.toolchain
@@ -92,12 +92,7 @@ def test_emulated_board_runs_ticks_like_the_host(built):
             else:
                 np.testing.assert_array_equal(got, want[t])
             assert np.abs(got[0]).max() > 1e-3
-        links[0].send(b"\x13\x37garbage\x00")  # corrupt input: an ERROR frame, and it goes on
-        name, v = links[0].frame(timeout=HANG_GUARD_S)
-        assert name == "ERROR" and v["count"] == 1
-        links[0].send(b"\x01" * 600 + b"\x00")
-        name, v = links[0].frame(timeout=HANG_GUARD_S)
-        assert name == "ERROR" and v["code"] == P.ERROR_CODE["OVERSIZE"] and v["count"] == 2
+        assert_bad_frames_answered(links[0])  # corrupt input: ERROR frames, and it goes on
         assert procs[0].poll() is None
     finally:
         stop_processes(procs)

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from port_link import (
+    assert_bad_frames_answered,
     episode,
     host_board,
     host_reference,
@@ -28,7 +29,6 @@ from port_link import (
 )
 from tools import HANG_GUARD_S
 
-from swarmform.runtime import protocol as P
 from swarmform.trainer import contract
 
 pytestmark = pytest.mark.toolchain
@@ -162,12 +162,7 @@ def test_emulated_board_runs_ticks_like_the_host(built, tmp_path):
 
         for t in range(3):
             tick(t)
-        links[0].send(b"\x13\x37garbage\x00")  # corrupt input: an ERROR frame, and it goes on
-        name, v = links[0].frame(timeout=HANG_GUARD_S)
-        assert name == "ERROR" and v["count"] == 1
-        links[0].send(b"\x01" * 600 + b"\x00")
-        name, v = links[0].frame(timeout=HANG_GUARD_S)
-        assert name == "ERROR" and v["code"] == P.ERROR_CODE["OVERSIZE"] and v["count"] == 2
+        assert_bad_frames_answered(links[0])  # corrupt input: ERROR frames, and it goes on
         tick(3)
         # neighbours that never answer: the mtime clock brings both layer deadlines (5 s each)
         start = time.monotonic()

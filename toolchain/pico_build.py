@@ -58,10 +58,16 @@ def _extract(tarball: Path) -> Path:
     return found[0]
 
 
-def _tarballs() -> list[Path]:
+def deps_folders() -> list[Path]:
+    """Where inputs no registry offers are looked for (the Pico SDK tarball, the RP2040 boot ROM):
+    $SWARMFORM_DEPS, then ../shared/deps beside a checkout."""
     places = [Path(os.environ["SWARMFORM_DEPS"])] if os.environ.get("SWARMFORM_DEPS") else []
-    places.append(ROOT.parent.parent / "shared" / "deps")  # ../shared/deps beside a checkout
-    return sorted(t for d in places if d.is_dir() for t in d.glob("pico-sdk-*.tar.gz"))
+    places.append(ROOT.parent.parent / "shared" / "deps")
+    return places
+
+
+def _tarballs() -> list[Path]:
+    return sorted(t for d in deps_folders() if d.is_dir() for t in d.glob("pico-sdk-*.tar.gz"))
 
 
 def find_sdk(sdk: str | Path | None = None) -> Path:
