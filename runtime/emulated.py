@@ -16,9 +16,9 @@ rp2040js's USB host model enumerates the device and raises DTR (what the firmwar
 its HELLO), and each full-speed packet takes its bus time at 12 Mbit/s, nothing more (see
 run_image.mjs).  Emulated time is not wall time:
 rp2040js runs the firmware slower than the chip, and while the board only waits for the host
-its clock is frozen (`idle="freeze"`, lockstep runs) or runs on with the wall clock
-(`idle="wall"`, realtime runs).  In a frozen wait a lockstep world's layer close (`poll`) lets the
-board's clock run past its layer deadline, as a native engine's clock is moved past it.
+its clock runs on with the wall clock (`idle="wall"`, what `--emulate` runs, as a real board's
+clock does) or is frozen (`idle="freeze"`, for counting a tick's cycles).  In a frozen wait a
+lockstep world's layer close (`poll`) lets the board's clock run past its layer deadline.
 
 The image is built per export and layer timeout into the build cache (build_root()/rp2040js/...),
 the boot ROM found as the Pico SDK tarball is (SWARMFORM_DEPS, else ../shared/deps beside the
@@ -342,7 +342,9 @@ class EmulatedBoards:
             raise EmulatorError(f"--emulate needs --backend native (an int8 export), not {spec.backend}")
         link = getattr(indices, "link", "uart")  # parse_emulate's Emulate; a plain tuple: UART0
         image = build_image(spec.model, spec.layer_timeout_ms, link=link)
-        idle = "wall" if spec.mode == "realtime" else "freeze"
+        # a real board's clock runs while it waits; a frozen one (idle="freeze", for the cycle bench)
+        # can be left waiting for good when a lockstep close races a late delivery
+        idle = "wall"
         self.engines: list[Rp2040Engine] = []
         self.error: BaseException | None = None
         try:

@@ -121,7 +121,9 @@ def test_a_team_with_two_emulated_rp2040s_flies_like_the_native_one(rp2040_image
     budget = HANG_GUARD_S + TICKS * 10.0  # a hang guard only
     try:
         for _ in EMULATED:
-            engines.append(Rp2040Engine(rp2040_image, layer_timeout_ms=LAYER_MS,
+            # idle="wall": while a board waits its clock runs with the wall clock, as a real board's
+            # does, so a layer close that races a late delivery can never leave it waiting forever
+            engines.append(Rp2040Engine(rp2040_image, idle="wall", layer_timeout_ms=LAYER_MS,
                                         hello_timeout_s=HANG_GUARD_S, link=link))
         rr, wall = run_with_outside_boards(spec, port, list(zip(EMULATED, engines, strict=True)), budget)
     finally:
