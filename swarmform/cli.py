@@ -20,6 +20,7 @@ EXAMPLES = {
     "train": "swarmform train --n 10 --shapes all --out runs/n10",
     "eval": "swarmform eval --model models/n10.pt --shape hexagonal --plot finals.png",
     "plot": "swarmform plot runs/n10",
+    "upgrade-model": "swarmform upgrade-model old_v1.pt --out new_v2.pt",
     "score": "swarmform score finals.jsonl",
     "export": "swarmform export --model models/n10.pt --quant int8 --target rp2040 --out n10_int8",
     "verify": "swarmform verify n10_int8 --json parity.json",
@@ -142,6 +143,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", required=True)
     _add_eval_args(p, n_default=None)
     p.add_argument("--card", default=None, help="write a Markdown model card with the measured table")
+
+    p = sub.add_parser("upgrade-model", help="convert a contract-v1 model file to the equivalent v2 file")
+    p.add_argument("model", help="a v1 model file")
+    p.add_argument("--out", required=True, help="the v2 model file to write")
 
     p = sub.add_parser("plot", help="draw a run folder's training curves to PNG")
     p.add_argument("run")
@@ -269,9 +274,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "teacher":
             from swarmform.trainer.commands import cmd_teacher
             return cmd_teacher(args)
-        if args.command in ("train", "eval", "plot"):
+        if args.command in ("train", "eval", "plot", "upgrade-model"):
             from swarmform.trainer import commands
-            return getattr(commands, f"cmd_{args.command}")(args)
+            return getattr(commands, f"cmd_{args.command.replace('-', '_')}")(args)
         if args.command == "score":
             from swarmform.hil_sim.commands import cmd_score
             return cmd_score(args)

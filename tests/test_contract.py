@@ -53,7 +53,7 @@ def test_dims_are_the_sum_of_the_table_sizes():
     assert EDGE_DIM == sum(f.size for f in EDGE_FEATURES)
     # the numbers the exporter and the firmware are sized by
     assert NODE_DIM == 2 + 1 + 1 + 1 + 1 + 2 + 1 + LATENT_DIM + ROLE_SLOTS == 45
-    assert EDGE_DIM == 2 + 1 + 2 + 2 + 2 + LATENT_DIM + 1 + 1 + 2 + 2 == 19
+    assert EDGE_DIM == 2 + 1 + 2 + 2 + 2 + LATENT_DIM + 1 + 1 + 2 + 2 + 1 == 20
     assert len({f.name for f in NODE_FEATURES}) == len(NODE_FEATURES)
     assert len({f.name for f in EDGE_FEATURES}) == len(EDGE_FEATURES)
 

@@ -21,10 +21,16 @@ from swarmform.hil_sim.config import DEFAULT
 from swarmform.hil_sim.limits import LATENT_DIM
 from swarmform.hil_sim.sensing import nearest_first
 
-CONTRACT_VERSION = 1
+CONTRACT_VERSION = 2  # v2: the msg_age edge feature (delay-tolerant messages)
 # A model's own sizes (the wire's and the world's are hil_sim.limits'):
 ROLE_SLOTS = 32  # the role code is a one-hot over this many slots; a slot past them gets all zeros
 K_MAX = 16  # most neighbours a board processes; beyond it the nearest K_MAX are kept
+# The oldest neighbour message a board still uses, in ticks (its own tick minus the tick the sender
+# computed it at).  3 ticks = 300 ms: a neighbour moves at most 15 mm meanwhile, a third of the
+# spacing d, and its pose comes from fresh sensing anyway; what goes stale is its velocity and
+# hidden features, and the shipped v1 actor fed every message 1, 2 or 3 ticks old still formed
+# every N = 10 shape.  Older messages are dropped (the neighbour is masked for that layer).
+A_MAX = 3
 
 _V, _D, _R = DEFAULT.v_max, DEFAULT.d, DEFAULT.r_comm
 NEAR_DIST = 1.5 * DEFAULT.contact_dist  # "about to touch": within half a body diameter of contact
@@ -62,6 +68,9 @@ EDGE_FEATURES: tuple[Feature, ...] = (
     Feature("dist_err", 1, _D, "dist - d_des, the spring error"),
     Feature("spring", 2, _D, "(dist - d_des) x unit vector to j: the thesis' spring term"),
     Feature("spring_w", 2, _D, "spring x (d / max(d_des, d))^2: short target edges weigh more"),
+    Feature("msg_age", 1, float(A_MAX), "age in ticks of the message this layer uses (0..A_MAX): "
+            "own tick minus the tick the sender computed it at; layer 0's (with z_j, v_j) in stage b, "
+            "layer 1's in stage c"),
 )
 
 NODE_DIM = sum(f.size for f in NODE_FEATURES)
@@ -116,11 +125,14 @@ def build_node(vel_body, prev_action, z, slot, mask, dist, rel_pos) -> torch.Ten
         "prev_action": prev_action, "degree": m.sum(-1, keepdim=True), "z": z, "role": role})
 
 
-def build_edges(mask, rel_pos, rel_heading, vel_body, nbr_vel_body, nbr_z, d_des) -> torch.Tensor:
+def build_edges(mask, rel_pos, rel_heading, vel_body, nbr_vel_body, nbr_z, d_des,
+                msg_age=None) -> torch.Tensor:
     """Edge features (B, K, EDGE_DIM) of j -> i, zero where mask is False.
 
     rel_pos (B, K, 2) and rel_heading (B, K) as sensed by i; vel_body (B, 2) own; nbr_vel_body
-    (B, K, 2) and nbr_z (B, K, LATENT_DIM) as received from j (in j's body frame); d_des (B, K) metres.
+    (B, K, 2) and nbr_z (B, K, LATENT_DIM) as received from j (in j's body frame); d_des (B, K) metres;
+    msg_age (B, K) ticks, the age of the layer-0 message v_j came in (None: every message fresh).
+    Stage c sees the age of its layer-1 message instead: with_age(edge, age1).
     """
     dist = torch.sqrt((rel_pos**2).sum(-1))
     safe = dist.clamp(min=1e-9)
@@ -135,8 +147,20 @@ def build_edges(mask, rel_pos, rel_heading, vel_body, nbr_vel_body, nbr_z, d_des
         "rel_pos": rel_pos, "dist": dist.unsqueeze(-1), "bearing": bearing,
         "rel_heading": torch.stack([sh, ch], -1), "rel_vel": vj - vel_body.unsqueeze(-2),
         "z_src": nbr_z, "d_des": d_des.unsqueeze(-1), "dist_err": (dist - d_des).unsqueeze(-1),
-        "spring": spring, "spring_w": spring * weight.unsqueeze(-1)})
+        "spring": spring, "spring_w": spring * weight.unsqueeze(-1),
+        "msg_age": (torch.zeros_like(dist) if msg_age is None else msg_age.to(dist.dtype)).unsqueeze(-1)})
     return e * mask.unsqueeze(-1).to(e.dtype)
+
+
+_AGE = sum(f.size for f in EDGE_FEATURES[:-1])  # msg_age is the last edge feature
+assert EDGE_FEATURES[-1].name == "msg_age"
+
+
+def with_age(edge: torch.Tensor, age: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """The same edges with the msg_age feature set to `age` (..., K) ticks where mask holds (stage
+    c's edges: its layer-1 message can be older or newer than the layer-0 one stage b used)."""
+    a = (age.to(edge.dtype) / A_MAX) * mask.to(edge.dtype)
+    return torch.cat([edge[..., :_AGE], a.unsqueeze(-1)], dim=-1)
 
 
 def table_rows(table) -> list[tuple[str, int, int, float, str]]:

@@ -60,7 +60,9 @@ def header() -> str:
           "/* role slots of a model: a slot at or beyond it gets an all-zero role code */",
           define("POLICY_ROLE_SLOTS", contract.ROLE_SLOTS),
           "/* the most neighbours a board processes; beyond it the nearest POLICY_K_MAX are kept */",
-          define("POLICY_K_MAX", contract.K_MAX), define("POLICY_ACT_DIM", 2), "",
+          define("POLICY_K_MAX", contract.K_MAX), define("POLICY_ACT_DIM", 2),
+          "/* the oldest neighbour message used, in ticks (own tick - sender's tick); older: masked */",
+          define("POLICY_A_MAX", contract.A_MAX), "",
           f"/* observation contract v{contract.CONTRACT_VERSION} */"]
     L += _table("NODE", contract.table_rows(contract.NODE_FEATURES))
     L += _table("EDGE", contract.table_rows(contract.EDGE_FEATURES))
