@@ -16,6 +16,7 @@ import torch
 
 from .config import DEFAULT, SensorNoise, WorldConfig, episodes_for, horizon_for
 from .progress import progress as progress_bar
+from .radio import RadioConfig
 from .scoring import METRICS, EpisodeScore, mean_row, score_episode, summarize
 from .templates import Template
 from .world import World
@@ -66,6 +67,7 @@ class EvalSpec:
     noise: SensorNoise | None = None
     cfg: WorldConfig = DEFAULT
     seed_base: int = EVAL_SEED_BASE  # trainers validate on other seeds than the benchmark's
+    radio: RadioConfig | None = None  # None: every neighbour message arrives in its own tick
 
     def __post_init__(self):
         self.episodes = episodes_for(self.n) if self.episodes is None else self.episodes
@@ -74,7 +76,7 @@ class EvalSpec:
 
 def run_shape(policy: Policy, template: Template, proto: EvalSpec, progress: bool = True,
               desc: str = "") -> ShapeResult:
-    world = World(proto.n, proto.cfg, proto.noise)
+    world = World(proto.n, proto.cfg, proto.noise, radio=proto.radio)
     finals, collisions = [], []
     bar = progress_bar(total=proto.seeds * proto.horizon, desc=desc or template.label, unit="step",
                        disable=not progress)

@@ -22,68 +22,12 @@ import torch
 
 from .config import DEFAULT, SensorNoise, WorldConfig
 from .limits import SENSE_MAX
+from .radio import CLEAN, Radio, RadioConfig  # noqa: F401  (the runtime imports RadioConfig here)
 from .scoring import EpisodeScore, score_episode
 from .sensing import body_velocity, nearest_first
 from .start import sample_batch
 from .templates import Template
 from .world import World
-
-
-@dataclass(frozen=True)
-class RadioConfig:
-    """Loss probability per (message, receiver); latency in ticks plus a uniform jitter in 0..jitter."""
-
-    loss: float = 0.0
-    latency: int = 0
-    jitter: int = 0
-
-    def __post_init__(self):
-        if not 0.0 <= self.loss <= 1.0:
-            raise ValueError(f"radio loss {self.loss} is not a probability in [0, 1]")
-        if self.latency < 0 or self.jitter < 0:
-            raise ValueError(f"radio latency {self.latency} and jitter {self.jitter} must be >= 0 ticks")
-
-
-class Radio:
-    """Who hears a broadcast: receivers inside r_comm of the sender at this tick, minus losses.
-
-    The draws of a tick come from SeedSequence([seed, episode, tick]) for the whole (layer, sender,
-    receiver) table at once, so they do not depend on the order in which messages arrive: with the
-    same seeds a lockstep run loses the same messages every time.  Rounds of the slot handshake are
-    drawn the same way under tick -1 - round.
-    """
-
-    LAYERS = 3  # layer 0, layer 1, slot handshake
-
-    def __init__(self, cfg: RadioConfig, n: int, seed: int, episode: int, r_comm: float):
-        self.cfg, self.n, self.seed, self.episode, self.r_comm = cfg, n, seed, episode, r_comm
-        self.in_range = np.zeros((n, n), dtype=bool)
-        self.tick = 0
-        self._draws: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-
-    def begin(self, tick: int, pos: np.ndarray) -> None:
-        """The radio at `tick` with robots at `pos` (N, 2) (true positions: noise is a sensor's)."""
-        diff = pos[None, :, :] - pos[:, None, :]
-        self.in_range = ((diff**2).sum(-1) < self.r_comm**2) & ~np.eye(self.n, dtype=bool)
-        self.tick = tick
-        if tick >= 0:  # handshake draws (ticks < 0) live until the episode's first tick
-            self._draws.clear()
-
-    def _draw(self, tick: int) -> tuple[np.ndarray, np.ndarray]:
-        if tick not in self._draws:
-            rng = np.random.default_rng([self.seed, self.episode, tick + (1 << 20)])  # tick may be < 0
-            shape = (self.LAYERS, self.n, self.n)
-            lost = rng.random(shape) < self.cfg.loss if self.cfg.loss > 0 else np.zeros(shape, bool)
-            jit = rng.integers(0, self.cfg.jitter + 1, shape) if self.cfg.jitter else 0
-            self._draws[tick] = (lost, self.cfg.latency + np.zeros(shape, dtype=np.int64) + jit)
-        return self._draws[tick]
-
-    def route(self, sender: int, layer: int, tick: int | None = None) -> list[tuple[int, int]]:
-        """(receiver index, delay in ticks) for every robot that hears `sender`'s broadcast of
-        `layer` (2: the handshake, whose round r draws as tick -1 - r) sent at `tick`."""
-        lost, delay = self._draw(self.tick if tick is None else tick)
-        hear = self.in_range[sender] & ~lost[layer, sender]
-        return [(int(j), int(delay[layer, sender, j])) for j in np.flatnonzero(hear)]
 
 
 @dataclass
@@ -111,7 +55,7 @@ class EpisodeServer:
 
     def __init__(self, template: Template, seed: int, episode: int, horizon: int,
                  cfg: WorldConfig = DEFAULT, noise: SensorNoise | None = None,
-                 radio: RadioConfig = RadioConfig()):
+                 radio: RadioConfig = CLEAN):
         self.template, self.seed, self.episode, self.horizon = template, seed, episode, horizon
         self.n = template.n
         self.world = World(self.n, cfg, noise)

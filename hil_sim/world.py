@@ -15,6 +15,7 @@ import torch
 
 from .config import DEFAULT, SensorNoise, WorldConfig
 from .physics import contacts, pair_distances, pair_index, push_apart, unicycle
+from .radio import BatchedRadio, RadioConfig
 from .sensing import Sensing, sense
 from .start import EpisodeStart, sample_batch
 from .templates import Template
@@ -22,20 +23,30 @@ from .templates import Template
 
 class World:
     def __init__(self, n: int, cfg: WorldConfig = DEFAULT, noise: SensorNoise | None = None,
-                 device: str | torch.device = "cpu", dtype: torch.dtype = torch.float64):
+                 device: str | torch.device = "cpu", dtype: torch.dtype = torch.float64,
+                 radio: RadioConfig | None = None):
         if n < 3:
             raise ValueError(f"team size N={n}: the world needs N >= 3")
-        self.n, self.cfg, self.noise = n, cfg, noise
+        self.n, self.cfg, self.noise, self.radio_cfg = n, cfg, noise, radio
         self.device, self.dtype = torch.device(device), dtype
         self._pi, self._pj = pair_index(n, self.device)
         self.episodes = 0
 
     # ---- episodes -------------------------------------------------------------------------------
     def reset(self, templates: Template | Sequence[Template], seed: int, episodes: int,
-              first_episode: int = 0) -> None:
-        """Episodes first_episode.. of `seed` (see hil_sim.start); one template, or one per episode."""
+              first_episode: int = 0, radio: RadioConfig | Sequence[RadioConfig] | None = None) -> None:
+        """Episodes first_episode.. of `seed` (see hil_sim.start); one template, or one per episode.
+
+        radio: one RadioConfig, or one per episode (default: the world's); None: every message
+        arrives in the tick it is sent (message_ages() is then not available)."""
         self.load(sample_batch(self.n, seed, episodes, self.cfg, first_episode), templates,
                   noise_seed=seed * 1_000_003 + first_episode)
+        radio = self.radio_cfg if radio is None else radio
+        if radio is not None:
+            cfgs = [radio] * episodes if isinstance(radio, RadioConfig) else list(radio)
+            if len(cfgs) != episodes:
+                raise ValueError(f"{len(cfgs)} radio configs for {episodes} episodes")
+            self.radio = BatchedRadio(cfgs, self.n, seed, first_episode, self.cfg.r_comm)
 
     def load(self, start: EpisodeStart, templates: Template | Sequence[Template],
              noise_seed: int = 0) -> None:
@@ -70,6 +81,8 @@ class World:
         self._gen = torch.Generator(device=self.device)
         self._gen.manual_seed(noise_seed)
         self._sensed: Sensing | None = None
+        self.radio: BatchedRadio | None = None
+        self._ages: tuple[torch.Tensor, torch.Tensor] | None = None
 
     # ---- one tick -------------------------------------------------------------------------------
     def sense(self) -> Sensing:
@@ -78,8 +91,20 @@ class World:
             self._sensed = sense(self.pos, self.heading, self.cfg, self.noise, self._gen)
         return self._sensed
 
+    def message_ages(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """(age0, age1) (E, N, N) [receiver i, sender j]: how many ticks old the newest layer-0 and
+        layer-1 message of j is that i holds now (hil_sim.radio; huge where i holds none).  The radio
+        routes this tick's broadcasts once, on the first call of the tick (or at step)."""
+        if self.radio is None:
+            raise ValueError("this world has no radio: reset it with radio=RadioConfig(...)")
+        if self._ages is None:
+            self._ages = self.radio.ages(self.t, self.positions())
+        return self._ages
+
     def step(self, action: torch.Tensor) -> torch.Tensor:
         """Apply (E, N, 2) actions (u, w); return contact onsets of this step per episode."""
+        if self.radio is not None:
+            self.message_ages()  # the radio routes every tick, whether a policy asked or not
         action = torch.as_tensor(action, dtype=self.dtype, device=self.device)
         if action.shape != self.pos.shape:
             raise ValueError(f"action shape {tuple(action.shape)}, expected {tuple(self.pos.shape)}")
@@ -99,6 +124,7 @@ class World:
         self.last_action = action.clamp(-1.0, 1.0)
         self.t += 1
         self._sensed = None
+        self._ages = None
         return onsets
 
     # ---- read-outs ------------------------------------------------------------------------------

@@ -21,6 +21,7 @@ EXAMPLES = {
     "eval": "swarmform eval --model models/n10.pt --shape hexagonal --plot finals.png",
     "plot": "swarmform plot runs/n10",
     "upgrade-model": "swarmform upgrade-model old_v1.pt --out new_v2.pt",
+    "robustness": "swarmform robustness --model models/n10.pt --seeds 5",
     "score": "swarmform score finals.jsonl",
     "export": "swarmform export --model models/n10.pt --quant int8 --target rp2040 --out n10_int8",
     "verify": "swarmform verify n10_int8 --json parity.json",
@@ -34,7 +35,7 @@ EXAMPLES = {
     "replay": "swarmform replay demo_out/demo_log.jsonl --shape circular --out circular.gif",
 }
 # Subcommands that run small batches of torch work: one torch thread unless --threads says more.
-THREADED = ("teacher", "eval", "export", "verify", "run", "demo")
+THREADED = ("teacher", "eval", "export", "verify", "run", "demo", "robustness")
 
 
 def version() -> str:
@@ -138,11 +139,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--horizon", type=int, default=None, help="rollout length (default: BENCHMARK's)")
     p.add_argument("--eval-episodes", type=int, default=None)
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    p.add_argument("--radio", default=None, choices=["off", "random"],
+                   help="BC rollouts: every message fresh (off, default), or each episode its own radio "
+                        "(loss, latency, jitter, clock phases) and every other rollout noisy sensing")
+    p.add_argument("--init", default=None, help="BC starts from this model file (fine-tuning)")
+    p.add_argument("--lr", type=float, default=None, help="BC learning rate (default 1e-3)")
+    p.add_argument("--beta-warmup", type=int, default=None,
+                   help="BC iterations over which the teacher's share goes 1 -> 0 (0: the actor drives)")
 
     p = sub.add_parser("eval", help="run the BENCHMARK protocol with a trained model")
     p.add_argument("--model", required=True)
     _add_eval_args(p, n_default=None)
     p.add_argument("--card", default=None, help="write a Markdown model card with the measured table")
+
+    p = sub.add_parser("robustness", help="the BENCHMARK protocol under radio and sensing faults")
+    p.add_argument("--model", required=True)
+    p.add_argument("--compare", nargs="*", default=None, help="more model files, side by side")
+    p.add_argument("--n", type=int, default=None, help="team size (default: the model's)")
+    p.add_argument("--shape", default="all", help="comma-separated shapes or JSON files, or 'all'")
+    p.add_argument("--cases", default=None, help="comma-separated case names (default: every case)")
+    p.add_argument("--seeds", type=int, default=5, help="seeds per shape")
+    p.add_argument("--episodes", type=int, default=None, help="per seed (default: BENCHMARK's)")
+    p.add_argument("--horizon", type=int, default=None, help="steps (default: BENCHMARK's)")
+    p.add_argument("--json", default=None, help="write every row (and per-shape metrics) as JSON")
 
     p = sub.add_parser("upgrade-model", help="convert a contract-v1 model file to the equivalent v2 file")
     p.add_argument("model", help="a v1 model file")
@@ -274,7 +293,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "teacher":
             from swarmform.trainer.commands import cmd_teacher
             return cmd_teacher(args)
-        if args.command in ("train", "eval", "plot", "upgrade-model"):
+        if args.command in ("train", "eval", "plot", "upgrade-model", "robustness"):
             from swarmform.trainer import commands
             return getattr(commands, f"cmd_{args.command.replace('-', '_')}")(args)
         if args.command == "score":

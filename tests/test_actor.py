@@ -200,12 +200,12 @@ def _hand_macs(h: int, fn: int, fe: int, k: int, aggregate: bool) -> int:
 
 def test_macs_by_hand():
     actor = Actor()
-    assert (actor.hidden, actor.node_dim, actor.edge_dim) == (32, NODE_DIM, EDGE_DIM) == (32, 45, 19)
+    assert (actor.hidden, actor.node_dim, actor.edge_dim) == (32, NODE_DIM, EDGE_DIM) == (32, 45, 20)
     m8 = actor.macs(8)
     assert 10_000 <= m8 <= 100_000
-    assert m8 == _hand_macs(32, 45, 19, 8, aggregate=True) == 22_048
+    assert m8 == _hand_macs(32, 45, 20, 8, aggregate=True) == 22_560
     # linear in k; the per-neighbour cost is the two layers' edge work
-    assert actor.macs(16) - actor.macs(8) == 8 * 2 * (19 * 32 + 3 * 32)
+    assert actor.macs(16) - actor.macs(8) == 8 * 2 * (20 * 32 + 3 * 32)
     # and the count follows the layer shapes: the encoder's and GRU's weights are all multiplied
     n_weights = sum(p.numel() for name, p in actor.named_parameters()
                     if name.startswith(("enc", "gru", "head")) and name.endswith(("weight", "weight_ih",

@@ -17,7 +17,7 @@ from swarmform.hil_sim.sensing import nearest_first
 from swarmform.hil_sim.world import World
 
 from .actor import Actor
-from .contract import K_MAX, build_edges, build_node
+from .contract import A_MAX, K_MAX, build_edges, build_node, with_age
 from .observe import body_velocity
 
 
@@ -88,3 +88,93 @@ def board_tick(actor: Actor, world: World, e: int, h: torch.Tensor, k_max: int =
         mus.append(mu)
         hs.append(hi)
     return torch.stack(mus), torch.stack(hs)
+
+
+class RadioTeam:
+    """Every robot of episode `e` as its own board, with the message cache of firmware/core/board.c,
+    over the runtime's one-broadcast-at-a-time radio (hil_sim.radio.Radio) of `episode` of `seed`.
+
+    A board keeps, per sender and layer, the copy with the highest sender tick that has arrived; at
+    its tick it uses a kept neighbour's copy when it is at most A_MAX ticks old, with that age as the
+    msg_age feature.  Ticks run in lockstep (all stage a, then all stage b, then all stage c), and a
+    message with delay 0 is in before the layer closes.  Tests hold this to the batched form
+    (trainer.links): the same radio, routed two ways."""
+
+    def __init__(self, actor: Actor, world: World, e: int, cfg, seed: int, episode: int,
+                 k_max: int = K_MAX, dtype=torch.float32):
+        from swarmform.hil_sim.radio import Radio
+
+        self.actor, self.world, self.e, self.k_max, self.dtype = actor, world, e, k_max, dtype
+        self.radio = Radio(cfg, world.n, seed, episode, world.cfg.r_comm)
+        self.cache: list[dict[tuple[int, int], tuple[int, object]]] = [{} for _ in range(world.n)]
+        self.pending: dict[int, list[tuple[int, int, int, int, object]]] = {}
+        self.h = torch.zeros(world.n, actor.hidden)
+
+    def _deliver(self, i: int, j: int, layer: int, tick: int, payload) -> None:
+        old = self.cache[i].get((j, layer))
+        if old is None or tick > old[0]:  # a copy older than the one held is out of order: dropped
+            self.cache[i][(j, layer)] = (tick, payload)
+
+    def _broadcast(self, j: int, layer: int, tick: int, payload) -> None:
+        for i, delay in self.radio.route(j, layer):
+            if delay == 0:
+                self._deliver(i, j, layer, tick, payload)
+            else:
+                self.pending.setdefault(tick + delay, []).append((i, j, layer, tick, payload))
+
+    def _copy(self, i: int, j: int, layer: int, tick: int):
+        got = self.cache[i].get((j, layer))
+        if got is None or tick - got[0] > A_MAX:
+            return None, 0
+        return got[1], tick - got[0]
+
+    @torch.no_grad()
+    def tick(self) -> torch.Tensor:
+        """One tick of every board; returns mu (N, 2)."""
+        world, n, k_max = self.world, self.world.n, self.k_max
+        t = world.t
+        self.radio.begin(t, world.positions()[self.e])
+        for i, j, layer, sent, payload in self.pending.pop(t, []):
+            self._deliver(i, j, layer, sent, payload)
+        inp = [board_inputs(world, self.e, i, k_max) for i in range(n)]
+        m0 = []
+        for i, b in enumerate(inp):  # (a): every board alone, then its layer-0 broadcast
+            mask = torch.zeros(k_max, dtype=torch.bool)
+            mask[:len(b.nbr)] = True
+            rel_pos = _pad(b.rel_pos, k_max)
+            dist = torch.sqrt((rel_pos**2).sum(-1))
+            node = build_node(b.vel_body, b.prev_action, b.z, torch.tensor(b.slot), mask, dist, rel_pos)
+            m0.append(self.actor.stage_a(node.to(self.dtype)))
+            self._broadcast(i, 0, t, (m0[i], b.z, b.vel_body, b.slot))
+        edges, masks, m1 = [], [], []
+        for i, b in enumerate(inp):  # (b): the layer-0 copies this board holds
+            dt = b.rel_pos.dtype
+            mask = torch.zeros(k_max, dtype=torch.bool)
+            got = torch.zeros(k_max, self.actor.hidden)
+            nbr_v, nbr_z = torch.zeros(k_max, 2, dtype=dt), torch.zeros(k_max, LATENT_DIM, dtype=dt)
+            d_des, age = torch.zeros(k_max, dtype=dt), torch.zeros(k_max, dtype=dt)
+            for r, j in enumerate(b.nbr):
+                copy, a = self._copy(i, j, 0, t)
+                if copy is None:
+                    continue
+                msg, z, v, slot = copy
+                mask[r], got[r], nbr_v[r], nbr_z[r], d_des[r], age[r] = True, msg, v, z, b.d_row[slot], a
+            edge = build_edges(mask, _pad(b.rel_pos, k_max), _pad(b.rel_heading, k_max), b.vel_body, nbr_v,
+                               nbr_z, d_des, age).to(self.dtype)
+            edges.append(edge)
+            masks.append(mask)
+            m1.append(self.actor.stage_b(m0[i], got, edge, mask))
+            self._broadcast(i, 1, t, m1[i])
+        mus = []
+        for i, b in enumerate(inp):  # (c): the layer-1 copies, with their own ages
+            mask1 = torch.zeros(k_max, dtype=torch.bool)
+            got = torch.zeros(k_max, self.actor.hidden)
+            age1 = torch.zeros(k_max)
+            for r, j in enumerate(b.nbr):
+                copy, a = self._copy(i, j, 1, t)
+                if copy is not None and masks[i][r]:
+                    mask1[r], got[r], age1[r] = True, copy, a
+            edge1 = with_age(edges[i], age1, mask1)
+            mu, self.h[i] = self.actor.stage_c(m1[i], got, edge1, mask1, self.h[i])
+            mus.append(mu)
+        return torch.stack(mus)

@@ -39,7 +39,8 @@ def train_command(args) -> str:
     """The command line that reproduces this run, recorded in the model file and its card."""
     parts = ["swarmform train", f"--n {args.n}", f"--shapes {args.shapes}", f"--out {args.out}",
              f"--stage {args.stage}"]
-    for flag in ("bc_iterations", "ppo_iterations", "envs", "horizon", "eval_episodes", "threads"):
+    for flag in ("bc_iterations", "ppo_iterations", "envs", "horizon", "eval_episodes", "threads", "radio",
+                 "init", "lr", "beta_warmup"):
         value = getattr(args, flag)
         if value is not None:
             parts.append(f"--{flag.replace('_', '-')} {value}")
@@ -61,7 +62,9 @@ def cmd_train(args) -> int:
     if args.stage in ("bc", "all"):
         cfg = BCConfig()
         for field, value in (("iterations", args.bc_iterations), ("envs", args.envs),
-                             ("horizon", args.horizon), ("eval_episodes", args.eval_episodes)):
+                             ("horizon", args.horizon), ("eval_episodes", args.eval_episodes),
+                             ("radio", args.radio), ("init", args.init), ("lr", args.lr),
+                             ("beta_warmup", args.beta_warmup)):
             if value is not None:
                 setattr(cfg, field, value)
         run_bc(out, args.n, templates, cfg, resume=args.resume, meta={"command": command})
@@ -105,6 +108,42 @@ def cmd_eval(args) -> int:
     report(args, model, spec, "model", extra=extra)
     if args.card:
         write_card(args.card, args.model, meta, format_table(n, model, spec, "model", extra))
+    return 0
+
+
+def cmd_robustness(args) -> int:
+    """The BENCHMARK protocol under every case of hil_sim.robustness, for one model or several."""
+    from swarmform.hil_sim.benchmark import EvalSpec
+    from swarmform.hil_sim.robustness import BY_NAME, CASES, format_rows
+    from swarmform.hil_sim.scoring import mean_row
+
+    paths = [args.model, *(args.compare or [])]
+    loaded = [load_model(p) for p in paths]
+    n = args.n or int(loaded[0][1]["n_train"])
+    templates = resolve_many(args.shape, n)
+    cases = CASES if not args.cases else [BY_NAME[c.strip()] for c in args.cases.split(",")]
+    names = [Path(p).stem if k == 0 else f"{Path(p).stem}#{k}" for k, p in enumerate(paths)]
+    rows: dict[str, dict[str, dict[str, float]]] = {}
+    doc = {"n": n, "shapes": [t.name for t in templates], "models": dict(zip(names, paths, strict=True)),
+           "rows": {}}
+    spec = None
+    for case in cases:
+        spec = EvalSpec(n, seeds=args.seeds, episodes=args.episodes, horizon=args.horizon,
+                        noise=case.noise, radio=case.radio)
+        rows[case.name] = {}
+        for name, (actor, _) in zip(names, loaded, strict=True):
+            res = run_protocol(ActorPolicy(actor), templates, spec, label=f"{case.name} {name}")
+            rows[case.name][name] = mean_row([r.metrics for r in res])
+            doc["rows"].setdefault(case.name, {})[name] = {
+                "mean": rows[case.name][name], "shapes": {r.template.label: r.metrics for r in res}}
+        got = ", ".join(f"{k} succ@0.25d {v['succ@0.25d']:.3f} coll/N {v['coll_per_n']:.3f}"
+                        for k, v in rows[case.name].items())
+        print(f"{case.name}: {got}", file=sys.stderr, flush=True)
+    note = (f"{spec.seeds} seeds x {spec.episodes} episodes x {len(templates)} shapes "
+            f"({', '.join(t.name for t in templates)}), horizon {spec.horizon}; batched world, hil_sim.radio")
+    print(format_rows(rows, n, note))
+    if args.json:
+        Path(args.json).write_text(json.dumps(doc, indent=2) + "\n")
     return 0
 
 

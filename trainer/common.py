@@ -34,23 +34,33 @@ def selection_score(metrics: dict[str, float]) -> float:
 
 
 def validate(actor: Actor, templates: list[Template], n: int, episodes: int,
-             horizon: int | None = None) -> tuple[dict[str, float], str]:
-    spec = EvalSpec(n, seeds=1, episodes=episodes, horizon=horizon, seed_base=VALID_SEED_BASE)
+             horizon: int | None = None, robust: bool = False) -> tuple[dict[str, float], str]:
+    """Mean metrics over every shape on the validation seeds; `robust`: the mean of the clean row and
+    the robustness table's combined row (radio loss + latency + sensing noise)."""
+    from swarmform.hil_sim.robustness import BY_NAME
+
+    cases = [BY_NAME["clean"], BY_NAME["loss 0.2 + lat 1 + noise"]] if robust else [None]
+    rows, tables = [], []
     actor.eval()
-    results = run_protocol(ActorPolicy(actor), templates, spec, progress=False)
+    for case in cases:
+        spec = EvalSpec(n, seeds=1, episodes=episodes, horizon=horizon, seed_base=VALID_SEED_BASE,
+                        noise=case and case.noise, radio=case and case.radio)
+        results = run_protocol(ActorPolicy(actor), templates, spec, progress=False)
+        rows.append(mean_row([r.metrics for r in results]))
+        tables.append((f"[{case.name}]\n" if case else "") + format_table(n, results, spec, "model"))
     actor.train()
-    return mean_row([r.metrics for r in results]), format_table(n, results, spec, "model")
+    return mean_row(rows), "\n".join(tables)
 
 
 def log_and_keep_best(stage: str, actor: Actor, it: int, iterations: int, eval_every: int,
                       eval_episodes: int, templates: list[Template], n: int, best: float, msg: str,
-                      rec: dict, log: RunLog, wall: float, meta: dict) -> float:
+                      rec: dict, log: RunLog, wall: float, meta: dict, robust: bool = False) -> float:
     """The end of a training iteration, shared by BC and PPO: every `eval_every` iterations (and the
     last) validate deterministically, keep `<stage>_best.pt` when it beats `best`; log either way."""
     from .checkpoint import save_model
 
     if (it + 1) % eval_every == 0 or it + 1 == iterations:
-        metrics, table = validate(actor, templates, n, eval_episodes)
+        metrics, table = validate(actor, templates, n, eval_episodes, robust=robust)
         score = selection_score(metrics)
         rec.update(metrics)
         log.text(f"{msg} score {score:.4f}\n{table}")

@@ -9,6 +9,11 @@ Each iteration
      (chunked backpropagation through time), with the weighted MSE + direction-cosine loss (3.12);
   4. every `eval_every` iterations scores the deterministic actor on validation seeds, all shapes,
      and keeps the best checkpoint.
+With `radio="random"` every rollout episode draws its own radio (trainer.radio_mix: loss, latency,
+jitter, free-running clock phases) and every other rollout senses with noise: the actor acts on the
+copies of its neighbours' messages the radio delivered, and the chunks are unrolled on the same
+copies (a stale message carries the gradient back to the tick that sent it, inside a chunk).
+`init` starts from a model file instead of random weights (fine-tuning).
 A run folder holds bc_last.pt (resume point, written atomically every iteration) and bc_best.pt.
 """
 
@@ -25,9 +30,12 @@ from swarmform.hil_sim.templates import Template
 from swarmform.hil_sim.world import World
 
 from .actor import Actor
-from .checkpoint import atomic_save
+from .checkpoint import atomic_save, load_model
 from .common import TRAIN_SEED_BASE, RunLog, log_and_keep_best, mixed_templates
-from .observe import observe
+from .contract import A_MAX
+from .links import Links, MessageHistory
+from .observe import body_velocity, observe
+from .radio_mix import rollout_noise, sample_radios
 from .teacher import VARIANTS, spring_action
 
 
@@ -48,6 +56,8 @@ class BCConfig:
     eval_episodes: int = 16
     teacher: str = "weighted"
     seed: int = 0
+    radio: str = "off"  # off: every message fresh; random: each episode its own radio (radio_mix)
+    init: str | None = None  # a model file to start from (fine-tuning) instead of random weights
 
 
 def beta_at(it: int, cfg: BCConfig) -> float:
@@ -59,11 +69,16 @@ def collect(actor: Actor, world: World, templates: list[Template], cfg: BCConfig
             beta: float) -> dict[str, torch.Tensor]:
     """One rollout of the mixed policy; returns time-major tensors (T, E, N, ...)."""
     horizon = cfg.horizon or horizon_for(world.n)
-    world.reset(mixed_templates(templates, cfg.envs), seed=TRAIN_SEED_BASE + it, episodes=cfg.envs)
+    seed = TRAIN_SEED_BASE + it
+    radios = sample_radios(cfg.envs, seed) if cfg.radio == "random" else None
+    world.noise = rollout_noise(it) if cfg.radio == "random" else None
+    world.reset(mixed_templates(templates, cfg.envs), seed=seed, episodes=cfg.envs, radio=radios)
     h = actor.initial_state(cfg.envs, world.n)
-    rec = {k: [] for k in ("node", "edge", "mask", "h", "target")}
+    hist = MessageHistory(cfg.envs, world.n, actor.hidden) if radios else None
+    keys = ("node", "edge", "mask", "h", "target") + (("age0", "age1", "mask1", "m0", "m1") if radios else ())
+    rec = {k: [] for k in keys}
     for _ in range(horizon):
-        obs = observe(world)
+        obs = observe(world, history=hist)
         target = spring_action(world.sense(), world.d_pair, world.cfg,
                                weight_power=VARIANTS[cfg.teacher]).float()
         rec["node"].append(obs.node)
@@ -71,9 +86,24 @@ def collect(actor: Actor, world: World, templates: list[Template], cfg: BCConfig
         rec["mask"].append(obs.mask)
         rec["h"].append(h)
         rec["target"].append(target)
-        mu, h = actor(obs.node, obs.edge, obs.mask, h)
+        mu, h = actor(obs.node, obs.edge, obs.mask, h, obs.links)
+        if hist is not None:
+            links = obs.links
+            rec["age0"].append(links.age0.to(torch.int8))
+            rec["age1"].append(links.age1.to(torch.int8))
+            rec["mask1"].append(links.mask1)
+            rec["m0"].append(links.sent[0])
+            rec["m1"].append(links.sent[1])
+            hist.push(links, body_velocity(world))
         world.step(beta * target + (1 - beta) * torch.tanh(mu))
     return {k: torch.stack(v) for k, v in rec.items()}
+
+
+def _past(roll: dict, key: str, t0: int, eps: torch.Tensor) -> torch.Tensor:
+    """(A_MAX, B, N, H): what the rollout sent 1..A_MAX ticks before t0 (zeros before the start)."""
+    m = roll[key]
+    rows = [m[t0 - 1 - a][eps] if t0 - 1 - a >= 0 else torch.zeros_like(m[0][eps]) for a in range(A_MAX)]
+    return torch.stack(rows)
 
 
 def bc_loss(pred: torch.Tensor, target: torch.Tensor, alpha_cos: float) -> torch.Tensor:
@@ -103,9 +133,19 @@ def train_epoch(actor: Actor, opt: torch.optim.Optimizer, fifo: list[dict], cfg:
         r, t0, eps = jobs[k]
         roll = fifo[r]
         h = roll["h"][t0][eps]
+        radio = "age0" in roll
+        if radio:
+            past0, past1 = _past(roll, "m0", t0, eps), _past(roll, "m1", t0, eps)
         loss = 0.0
         for t in range(t0, t0 + cfg.chunk):
-            mu, h = actor(roll["node"][t][eps], roll["edge"][t][eps], roll["mask"][t][eps], h)
+            links = None
+            if radio:
+                links = Links(roll["age0"][t][eps].long(), roll["age1"][t][eps].long(), roll["mask"][t][eps],
+                              roll["mask1"][t][eps], past0, past1)
+            mu, h = actor(roll["node"][t][eps], roll["edge"][t][eps], roll["mask"][t][eps], h, links)
+            if radio:  # this tick's messages join the history with their graph
+                past0 = torch.cat([links.sent[0].unsqueeze(0), past0[:-1]], 0)
+                past1 = torch.cat([links.sent[1].unsqueeze(0), past1[:-1]], 0)
             loss = loss + bc_loss(torch.tanh(mu), roll["target"][t][eps], cfg.alpha_cos)
         loss = loss / cfg.chunk
         opt.zero_grad()
@@ -122,6 +162,9 @@ def run_bc(out: Path, n: int, templates: list[Template], cfg: BCConfig, resume: 
     log = RunLog(out)
     torch.manual_seed(cfg.seed)
     actor = Actor()
+    if cfg.init:
+        actor = load_model(cfg.init)[0]
+        actor.train()
     opt = torch.optim.Adam(actor.parameters(), lr=cfg.lr)
     gen = torch.Generator().manual_seed(cfg.seed)
     start, best, fifo, wall0 = 0, -1e9, [], 0.0
@@ -136,7 +179,8 @@ def run_bc(out: Path, n: int, templates: list[Template], cfg: BCConfig, resume: 
     else:
         log.text(f"bc: start N={n} shapes={[t.name for t in templates]} config={asdict(cfg)}")
     world = World(n)
-    meta = {**(meta or {}), "n_train": n, "shapes": [t.name for t in templates], "teacher": cfg.teacher}
+    meta = {**(meta or {}), "n_train": n, "shapes": [t.name for t in templates], "teacher": cfg.teacher,
+            "radio": cfg.radio, "init": cfg.init}
     for it in progress(range(start, cfg.iterations), desc="train bc", unit="iteration", initial=start,
                        total=cfg.iterations):
         beta = beta_at(it, cfg)
@@ -149,7 +193,7 @@ def run_bc(out: Path, n: int, templates: list[Template], cfg: BCConfig, resume: 
         rec = {"stage": "bc", "iteration": it, "beta": beta, "loss": loss, "time": wall}
         best = log_and_keep_best("bc", actor, it, cfg.iterations, cfg.eval_every, cfg.eval_episodes,
                                  templates, n, best, f"bc iteration {it}: beta {beta:.2f} loss {loss:.4f}",
-                                 rec, log, wall, meta)
+                                 rec, log, wall, meta, robust=cfg.radio == "random")
         atomic_save({"actor": actor.state_dict(), "opt": opt.state_dict(), "gen": gen.get_state(),
                      "iteration": it, "best": best, "wall": wall, "config": asdict(cfg)}, last)
     return out / "bc_best.pt"

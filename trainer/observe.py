@@ -15,29 +15,42 @@ from swarmform.hil_sim import sensing
 from swarmform.hil_sim.world import World
 
 from .contract import K_MAX, build_edges, build_node, keep_nearest
+from .links import Links, MessageHistory, route
 
 
 @dataclass
 class Obs:
     node: torch.Tensor  # (E, N, NODE_DIM)
     edge: torch.Tensor  # (E, N, N, EDGE_DIM), [e, i, j] = edge j -> i
-    mask: torch.Tensor  # (E, N, N) bool, j is one of i's processed neighbours
+    mask: torch.Tensor  # (E, N, N) bool, j is one of i's processed neighbours (with a layer-0 copy)
+    links: Links | None = None  # with a radio: which copies each robot holds (None: all fresh)
 
 
 def body_velocity(world: World) -> torch.Tensor:
     return sensing.body_velocity(world.heading, world.vel)
 
 
-def observe(world: World, k_max: int = K_MAX, dtype: torch.dtype = torch.float32) -> Obs:
+def observe(world: World, k_max: int = K_MAX, dtype: torch.dtype = torch.float32,
+            history: MessageHistory | None = None) -> Obs:
+    """Every robot's observation.  With `history` (and a world with a radio), each robot uses the
+    copy of each neighbour's messages its cache holds: v_j from the layer-0 copy, msg_age its age,
+    and a neighbour without a usable copy drops out of the edges (still sensed: node features)."""
     sensed = world.sense()
-    mask = keep_nearest(sensed.mask, sensed.range, k_max)
+    kept = keep_nearest(sensed.mask, sensed.range, k_max)
     vb = body_velocity(world)
     n = world.n
-    nbr_v = vb[:, None, :, :].expand(-1, n, -1, -1)
     nbr_z = world.z[:, None, :, :].expand(-1, n, -1, -1)
-    m = mask.to(world.dtype)
+    links, age0, mask = None, None, kept
+    if history is None:
+        nbr_v = vb[:, None, :, :].expand(-1, n, -1, -1)
+    else:
+        age0, age1, mask, mask1 = route(world.message_ages(), kept)
+        links = history.links(age0, age1, mask, mask1)
+        vel = history.velocities(vb)  # (A_MAX + 1, E, N, 2)
+        nbr_v = vel[age0, torch.arange(world.episodes)[:, None, None], torch.arange(n)[None, None, :]]
+    m = kept.to(world.dtype)
     rel_pos = sensed.rel_pos * m.unsqueeze(-1)
     dist = sensed.range * m
-    node = build_node(vb, world.last_action, world.z, world.slot, mask, dist, rel_pos)
-    edge = build_edges(mask, rel_pos, sensed.rel_heading * m, vb, nbr_v, nbr_z, world.d_pair * m)
-    return Obs(node.to(dtype), edge.to(dtype), mask)
+    node = build_node(vb, world.last_action, world.z, world.slot, kept, dist, rel_pos)
+    edge = build_edges(mask, rel_pos, sensed.rel_heading * m, vb, nbr_v, nbr_z, world.d_pair * m, age0)
+    return Obs(node.to(dtype), edge.to(dtype), mask, links)

@@ -5,18 +5,27 @@ from __future__ import annotations
 import torch
 
 from .actor import Actor
-from .observe import observe
+from .links import MessageHistory
+from .observe import body_velocity, observe
 
 
 class ActorPolicy:
+    """In a world with a radio, every robot acts on the copies of its neighbours' messages that the
+    radio delivered (trainer.links); otherwise on fresh ones."""
+
     def __init__(self, actor: Actor, name: str = "model"):
         self.actor, self.name = actor, name
         self.h: torch.Tensor | None = None
+        self.history: MessageHistory | None = None
 
     def reset(self, world) -> None:
         self.h = self.actor.initial_state(world.episodes, world.n)
+        radio = getattr(world, "radio", None)
+        self.history = None if radio is None else MessageHistory(world.episodes, world.n, self.actor.hidden)
 
     def act(self, world) -> torch.Tensor:
-        obs = observe(world)
-        mu, self.h = self.actor(obs.node, obs.edge, obs.mask, self.h)
+        obs = observe(world, history=self.history)
+        mu, self.h = self.actor(obs.node, obs.edge, obs.mask, self.h, obs.links)
+        if self.history is not None:
+            self.history.push(obs.links, body_velocity(world))
         return torch.tanh(mu).to(world.dtype)
