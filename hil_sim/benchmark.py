@@ -116,7 +116,8 @@ def format_table(n: int, results: list[ShapeResult], proto: EvalSpec,
                  label: str = "teacher", extra: dict[str, list[dict[str, float]]] | None = None) -> str:
     """One row per shape (plus any `extra` rows, e.g. the teacher beside a model), the thesis row
     beside each, then the mean."""
-    lines = [f"N = {n}: {proto.seeds} seeds x {proto.episodes} episodes, horizon {proto.horizon}",
+    radio = "" if proto.radio is None else f"; radio: {proto.radio.label()}"
+    lines = [f"N = {n}: {proto.seeds} seeds x {proto.episodes} episodes, horizon {proto.horizon}{radio}",
              f"{'shape':<16}{'policy':<18}" + "".join(f"{h:>12}" for h in _HEAD)]
     extra = extra or {}
     for k, r in enumerate(results):

@@ -9,13 +9,25 @@ import numpy as np
 
 from .benchmark import EvalSpec, ShapeResult, format_table, write_dump, write_json
 from .config import SensorNoise
+from .radio import RadioConfig
 from .scoring import score_episode, summarize
 from .templates import ShapeError, Template, builtin, validate_points
 
 
+def radio_from_args(args) -> RadioConfig | None:
+    """eval's radio flags: None when none is given (every message in its own tick, no cache)."""
+    flags = [getattr(args, f, None) for f in ("loss", "latency", "jitter")]
+    if all(f is None for f in flags) and not getattr(args, "free_clocks", False):
+        return None
+    loss, latency, jitter = (f or 0 for f in flags)
+    phase = bool(getattr(args, "free_clocks", False))
+    return RadioConfig(loss=loss, latency=latency, jitter=jitter, phase=phase)
+
+
 def spec_from_args(args) -> EvalSpec:
     noise = SensorNoise(*args.noise) if getattr(args, "noise", None) else None
-    return EvalSpec(args.n, seeds=args.seeds, episodes=args.episodes, horizon=args.horizon, noise=noise)
+    return EvalSpec(args.n, seeds=args.seeds, episodes=args.episodes, horizon=args.horizon, noise=noise,
+                    radio=radio_from_args(args))
 
 
 def report(args, results: list[ShapeResult], spec: EvalSpec, label: str, extra=None) -> None:

@@ -151,6 +151,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", required=True)
     _add_eval_args(p, n_default=None)
     p.add_argument("--card", default=None, help="write a Markdown model card with the measured table")
+    p.add_argument("--loss", type=float, default=None,
+                   help="radio: loss probability per message and receiver (any radio flag turns the "
+                        "radio on: boards use cached copies of late or lost messages, hil_sim.radio)")
+    p.add_argument("--latency", type=int, default=None, help="radio latency, ticks")
+    p.add_argument("--jitter", type=int, default=None, help="radio: extra latency uniform in 0..JITTER ticks")
+    p.add_argument("--free-clocks", action="store_true",
+                   help="radio: boards on free-running clocks (random phase, +-2%% drift)")
 
     p = sub.add_parser("robustness", help="the BENCHMARK protocol under radio and sensing faults")
     p.add_argument("--model", required=True)
