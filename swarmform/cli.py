@@ -165,6 +165,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--n", type=int, default=None, help="team size (default: the model's)")
     p.add_argument("--shape", default="all", help="comma-separated shapes or JSON files, or 'all'")
     p.add_argument("--cases", default=None, help="comma-separated case names (default: every case)")
+    p.add_argument("--refuse-late", action="store_true",
+                   help="also the first model under the rule before contract v2 (a message not in by "
+                        "its own tick's deadline is refused): what the message cache buys")
     p.add_argument("--seeds", type=int, default=5, help="seeds per shape")
     p.add_argument("--episodes", type=int, default=None, help="per seed (default: BENCHMARK's)")
     p.add_argument("--horizon", type=int, default=None, help="steps (default: BENCHMARK's)")

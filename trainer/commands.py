@@ -15,6 +15,7 @@ from swarmform.hil_sim.commands import report, spec_from_args
 from swarmform.hil_sim.templates import Template, resolve
 
 from .checkpoint import load_model
+from .contract import A_MAX
 from .policy import ActorPolicy
 from .teacher import SpringTeacher
 
@@ -123,6 +124,9 @@ def cmd_robustness(args) -> int:
     templates = resolve_many(args.shape, n)
     cases = CASES if not args.cases else [BY_NAME[c.strip()] for c in args.cases.split(",")]
     names = [Path(p).stem if k == 0 else f"{Path(p).stem}#{k}" for k, p in enumerate(paths)]
+    policies = [(name, actor, A_MAX) for name, (actor, _) in zip(names, loaded, strict=True)]
+    if args.refuse_late:  # the same first model under the rule before contract v2
+        policies.append((f"{names[0]}-refuse", loaded[0][0], 0))
     rows: dict[str, dict[str, dict[str, float]]] = {}
     doc = {"n": n, "shapes": [t.name for t in templates], "models": dict(zip(names, paths, strict=True)),
            "rows": {}}
@@ -131,8 +135,9 @@ def cmd_robustness(args) -> int:
         spec = EvalSpec(n, seeds=args.seeds, episodes=args.episodes, horizon=args.horizon,
                         noise=case.noise, radio=case.radio)
         rows[case.name] = {}
-        for name, (actor, _) in zip(names, loaded, strict=True):
-            res = run_protocol(ActorPolicy(actor), templates, spec, label=f"{case.name} {name}")
+        for name, actor, max_age in policies:
+            res = run_protocol(ActorPolicy(actor, max_age=max_age), templates, spec,
+                               label=f"{case.name} {name}")
             rows[case.name][name] = mean_row([r.metrics for r in res])
             doc["rows"].setdefault(case.name, {})[name] = {
                 "mean": rows[case.name][name], "shapes": {r.template.label: r.metrics for r in res}}

@@ -46,12 +46,14 @@ class Links:
         return hist[age, ei, ji]
 
 
-def route(ages: tuple[torch.Tensor, torch.Tensor], kept: torch.Tensor) -> tuple[torch.Tensor, ...]:
+def route(ages: tuple[torch.Tensor, torch.Tensor], kept: torch.Tensor,
+          max_age: int = A_MAX) -> tuple[torch.Tensor, ...]:
     """The world's raw ages (huge where no copy) and the kept-neighbour mask -> (age0, age1, mask0,
-    mask1), ages clipped to 0..A_MAX."""
+    mask1), ages clipped to 0..A_MAX.  max_age=0 is the rule of firmware before contract v2: a
+    message not in by its own tick's deadline is refused (the robustness table's baseline)."""
     a0, a1 = ages
-    mask0 = kept & (a0 <= A_MAX)
-    mask1 = mask0 & (a1 <= A_MAX)
+    mask0 = kept & (a0 <= max_age)
+    mask1 = mask0 & (a1 <= max_age)
     return a0.clamp(0, A_MAX), a1.clamp(0, A_MAX), mask0, mask1
 
 

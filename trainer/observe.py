@@ -14,7 +14,7 @@ import torch
 from swarmform.hil_sim import sensing
 from swarmform.hil_sim.world import World
 
-from .contract import K_MAX, build_edges, build_node, keep_nearest
+from .contract import A_MAX, K_MAX, build_edges, build_node, keep_nearest
 from .links import Links, MessageHistory, route
 
 
@@ -31,7 +31,7 @@ def body_velocity(world: World) -> torch.Tensor:
 
 
 def observe(world: World, k_max: int = K_MAX, dtype: torch.dtype = torch.float32,
-            history: MessageHistory | None = None) -> Obs:
+            history: MessageHistory | None = None, max_age: int = A_MAX) -> Obs:
     """Every robot's observation.  With `history` (and a world with a radio), each robot uses the
     copy of each neighbour's messages its cache holds: v_j from the layer-0 copy, msg_age its age,
     and a neighbour without a usable copy drops out of the edges (still sensed: node features)."""
@@ -44,7 +44,7 @@ def observe(world: World, k_max: int = K_MAX, dtype: torch.dtype = torch.float32
     if history is None:
         nbr_v = vb[:, None, :, :].expand(-1, n, -1, -1)
     else:
-        age0, age1, mask, mask1 = route(world.message_ages(), kept)
+        age0, age1, mask, mask1 = route(world.message_ages(), kept, max_age)
         links = history.links(age0, age1, mask, mask1)
         vel = history.velocities(vb)  # (A_MAX + 1, E, N, 2)
         nbr_v = vel[age0, torch.arange(world.episodes)[:, None, None], torch.arange(n)[None, None, :]]

@@ -5,16 +5,18 @@ from __future__ import annotations
 import torch
 
 from .actor import Actor
+from .contract import A_MAX
 from .links import MessageHistory
 from .observe import body_velocity, observe
 
 
 class ActorPolicy:
     """In a world with a radio, every robot acts on the copies of its neighbours' messages that the
-    radio delivered (trainer.links); otherwise on fresh ones."""
+    radio delivered (trainer.links), up to max_age ticks old (0: refuse late messages, the rule
+    before contract v2); otherwise on fresh ones."""
 
-    def __init__(self, actor: Actor, name: str = "model"):
-        self.actor, self.name = actor, name
+    def __init__(self, actor: Actor, name: str = "model", max_age: int = A_MAX):
+        self.actor, self.name, self.max_age = actor, name, max_age
         self.h: torch.Tensor | None = None
         self.history: MessageHistory | None = None
 
@@ -24,7 +26,7 @@ class ActorPolicy:
         self.history = None if radio is None else MessageHistory(world.episodes, world.n, self.actor.hidden)
 
     def act(self, world) -> torch.Tensor:
-        obs = observe(world, history=self.history)
+        obs = observe(world, history=self.history, max_age=self.max_age)
         mu, self.h = self.actor(obs.node, obs.edge, obs.mask, self.h, obs.links)
         if self.history is not None:
             self.history.push(obs.links, body_velocity(world))
