@@ -146,9 +146,9 @@ ERRORS: tuple[tuple[str, str], ...] = (
     ("RANGE", f"a count above its maximum; EPISODE team_size 0 or above {TEAM_MAX}, slot >= team_size; "
               "NEIGHBOUR_MSG layer > 1; ERROR code unknown"),
     ("NOSPACE", "(encoder only) the output buffer is too small"),
-    ("ORDER", "(board) a valid frame out of order: nothing but EPISODE before an episode, SENSE while a "
-              "tick runs, a message for another tick or a layer-0 message after its deadline, a frame "
-              "only a board sends"),
+    ("ORDER", "(board) a valid frame out of order: nothing but EPISODE (or HELLO) before an episode, "
+              "SENSE while a tick runs, a frame only a board sends; a late, early, repeated or "
+              "out-of-order NEIGHBOUR_MSG is not one (the board caches it)"),
     ("MODEL", "(board) a neighbour message whose encoding, fraction bits or length is not this model's"),
 )
 ERROR_CODE = {name: i for i, (name, _) in enumerate(ERRORS)}

@@ -1,7 +1,9 @@
 """The board's control tick (firmware/core/board.c) driven by protocol frames: its m0, m1 and
 action equal the policy's stages run on the contract's features (trainer.contract via
-test_obs.py's reference, the same exported C policy through toolchain.host.PolicyLib), late
-neighbours are dropped at the deadline, and bad or out-of-order frames get ERROR frames."""
+test_obs.py's reference, the same exported C policy through toolchain.host.PolicyLib), the layer
+goes on at the deadline without a neighbour that has no message, a late message is kept (never
+an ORDER error), and bad or out-of-order frames get ERROR frames.  The message cache and tick
+label in detail: test_board_cache.py."""
 
 from __future__ import annotations
 
@@ -135,9 +137,9 @@ def test_one_tick_equals_the_policy_on_the_contracts_features(built, seed, n):
     dt = policy.dtype
     order = rng.permutation(n)
     out = []
-    for j in order:  # from everyone sensed; those beyond K_MAX are ignored
+    for j in order:  # from everyone sensed; those beyond K_MAX are cached, not used
         out += b.feed("NEIGHBOUR_MSG", _msg(7, 0, int(r["msg_slot"][j]), m0_nbr[j], r, j, q), now=1)
-    assert lib.host_board_ignored() == n - len(keep)
+    assert lib.host_board_ignored() == 0
     mask = np.zeros(K, np.uint8)
     mask[:len(keep)] = valid[keep]
     e = np.zeros((K, edge.shape[1]), dt)
@@ -179,7 +181,7 @@ def test_alone_the_tick_runs_through(built):
                                                      ("ACTION", None)]
 
 
-def test_missing_m0_drops_the_neighbour_at_the_deadline(built):
+def test_missing_m0_drops_the_neighbour_at_the_deadline_and_a_late_one_is_kept(built):
     lib, _, q = built
     rng, r, team = _scene(4, 3)
     b = Board(lib)
@@ -191,8 +193,11 @@ def test_missing_m0_drops_the_neighbour_at_the_deadline(built):
     out = b.poll(100 + TIMEOUT)
     assert [n for n, _ in out] == ["NEIGHBOUR_MSG"] and out[0][1]["layer"] == 1
     late = b.feed("NEIGHBOUR_MSG", _msg(2, 0, int(r["msg_slot"][1]), one, r, 1, q), now=130)
-    assert late[0][0] == "ERROR" and late[0][1]["code"] == P.ERROR_CODE["ORDER"]  # too late: not used
+    assert late == []  # too late for this tick: cached for the next, no ERROR
+    assert b.feed("NEIGHBOUR_MSG", _msg(2, 0, int(r["msg_slot"][1]), one, r, 1, q), now=131) == []
+    assert lib.host_board_ignored() == 1  # the repeat
     assert [n for n, _ in b.poll(100 + 2 * TIMEOUT)] == ["ACTION"]
+    assert lib.host_board_errors() == 0
 
 
 def test_deadline_survives_the_millisecond_counter_wrapping(built):
@@ -202,7 +207,8 @@ def test_deadline_survives_the_millisecond_counter_wrapping(built):
     b.feed("EPISODE", _episode(r, team))
     b.feed("SENSE", _sense(r, 3), now=2**32 - 5)  # the deadline wraps past zero
     assert b.poll(2**32 - 1) == [] and b.poll(TIMEOUT - 6) == []
-    assert [v["layer"] for _, v in b.poll(TIMEOUT - 5)] == [1]
+    out = b.poll(TIMEOUT - 5)  # no neighbour in layer 0: stage c has nobody to wait for
+    assert [(n, v.get("layer")) for n, v in out] == [("NEIGHBOUR_MSG", 1), ("ACTION", None)]
 
 
 def test_bad_and_out_of_order_frames_get_errors_and_are_counted(built):

@@ -245,11 +245,11 @@ def _bad_inputs():
         _body(0x05, b"\x00" * 13),  # ACTION too long
         ep,
         P.encode("ACTION", {"tick": 1, "u": 0.0, "w": 0.0}),  # a board's own frame
-        msg(),  # before SENSE
+        msg(),  # before SENSE: cached for the tick
         sense,
         sense,  # the tick is running
-        msg(tick=8),  # wrong tick
-        msg(sender=9),  # not sensed: ignored
+        msg(tick=8),  # a sender whose clock runs ahead: cached (replaces the first copy)
+        msg(sender=9),  # not sensed: cached too (it may be kept next tick)
         msg(payload=P.encode_message(0, list(range(H)), frac=8, z=z, v_body=[0, 0], slot=1)),  # Q16
         msg(payload=P.encode_message(0, [0.5] * 8, z=z, v_body=[0, 0], slot=1)),  # wrong count
         msg(payload=P.encode_message(1, [0.5] * H)),  # layer-1 layout on layer 0
@@ -286,7 +286,7 @@ def test_errors_are_the_same_from_python_and_native(exports, gcc):
     codes = {P.ERRORS[c][0] for c in kinds}
     assert {"COBS", "OVERSIZE", "SHORT", "CRC", "VERSION", "TYPE", "LENGTH", "RANGE", "ORDER",
             "MODEL"} <= codes, codes
-    assert nat.ignored == 3 and nat.errors > 100
+    assert nat.ignored == 6 and nat.errors > 100  # repeats and older copies, never ERROR
 
 
 # ---- the deadline path --------------------------------------------------------------------------------
@@ -314,8 +314,8 @@ def test_a_missing_m0_is_dropped_at_the_deadline_alike(exports, gcc):
         assert eng.poll(100 + TIMEOUT - 1) == []
         out += eng.poll(100 + TIMEOUT)  # m1 without the late neighbour
         assert [(n, v.get("layer")) for n, v in _decode_all(out)][-1] == ("NEIGHBOUR_MSG", 1)
-        err = eng.feed(m0[late], 100 + TIMEOUT + 1)  # too late: ORDER
-        assert P.decode(err[0])[1]["code"] == P.ERROR_CODE["ORDER"]
+        # too late for this tick: cached for the next one, never an ERROR
+        assert eng.feed(m0[late], 100 + TIMEOUT + 1) == []
         m1 = P.encode("NEIGHBOUR_MSG", {"tick": 3, "layer": 1, "sender": slots[ids[0]],
                                         "payload": P.encode_message(1, [0.3] * H)})
         out += eng.feed(m1, 100 + TIMEOUT + 2)
@@ -323,7 +323,7 @@ def test_a_missing_m0_is_dropped_at_the_deadline_alike(exports, gcc):
         out += eng.poll(100 + 2 * TIMEOUT)  # ACTION without the m1s still missing
         results[backend] = _decode_all(out)
         assert [n for n, _ in results[backend]] == ["NEIGHBOUR_MSG"] * 2 + ["ACTION"]
-        assert eng.errors == 1
+        assert eng.errors == 0
     for (na, va), (_, vb) in zip(results["onnx"], results["native"], strict=True):
         if na == "ACTION":
             np.testing.assert_allclose([va["u"], va["w"]], [vb["u"], vb["w"]], atol=1e-5)

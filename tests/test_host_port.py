@@ -137,7 +137,8 @@ def test_silent_neighbours_are_dropped_at_the_deadline(built):
         assert link.frame()[1]["layer"] == 1
         name, v = link.frame()
         waited = time.monotonic() - t
-        # at least the two 50 ms layer deadlines; no upper bound: link.frame()'s hang guard is it
-        assert name == "ACTION" and v["tick"] == 5 and waited >= 0.09
+        # at least the 50 ms layer-0 deadline (layer 1 waits for no one when nobody made layer 0);
+        # no upper bound: link.frame()'s hang guard is it
+        assert name == "ACTION" and v["tick"] == 5 and waited >= 0.045
     finally:
         stop_processes(procs)

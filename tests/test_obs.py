@@ -1,6 +1,6 @@
 """The C observation builder (firmware/core/obs.c) against the contract's Python definition
-(trainer.contract.build_node / build_edges / keep_nearest) on random robots, including more
-neighbours than K_MAX, equal distances, missing messages and slots outside the team."""
+(trainer.contract.build_node / build_edges / keep_nearest / with_age) on random robots, including
+more neighbours than K_MAX, equal distances, missing messages and slots outside the team."""
 
 from __future__ import annotations
 
@@ -126,6 +126,23 @@ def test_broken_readings_are_never_neighbours(clib):
     keep, node, edge, _ = c_observe(clib, r)
     assert 2 not in keep and 4 not in keep and len(keep) == 4
     assert np.isfinite(node).all() and np.isfinite(edge).all()
+
+
+def test_set_age_is_the_contracts_with_age(clib):
+    """obs_set_age writes msg_age as with_age does (age / A_MAX where masked, 0 elsewhere), bit
+    for bit, and leaves every other feature alone."""
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        edge = rng.normal(0, 1, (K, ED)).astype(F32)
+        age = rng.integers(0, contract.A_MAX + 1, K).astype(U8)
+        mask = (rng.random(K) < 0.6).astype(U8)
+        got = edge.copy()
+        clib.obs_set_age(_p(got), _p(age), _p(mask))
+        want = contract.with_age(torch.from_numpy(edge), torch.from_numpy(age.astype(np.int64)),
+                                 torch.from_numpy(mask.astype(bool))).numpy()
+        np.testing.assert_array_equal(got, want)
+        np.testing.assert_array_equal(got[:, :-1], edge[:, :-1])
+    assert set(np.unique(got[:, -1])) <= {0.0, F32(1 / 3), F32(2 / 3), 1.0}
 
 
 def test_quantize_matches_the_int8_boards_form(clib):

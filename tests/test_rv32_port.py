@@ -164,10 +164,11 @@ def test_emulated_board_runs_ticks_like_the_host(built, tmp_path):
             tick(t)
         assert_bad_frames_answered(links[0])  # corrupt input: ERROR frames, and it goes on
         tick(3)
-        # neighbours that never answer: the mtime clock brings both layer deadlines (5 s each)
+        # neighbours that never answer: the mtime clock brings the layer-0 deadline (5 s); layer 1
+        # then waits for no one
         start = time.monotonic()
         got = _lone_tick(links[0], scenes[0][0], 5)
-        print(f"int8 tick 5, no neighbour answers: {time.monotonic() - start:.1f} s (two 5 s deadlines), "
+        print(f"int8 tick 5, no neighbour answers: {time.monotonic() - start:.1f} s (one 5 s deadline), "
               f"action {got}")
         np.testing.assert_array_equal(got, want_lone)
         assert procs[0].poll() is None

@@ -11,6 +11,10 @@
 
 #define H POLICY_HIDDEN
 #define K POLICY_K_MAX
+#define HAVE(layer) (1u << (layer)) /* board_entry_t.have's bit for a layer */
+
+/* One gather buffer serves both layers' messages, and every kept neighbour can have an entry. */
+typedef char board_require_sizes[POLICY_MSG0_LEN == H && POLICY_MSG1_LEN == H && BOARD_CACHE > K ? 1 : -1];
 
 void board_init(board_t *b, uint32_t board_id, uint32_t layer_timeout_ms)
 {
@@ -83,15 +87,171 @@ static size_t send_msg(board_t *b, int layer, const policy_msg_t *m, uint8_t *ou
     return emit(&f, out, cap);
 }
 
-static int all_in(const uint8_t *have, int k)
+/* ---- the message cache (board.h) ---------------------------------------------------------- */
+static board_entry_t *find(board_t *b, unsigned sender)
+{
+    int i;
+    for (i = 0; i < BOARD_CACHE; ++i) {
+        if (b->cache[i].have && b->cache[i].sender == sender) {
+            return &b->cache[i];
+        }
+    }
+    return NULL;
+}
+
+static uint32_t newest(const board_entry_t *e)
+{
+    if (!(e->have & HAVE(1))) {
+        return e->tick[0];
+    }
+    if (!(e->have & HAVE(0))) {
+        return e->tick[1];
+    }
+    return e->tick[0] > e->tick[1] ? e->tick[0] : e->tick[1];
+}
+
+static int is_kept(const board_t *b, unsigned sender)
 {
     int r;
-    for (r = 0; r < k; ++r) {
-        if (!have[r]) {
+    for (r = 0; r < b->k; ++r) {
+        if (b->nbr[b->keep[r]].id == sender) {
+            return 1;
+        }
+    }
+    return 0;
+}
+
+/* Where a new sender goes: a free entry, else, among the senders this board did not keep at its
+ * last SENSE, the one whose newest message is oldest (ties to the lowest sender id, so the choice
+ * depends on what was heard, not on where it was stored).  BOARD_CACHE > POLICY_K_MAX, so there is
+ * always such an entry: a kept neighbour's messages are never evicted. */
+static board_entry_t *victim(board_t *b)
+{
+    board_entry_t *v = NULL;
+    int i;
+    for (i = 0; i < BOARD_CACHE; ++i) {
+        board_entry_t *e = &b->cache[i];
+        if (!e->have) {
+            return e;
+        }
+        if (is_kept(b, e->sender)) {
+            continue;
+        }
+        if (!v || newest(e) < newest(v) || (newest(e) == newest(v) && e->sender < v->sender)) {
+            v = e;
+        }
+    }
+    return v;
+}
+
+/* Ticks between a message and label t; 0 for a sender whose clock runs ahead of this board's. */
+static uint32_t age(uint32_t t, uint32_t sent) { return sent > t ? 0 : t - sent; }
+
+/* Whether a layer message of sender tick `tick` replaces what e holds: nothing of that layer yet,
+ * newer, or the cached one expired (a sender that restarted its clock counts again). */
+static int takes(const board_t *b, const board_entry_t *e, int layer, uint32_t tick)
+{
+    if (!e || !(e->have & HAVE(layer))) {
+        return 1;
+    }
+    return tick > e->tick[layer] || age(b->tick, e->tick[layer]) > POLICY_A_MAX;
+}
+
+static void store(board_t *b, board_entry_t *e, const proto_nbr_msg_t *m, const proto_msg_t *msg,
+                  const policy_msg_t *v)
+{
+    int layer = m->layer;
+    if (!e) {
+        e = victim(b);
+        memset(e, 0, sizeof *e); /* nothing of an evicted sender may pass for the new one's */
+        e->sender = m->sender;
+    }
+    memcpy(e->m[layer], v, sizeof e->m[layer]);
+    e->tick[layer] = m->tick;
+    e->have |= HAVE(layer);
+    if (layer == 0) {
+        memcpy(e->msg0.z, msg->z, sizeof e->msg0.z);
+        memcpy(e->msg0.v_body, msg->v_body, sizeof e->msg0.v_body);
+        e->msg0.slot = msg->slot;
+    }
+    b->heard_max = m->tick > b->heard_max ? m->tick : b->heard_max; /* the next label catches up */
+}
+
+/* Kept neighbour r's cached layer message if it is at most A_MAX old (its age into *a), else NULL. */
+static const board_entry_t *usable(board_t *b, int r, int layer, uint8_t *a)
+{
+    const board_entry_t *e = find(b, b->nbr[b->keep[r]].id);
+    uint32_t n;
+    *a = 0;
+    if (!e || !(e->have & HAVE(layer))) {
+        return NULL;
+    }
+    n = age(b->tick, e->tick[layer]);
+    if (n > POLICY_A_MAX) {
+        return NULL;
+    }
+    *a = (uint8_t)n;
+    return e;
+}
+
+/* Whether a layer can go on before its deadline: every neighbour it would use (layer 0: the kept
+ * ones; layer 1: those in layer 0) has a message of this tick or later. */
+static int layer_in(board_t *b, int layer)
+{
+    int r;
+    for (r = 0; r < b->k; ++r) {
+        const board_entry_t *e;
+        if (layer == 1 && !b->mask[r]) {
+            continue;
+        }
+        e = find(b, b->nbr[b->keep[r]].id);
+        if (!e || !(e->have & HAVE(layer)) || e->tick[layer] < b->tick) {
             return 0;
         }
     }
     return 1;
+}
+
+/* ---- the stages ----------------------------------------------------------------------------- */
+/* Stage b's inputs from the cache: edge rows, mask, msg_age (layer 0's) and the gathered m0. */
+static void gather0(board_t *b)
+{
+    uint8_t a[K];
+    int r;
+    memset(b->scratch, 0, sizeof b->scratch);
+    memset(b->mask, 0, sizeof b->mask);
+    memset(b->m_nbr, 0, sizeof b->m_nbr); /* absent rows are zero, as the contract pads them */
+    memset(a, 0, sizeof a);
+    for (r = 0; r < b->k; ++r) {
+        const board_entry_t *e = usable(b, r, 0, &a[r]);
+        if (e && obs_edge(b->vel_body, &b->nbr[b->keep[r]], &e->msg0, b->episode.d_row,
+                          b->episode.team_size, b->scratch + r * POLICY_EDGE_DIM)) {
+            b->mask[r] = 1;
+            memcpy(b->m_nbr + r * H, e->m[0], sizeof e->m[0]);
+        }
+    }
+    obs_set_age(b->scratch, a, b->mask);
+    policy_edges_in(b->scratch, b->edge);
+}
+
+/* Stage c's: mask1 (in layer 0 and a usable m1), stage b's edges with layer 1's msg_age (quantized
+ * again through the door, so every scheme sees it in its own form), the gathered m1. */
+static void gather1(board_t *b, uint8_t mask1[K])
+{
+    uint8_t a[K];
+    int r;
+    memset(mask1, 0, K);
+    memset(b->m_nbr, 0, sizeof b->m_nbr);
+    memset(a, 0, sizeof a);
+    for (r = 0; r < b->k; ++r) {
+        const board_entry_t *e = b->mask[r] ? usable(b, r, 1, &a[r]) : NULL;
+        if (e) {
+            mask1[r] = 1;
+            memcpy(b->m_nbr + r * H, e->m[1], sizeof e->m[1]);
+        }
+    }
+    obs_set_age(b->scratch, a, mask1);
+    policy_edges_in(b->scratch, b->edge);
 }
 
 static size_t finish_m1(board_t *b, uint8_t *out, size_t cap)
@@ -99,11 +259,8 @@ static size_t finish_m1(board_t *b, uint8_t *out, size_t cap)
     uint8_t mask1[K];
     policy_act_t act[POLICY_ACT_DIM];
     proto_frame_t f;
-    int r;
-    for (r = 0; r < K; ++r) {
-        mask1[r] = (uint8_t)(b->mask[r] && b->have1[r]); /* dropped from layer 1 if m1 is late */
-    }
-    policy_stage_c(b->m1_own, b->m1_nbr, b->edge, mask1, b->h, act, &b->work);
+    gather1(b, mask1);
+    policy_stage_c(b->m1_own, b->m_nbr, b->edge, mask1, b->h, act, &b->work);
     policy_action_out(act, b->prev_action);
     memset(&f, 0, sizeof f);
     f.type = PROTO_T_ACTION;
@@ -117,19 +274,18 @@ static size_t finish_m1(board_t *b, uint8_t *out, size_t cap)
 static size_t finish_m0(board_t *b, uint32_t now_ms, uint8_t *out, size_t cap)
 {
     size_t n;
-    obs_edges(b->vel_body, b->nbr, b->keep, b->k, b->msg0, b->have0, b->episode.d_row,
-              b->episode.team_size, b->scratch, b->mask);
-    policy_edges_in(b->scratch, b->edge);
-    policy_stage_b(b->m0_own, b->m0_nbr, b->edge, b->mask, b->m1_own, &b->work);
+    gather0(b);
+    policy_stage_b(b->m0_own, b->m_nbr, b->edge, b->mask, b->m1_own, &b->work);
     n = send_msg(b, 1, b->m1_own, out, cap);
     b->phase = BOARD_WAIT_M1;
     b->deadline_ms = now_ms + b->layer_timeout_ms;
-    if (all_in(b->have1, b->k)) {
+    if (layer_in(b, 1)) { /* every m1 is in already (those neighbours were faster) */
         n += finish_m1(b, out + n, cap - n);
     }
     return n;
 }
 
+/* ---- frames ----------------------------------------------------------------------------------- */
 static size_t on_episode(board_t *b, const proto_episode_t *e, uint8_t *out, size_t cap)
 {
     if (e->team_size > PROTO_TEAM_MAX) {
@@ -138,8 +294,21 @@ static size_t on_episode(board_t *b, const proto_episode_t *e, uint8_t *out, siz
     b->episode = *e;
     memset(b->h, 0, sizeof b->h);
     memset(b->prev_action, 0, sizeof b->prev_action);
+    memset(b->cache, 0, sizeof b->cache); /* another episode: other slots, other clocks */
+    b->tick = b->heard_max = 0;
+    b->ticked = 0;
     b->phase = BOARD_WAIT_SENSE;
     return 0;
+}
+
+/* The Lamport label of a SENSE: never behind the previous label + 1 nor behind any tick heard. */
+static uint32_t label(const board_t *b, uint32_t sensed)
+{
+    uint32_t t = sensed;
+    if (b->ticked && t < b->tick + 1) {
+        t = b->tick + 1;
+    }
+    return t > b->heard_max ? t : b->heard_max;
 }
 
 static size_t on_sense(board_t *b, const proto_sense_t *s, uint32_t now_ms, uint8_t *out, size_t cap)
@@ -149,7 +318,8 @@ static size_t on_sense(board_t *b, const proto_sense_t *s, uint32_t now_ms, uint
     if (b->phase != BOARD_WAIT_SENSE) {
         return error(b, PROTO_E_ORDER, PROTO_T_SENSE, PROTO_SENSE_TICK_F, out, cap);
     }
-    b->tick = s->tick;
+    b->tick = label(b, s->tick);
+    b->ticked = 1;
     memcpy(b->vel_body, s->vel_body, sizeof b->vel_body);
     for (i = 0; i < s->n_nbr; ++i) {
         b->nbr[i].id = s->nbr[i].id;
@@ -157,52 +327,46 @@ static size_t on_sense(board_t *b, const proto_sense_t *s, uint32_t now_ms, uint
         b->nbr[i].rel_heading = s->nbr[i].rel_heading;
     }
     b->k = obs_keep_nearest(b->nbr, s->n_nbr, b->keep);
-    memset(b->have0, 0, sizeof b->have0);
-    memset(b->have1, 0, sizeof b->have1);
-    memset(b->m0_nbr, 0, sizeof b->m0_nbr);
-    memset(b->m1_nbr, 0, sizeof b->m1_nbr);
     obs_node(b->vel_body, b->prev_action, b->episode.z, b->episode.slot, b->nbr, b->keep, b->k, node);
     policy_node_in(node, b->node);
     policy_stage_a(b->node, b->m0_own, &b->work);
     b->phase = BOARD_WAIT_M0;
     b->deadline_ms = now_ms + b->layer_timeout_ms;
     i = (int)send_msg(b, 0, b->m0_own, out, cap);
-    if (b->k == 0) {
+    if (layer_in(b, 0)) { /* alone, or every m0 arrived before this SENSE */
         return (size_t)i + finish_m0(b, now_ms, out + i, cap - (size_t)i);
     }
     return (size_t)i;
 }
 
+/* A neighbour's message, in any phase of an episode: cached, and the waiting layer goes on if it
+ * completed it.  It is decoded first, so a bad one is answered ERROR even when it repeats a good
+ * one, and never touches the cache.  m->layer is 0 or 1 (proto_decode answers RANGE to others). */
 static size_t on_message(board_t *b, const proto_nbr_msg_t *m, uint32_t now_ms, uint8_t *out, size_t cap)
 {
     proto_msg_t msg;
     proto_status_t st;
-    int r, layer = m->layer;
-    int want = b->phase == BOARD_WAIT_M0 || (b->phase == BOARD_WAIT_M1 && layer == 1);
-    if (!want || m->tick != b->tick) {
-        return error(b, PROTO_E_ORDER, PROTO_T_NEIGHBOUR_MSG, PROTO_NEIGHBOUR_MSG_TICK_F, out, cap);
+    policy_msg_t v[H];
+    board_entry_t *e;
+    if (proto_msg_decode(m->layer, m->payload, m->payload_len, &msg, &st) != PROTO_E_OK) {
+        return error(b, st.code, PROTO_T_NEIGHBOUR_MSG, PROTO_NEIGHBOUR_MSG_R_BYTE_F, out, cap);
     }
-    for (r = 0; r < b->k && b->nbr[b->keep[r]].id != m->sender; ++r) {
+    if (policy_msg_in(m->layer, &msg, v) != PROTO_E_OK) {
+        return error(b, PROTO_E_MODEL, PROTO_T_NEIGHBOUR_MSG, PROTO_NEIGHBOUR_MSG_R_BYTE_F, out, cap);
     }
-    if (r == b->k || (layer == 0 ? b->have0[r] : b->have1[r])) {
+    e = find(b, m->sender);
+    if (m->sender == b->episode.slot || !takes(b, e, m->layer, m->tick)) {
         ++b->ignored;
         return 0;
     }
-    if (proto_msg_decode(layer, m->payload, m->payload_len, &msg, &st) != PROTO_E_OK) {
-        return error(b, st.code, PROTO_T_NEIGHBOUR_MSG, PROTO_NEIGHBOUR_MSG_R_BYTE_F, out, cap);
+    store(b, e, m, &msg, v);
+    if (b->phase == BOARD_WAIT_M0 && layer_in(b, 0)) {
+        return finish_m0(b, now_ms, out, cap);
     }
-    if (policy_msg_in(layer, &msg, (layer == 0 ? b->m0_nbr : b->m1_nbr) + r * H) != PROTO_E_OK) {
-        return error(b, PROTO_E_MODEL, PROTO_T_NEIGHBOUR_MSG, PROTO_NEIGHBOUR_MSG_R_BYTE_F, out, cap);
+    if (b->phase == BOARD_WAIT_M1 && layer_in(b, 1)) {
+        return finish_m1(b, out, cap);
     }
-    if (layer == 1) {
-        b->have1[r] = 1;
-        return (b->phase == BOARD_WAIT_M1 && all_in(b->have1, b->k)) ? finish_m1(b, out, cap) : 0;
-    }
-    memcpy(b->msg0[r].z, msg.z, sizeof msg.z);
-    memcpy(b->msg0[r].v_body, msg.v_body, sizeof msg.v_body);
-    b->msg0[r].slot = msg.slot;
-    b->have0[r] = 1;
-    return all_in(b->have0, b->k) ? finish_m0(b, now_ms, out, cap) : 0;
+    return 0;
 }
 
 size_t board_on_frame(board_t *b, const uint8_t *wire, size_t len, uint32_t now_ms, uint8_t *out,

@@ -1,19 +1,51 @@
 /*
  * board.h - one board's control tick as a state machine over protocol frames.
  *
- *   NO_EPISODE --EPISODE--> WAIT_SENSE --SENSE--> (node features, stage a, send m0) WAIT_M0
- *   WAIT_M0 --every kept neighbour's m0, or the deadline--> (edges, stage b, send m1) WAIT_M1
- *   WAIT_M1 --every m1, or the deadline--> (stage c, send ACTION) WAIT_SENSE
- * A neighbour whose message has not arrived by the deadline is dropped from that layer (mask 0),
- * never waited on.  A layer-1 message that arrives while this board still waits for m0 is kept
- * for later (its sender was faster).  Robot ids are slots: a SENSE id, a message's sender and
- * own slot name the same robots.  Bad frames and valid frames out of order are answered with an
- * ERROR frame and counted, never acted on; messages from robots this board did not keep (beyond
- * K_MAX, or unsensed: a radio hears everyone) are ignored and counted apart.  A HELLO received
- * (any field values) is answered with this board's HELLO, in any phase.
+ *   NO_EPISODE --EPISODE--> WAIT_SENSE --SENSE--> (label, node features, stage a, send m0) WAIT_M0
+ *   WAIT_M0 --every kept neighbour's fresh m0, or the deadline--> (edges, stage b, send m1) WAIT_M1
+ *   WAIT_M1 --every used neighbour's fresh m1, or the deadline--> (stage c, send ACTION) WAIT_SENSE
+ *
+ * The tick label is a Lamport clock, so a swarm whose boards sense at slightly different times
+ * still agrees on what "this tick" means: on SENSE, label = the SENSE tick, raised to the previous
+ * label + 1 (if this board already ticked this episode) and to the highest sender tick stored since
+ * EPISODE.  In lockstep (the world sends every SENSE tick) it is exactly the SENSE tick.  b->tick
+ * is the label; own messages and the ACTION carry it.
+ *
+ * Neighbour messages go into a cache, not into the running tick: per sender, the latest layer-0
+ * message (sender tick, m0, z, v_body, slot) and the latest layer-1 message (sender tick, m1).  A
+ * NEIGHBOUR_MSG is taken in every phase but NO_EPISODE and never answered ORDER: a radio or serial
+ * link delivers late, early, twice and out of order, and each of those is an ordinary event.  It
+ * replaces the cached message of its layer when there is none, when its sender tick is greater,
+ * or when the cached one expired (label - its tick > POLICY_A_MAX: a sender that restarted counts
+ * again); otherwise (a repeat, an older message overtaken on the way, or own slot) it is ignored
+ * and counted in `ignored`.  Senders this board does not keep this tick are cached too (they may be
+ * kept next tick); a new sender in a full cache evicts, among the senders not kept at the last
+ * SENSE, the entry whose newest message is oldest (ties: the lowest sender id), so a kept
+ * neighbour's messages are never evicted.  EPISODE empties the cache and resets the label.
+ *
+ * Using the cache at label t: a kept neighbour is in layer 0 (mask 1) iff it has a layer-0
+ * message at most POLICY_A_MAX ticks old (age = t - sender tick, 0 for a sender whose clock runs
+ * ahead) from a slot in the team; its edge row is built from that message and carries its age
+ * (msg_age).  In layer 1 (stage c) iff it is in layer 0 and has a layer-1 message at most
+ * POLICY_A_MAX old; stage c's edges are stage b's with msg_age set to that message's age.  A layer
+ * waits until every neighbour it uses has a message of sender tick >= t (layer 1 with nobody in
+ * layer 0 waits for nothing), or until the deadline: a neighbour that missed it is used with its
+ * older cached message, or dropped if that is too old or absent; never waited on longer.  Robot ids
+ * are slots: a SENSE id, a message's sender and own slot name the same robots.  Bad frames (a
+ * message that does not decode or is not this model's, even a repeat; a SENSE while a tick runs;
+ * anything but EPISODE or HELLO before an episode) are answered with an ERROR frame and counted,
+ * never acted on.  A HELLO received (any field values) is answered with this board's HELLO, in any
+ * phase.
  *
  * Everything lives in the caller's board_t (no static state, no malloc); the output of each call
  * is wire bytes (COBS frames, 0x00-delimited) written to the caller's buffer.
+ *
+ * RAM, measured for the RP2040 (n10 int8 export, K_MAX 16, hidden 32; arm-none-eabi-gcc
+ * -mcpu=cortex-m0plus -mthumb -O2, a probe file of `char x[sizeof(board_t)]` arrays read with
+ * arm-none-eabi-nm -S; firmware/README.md has the command): sizeof(board_t) = 11,080 B, of which
+ * the cache is 5,376 B (BOARD_CACHE 32 x 168 B an entry) and the gathered neighbour messages
+ * 1,024 B; the per-tick arrays they replace took 2,528 B (board_t was 7,200 B).  f32 on the host:
+ * 18,272 B, the cache 9,472 B.
  */
 #ifndef BOARD_H
 #define BOARD_H
@@ -29,7 +61,26 @@
 /* the most wire bytes one call can emit: m0, m1, ACTION (no neighbours), or one ERROR */
 #define BOARD_OUT_MAX (3 * PROTO_WIRE_MAX)
 
+/* Cache entries: one per sender heard recently.  K_MAX + 4: the K_MAX kept neighbours are never
+ * evicted, and 4 more hold senders about to be kept (a robot crossing into the nearest K_MAX) and
+ * early messages.  Teams of up to BOARD_CACHE + 1 robots never evict at all, which is where the
+ * batched model (hil_sim.radio, no eviction) equals a board exactly; in a crowd of more, a sender
+ * that becomes kept may have had its last message evicted and counts as silent for that tick.
+ * -DBOARD_CACHE overrides it (> POLICY_K_MAX). */
+#ifndef BOARD_CACHE
+#define BOARD_CACHE (POLICY_K_MAX + 4)
+#endif
+
 typedef enum { BOARD_NO_EPISODE, BOARD_WAIT_SENSE, BOARD_WAIT_M0, BOARD_WAIT_M1 } board_phase_t;
+
+/* One sender's latest message of each layer (have bit l: layer l cached; have 0: a free entry). */
+typedef struct {
+    uint32_t tick[2]; /* the sender's tick of the layer-0 / layer-1 message */
+    obs_msg0_t msg0;  /* z, v_body, slot of the layer-0 message */
+    policy_msg_t m[2][POLICY_HIDDEN];
+    uint8_t sender;
+    uint8_t have;
+} board_entry_t;
 
 typedef struct {
     board_phase_t phase;
@@ -37,22 +88,25 @@ typedef struct {
     uint32_t layer_timeout_ms; /* how long one layer waits for neighbours */
     uint32_t deadline_ms;
     uint32_t errors;  /* ERROR frames sent */
-    uint32_t ignored; /* messages from robots not kept this tick, or repeated */
-    uint32_t tick;
+    uint32_t ignored;   /* messages not cached: repeated, older than the cached one, or own */
+    uint32_t tick;      /* this tick's label */
+    uint32_t heard_max; /* highest sender tick cached since EPISODE */
+    uint8_t ticked;     /* a SENSE ran this episode: the label moves on from tick */
     proto_episode_t episode;
     float vel_body[2];
     float prev_action[2];
     obs_nbr_t nbr[PROTO_SENSE_MAX_COUNT];
     uint8_t keep[POLICY_K_MAX];
     int k;
-    obs_msg0_t msg0[POLICY_K_MAX];
-    uint8_t have0[POLICY_K_MAX], have1[POLICY_K_MAX];
-    uint8_t mask[POLICY_K_MAX]; /* stage b: kept, m0 arrived, sender in the team */
+    uint8_t mask[POLICY_K_MAX]; /* stage b: kept, a usable m0 cached, sender in the team */
     policy_feat_t node[POLICY_NODE_DIM];
     policy_feat_t edge[POLICY_K_MAX * POLICY_EDGE_DIM];
-    float scratch[POLICY_K_MAX * POLICY_EDGE_DIM]; /* float features before int8 quantization */
+    float scratch[POLICY_K_MAX * POLICY_EDGE_DIM]; /* float features, kept for stage c's msg_age */
     policy_msg_t m0_own[POLICY_MSG0_LEN], m1_own[POLICY_MSG1_LEN];
-    policy_msg_t m0_nbr[POLICY_K_MAX * POLICY_MSG0_LEN], m1_nbr[POLICY_K_MAX * POLICY_MSG1_LEN];
+    /* the running stage's neighbour messages, gathered from the cache into the K_MAX rows the
+     * policy takes (stage b's m0, then stage c's m1: one buffer serves both) */
+    policy_msg_t m_nbr[POLICY_K_MAX * POLICY_HIDDEN];
+    board_entry_t cache[BOARD_CACHE];
     policy_state_t h[POLICY_HIDDEN];
     policy_work_t work;
 } board_t;
@@ -71,7 +125,7 @@ size_t board_on_frame(board_t *b, const uint8_t *wire, size_t len, uint32_t now_
  * rejected itself (a frame dropped by proto_rx_push for its size), counted like the board's own. */
 size_t board_reject(board_t *b, int code, int about, unsigned field, uint8_t *out, size_t cap);
 
-/* Call often: past the deadline, a waiting layer goes on without the missing neighbours. */
+/* Call often: past the deadline, a waiting layer goes on with what the cache holds. */
 size_t board_poll(board_t *b, uint32_t now_ms, uint8_t *out, size_t cap);
 
 #endif /* BOARD_H */

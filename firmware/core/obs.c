@@ -11,6 +11,8 @@
  * built for another size must not compile against this firmware. */
 typedef char obs_require_latent_dim[POLICY_NODE_Z_SIZE == PROTO_LATENT_DIM &&
                                     POLICY_EDGE_Z_SRC_SIZE == PROTO_LATENT_DIM ? 1 : -1];
+/* obs_set_age writes one msg_age number per row (contract v2's last edge feature). */
+typedef char obs_require_one_age[POLICY_EDGE_MSG_AGE_SIZE == 1 ? 1 : -1];
 
 static float clampf(float x, float lo, float hi) { return x < lo ? lo : (x > hi ? hi : x); }
 
@@ -95,51 +97,70 @@ void obs_node(const float vel_body[2], const float prev_action[2], const float z
     }
 }
 
+int obs_edge(const float vel_body[2], const obs_nbr_t *n, const obs_msg0_t *m, const float *d_row,
+             int team_size, float *e)
+{
+    float px = n->rel_pos[0], py = n->rel_pos[1], dist, safe, ch, sh, d_des, err, w, vjx, vjy;
+    int q;
+    if (m->slot >= team_size) { /* no desired distance to it: not a member of this formation */
+        return 0;
+    }
+    dist = sqrtf(px * px + py * py);
+    safe = dist > 1e-9f ? dist : 1e-9f;
+    ch = cosf(n->rel_heading);
+    sh = sinf(n->rel_heading);
+    d_des = d_row[m->slot]; /* D[rho_j, rho_i]: own row, the sender's column (D is symmetric) */
+    err = dist - d_des;
+    w = POLICY_WORLD_D / (d_des > POLICY_WORLD_D ? d_des : POLICY_WORLD_D);
+    w = w * w;
+    /* rel_vel: the sender's body-frame velocity rotated into i's frame, minus own */
+    vjx = ch * m->v_body[0] - sh * m->v_body[1];
+    vjy = sh * m->v_body[0] + ch * m->v_body[1];
+    e[POLICY_EDGE_REL_POS_OFFSET] = px / POLICY_EDGE_REL_POS_SCALE;
+    e[POLICY_EDGE_REL_POS_OFFSET + 1] = py / POLICY_EDGE_REL_POS_SCALE;
+    e[POLICY_EDGE_DIST_OFFSET] = dist / POLICY_EDGE_DIST_SCALE;
+    e[POLICY_EDGE_BEARING_OFFSET] = (py / safe) / POLICY_EDGE_BEARING_SCALE;     /* sin */
+    e[POLICY_EDGE_BEARING_OFFSET + 1] = (px / safe) / POLICY_EDGE_BEARING_SCALE; /* cos */
+    e[POLICY_EDGE_REL_HEADING_OFFSET] = sh / POLICY_EDGE_REL_HEADING_SCALE;
+    e[POLICY_EDGE_REL_HEADING_OFFSET + 1] = ch / POLICY_EDGE_REL_HEADING_SCALE;
+    e[POLICY_EDGE_REL_VEL_OFFSET] = (vjx - vel_body[0]) / POLICY_EDGE_REL_VEL_SCALE;
+    e[POLICY_EDGE_REL_VEL_OFFSET + 1] = (vjy - vel_body[1]) / POLICY_EDGE_REL_VEL_SCALE;
+    for (q = 0; q < POLICY_EDGE_Z_SRC_SIZE; ++q) {
+        e[POLICY_EDGE_Z_SRC_OFFSET + q] = m->z[q] / POLICY_EDGE_Z_SRC_SCALE;
+    }
+    e[POLICY_EDGE_D_DES_OFFSET] = d_des / POLICY_EDGE_D_DES_SCALE;
+    e[POLICY_EDGE_DIST_ERR_OFFSET] = err / POLICY_EDGE_DIST_ERR_SCALE;
+    e[POLICY_EDGE_SPRING_OFFSET] = (err * px / safe) / POLICY_EDGE_SPRING_SCALE;
+    e[POLICY_EDGE_SPRING_OFFSET + 1] = (err * py / safe) / POLICY_EDGE_SPRING_SCALE;
+    e[POLICY_EDGE_SPRING_W_OFFSET] = (err * px / safe) * w / POLICY_EDGE_SPRING_W_SCALE;
+    e[POLICY_EDGE_SPRING_W_OFFSET + 1] = (err * py / safe) * w / POLICY_EDGE_SPRING_W_SCALE;
+    e[POLICY_EDGE_MSG_AGE_OFFSET] = 0.0f;
+    return 1;
+}
+
+void obs_set_age(float edge[POLICY_K_MAX * POLICY_EDGE_DIM], const uint8_t age[POLICY_K_MAX],
+                 const uint8_t mask[POLICY_K_MAX])
+{
+    int r;
+    for (r = 0; r < POLICY_K_MAX; ++r) {
+        /* as with_age: (age / A_MAX) * mask, in float, so a masked row's age is exactly 0 */
+        edge[r * POLICY_EDGE_DIM + POLICY_EDGE_MSG_AGE_OFFSET] =
+            mask[r] ? (float)age[r] / POLICY_EDGE_MSG_AGE_SCALE : 0.0f;
+    }
+}
+
 void obs_edges(const float vel_body[2], const obs_nbr_t *nbr, const uint8_t *keep, int k,
                const obs_msg0_t *msg, const uint8_t *have, const float *d_row, int team_size,
                float edge[POLICY_K_MAX * POLICY_EDGE_DIM], uint8_t mask[POLICY_K_MAX])
 {
-    int r, q;
+    int r;
     memset(edge, 0, sizeof(float) * POLICY_K_MAX * POLICY_EDGE_DIM);
     memset(mask, 0, POLICY_K_MAX);
     for (r = 0; r < k && r < POLICY_K_MAX; ++r) {
-        const obs_nbr_t *n = &nbr[keep[r]];
-        const obs_msg0_t *m = &msg[r];
-        float *e = edge + r * POLICY_EDGE_DIM;
-        float px = n->rel_pos[0], py = n->rel_pos[1], dist, safe, ch, sh, d_des, err, w, vjx, vjy;
-        if (!have[r] || m->slot >= team_size) {
-            continue;
+        if (have[r]) {
+            mask[r] = (uint8_t)obs_edge(vel_body, &nbr[keep[r]], &msg[r], d_row, team_size,
+                                        edge + r * POLICY_EDGE_DIM);
         }
-        mask[r] = 1;
-        dist = sqrtf(px * px + py * py);
-        safe = dist > 1e-9f ? dist : 1e-9f;
-        ch = cosf(n->rel_heading);
-        sh = sinf(n->rel_heading);
-        d_des = d_row[m->slot]; /* D[rho_j, rho_i]: own row, the sender's column (D is symmetric) */
-        err = dist - d_des;
-        w = POLICY_WORLD_D / (d_des > POLICY_WORLD_D ? d_des : POLICY_WORLD_D);
-        w = w * w;
-        /* rel_vel: the sender's body-frame velocity rotated into i's frame, minus own */
-        vjx = ch * m->v_body[0] - sh * m->v_body[1];
-        vjy = sh * m->v_body[0] + ch * m->v_body[1];
-        e[POLICY_EDGE_REL_POS_OFFSET] = px / POLICY_EDGE_REL_POS_SCALE;
-        e[POLICY_EDGE_REL_POS_OFFSET + 1] = py / POLICY_EDGE_REL_POS_SCALE;
-        e[POLICY_EDGE_DIST_OFFSET] = dist / POLICY_EDGE_DIST_SCALE;
-        e[POLICY_EDGE_BEARING_OFFSET] = (py / safe) / POLICY_EDGE_BEARING_SCALE;     /* sin */
-        e[POLICY_EDGE_BEARING_OFFSET + 1] = (px / safe) / POLICY_EDGE_BEARING_SCALE; /* cos */
-        e[POLICY_EDGE_REL_HEADING_OFFSET] = sh / POLICY_EDGE_REL_HEADING_SCALE;
-        e[POLICY_EDGE_REL_HEADING_OFFSET + 1] = ch / POLICY_EDGE_REL_HEADING_SCALE;
-        e[POLICY_EDGE_REL_VEL_OFFSET] = (vjx - vel_body[0]) / POLICY_EDGE_REL_VEL_SCALE;
-        e[POLICY_EDGE_REL_VEL_OFFSET + 1] = (vjy - vel_body[1]) / POLICY_EDGE_REL_VEL_SCALE;
-        for (q = 0; q < POLICY_EDGE_Z_SRC_SIZE; ++q) {
-            e[POLICY_EDGE_Z_SRC_OFFSET + q] = m->z[q] / POLICY_EDGE_Z_SRC_SCALE;
-        }
-        e[POLICY_EDGE_D_DES_OFFSET] = d_des / POLICY_EDGE_D_DES_SCALE;
-        e[POLICY_EDGE_DIST_ERR_OFFSET] = err / POLICY_EDGE_DIST_ERR_SCALE;
-        e[POLICY_EDGE_SPRING_OFFSET] = (err * px / safe) / POLICY_EDGE_SPRING_SCALE;
-        e[POLICY_EDGE_SPRING_OFFSET + 1] = (err * py / safe) / POLICY_EDGE_SPRING_SCALE;
-        e[POLICY_EDGE_SPRING_W_OFFSET] = (err * px / safe) * w / POLICY_EDGE_SPRING_W_SCALE;
-        e[POLICY_EDGE_SPRING_W_OFFSET + 1] = (err * py / safe) * w / POLICY_EDGE_SPRING_W_SCALE;
     }
 }
 

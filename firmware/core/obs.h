@@ -4,11 +4,14 @@
  *
  * A tick: obs_keep_nearest picks the nearest POLICY_K_MAX of the sensed neighbours; obs_node
  * builds the node features from those (before stage a: only own odometry and sensing); once the
- * neighbours' layer-0 messages are in, obs_edges builds one edge row per kept neighbour, with
- * mask 0 for a neighbour whose message did not arrive (it is dropped from the layer, as the
- * contract's mask drops it).  Feature order and scales are policy_model.h's (generated from the
- * contract), so a changed contract changes this build, not this file.  Features are float here;
- * the int8 scheme quantizes them with obs_quantize.
+ * neighbours' layer-0 messages are in, obs_edge builds one edge row per kept neighbour that has a
+ * usable message (the others stay zero with mask 0: dropped from the layer, as the contract's mask
+ * drops them), and obs_set_age writes the msg_age column: the age of the layer-0 message for
+ * stage b, then of the layer-1 message for stage c (trainer.contract.with_age).  obs_edges is the
+ * whole-table form with every message fresh (msg_age 0, build_edges with msg_age None).  Feature
+ * order and scales are policy_model.h's (generated from the contract), so a changed contract
+ * changes this build, not this file.  Features are float here; the int8 scheme quantizes them
+ * with obs_quantize.
  */
 #ifndef OBS_H
 #define OBS_H
@@ -41,9 +44,20 @@ int obs_keep_nearest(const obs_nbr_t *nbr, int n, uint8_t keep[POLICY_K_MAX]);
 void obs_node(const float vel_body[2], const float prev_action[2], const float z[PROTO_LATENT_DIM],
               int slot, const obs_nbr_t *nbr, const uint8_t *keep, int k, float node[POLICY_NODE_DIM]);
 
-/* Edge rows r < k for neighbour nbr[keep[r]] with message msg[r] (have[r] = 1 if it arrived);
- * d_row is own row of the desired-distance matrix, team_size entries.  A row without a message,
- * or whose sender's slot is not in the team, and every row from k on, is zero with mask 0. */
+/* One edge row e (POLICY_EDGE_DIM) for sensed neighbour n whose layer-0 message is m; d_row is
+ * own row of the desired-distance matrix, team_size entries.  Returns 1 (the row's mask), or 0
+ * with e untouched when the sender's slot is not in the team.  msg_age is left to obs_set_age. */
+int obs_edge(const float vel_body[2], const obs_nbr_t *n, const obs_msg0_t *m, const float *d_row,
+             int team_size, float *e);
+
+/* Every row's msg_age: age[r] ticks / POLICY_EDGE_MSG_AGE_SCALE where mask[r], 0 elsewhere
+ * (trainer.contract.with_age); the other features are untouched. */
+void obs_set_age(float edge[POLICY_K_MAX * POLICY_EDGE_DIM], const uint8_t age[POLICY_K_MAX],
+                 const uint8_t mask[POLICY_K_MAX]);
+
+/* Edge rows r < k for neighbour nbr[keep[r]] with message msg[r] (have[r] = 1 if it arrived),
+ * every message fresh (msg_age 0).  A row without a message, or whose sender's slot is not in the
+ * team, and every row from k on, is zero with mask 0. */
 void obs_edges(const float vel_body[2], const obs_nbr_t *nbr, const uint8_t *keep, int k,
                const obs_msg0_t *msg, const uint8_t *have, const float *d_row, int team_size,
                float edge[POLICY_K_MAX * POLICY_EDGE_DIM], uint8_t mask[POLICY_K_MAX]);

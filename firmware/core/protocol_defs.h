@@ -31,7 +31,7 @@
 #define PROTO_E_LENGTH 7  /* the payload length is not fixed part + count x record (field: the count) */
 #define PROTO_E_RANGE 8  /* a count above its maximum; EPISODE team_size 0 or above 128, slot >= team_size; NEIGHBOUR_MSG layer > 1; ERROR code unknown */
 #define PROTO_E_NOSPACE 9  /* (encoder only) the output buffer is too small */
-#define PROTO_E_ORDER 10  /* (board) a valid frame out of order: nothing but EPISODE before an episode, SENSE while a tick runs, a message for another tick or a layer-0 message after its deadline, a frame only a board sends */
+#define PROTO_E_ORDER 10  /* (board) a valid frame out of order: nothing but EPISODE (or HELLO) before an episode, SENSE while a tick runs, a frame only a board sends; a late, early, repeated or out-of-order NEIGHBOUR_MSG is not one (the board caches it) */
 #define PROTO_E_MODEL 11  /* (board) a neighbour message whose encoding, fraction bits or length is not this model's */
 #define PROTO_E_COUNT 12
 #define PROTO_ERROR_NAMES "OK", "COBS", "OVERSIZE", "SHORT", "CRC", "VERSION", "TYPE", "LENGTH", "RANGE", "NOSPACE", "ORDER", "MODEL"
