@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 import torch
 
-from swarmform.hil_sim.limits import SENSE_MAX
 from swarmform.runtime import protocol as P
 from swarmform.trainer import contract, contract_c
 
