@@ -181,7 +181,12 @@ def write_card(path, model_path, meta: dict, table: str) -> None:
              f"{'?' if wall is None else f'{wall / 60:.1f} min'}",
              f"- architecture {meta['arch']}, hidden {meta['hidden']}, observation contract "
              f"v{meta['contract_version']} (N_max {meta['n_max']}, K_max {meta['k_max']})",
-             f"- weights sha256 {meta['hash']}", "",
+             f"- weights sha256 {meta['hash']}",
+             *([f"- contract v2 by `swarmform upgrade-model` from the v1 file {meta['upgraded_from'][:16]} "
+                "(msg_age enters with weight 0: the same actions as the v1 actor on fresh messages)"]
+               if meta.get("upgraded_from") else []),
+             *([f"- fine-tuned from `{meta.get('init')}` with randomised radios (`--radio random`)"]
+               if meta.get("radio") == "random" else []), "",
              "Measured with `swarmform eval` (full BENCHMARK protocol, deterministic policy):", "",
              "```", table, "```", ""]
     Path(path).write_text("\n".join(lines))
