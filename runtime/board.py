@@ -10,6 +10,17 @@ which it hands the engine its EPISODE frame (team size, own slot, z, the slot's 
 A lockstep "close" on rx (runtime/world.py) makes the engine go on past the layer it is waiting
 for, as if its deadline had passed.  Many boards share one worker thread (`serve`): zenoh's
 callbacks only queue events, so each engine is driven by one thread and sees its frames in order.
+
+Free-running (the world's `start` says mode "free", `swarmform run --clock free`): the board has
+a clock of its own (`BoardClock`), the world's SENSE frames are only its sensors' latest reading,
+and at each tick of its clock the board hands the engine that reading as a SENSE with its own tick
+counter.  Neighbours' messages go to the engine as they come, whatever their tick (board.c caches
+them).  A tick still running when the next one comes is ended past its deadlines first (as in
+realtime).  The clock is the board's crystal: a rate off nominal by a drift uniform in
+[-drift, +drift] (+-2 %), drawn from (clock seed, board index), and a phase uniform in [0, 1) of a
+period, drawn per episode; the world never learns them (the `counts` a board sends at the end
+carries them for the run's summary).  Ticks are counted by the crystal: a tick the worker thread
+wakes too late for (a loaded machine) is skipped, counted, and its number not reused.
 """
 
 from __future__ import annotations
@@ -26,7 +37,7 @@ import zenoh
 from . import protocol as P
 from . import slots as S
 from .keys import Keys, config
-from .world import CLOSE, parse_close
+from .world import CLOSE, parse_close, restamp_sense
 
 _T_MSG, _T_ACTION, _T_SENSE = (P.BY_NAME[n].code for n in ("NEIGHBOUR_MSG", "ACTION", "SENSE"))
 
@@ -35,11 +46,58 @@ def now_ms() -> int:
     return int(time.monotonic() * 1000) & 0xFFFFFFFF
 
 
+DRIFT = 0.02  # a board crystal's largest rate error in a free-running run: +-2 %
+_CLOCK_KEY = 0xC10C  # SeedSequence key of the boards' crystals
+
+
+class BoardClock:
+    """A free-running board's tick clock: nominal `rate` Hz off by `drift`, first tick `phase` of a
+    period after `start`; tick k is due at start + (phase + k) / (rate (1 + drift))."""
+
+    def __init__(self, seed: int, index: int, episode: int, max_drift: float = DRIFT):
+        self.drift = float(np.random.default_rng([seed, index, _CLOCK_KEY]).uniform(-max_drift, max_drift))
+        self.phase = float(np.random.default_rng([seed, index, episode, _CLOCK_KEY]).random())
+        self.start: float | None = None
+        self.period = 0.1
+        self.next = 0  # the crystal's next tick number
+        self.run = 0  # ticks the engine ran
+        self.skipped = 0  # ticks a late wake-up missed (their numbers are not reused)
+        self.unsensed = 0  # ticks before the world's first sensing came: nothing to sense yet
+
+    def begin(self, now: float, rate: float) -> None:
+        self.start, self.period = now, 1.0 / (rate * (1.0 + self.drift))
+
+    def due_at(self, k: int) -> float:
+        return self.start + (self.phase + k) * self.period
+
+    def take(self, now: float) -> int | None:
+        """The tick to run now, if one is due: the latest due one (earlier ones missed by a late
+        wake-up are skipped and counted); None before it."""
+        if self.start is None or now < self.due_at(self.next):
+            return None
+        k = max(self.next, int((now - self.start) / self.period - self.phase))
+        while self.due_at(k) > now:  # float rounding at a boundary
+            k -= 1
+        self.skipped += k - self.next
+        self.next = k + 1
+        return k
+
+    def summary(self) -> dict:
+        return {"drift": self.drift, "phase": self.phase, "rate_hz": 1.0 / self.period,
+                "ticks_counted": self.next, "ticks_run": self.run, "skipped": self.skipped,
+                "unsensed": self.unsensed}
+
+
 class BoardPeer:
     def __init__(self, session: zenoh.Session, keys: Keys, index: int, engine, events: queue.Queue,
-                 layer_timeout_ms: int, flood_round_s: float = 0.5):
+                 layer_timeout_ms: int, flood_round_s: float = 0.5, clock_seed: int = 0,
+                 max_drift: float = DRIFT):
         self.s, self.k, self.i, self.engine = session, keys, index, engine
         self.layer_timeout_ms, self.flood_round_s = layer_timeout_ms, flood_round_s
+        self.clock_seed, self.max_drift = clock_seed, max_drift
+        self.clock: BoardClock | None = None  # free-running: this episode's clock
+        self.rate = 10.0  # free-running: the nominal tick rate (the world's `start` says)
+        self.sensed: bytes | None = None  # free-running: the sensors' latest reading (a SENSE frame)
         self.stopped = False
         self.waiting: tuple[int, int] | None = None  # (tick, layer) the engine waits for
         self.episode: dict | None = None
@@ -105,7 +163,9 @@ class BoardPeer:
     # ---- events ---------------------------------------------------------------------------------
     def handle(self, kind: str, payload: bytes, attachment: bytes | None) -> None:
         self.frames_in += 1
-        if kind == "sense":
+        if kind == "sense" and self.mode == "free":
+            self.sensed = payload  # read at this board's next tick
+        elif kind == "sense":
             if self.waiting is not None:
                 self._abandon()
             t, tick, _ = P.frame_head(payload)
@@ -149,7 +209,10 @@ class BoardPeer:
 
     def _take(self, wire: bytes) -> None:
         """A neighbour's message from the radio."""
-        if self.episode is not None and (self.sensed_tick is None or self._tick_of(wire) > self.sensed_tick):
+        if self.mode == "free":  # whatever its tick: board.c caches it for the tick that uses it
+            self.dispatch(self.engine.feed(wire, self.now()))
+        elif self.episode is not None and (self.sensed_tick is None
+                                           or self._tick_of(wire) > self.sensed_tick):
             # Its SENSE is still on the way: a board only takes messages of the tick it sensed
             # (board.c answers ORDER), so hold it until then instead of losing it.
             self.early.append(wire)
@@ -168,6 +231,11 @@ class BoardPeer:
             self.episode = msg
             self.mode = msg.get("mode", "lockstep")
             self.waiting, self.sensed_tick, self.early = None, None, []
+            self.sensed = None
+            self.clock = None
+            if self.mode == "free":
+                self.clock = BoardClock(self.clock_seed, self.i, int(msg.get("episode", 0)), self.max_drift)
+                self.rate = float(msg.get("rate", 10.0))
             if "slot" in msg:  # the world's direct assignment
                 self._begin(int(msg["slot"]), rounds=0)
             else:
@@ -177,8 +245,12 @@ class BoardPeer:
             self._begin(int(msg["slot"]), rounds=-1, claim=False)  # the world overrode a wrong claim
         elif t == "end":
             self.episode, self.flood, self.waiting = None, None, None
-            self._status.put(json.dumps({"type": "counts", "episode": msg.get("episode"),
-                                         "ignored": self._ignored_this_episode()}).encode())
+            counts = {"type": "counts", "episode": msg.get("episode"),
+                      "ignored": self._ignored_this_episode()}
+            if self.clock is not None:  # free-running: the ticks this board ran, and its crystal
+                counts.update(ticks=self.clock.run, clock=self.clock.summary())
+                self.clock = None
+            self._status.put(json.dumps(counts).encode())
         elif t == "hello":
             self.announce()
         elif t == "stop":
@@ -199,6 +271,8 @@ class BoardPeer:
         d_row = [float(x) for x in np.asarray(e["d"], dtype=np.float64)[slot]]
         frame = P.encode("EPISODE", {"team_size": e["n"], "slot": slot, "z": e["z"], "d_row": d_row})
         self.dispatch(self.engine.feed(frame, self.now()))
+        if self.clock is not None and self.clock.start is None:  # free-running: the crystal starts
+            self.clock.begin(time.monotonic(), self.rate)
         if claim:
             self._status.put(json.dumps({"type": "slot", "episode": e["episode"], "slot": slot,
                                          "rounds": rounds}).encode())
@@ -226,13 +300,33 @@ class BoardPeer:
             self._flood_send()
 
     def timers(self) -> None:
-        """Deadlines that pass without a frame: realtime layer deadlines, flood round timeouts."""
-        if self.waiting is not None and self.mode == "realtime" and time.monotonic() >= self.poll_at:
+        """Deadlines that pass without a frame: realtime and free-running layer deadlines, flood
+        round timeouts, and a free-running board's own ticks."""
+        timed = self.mode in ("realtime", "free")
+        if self.waiting is not None and timed and time.monotonic() >= self.poll_at:
             self.dispatch(self.engine.poll(self.now()))
+        if self.clock is not None and self.episode is not None:
+            self._free_tick()
         f = self.flood
         if f is not None and not f.finished and time.monotonic() - self.flood_t > self.flood_round_s:
             f.advance()
             self._flood_send()
+
+    def _free_tick(self) -> None:
+        """A tick of this board's own clock, if one is due: the latest sensing, labelled with the
+        crystal's tick number, to the engine (a tick still running is ended first)."""
+        k = self.clock.take(time.monotonic())
+        if k is None:
+            return
+        if self.sensed is None:  # nothing sensed yet (the world's first reading is on its way)
+            self.clock.unsensed += 1
+            return
+        if self.waiting is not None:
+            self._abandon()
+        wire = restamp_sense(self.sensed, k)
+        self.sensed_tick = k
+        self.clock.run += 1
+        self.dispatch(self.engine.feed(wire, self.now()))
 
     def close(self) -> None:
         for s in self._subs:
@@ -241,15 +335,18 @@ class BoardPeer:
 
 
 def serve(endpoint: str, run: str, boards: list[tuple[int, object]], layer_timeout_ms: int,
-          zenoh_mode: str = "client", max_s: float | None = None, parent: int | None = None) -> None:
-    """Run boards (index, engine) until the world stops them, the parent process is gone, or max_s."""
+          zenoh_mode: str = "client", max_s: float | None = None, parent: int | None = None,
+          clock_seed: int = 0, max_drift: float = DRIFT) -> None:
+    """Run boards (index, engine) until the world stops them, the parent process is gone, or max_s.
+    clock_seed, max_drift: the boards' crystals in a free-running run (BoardClock)."""
     keys = Keys(run)
     events: queue.Queue = queue.Queue()
     sessions, peers = [], []
     for index, engine in boards:
         s = zenoh.open(config(zenoh_mode, connect=[endpoint]))
         sessions.append(s)
-        peers.append(BoardPeer(s, keys, index, engine, events, layer_timeout_ms))
+        peers.append(BoardPeer(s, keys, index, engine, events, layer_timeout_ms, clock_seed=clock_seed,
+                               max_drift=max_drift))
         if hasattr(engine, "attach"):  # a serial engine pushes the board's answers into the queue
             engine.attach(lambda w, p=peers[-1]: events.put((p, "frames", w, None)))
     t_end = None if max_s is None else time.monotonic() + max_s
@@ -281,14 +378,15 @@ def serve(endpoint: str, run: str, boards: list[tuple[int, object]], layer_timeo
 
 
 def worker_main(endpoint: str, run: str, indices: list[int], backend: str, model: str,
-                layer_timeout_ms: int, parent: int, last_words=None) -> None:
+                layer_timeout_ms: int, parent: int, last_words=None,
+                clock: tuple[int, float] = (0, DRIFT)) -> None:
     """A worker process's entry (multiprocessing, spawn): its share of the team's boards.
 
     If it fails, it sends "Type: message" down `last_words` (a Connection) for the parent to end the
     run with, and exits 1; only an error that is not bad input (a bug) prints its traceback here.
     """
     try:
-        _serve_share(endpoint, run, indices, backend, model, layer_timeout_ms, parent)
+        _serve_share(endpoint, run, indices, backend, model, layer_timeout_ms, parent, clock)
     except KeyboardInterrupt:  # Ctrl-C reaches the whole process group: the parent reports it
         raise SystemExit(130) from None
     except BaseException as exc:
@@ -305,7 +403,7 @@ def worker_main(endpoint: str, run: str, indices: list[int], backend: str, model
 
 
 def _serve_share(endpoint: str, run: str, indices: list[int], backend: str, model: str,
-                 layer_timeout_ms: int, parent: int) -> None:
+                 layer_timeout_ms: int, parent: int, clock: tuple[int, float] = (0, DRIFT)) -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     from .engine import open_engine
 
@@ -317,4 +415,4 @@ def _serve_share(endpoint: str, run: str, indices: list[int], backend: str, mode
 
     boards = [(i, open_engine(backend, Path(model), board_id=i, layer_timeout_ms=layer_timeout_ms))
               for i in indices]
-    serve(endpoint, run, boards, layer_timeout_ms, parent=parent)
+    serve(endpoint, run, boards, layer_timeout_ms, parent=parent, clock_seed=clock[0], max_drift=clock[1])

@@ -39,7 +39,10 @@ class SerialEngine:
 
     backend = BACKEND
 
-    def __init__(self, port: str, baud: int = 115200, hello_timeout_s: float = 3.0):
+    def __init__(self, port: str, baud: int | None = None, hello_timeout_s: float = 3.0):
+        from .link import UART0_BAUD
+
+        baud = UART0_BAUD if baud is None else baud  # the ports' UART0 rate (runtime/link.py)
         try:
             import serial
         except ImportError:  # pragma: no cover - pyserial is a runtime dependency

@@ -50,14 +50,25 @@ def spec_from_args(args):
         external = tuple(int(x) for x in args.external.split(",")) if args.external else ()
     except ValueError:
         raise InputError(f"--external {args.external}: expected comma-separated board indices") from None
+    mode = _mode(args)
     # RunSpec checks every limit (runtime/run.py check_limits) before anything starts
     return RunSpec(n=args.boards, templates=templates, model=_model_for(args.backend, args.model),
-                   backend=args.backend, mode=args.mode, rate=args.rate, radio=radio,
+                   backend=args.backend, mode=mode, rate=args.rate, radio=radio,
                    noise=_noise(args.noise),
                    episodes=args.episodes, seed=args.seed, horizon=args.horizon, connect=args.connect,
                    listen=args.listen, external=external, workers=args.workers, slots=args.slots,
                    emulate=_emulate(getattr(args, "emulate", None)),
                    deadline_s=args.deadline, run=args.run, join_timeout_s=args.join_timeout)
+
+
+def _mode(args) -> str:
+    """--clock free is its own mode (every board on its own clock); otherwise --mode's."""
+    if getattr(args, "clock", "world") == "free":
+        if args.mode is not None:
+            raise InputError(f"--clock free --mode {args.mode}: a free-running run has neither lockstep "
+                             "nor realtime ticks (the boards keep their own); drop --mode")
+        return "free"
+    return args.mode or "lockstep"
 
 
 def _emulate(text):
@@ -90,12 +101,45 @@ def summary(spec, rr) -> str:
                f"{noise.heading_std} rad" if noise is not None and noise.enabled else "sensing noise off")
     from .run import team_label
 
+    if spec.mode == "free":
+        return _free_summary(spec, rr, n_rejected, by_code, ignored, sensing, slots, died)
     return (f"{spec.mode}, {team_label(spec)}: {rr.ticks} ticks in {rr.wall_s:.1f} s "
             f"({rr.ticks / max(rr.wall_s, 1e-9):.1f} ticks/s); deadline misses {_total(eps, 'misses')}; "
             f"messages on time {_total(eps, 'delivered')}, late {_total(eps, 'late')}, "
             f"lost {_total(eps, 'lost')}, stale {_total(eps, 'stale')}; "
             f"rejected by boards {n_rejected}{by_code}; ignored by boards "
             f"{'?' if ignored is None else ignored}; "
+            f"radio loss {spec.radio.loss}, latency {spec.radio.latency}, jitter {spec.radio.jitter}; "
+            f"{sensing}; "
+            + (f"slot handshake correct in {sum(slots)}/{len(slots)} episodes" if slots
+               else "slots by the world")
+            + (f"; boards lost mid-episode {died}" if died else ""))
+
+
+def _free_summary(spec, rr, n_rejected, by_code, ignored, sensing, slots, died) -> str:
+    """The last line of a free-running run: world steps, what the radio did, the boards' own ticks
+    and clocks (each board's `counts` at the end of an episode), and every fault setting."""
+    from .run import team_label
+
+    eps = rr.episodes
+    ticks = [t for e in eps for t in (e.get("board_ticks") or {}).values() if t is not None]
+    clocks = [c for e in eps for c in (e.get("clocks") or {}).values() if c]
+    acts = [a for e in eps for a in (e.get("actions") or {}).values()]
+    board = (f"board ticks run per episode {min(ticks)}-{max(ticks)} (mean {sum(ticks) / len(ticks):.1f})"
+             if ticks else "board ticks run ? (no board reported)")
+    if clocks:
+        drift = [100 * c["drift"] for c in clocks]
+        skipped = sum(c.get("skipped", 0) for c in clocks)
+        board += (f"; board clocks drift {min(drift):+.2f}..{max(drift):+.2f} % "
+                  f"(up to +-{100 * spec.drift:g} %), random phase, {skipped} ticks skipped by late wake-ups")
+    overruns = sum(e.get("overruns", 0) for e in eps)
+    return (f"free clocks, {team_label(spec)}: {rr.ticks} world steps at {spec.rate:g} Hz in "
+            f"{rr.wall_s:.1f} s; {board}; ACTIONs applied {sum(acts)}, steps a robot kept its last ACTION "
+            f"{_total(eps, 'misses')}, world steps late {overruns}; "
+            f"messages delivered {_total(eps, 'delivered')}, late {_total(eps, 'late')}, "
+            f"lost {_total(eps, 'lost')}; rejected by boards {n_rejected}{by_code}; "
+            f"ignored by boards {'?' if ignored is None else ignored}; "
+            f"layer timeout {spec.layer_timeout_ms} ms; "
             f"radio loss {spec.radio.loss}, latency {spec.radio.latency}, jitter {spec.radio.jitter}; "
             f"{sensing}; "
             + (f"slot handshake correct in {sum(slots)}/{len(slots)} episodes" if slots
@@ -143,7 +187,7 @@ def cmd_board(args) -> int:
     engine = open_engine(args.backend, model, board_id=args.id, layer_timeout_ms=args.layer_timeout_ms)
     print(f"board {args.id} ({args.backend}) joining run {args.run!r} at {args.connect}", flush=True)
     serve(args.connect, args.run, [(args.id, engine)], args.layer_timeout_ms, zenoh_mode=args.zenoh_mode,
-          max_s=args.max_s)
+          max_s=args.max_s, clock_seed=args.clock_seed)
     return 0
 
 
@@ -153,8 +197,14 @@ def add_parsers(sub) -> None:
     p.add_argument("--shape", default="all", help="a builtin shape, 'all', or a JSON shape file")
     p.add_argument("--model", required=True, help="a `swarmform export` folder (torch: a model file too)")
     p.add_argument("--backend", default="native", choices=BACKENDS)
-    p.add_argument("--mode", default="lockstep", choices=["lockstep", "realtime"])
-    p.add_argument("--rate", type=float, default=10.0, help="realtime tick rate, Hz")
+    p.add_argument("--mode", default=None, choices=["lockstep", "realtime"],
+                   help="ticks of the world's clock: lockstep (default) or realtime")
+    p.add_argument("--clock", default="world", choices=["world", "free"],
+                   help="free: every board on its own 10 Hz clock (a crystal off by up to +-2 %%, a random "
+                        "phase), the world stepping physics on its own and applying each robot's last "
+                        "ACTION; no lockstep barrier, no per-tick deadline")
+    p.add_argument("--rate", type=float, default=10.0,
+                   help="tick rate, Hz (realtime; free: the world's steps and the boards' nominal rate)")
     p.add_argument("--loss", type=float, default=0.0, help="radio loss probability per message and receiver")
     p.add_argument("--latency", type=int, default=0, help="radio latency, ticks")
     p.add_argument("--jitter", type=int, default=0, help="extra latency uniform in 0..JITTER ticks")
@@ -168,7 +218,7 @@ def add_parsers(sub) -> None:
     p.add_argument("--external", default=None, help="comma-separated board indices started elsewhere")
     p.add_argument("--emulate", default=None, metavar="rp2040[-usb]:I,J",
                    help="boards run here on emulated RP2040s: the Pico SDK image of the (int8) export "
-                        "in rp2040js; rp2040: over UART0 at 115200 baud in emulated time, rp2040-usb: "
+                        "in rp2040js; rp2040: over UART0 at 921600 baud in emulated time, rp2040-usb: "
                         "over USB CDC, full-speed packet timing (runtime/emulated.py)")
     p.add_argument("--workers", type=int, default=None, help="board worker processes (default: cores)")
     p.add_argument("--slots", default="handshake", choices=["handshake", "world"])
@@ -186,7 +236,10 @@ def add_parsers(sub) -> None:
     p.add_argument("--model", required=True)
     p.add_argument("--backend", default="native", choices=BACKENDS)
     p.add_argument("--run", default="default")
-    p.add_argument("--layer-timeout-ms", type=int, default=5000)
+    p.add_argument("--layer-timeout-ms", type=int, default=5000,
+                   help="5000: lockstep's; a free-running run (--clock free) wants 25")
+    p.add_argument("--clock-seed", type=int, default=0,
+                   help="free-running runs: seeds this board's crystal (its drift) with its --id")
     p.add_argument("--zenoh-mode", default="client", choices=["client", "peer"])
     p.add_argument("--max-s", type=float, default=None, help="leave after this many seconds")
 

@@ -10,8 +10,11 @@ and handed to the callback `runtime.board.serve` attaches.
   swarmform run --boards 10 --model EXPORT --emulate rp2040:0,3       # UART0
   swarmform run --boards 10 --model EXPORT --emulate rp2040-usb:0,3   # USB CDC
 
-The runner paces UART0 at the link's baud rate (115200 8N1: one byte per 86.8 us) in EMULATED time,
-both ways, and counts the CPU's cycles at the firmware's clk_sys.  USB CDC has no baud rate:
+The runner paces UART0 at the link's baud rate (runtime/link.py UART0_BAUD, 921600 8N1: one byte
+per 10.85 us, what the image's uart_init sets from ports/common/link_timing.h) in EMULATED time,
+both ways, and counts the CPU's cycles at the firmware's clk_sys.  It holds a byte back while the RX
+FIFO is full (as RTS flow control would) and counts it (`stats["rxStalls"]`): the image's UART0
+interrupt empties the FIFO into a ring, so a board that keeps up has none.  USB CDC has no baud rate:
 rp2040js's USB host model enumerates the device and raises DTR (what the firmware waits for before
 its HELLO), and each full-speed packet takes its bus time at 12 Mbit/s, nothing more (see
 run_image.mjs).  Emulated time is not wall time:
@@ -42,6 +45,7 @@ from pathlib import Path
 import swarmform.toolchain as _toolchain  # its folder holds the Node runner
 from swarmform.hil_sim.errors import InputError
 
+from . import link as _link
 from . import protocol as P
 from .bridge import SerialEngine
 
@@ -53,7 +57,7 @@ RUNNER_DIR = Path(_toolchain.__file__).resolve().parent / "rp2040js"
 RUNNER = RUNNER_DIR / "run_image.mjs"
 BOOTROM_NAME = "rp2040-bootrom-b1.bin"
 _T_SENSE, _T_MSG = P.BY_NAME["SENSE"].code, P.BY_NAME["NEIGHBOUR_MSG"].code
-LINK_BAUD = 115200  # firmware/ports/pico/board_config.h LINK_UART_BAUD
+LINK_BAUD = _link.UART0_BAUD  # firmware/ports/pico/board_config.h LINK_UART_BAUD (link_timing.h)
 
 
 class EmulatorError(InputError):
@@ -282,13 +286,18 @@ class Rp2040Engine(SerialEngine):
         # Every message this tick's SENSE promised was fed: the board ends its layers by itself (a
         # close it is processed after is one the board has moved past, or soon will).
         if self.layer_timeout_ms is not None and self._missing():
-            try:
-                with self._write_lock:  # the bytes written so far come first
-                    cmd = f"advance {int(self.layer_timeout_ms) + 1} {self.bytes_out} {self.frames_in}\n"
-                    os.write(self._ctl, cmd.encode())
-            except OSError:
-                pass
+            self.advance(int(self.layer_timeout_ms) + 1)
         return []
+
+    def advance(self, ms: int) -> None:
+        """Let the board's clock run `ms` milliseconds further once the bytes written so far are in
+        its RX FIFO and it waits again, if it has sent no frame more by then (run_image.mjs
+        --control-fd "advance")."""
+        try:
+            with self._write_lock:  # the bytes written so far come first
+                os.write(self._ctl, f"advance {int(ms)} {self.bytes_out} {self.frames_in}\n".encode())
+        except OSError:
+            pass
 
     def stderr_text(self) -> str:
         self._stderr.seek(0)
@@ -358,7 +367,7 @@ class EmulatedBoards:
         def main():
             try:
                 serve(endpoint, spec.run, list(zip(indices, self.engines, strict=True)),
-                      spec.layer_timeout_ms)
+                      spec.layer_timeout_ms, clock_seed=spec.seed, max_drift=spec.drift)
             except BaseException as exc:  # noqa: BLE001 - kept: the world sees the boards go silent
                 self.error = exc
 

@@ -61,7 +61,7 @@ def run_local(server: EpisodeServer, engines: list, handshake: bool = True,
     while not server.done:
         tick = server.tick
         for j, w in router.begin(tick):
-            engines[j].feed(w, clock[j])  # a late message: the board refuses it (ORDER), as on Zenoh
+            engines[j].feed(w, clock[j])  # a late message, before the SENSE: cached, used while <= A_MAX old
         for i, s in enumerate(server.sense_all()):
             take(i, engines[i].feed(sense_frame(tick, s, slot_of), clock[i]))
         while True:

@@ -4,6 +4,12 @@ Unless --connect names a router, a Zenoh router listens on loopback inside this 
 world uses that same session.  Boards are spread over worker processes (spawned, one per core by
 default), each board its own Zenoh session in client mode to the router.  Boards named with
 --external are not started here: `swarmform board` or `swarmform bridge` elsewhere joins them.
+
+Modes (runtime/world.py): lockstep (the default; bit-exact with runtime/local.py), realtime
+(`--mode realtime`: the world's clock ticks every board), free (`--clock free`: every board on its
+own drifting clock, the world stepping physics on its own; `drift` and the seed give the boards'
+crystals in the workers, never to the world).  Layer timeouts by default: lockstep 5 s (the radio's
+close ends a layer), realtime 40 % of a tick, free runtime/link.py's FREE_WINDOW (25 ms at 10 Hz).
 """
 
 from __future__ import annotations
@@ -30,9 +36,12 @@ from swarmform.hil_sim.scoring import summarize
 from swarmform.hil_sim.server import EpisodeServer, RadioConfig
 from swarmform.hil_sim.templates import Template
 
-from .board import worker_main
+from .board import DRIFT, worker_main
 from .keys import Keys, config
+from .link import free_layer_timeout_ms
 from .world import WorldPeer
+
+MODES = ("lockstep", "realtime", "free")  # free: `--clock free`, every board on its own clock
 
 
 class RunError(InputError):
@@ -83,6 +92,7 @@ class RunSpec:
     run: str = "default"
     status: bool = True
     on_tick: object = None  # called as on_tick(server, row) after every tick (tests, tools)
+    drift: float = DRIFT  # free: each board's crystal is off its nominal rate by up to this (board-side)
 
     def __post_init__(self):
         check_limits(self)
@@ -90,12 +100,23 @@ class RunSpec:
         if self.layer_timeout_ms is None:
             # lockstep: the radio's close ends a layer; the board's own deadline only guards a
             # stalled world.  realtime: two layers must fit a tick with room for the ACTION.
-            self.layer_timeout_ms = 5000 if self.mode == "lockstep" else max(1, int(400 / self.rate))
+            # free: the batched world's layer window, a quarter tick (runtime/link.py FREE_WINDOW).
+            if self.mode == "free":
+                self.layer_timeout_ms = free_layer_timeout_ms(self.rate)
+            else:
+                self.layer_timeout_ms = 5000 if self.mode == "lockstep" else max(1, int(400 / self.rate))
 
 
 def check_limits(spec: RunSpec) -> None:
     """Every setting inside its range, before anything starts: past one, a board would refuse its
     EPISODE frame (team size above the wire's TEAM_MAX) or the run would wait for nothing."""
+    if spec.mode not in MODES:
+        raise RunSpecError(f"mode {spec.mode!r}: one of {', '.join(MODES)}")
+    if spec.mode == "free" and spec.radio.phase:
+        raise RunSpecError("--clock free runs every board on its own clock: the radio's modelled clock "
+                           "phases (RadioConfig.phase, the batched world's) would count them twice")
+    if not 0.0 <= spec.drift < 0.5:
+        raise RunSpecError(f"clock drift {spec.drift}: must be in [0, 0.5)")
     if not 3 <= spec.n <= TEAM_MAX:
         raise RunSpecError(f"--boards {spec.n}: a team has 3 to {TEAM_MAX} robots (TEAM_MAX: an "
                            "EPISODE frame's team_size and d_row are bounded by it)")
@@ -237,7 +258,7 @@ class Workers:
                 reader, writer = ctx.Pipe(duplex=False)
                 p = ctx.Process(target=worker_main, daemon=True,
                                 args=(endpoint, spec.run, share, spec.backend, str(spec.model),
-                                      spec.layer_timeout_ms, os.getpid(), writer))
+                                      spec.layer_timeout_ms, os.getpid(), writer, (spec.seed, spec.drift)))
                 p.start()
                 writer.close()  # only the worker writes
                 self.all.append(Worker(k, share, p, reader))

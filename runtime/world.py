@@ -2,13 +2,21 @@
 
 Per episode (hil_sim.server.EpisodeServer holds the world, the radio model and the score):
   1. `ctl` start to every live board: team size, own latent z_i, the shape's distance matrix, the
-     robots it senses at its start position, and (only with slots="world") its slot.
+     robots it senses at its start position, the mode, and (only with slots="world") its slot.
   2. The slot handshake (runtime/slots.py): boards flood their codes over `flood_tx`; the radio
      delivers each broadcast to the boards inside r_comm.  Every board then claims a slot on
      `status`; the world checks the claims against the rank of the latents.
   3. Each tick: a SENSE frame to every live board (neighbours named by slot), then every
      NEIGHBOUR_MSG a board broadcasts goes, through the radio (range, loss, latency, jitter), to the
      boards that can hear it; ACTION frames come back and the world steps.
+
+Late messages.  A broadcast the radio's latency or jitter puts off by d ticks reaches its receivers
+at the start of tick t + d, before that tick's SENSE (counted `late`).  The board keeps it: board.c
+caches each neighbour's newest layer-0 and layer-1 message with the sender's tick and uses it while
+it is at most A_MAX ticks old (trainer/contract.py), its age an input of the policy; a late, early,
+repeated or out-of-order message is never an ORDER error.  `delivered` counts deliveries in the tick
+they were sent, `lost` receivers in range the loss draw dropped.  Only a broadcast of an earlier
+tick than the world's (a realtime board past its tick) is not relayed (`stale`).
 
 Timing.  lockstep: the world waits for every live board (or `deadline_s`); when every live board
 has broadcast its layer-L message of the tick, no further one can come, so the radio sends each
@@ -17,14 +25,22 @@ message goes on without it at once instead of at its own deadline.  With no loss
 episode is deterministic: it equals LocalTeam's in-process run (runtime/local.py) exactly.
 realtime: ticks on the wall clock at `rate` Hz; no close, boards use their own layer deadlines; an
 ACTION not in by the end of the tick is a miss and the robot keeps its last action.
+free (`swarmform run --clock free`): no world tick reaches a board.  Every board runs its own clock
+(runtime/board.py: a crystal off by up to +-2 % and a random phase, drawn board-side; the world never
+sees them) and at each of its ticks senses with the latest sensing the world published, under its
+own tick counter.  The world steps physics on its own wall clock at `rate` Hz, applying each robot
+the last ACTION its board sent (zero before the first), and after each step publishes every robot's
+sensing.  The radio (`FreeRouter`) relays every broadcast whatever its tick, loss drawn per message,
+latency and jitter in ticks turned into wall time at the nominal period; no close, no deadline.
 
 Faults.  Liveliness tokens tell the world which boards exist: a board that dies mid-episode stops
 its robot (action 0) and is no longer waited for; a board that (re)appears joins at the next
-episode.  Every wait has a timeout.  The world's log has one row per tick.
+episode.  Every wait has a timeout.  The world's log has one row per tick (free: per world step).
 """
 
 from __future__ import annotations
 
+import heapq
 import json
 import queue
 import struct
@@ -58,6 +74,16 @@ def sense_frame(tick: int, s: Sensed, slot_of: np.ndarray) -> bytes:
     rec["rel_pos"], rec["rel_heading"] = s.rel_pos, s.rel_heading
     body = (bytes((P.VERSION, _T_SENSE)) + _SENSE_FIXED.pack(tick, float(s.vel_body[0]), float(s.vel_body[1]),
                                                             len(s.ids)) + rec.tobytes())
+    return P.cobs_encode(body + struct.pack("<H", P.crc16_ccitt_false(body))) + b"\x00"
+
+
+def restamp_sense(wire: bytes, tick: int) -> bytes:
+    """A SENSE wire frame with its tick replaced (CRC and COBS redone): how a free-running board
+    labels the world's latest sensing with its own tick counter."""
+    body = P.cobs_decode(wire[:-1] if wire.endswith(b"\x00") else wire, "SENSE")
+    if len(body) < P.HEADER_LEN + _SENSE_FIXED.size + P.CRC_LEN or body[1] != _T_SENSE:
+        raise P.ProtocolError("TYPE", "SENSE", "type", "not a SENSE frame")
+    body = body[:P.HEADER_LEN] + struct.pack("<I", tick & 0xFFFFFFFF) + body[P.HEADER_LEN + 4:-P.CRC_LEN]
     return P.cobs_encode(body + struct.pack("<H", P.crc16_ccitt_false(body))) + b"\x00"
 
 
@@ -102,7 +128,7 @@ class TickRouter:
     pending: dict[int, list[tuple[int, bytes]]] = field(default_factory=lambda: defaultdict(list))
     stale: int = 0  # broadcasts of an earlier tick (a late board): not relayed
     delivered: int = 0  # (receiver, message) deliveries in the tick they were sent
-    late: int = 0  # deliveries the radio's latency or jitter put off to a later tick
+    late: int = 0  # deliveries the radio's latency or jitter put off to a later tick (then used)
     lost: int = 0  # receivers in range that the radio's loss draw dropped
 
     def counts(self) -> dict[str, int]:
@@ -130,7 +156,7 @@ class TickRouter:
                 continue
             if delay == 0:
                 now.append((j, wire))
-            else:  # the board gets it in a later tick and refuses it (ORDER): counted as late
+            else:  # delivered at the start of tick + delay; the board uses it while <= A_MAX old
                 self.pending[tick + delay].append((j, wire))
                 self.late += 1
         self.delivered += len(now)
@@ -143,14 +169,66 @@ class TickRouter:
         return out
 
 
+@dataclass
+class FreeRouter:
+    """The radio of a free-running episode (mode "free"): every broadcast is routed whatever its
+    tick (boards on their own clocks label their messages with their own ticks; nothing is stale),
+    through hil_sim's Radio at the robots' current positions: loss drawn per message (the draws of
+    the sender's tick label), latency and jitter in ticks turned into wall time at the nominal
+    period.  Delayed deliveries wait in a heap until they are due."""
+
+    server: EpisodeServer
+    alive: set[int]
+    period_s: float
+    delivered: int = 0  # (receiver, message) deliveries at once
+    late: int = 0  # deliveries the radio's latency or jitter put off (by delay x period_s)
+    lost: int = 0  # receivers in range that the radio's loss draw dropped
+    due_heap: list = field(default_factory=list)  # (due time, sequence, receiver, wire)
+    _seq: int = 0
+
+    def counts(self) -> dict[str, int]:
+        return {"delivered": self.delivered, "late": self.late, "lost": self.lost, "stale": 0}
+
+    def broadcast(self, sender: int, wire: bytes, now: float) -> list[tuple[int, bytes]]:
+        """A board's NEIGHBOUR_MSG at wall time `now`: the (receiver, wire) deliveries due now."""
+        tick, layer, _ = message_head(wire)
+        radio = self.server.radio
+        heard = radio.route(sender, layer, tick=tick)
+        self.lost += int(radio.in_range[sender].sum()) - len(heard)
+        out = []
+        for j, delay in heard:
+            if j not in self.alive:
+                continue
+            if delay == 0:
+                out.append((j, wire))
+                self.delivered += 1
+            else:
+                self._seq += 1
+                heapq.heappush(self.due_heap, (now + delay * self.period_s, self._seq, j, wire))
+                self.late += 1
+        return out
+
+    def next_due(self) -> float | None:
+        return self.due_heap[0][0] if self.due_heap else None
+
+    def due(self, now: float) -> list[tuple[int, bytes]]:
+        """Delayed deliveries whose time has come (to receivers still alive)."""
+        out = []
+        while self.due_heap and self.due_heap[0][0] <= now:
+            _, _, j, w = heapq.heappop(self.due_heap)
+            if j in self.alive:
+                out.append((j, w))
+        return out
+
+
 class WorldPeer:
     """The world's side of a run, on an open Zenoh session (the router's own, or a client's)."""
 
     def __init__(self, session: zenoh.Session, keys: Keys, n: int, mode: str = "lockstep",
                  rate: float = 10.0, deadline_s: float = 10.0, flood_timeout_s: float = 10.0,
                  slots: str = "handshake", on_tick=None):
-        if mode not in ("lockstep", "realtime"):
-            raise ValueError(f"mode {mode!r}: lockstep or realtime")
+        if mode not in ("lockstep", "realtime", "free"):
+            raise ValueError(f"mode {mode!r}: lockstep, realtime or free")
         if slots not in ("handshake", "world"):
             raise ValueError(f"slots {slots!r}: handshake or world")
         self.s, self.k, self.n, self.mode, self.rate = session, keys, n, mode, rate
@@ -160,6 +238,7 @@ class WorldPeer:
         self.alive: set[int] = set()
         self.hello: dict[int, dict] = {}
         self.errors: dict[int, int] = defaultdict(int)
+        self.board_counts: dict[int, dict] = {}  # each board's `counts` answer to the last `end`
         self._pub = {}
         self._abort: Exception | None = None
 
@@ -253,10 +332,14 @@ class WorldPeer:
         for i in sorted(team):
             msg = {"type": "start", "episode": server.episode, "n": self.n, "z": server.latent(i), "d": d,
                    "neighbours": server.start_neighbours(i), "mode": self.mode}
+            if self.mode == "free":
+                msg["rate"] = self.rate  # the boards' nominal tick rate (each board's crystal is its own)
             if self.slots_mode == "world":
                 msg["slot"] = int(truth[i])
             self._ctl(i, msg)
         slot_of = self._handshake(server, team, truth, stats)
+        if self.mode == "free":
+            return self._free_episode(server, team, slot_of, stats)
         log = []
         actions = np.zeros((self.n, 2))
         router = TickRouter(server, set(team))
@@ -310,6 +393,7 @@ class WorldPeer:
         `end` with its counts; None if a board did not answer in time (a board of older code).
         ERROR frames still on the way (the last tick's) are counted in stats."""
         ignored: dict[int, int] = {}
+        self.board_counts = {}
         end = time.monotonic() + timeout_s
         while not team <= set(ignored) and (left := end - time.monotonic()) > 0:
             try:
@@ -324,8 +408,105 @@ class WorldPeer:
                 team = team - {i}
             elif st is not None and st.get("type") == "counts" and st.get("episode") == episode:
                 ignored[i] = st.get("ignored")
+                self.board_counts[i] = st
         known = team <= set(ignored) and all(isinstance(k, int) for k in ignored.values())
         return sum(ignored.values()) if known else None
+
+    # ---- a free-running episode ------------------------------------------------------------
+    def _free_episode(self, server: EpisodeServer, team: set[int], slot_of: np.ndarray,
+                      stats: dict) -> tuple[EpisodeResult, dict]:
+        """The world on its own clock: every period a physics step with each robot's last ACTION,
+        then every robot's sensing published; the boards tick on theirs (module docstring)."""
+        period = 1.0 / self.rate
+        router = FreeRouter(server, set(team), period)
+        actions = np.zeros((self.n, 2))
+        fresh: set[int] = set()  # boards whose ACTION came since the last step
+        stats.update(actions={i: 0 for i in sorted(team)}, overruns=0)
+        log = []
+        self._publish_sensing(server, router.alive, slot_of)
+        t_next = time.monotonic() + period
+        while not server.done:
+            self._free_collect(router, actions, fresh, stats, t_next)
+            misses = len(router.alive - fresh)  # robots that keep their last ACTION this step
+            stats["misses"] += misses
+            fresh = set()
+            for i in set(range(self.n)) - router.alive:
+                actions[i] = 0.0  # a robot without a live board stops
+            pos = server.positions().tolist()
+            heading = server.headings().tolist()
+            step = server.tick
+            onsets = server.step(actions)
+            self._publish_sensing(server, router.alive, slot_of)
+            row = {"tick": step, "pos": pos, "heading": heading, "alive": len(router.alive), "misses": misses,
+                   "onsets": onsets, "stale": 0, "delivered": router.delivered, "late": router.late,
+                   "lost": router.lost}
+            log.append(row)
+            if self.on_tick is not None:
+                self.on_tick(server, row)
+            t_next += period
+            if t_next < time.monotonic() - period:  # more than a period behind (a loaded machine):
+                stats["overruns"] += 1  # the next step comes at once, not a burst of them
+                t_next = time.monotonic()
+        stats.update(router.counts())
+        for i in sorted(self.alive & team):
+            self._ctl(i, {"type": "end", "episode": server.episode})
+        stats["ignored"] = self._board_counts(server.episode, team & self.alive, stats)
+        stats["rejected"] = dict(sorted(stats["rejected"].items()))
+        stats["board_ticks"] = {i: c.get("ticks") for i, c in sorted(self.board_counts.items())}
+        stats["clocks"] = {i: c.get("clock") for i, c in sorted(self.board_counts.items())}
+        return server.result(stats["misses"], log), stats
+
+    def _publish_sensing(self, server: EpisodeServer, alive: set[int], slot_of: np.ndarray) -> None:
+        """Every live robot's sensing now, as a SENSE frame whose tick is the world's step (a
+        free-running board relabels it with its own tick when it senses)."""
+        senses = server.sense_all()
+        for i in sorted(alive):
+            self._put(self.k.sense(i), sense_frame(server.tick, senses[i], slot_of))
+
+    def _free_collect(self, router: FreeRouter, actions: np.ndarray, fresh: set[int], stats: dict,
+                      until: float) -> None:
+        """Route broadcasts, deliver what the radio delayed, take ACTIONs, until `until`."""
+        while True:
+            now = time.monotonic()
+            outbox: dict[int, list[bytes]] = defaultdict(list)
+            for j, w in router.due(now):
+                outbox[j].append(w)
+            if now >= until and not outbox:
+                return
+            nxt = router.next_due()
+            wait = max(0.0, min(until, nxt if nxt is not None else until) - now)
+            batch = []
+            if not outbox:
+                try:
+                    batch.append(self.q.get(timeout=wait))
+                except queue.Empty:
+                    pass
+            while len(batch) < 4096:
+                try:
+                    batch.append(self.q.get_nowait())
+                except queue.Empty:
+                    break
+            now = time.monotonic()
+            for kind, i, payload in batch:
+                if kind == "tx" and i in router.alive:
+                    try:
+                        for j, w in router.broadcast(i, payload, now):
+                            outbox[j].append(w)
+                    except P.ProtocolError:
+                        stats["errors"] += 1
+                elif kind == "out":
+                    frame = self._board_frame(i, payload, stats)
+                    if frame is not None and frame[0] == "ACTION" and i in router.alive:
+                        actions[i] = [frame[1]["u"], frame[1]["w"]]  # whatever its tick: the latest
+                        fresh.add(i)
+                        stats["actions"][i] = stats["actions"].get(i, 0) + 1
+                else:
+                    self._membership(kind, i, payload)
+                    if kind == "dead" and i in router.alive:
+                        router.alive.discard(i)
+                        stats["died"].append([router.server.tick, i])
+            for j, frames in outbox.items():
+                self._put(self.k.rx(j), b"".join(frames))
 
     def _handshake(self, server: EpisodeServer, team: set[int], truth: np.ndarray, stats: dict) -> np.ndarray:
         """Relay the flood until every board of the team has claimed a slot (or the timeout)."""

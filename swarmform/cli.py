@@ -239,7 +239,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--id", type=int, required=True, help="the board's robot index in the run, 0..N-1")
     p.add_argument("--connect", required=True, help="the run's Zenoh endpoint, e.g. tcp/10.0.0.2:7447")
     p.add_argument("--run", default="default", help="run name (the key prefix swarmform/<run>/)")
-    p.add_argument("--baud", type=int, default=115200)
+    p.add_argument("--baud", type=int, default=None,
+                   help="serial rate (default: the ports' UART0 rate, runtime/link.py: 921600; USB CDC "
+                        "ignores it)")
     p.add_argument("--layer-timeout-ms", type=int, default=5000,
                    help="the run's layer timeout (the board keeps its own; default 5000)")
     p.add_argument("--hello-timeout", type=float, default=3.0,

@@ -176,16 +176,18 @@ def test_verify_names_what_is_wrong_with_a_broken_folder(f32, tmp_path, capsys, 
 
 # ---- 8. the summary reports what went wrong -----------------------------------------------------------
 def test_the_summary_reports_late_and_rejected_messages(f32, tmp_path):
-    """--latency 1: 44,252 messages rejected, and the summary said "deadline misses 0" only."""
+    """--latency 1: 44,252 messages rejected, and the summary said "deadline misses 0" only.  Since
+    board.c caches neighbours' messages, a late one is used at the receiver's next tick (age 1), not
+    rejected: the summary still says how many came late, and that no board rejected any."""
     record = tmp_path / "log.jsonl"
     r = _cli("run", "--boards", "10", "--model", str(f32), "--latency", "1", "--noise", "0.01",
              "--record", str(record), *SMALL)
     assert r.returncode == 0, r.stderr
     ep = json.loads(record.read_text().splitlines()[-1])["episode_summary"]
     assert ep["late"] > 0 and ep["delivered"] == 0 and ep["lost"] == 0
-    assert ep["rejected"]["ORDER"] > 0 and ep["ignored"] is not None
+    assert ep["rejected"] == {} and ep["ignored"] is not None
     line = r.stdout.strip().splitlines()[-1]
-    assert f"late {ep['late']}" in line and f"rejected by boards {ep['rejected']['ORDER']} (ORDER" in line
+    assert f"late {ep['late']}" in line and "rejected by boards 0;" in line
     assert "latency 1" in line and "sensing noise range 0.01 m" in line
     assert "slot handshake correct in 1/1" in line
 

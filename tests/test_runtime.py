@@ -215,6 +215,8 @@ def test_loss_and_latency_run_to_the_end_and_report_a_score(f32):
     rr = run(_spec(f32, radio=RadioConfig(loss=0.2, latency=1)))
     ep = rr.episodes[0]
     assert rr.ticks == 60 and ep["misses"] == 0
+    # late deliveries reach their boards before the next SENSE and are used there (board.c's cache)
+    assert ep["late"] > 0 and ep["rejected"] == {}, ep["rejected"]
     assert np.isfinite(rr.results[0].metrics["match_d"])
 
 

@@ -3,7 +3,7 @@
 // or USB CDC) on stdin/stdout.
 //
 //   node run_image.mjs --bootrom rp2040-bootrom-b1.bin --image swarmform_pico.bin|.uf2
-//                      [--link uart|usb] [--baud 115200|0] [--idle freeze|wall] [--trace]
+//                      [--link uart|usb] [--baud 921600|0] [--idle freeze|wall] [--trace]
 //                      [--fn name=0xADDR,...]
 //
 // --link uart (default): the image of `--link uart --core 0`, its UART0 is the link, as follows.
@@ -12,6 +12,9 @@
 // time as well (rp2040js itself has no TX FIFO: the firmware's writes take no time, the wire does).
 // --baud 0: no wire time: RX bytes enter the FIFO as soon as it has room, TX bytes leave at once
 // (bench/firmware.py measures the board's own cycles that way).
+// A byte due while the RX FIFO (32 bytes) is full waits on the line one more character time, as
+// RTS flow control would hold it, and stats.rxStalls counts it: a real PL011 without flow control
+// would overrun and lose it, so a firmware that keeps up (the pico port's RX interrupt ring) has 0.
 //
 // --link usb: the image of `--link usb --core 0` (stdio_usb, TinyUSB's CDC device; its USB IRQ and
 // the port loop share core 0).  rp2040js's USB CDC host model (USBCDC) enumerates it (bus reset,
@@ -79,7 +82,7 @@ const USB_BUF_AVAILABLE = 1 << 10;
 const USB_BUF_LEN = 0x3ff;
 
 function parseArgs(argv) {
-  const a = { link: 'uart', baud: 115200, idle: 'freeze', trace: false, fn: [], controlFd: -1 };
+  const a = { link: 'uart', baud: 921600, idle: 'freeze', trace: false, fn: [], controlFd: -1 };
   for (let i = 0; i < argv.length; i++) {
     const [k, inline] = argv[i].split('=', 2);
     const val = () => (argv[i].includes('=') ? argv[i].slice(k.length + 1) : argv[++i]);
@@ -392,8 +395,9 @@ function resume() {
 
 process.stdin.on('data', (chunk) => {
   rxQueue.push(chunk); rxPending += chunk.length; stats.rx_bytes += chunk.length;
-  startRx();
-  resume();
+  // a frozen board's clock first catches up with the wall time it waited (--idle wall), then the
+  // bytes go on the wire: they were written now, so they must not arrive during the wait
+  if (frozen) resume(); else startRx();
 });
 process.stdin.on('end', () => { stdinEnded = true; resume(); });
 process.on('SIGTERM', () => finish(0));

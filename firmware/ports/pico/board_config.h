@@ -8,14 +8,29 @@
 #ifndef SWARMFORM_BOARD_ID
 #define SWARMFORM_BOARD_ID 0x0001u /* HELLO's board id; the host maps it to a robot */
 #endif
-#ifndef SWARMFORM_LAYER_TIMEOUT_MS
-#define SWARMFORM_LAYER_TIMEOUT_MS 20u /* how long a layer waits for neighbours' messages */
+
+/* The link's rate and the layer timeout come from ports/common/link_timing.h, which runtime/link.py
+ * generates from the wire format: a layer of K_MAX neighbours' messages on this link, with a
+ * margin, such that two layers and the board's compute fit the 100 ms tick.  The export's message
+ * size (policy_model.h's POLICY_MSG_ELEM_BYTES) picks the figure. */
+#include "policy_model.h"
+#include "link_timing.h"
+
+#ifndef SWARMFORM_LAYER_TIMEOUT_MS /* how long a layer waits for neighbours' messages */
+#ifdef SWARMFORM_LINK_UART
+#define SWARMFORM_LAYER_TIMEOUT_MS LINK_UART0_LAYER_TIMEOUT_MS /* 35 ms at int8 */
+#else
+#define SWARMFORM_LAYER_TIMEOUT_MS LINK_USB_CDC_LAYER_TIMEOUT_MS /* 13 ms at int8 */
+#endif
 #endif
 
-/* UART0 link (SWARMFORM_LINK_UART): GP0 = TX, GP1 = RX, the SDK's default UART0 pins. */
+/* UART0 link (SWARMFORM_LINK_UART): GP0 = TX, GP1 = RX, the SDK's default UART0 pins.  Received
+ * bytes go from the RX FIFO (32 bytes: 0.35 ms at 921600) into a ring of LINK_RX_BUFFER_BYTES by
+ * the UART0 interrupt, so no byte is lost while the loop computes or writes. */
 #define LINK_UART_TX_PIN 0u
 #define LINK_UART_RX_PIN 1u
-#define LINK_UART_BAUD 115200u
+#define LINK_UART_BAUD LINK_UART0_BAUD /* 921600 8N1: 920,810 baud from clk_peri = 125 MHz */
+#define LINK_UART_RX_RING LINK_RX_BUFFER_BYTES /* a power of two */
 
 /* Motor driver with one PWM input and one direction input per wheel (DRV8833-/TB6612-style in
  * PWM + DIR mode).  GP2/GP3 are PWM slice 1 channels A/B: both wheels share one slice, so one

@@ -1,8 +1,9 @@
 /*
  * pico/main.c - the board core on a Raspberry Pi Pico (RP2040) or Pico 2 (RP2350), Pico SDK 2.x:
- * the shared port loop over USB CDC (default) or UART0 (-DSWARMFORM_LINK_UART), a millisecond
- * clock from the SDK timer, and each ACTION driven to two wheel PWM outputs through
- * ports/common/drive.c.
+ * the shared port loop over USB CDC (default) or UART0 (-DSWARMFORM_LINK_UART; 921600 8N1, an
+ * interrupt-filled receive ring), a millisecond clock from the SDK timer, and each ACTION driven
+ * to two wheel PWM outputs through ports/common/drive.c.  The baud rate and the layer timeout are
+ * ports/common/link_timing.h's (board_config.h).
  *
  * By default the loop runs on core 1 with a stack of its own: a tick's deepest call chain
  * (port_loop's output buffer, a decoded frame, the policy's scratch) needs more than the stack the
@@ -15,7 +16,7 @@
 
 #include "board_config.h"
 #include "frame_route.h"
-#include "hardware/gpio.h"
+#include "hardware/gpio.h" /* (and through it hardware/irq.h: the UART0 receive interrupt) */
 #include "hardware/pwm.h"
 #include "drive.h"
 #include "pico/stdlib.h"
@@ -44,16 +45,55 @@ static uint32_t now_ms(void *ctx)
 }
 
 #ifdef SWARMFORM_LINK_UART
+/* UART0's receive ring: the interrupt empties the 32-byte RX FIFO into it as bytes come (at 921600
+ * the FIFO fills in 0.35 ms, less than a policy stage or the write of one frame), the loop takes
+ * from it.  One writer (the IRQ), one reader (the loop), on the same core: free-running indices. */
+static uint8_t rx_ring[LINK_UART_RX_RING];
+static volatile uint32_t rx_head, rx_tail;
+static volatile uint32_t rx_dropped; /* bytes that found the ring full (then a frame fails its CRC) */
+
+static void on_uart0_rx(void)
+{
+    while (uart_is_readable(uart0)) {
+        uint8_t c = (uint8_t)uart_get_hw(uart0)->dr;
+        uint32_t h = rx_head;
+        if (h - rx_tail < LINK_UART_RX_RING) {
+            rx_ring[h & (LINK_UART_RX_RING - 1u)] = c;
+            rx_head = h + 1u;
+        } else {
+            rx_dropped++;
+        }
+    }
+}
+
+static void uart0_rx_irq_init(void) /* on the core that runs the loop: its reads race only the IRQ */
+{
+    irq_set_exclusive_handler(UART0_IRQ, on_uart0_rx);
+    irq_set_enabled(UART0_IRQ, true);
+    uart_set_irqs_enabled(uart0, true, false); /* RX (FIFO at its 1/8 level) and RX timeout */
+}
+
 static int link_read(void *ctx, uint8_t *buf, size_t cap, uint32_t wait_ms)
 {
+    absolute_time_t end = make_timeout_time_us((uint64_t)wait_ms * 1000u);
+    uint32_t tail = rx_tail;
     size_t n = 0;
     (void)ctx;
-    if (cap == 0 || !uart_is_readable_within_us(uart0, wait_ms * 1000u)) {
+    if (cap == 0) {
         return 0;
     }
-    while (n < cap && uart_is_readable(uart0)) { /* take what the FIFO holds, no more waiting */
-        buf[n++] = (uint8_t)uart_getc(uart0);
+    while (rx_head == tail) {
+        /* UARTFR, not just the ring: a byte the IRQ has not taken yet is no reason to give up the
+         * wait (and an emulator reads a run of empty-FIFO polls as "waiting for the host") */
+        if (!uart_is_readable(uart0) && time_reached(end)) {
+            return 0;
+        }
     }
+    while (n < cap && rx_head != tail) { /* take what the ring holds, no more waiting */
+        buf[n++] = rx_ring[tail & (LINK_UART_RX_RING - 1u)];
+        tail++;
+    }
+    rx_tail = tail;
     return (int)n;
 }
 
@@ -135,6 +175,9 @@ static void motor_init(void)
 static void run_loop(void)
 {
     port_io_t io;
+#ifdef SWARMFORM_LINK_UART
+    uart0_rx_irq_init();
+#endif
     board_init(&board, SWARMFORM_BOARD_ID, SWARMFORM_LAYER_TIMEOUT_MS);
     proto_rx_init(&rx);
     route.serial = serial_write;
@@ -159,7 +202,7 @@ int main(void)
         }
     }
 #ifdef SWARMFORM_LINK_UART
-    uart_init(uart0, LINK_UART_BAUD);
+    uart_init(uart0, LINK_UART_BAUD); /* ports/common/link_timing.h: 921600 */
     gpio_set_function(LINK_UART_TX_PIN, GPIO_FUNC_UART);
     gpio_set_function(LINK_UART_RX_PIN, GPIO_FUNC_UART);
 #else

@@ -18,6 +18,7 @@
 #include "freertos/task.h"
 #include "frame_route.h"
 #include "drive.h"
+#include "link_timing.h" /* UART0's baud, the receive buffer (runtime/link.py) */
 #include "port_loop.h"
 #include "sdkconfig.h"
 #ifdef CONFIG_SWARMFORM_LINK_USB_JTAG
@@ -194,17 +195,20 @@ static void serial_init(void)
 {
 #ifdef CONFIG_SWARMFORM_LINK_USB_JTAG
     usb_serial_jtag_driver_config_t cfg = USB_SERIAL_JTAG_DRIVER_CONFIG_DEFAULT();
+    cfg.rx_buffer_size = LINK_RX_BUFFER_BYTES; /* a tick's input while the loop computes */
     ESP_ERROR_CHECK(usb_serial_jtag_driver_install(&cfg));
 #else
     uart_config_t cfg;
     memset(&cfg, 0, sizeof cfg);
-    cfg.baud_rate = 115200;
+    cfg.baud_rate = LINK_UART0_BAUD; /* 921600: a layer of K_MAX messages in a quarter tick */
     cfg.data_bits = UART_DATA_8_BITS;
     cfg.parity = UART_PARITY_DISABLE;
     cfg.stop_bits = UART_STOP_BITS_1;
     cfg.flow_ctrl = UART_HW_FLOWCTRL_DISABLE;
     cfg.source_clk = UART_SCLK_DEFAULT;
-    ESP_ERROR_CHECK(uart_driver_install(UART_NUM_0, 2 * PROTO_WIRE_MAX, 2 * PROTO_WIRE_MAX, 0, NULL, 0));
+    /* the driver's ISR empties the 128-byte FIFO into a buffer that holds a whole tick's input, so
+     * neighbours' messages that arrive while the loop computes wait there */
+    ESP_ERROR_CHECK(uart_driver_install(UART_NUM_0, LINK_RX_BUFFER_BYTES, 2 * PROTO_WIRE_MAX, 0, NULL, 0));
     ESP_ERROR_CHECK(uart_param_config(UART_NUM_0, &cfg));
 #endif
 }
