@@ -172,6 +172,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=None, help="per seed (default: BENCHMARK's)")
     p.add_argument("--horizon", type=int, default=None, help="steps (default: BENCHMARK's)")
     p.add_argument("--json", default=None, help="write every row (and per-shape metrics) as JSON")
+    p.add_argument("--runtime", default=None, metavar="EXPORT_DIR",
+                   help="also run every case through `swarmform run` with native boards of this export")
+    p.add_argument("--runtime-episodes", type=int, default=1, help="--runtime: episodes per shape")
 
     p = sub.add_parser("upgrade-model", help="convert a contract-v1 model file to the equivalent v2 file")
     p.add_argument("model", help="a v1 model file")

@@ -147,9 +147,40 @@ def cmd_robustness(args) -> int:
     note = (f"{spec.seeds} seeds x {spec.episodes} episodes x {len(templates)} shapes "
             f"({', '.join(t.name for t in templates)}), horizon {spec.horizon}; batched world, hil_sim.radio")
     print(format_rows(rows, n, note))
+    if args.runtime:
+        print(_runtime_rows(args, cases, templates, n, doc))
     if args.json:
         Path(args.json).write_text(json.dumps(doc, indent=2) + "\n")
     return 0
+
+
+def _runtime_rows(args, cases, templates, n: int, doc: dict) -> str:
+    """The same cases through `swarmform run`: native boards (the compiled C, board.c's cache) over
+    Zenoh, episodes 0..K-1 of seed 0 per shape; lockstep, or `--clock free` for the free-clock cases
+    (every board on its own drifting clock, the world on its own)."""
+    from swarmform.hil_sim.radio import RadioConfig
+    from swarmform.hil_sim.robustness import format_rows
+    from swarmform.hil_sim.scoring import mean_row
+    from swarmform.runtime.run import RunSpec, run
+
+    rows = {}
+    for case in cases:
+        r = case.radio
+        spec = RunSpec(n=n, templates=templates, model=Path(args.runtime), backend="native",
+                       mode="free" if r.phase else "lockstep", radio=RadioConfig(r.loss, r.latency, r.jitter),
+                       noise=case.noise, episodes=args.runtime_episodes, horizon=args.horizon, status=False)
+        rr = run(spec)
+        mean = mean_row([res.metrics for res in rr.results])
+        rows[case.name] = {"boards": mean}
+        doc.setdefault("runtime", {})[case.name] = {"mode": spec.mode, "mean": mean, "ticks": rr.ticks,
+                                                    "wall_s": rr.wall_s}
+        print(f"{case.name} (swarmform run, {spec.mode}): succ@0.25d {mean['succ@0.25d']:.3f} coll/N "
+              f"{mean['coll_per_n']:.3f}, {rr.wall_s:.0f} s", file=sys.stderr, flush=True)
+    if args.json:
+        Path(args.json).write_text(json.dumps(doc, indent=2) + "\n")
+    note = (f"swarmform run, native boards of {args.runtime} over Zenoh, {args.runtime_episodes} "
+            f"episode(s) x {len(templates)} shapes; lockstep, free-clock cases with --clock free")
+    return format_rows(rows, n, note)
 
 
 def cmd_upgrade_model(args) -> int:
