@@ -40,11 +40,13 @@ _COLS = (("succ@0.25d", "succ@0.25d"), ("match_d", "match_d"), ("coll_per_n", "c
 def format_rows(rows: dict[str, dict[str, dict[str, float]]], n: int, note: str) -> str:
     """rows[case][policy] = mean metrics -> a text table, policies side by side."""
     policies = list(next(iter(rows.values())))
-    head = f"{'case':<26}" + "".join(f"{p + ' ' + c:>24}" for p in policies for _, c in _COLS)
-    lines = [f"N = {n}: {note}", head]
+    w = max(12, *(len(p) + 2 for p in policies))
+    head = f"{'case':<26}" + "".join(f"{p:>{w}}" for p in policies for _ in _COLS)
+    sub = f"{'':<26}" + "".join(f"{c:>{w}}" for _ in policies for _, c in _COLS)
+    lines = [f"N = {n}: {note}", head, sub]
     clean = rows.get("clean")
     for name, per in rows.items():
-        cells = "".join(f"{per[p][k]:>24.3f}" for p in policies for k, _ in _COLS)
+        cells = "".join(f"{per[p][k]:>{w}.3f}" for p in policies for k, _ in _COLS)
         lines.append(f"{name:<26}{cells}")
     if clean is not None:
         for p in policies:

@@ -175,6 +175,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--runtime", default=None, metavar="EXPORT_DIR",
                    help="also run every case through `swarmform run` with native boards of this export")
     p.add_argument("--runtime-episodes", type=int, default=1, help="--runtime: episodes per shape")
+    p.add_argument("--runtime-only", action="store_true", help="--runtime rows only (no batched rows)")
 
     p = sub.add_parser("upgrade-model", help="convert a contract-v1 model file to the equivalent v2 file")
     p.add_argument("model", help="a v1 model file")

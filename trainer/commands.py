@@ -131,7 +131,7 @@ def cmd_robustness(args) -> int:
     doc = {"n": n, "shapes": [t.name for t in templates], "models": dict(zip(names, paths, strict=True)),
            "rows": {}}
     spec = None
-    for case in cases:
+    for case in [] if args.runtime_only else cases:
         spec = EvalSpec(n, seeds=args.seeds, episodes=args.episodes, horizon=args.horizon,
                         noise=case.noise, radio=case.radio)
         rows[case.name] = {}
@@ -144,9 +144,11 @@ def cmd_robustness(args) -> int:
         got = ", ".join(f"{k} succ@0.25d {v['succ@0.25d']:.3f} coll/N {v['coll_per_n']:.3f}"
                         for k, v in rows[case.name].items())
         print(f"{case.name}: {got}", file=sys.stderr, flush=True)
-    note = (f"{spec.seeds} seeds x {spec.episodes} episodes x {len(templates)} shapes "
-            f"({', '.join(t.name for t in templates)}), horizon {spec.horizon}; batched world, hil_sim.radio")
-    print(format_rows(rows, n, note))
+    if rows:
+        note = (f"{spec.seeds} seeds x {spec.episodes} episodes x {len(templates)} shapes "
+                f"({', '.join(t.name for t in templates)}), horizon {spec.horizon}; batched world, "
+                "hil_sim.radio")
+        print(format_rows(rows, n, note))
     if args.runtime:
         print(_runtime_rows(args, cases, templates, n, doc))
     if args.json:
