@@ -309,7 +309,10 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "teacher":
             from swarmform.trainer.commands import cmd_teacher
             return cmd_teacher(args)
-        if args.command in ("train", "eval", "plot", "upgrade-model", "robustness"):
+        if args.command == "robustness":
+            from swarmform.robustness import cmd_robustness
+            return cmd_robustness(args)
+        if args.command in ("train", "eval", "plot", "upgrade-model"):
             from swarmform.trainer import commands
             return getattr(commands, f"cmd_{args.command.replace('-', '_')}")(args)
         if args.command == "score":

@@ -202,3 +202,25 @@ def test_robust_bc_records_the_copies_and_trains_through_stale_messages(tmp_path
     assert np.isfinite(loss) and loss > 0
     assert all(torch.equal(before[k], v) for k, v in actor.state_dict().items())  # lr 0: nothing moved
     assert actor.gat1.u.weight.grad[:, -1].abs().sum() > 0  # msg_age reaches the loss
+
+
+def test_robustness_command_prints_every_case_and_writes_json(tmp_path, capsys):
+    import json
+
+    from swarmform.cli import main
+    from swarmform.hil_sim.robustness import CASES
+
+    out = tmp_path / "r.json"
+    from pathlib import Path
+
+    model = Path(__file__).resolve().parents[1] / "models" / "n10.pt"
+    assert main(["robustness", "--model", str(model), "--shape", "circular", "--seeds", "1",
+                 "--episodes", "2", "--horizon", "15", "--refuse-late", "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    for case in CASES:
+        assert case.name in text
+    doc = json.loads(out.read_text())
+    assert set(doc["rows"]) == {c.name for c in CASES}
+    assert set(doc["rows"]["latency 1"]) == {"n10", "n10-refuse"}
+    # one tick of latency: refusing late messages leaves every robot without neighbours
+    assert doc["rows"]["latency 1"]["n10-refuse"]["mean"]["coll_per_n"] == 0.0

@@ -15,7 +15,6 @@ from swarmform.hil_sim.commands import report, spec_from_args
 from swarmform.hil_sim.templates import Template, resolve
 
 from .checkpoint import load_model
-from .contract import A_MAX
 from .policy import ActorPolicy
 from .teacher import SpringTeacher
 
@@ -110,79 +109,6 @@ def cmd_eval(args) -> int:
     if args.card:
         write_card(args.card, args.model, meta, format_table(n, model, spec, "model", extra))
     return 0
-
-
-def cmd_robustness(args) -> int:
-    """The BENCHMARK protocol under every case of hil_sim.robustness, for one model or several."""
-    from swarmform.hil_sim.benchmark import EvalSpec
-    from swarmform.hil_sim.robustness import BY_NAME, CASES, format_rows
-    from swarmform.hil_sim.scoring import mean_row
-
-    paths = [args.model, *(args.compare or [])]
-    loaded = [load_model(p) for p in paths]
-    n = args.n or int(loaded[0][1]["n_train"])
-    templates = resolve_many(args.shape, n)
-    cases = CASES if not args.cases else [BY_NAME[c.strip()] for c in args.cases.split(",")]
-    names = [Path(p).stem if k == 0 else f"{Path(p).stem}#{k}" for k, p in enumerate(paths)]
-    policies = [(name, actor, A_MAX) for name, (actor, _) in zip(names, loaded, strict=True)]
-    if args.refuse_late:  # the same first model under the rule before contract v2
-        policies.append((f"{names[0]}-refuse", loaded[0][0], 0))
-    rows: dict[str, dict[str, dict[str, float]]] = {}
-    doc = {"n": n, "shapes": [t.name for t in templates], "models": dict(zip(names, paths, strict=True)),
-           "rows": {}}
-    spec = None
-    for case in [] if args.runtime_only else cases:
-        spec = EvalSpec(n, seeds=args.seeds, episodes=args.episodes, horizon=args.horizon,
-                        noise=case.noise, radio=case.radio)
-        rows[case.name] = {}
-        for name, actor, max_age in policies:
-            res = run_protocol(ActorPolicy(actor, max_age=max_age), templates, spec,
-                               label=f"{case.name} {name}")
-            rows[case.name][name] = mean_row([r.metrics for r in res])
-            doc["rows"].setdefault(case.name, {})[name] = {
-                "mean": rows[case.name][name], "shapes": {r.template.label: r.metrics for r in res}}
-        got = ", ".join(f"{k} succ@0.25d {v['succ@0.25d']:.3f} coll/N {v['coll_per_n']:.3f}"
-                        for k, v in rows[case.name].items())
-        print(f"{case.name}: {got}", file=sys.stderr, flush=True)
-    if rows:
-        note = (f"{spec.seeds} seeds x {spec.episodes} episodes x {len(templates)} shapes "
-                f"({', '.join(t.name for t in templates)}), horizon {spec.horizon}; batched world, "
-                "hil_sim.radio")
-        print(format_rows(rows, n, note))
-    if args.runtime:
-        print(_runtime_rows(args, cases, templates, n, doc))
-    if args.json:
-        Path(args.json).write_text(json.dumps(doc, indent=2) + "\n")
-    return 0
-
-
-def _runtime_rows(args, cases, templates, n: int, doc: dict) -> str:
-    """The same cases through `swarmform run`: native boards (the compiled C, board.c's cache) over
-    Zenoh, episodes 0..K-1 of seed 0 per shape; lockstep, or `--clock free` for the free-clock cases
-    (every board on its own drifting clock, the world on its own)."""
-    from swarmform.hil_sim.radio import RadioConfig
-    from swarmform.hil_sim.robustness import format_rows
-    from swarmform.hil_sim.scoring import mean_row
-    from swarmform.runtime.run import RunSpec, run
-
-    rows = {}
-    for case in cases:
-        r = case.radio
-        spec = RunSpec(n=n, templates=templates, model=Path(args.runtime), backend="native",
-                       mode="free" if r.phase else "lockstep", radio=RadioConfig(r.loss, r.latency, r.jitter),
-                       noise=case.noise, episodes=args.runtime_episodes, horizon=args.horizon, status=False)
-        rr = run(spec)
-        mean = mean_row([res.metrics for res in rr.results])
-        rows[case.name] = {"boards": mean}
-        doc.setdefault("runtime", {})[case.name] = {"mode": spec.mode, "mean": mean, "ticks": rr.ticks,
-                                                    "wall_s": rr.wall_s}
-        print(f"{case.name} (swarmform run, {spec.mode}): succ@0.25d {mean['succ@0.25d']:.3f} coll/N "
-              f"{mean['coll_per_n']:.3f}, {rr.wall_s:.0f} s", file=sys.stderr, flush=True)
-    if args.json:
-        Path(args.json).write_text(json.dumps(doc, indent=2) + "\n")
-    note = (f"swarmform run, native boards of {args.runtime} over Zenoh, {args.runtime_episodes} "
-            f"episode(s) x {len(templates)} shapes; lockstep, free-clock cases with --clock free")
-    return format_rows(rows, n, note)
 
 
 def cmd_upgrade_model(args) -> int:
