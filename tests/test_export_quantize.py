@@ -85,8 +85,8 @@ def test_weight_bytes_known_before_quantizing():
 
 
 def test_macs_counted_from_the_loops():
-    # enc 45x32 + 32x32; two messages 32x32; two receives 32 + 16 x (19x32 + 3x32); GRU 6x32x32 + 64; head
-    assert footprint.macs_per_tick(32, 16) == 1440 + 1024 + 2048 + 2 * (32 + 16 * 704) + 6208 + 64
+    # enc 45x32 + 32x32; two messages 32x32; two receives 32 + 16 x (20x32 + 3x32); GRU 6x32x32 + 64; head
+    assert footprint.macs_per_tick(32, 16) == 1440 + 1024 + 2048 + 2 * (32 + 16 * 736) + 6208 + 64
 
 
 def test_budgets_refuse_a_model_too_large():
