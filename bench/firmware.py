@@ -233,11 +233,12 @@ def run_tick(target: str, policy: Path, k: int, seed: int = 0, profile: bool = F
 # ---- rp2040js: cycles of the SDK image (issue 12) -------------------------------------------------
 RP2040JS_KS = (2, 8, 16)
 RP2040JS_TICKS = 3  # ticks per K; the last one is reported (the GRU state is no longer zero)
-# The link's real rate (runtime/link.py).  With --baud 0 (no wire time) the emulated board of the
-# interrupt-driven UART0 port stops answering: not understood yet (issue 13); so the window below
-# includes the wire time of the frames that arrive and leave during the tick, and the stage cycles
-# (wire-free) are the compute figure.
-RP2040JS_BAUD = 921600
+# 100 Mbaud: 0.1 us a byte, so the 1 + 2K frames that arrive during the tick add about 3 % at K = 8
+# (their wire time; 921,600 baud would add 17 ms).  Not --baud 0 (no wire time): there, and from
+# about 300 Mbaud, the emulated board of the interrupt-driven UART0 port stops answering, which is
+# not understood yet (an rp2040js UART interrupt that is not raised again while bytes arrive faster
+# than the handler drains them is the suspect).  The stage cycles are wire-free either way.
+RP2040JS_BAUD = 100_000_000
 RP2040JS_NOTE = (
     "rp2040js cycle model: 1 cycle per instruction plus its extras (loads/stores +1, APB +3/+4, SIO 0, "
     "taken branches, multi-cycle ops); instruction fetch is free wherever the code is: NOT modelled "
@@ -416,8 +417,8 @@ def main(argv=None) -> int:
     if cyc:
         instr = {k: run_tick("rp2040", rp2040_policy, k)["instructions"] for k in RP2040JS_KS}
         print(f"\nRP2040 int8 board tick in rp2040js cycles (SDK image, firmware/ports/pico, UART0 at "
-              f"{RP2040JS_BAUD} baud; SENSE's first byte in -> ACTION's last byte out, so the tick "
-              f"includes the 1 + 2K input frames' wire time; ms at {CLOCK_MHZ['rp2040']} MHz)")
+              f"{RP2040JS_BAUD:,} baud; SENSE's first byte in -> ACTION's last byte out, so the tick "
+              f"includes the 1 + 2K input frames' wire time, 0.1 us a byte; ms at {CLOCK_MHZ['rp2040']} MHz)")
         print(f"{'nbrs':>4} {'code':>5} {'tick cycles':>11} {'ms':>6} {'stages a/b/c cycles':>24} "
               f"{'stages':>7} {'unicorn instr a+b+c':>19} {'exact':>5}")
         for r in cyc:
