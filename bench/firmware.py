@@ -281,6 +281,18 @@ def _symbols(elf: Path, names) -> dict[str, int]:
     return {n: syms[n] for n in names}
 
 
+def _exchange(natives, msgs: list[bytes]) -> list[list[bytes]]:
+    """Every native board fed every other board's message: what each one sends back."""
+    out = []
+    for i, eng in enumerate(natives):
+        got = []
+        for j, w in enumerate(msgs):
+            if j != i:
+                got += eng.feed(w, 0)
+        out.append(got)
+    return out
+
+
 def rp2040js_ticks(policy: Path, ks=RP2040JS_KS, copy_to_ram: bool = False, ticks: int = RP2040JS_TICKS,
                    baud: int | None = None):
     """The whole board tick of the SDK image in rp2040js cycles, K neighbours each: robot 0 is the
@@ -314,23 +326,10 @@ def rp2040js_ticks(policy: Path, ks=RP2040JS_KS, copy_to_ram: bool = False, tick
                 sense = [P.encode("SENSE", {"tick": t, **se}) for _, se in team]
                 m0 = [natives[i].feed(sense[i], 0) for i in range(k + 1)]
                 m0 = [next(w for w in ws if P.frame_head(w)[2] == 0) for ws in m0]
-                m1 = []
-                for i in range(k + 1):
-                    out = []
-                    for j in range(k + 1):
-                        if j != i:
-                            out += natives[i].feed(m0[j], 0)
-                    m1.append(out)
-                want = list(m1[0])
+                m1 = _exchange(natives, m0)
                 m1w = [next(w for w in ws if P.frame_head(w)[2] == 1) for ws in m1]
-                act = []
-                for i in range(k + 1):
-                    out = []
-                    for j in range(k + 1):
-                        if j != i:
-                            out += natives[i].feed(m1w[j], 0)
-                    act.append(out)
-                want = [m0[0], *want, *act[0]]
+                act = _exchange(natives, m1w)
+                want = [m0[0], *m1[0], *act[0]]
                 eng.feed(sense[0] + b"".join(m0[1:]) + b"".join(m1w[1:]), 0)
                 mine = [got.get(timeout=600) for _ in want]
                 exact &= [P.decode(w) for w in mine] == [P.decode(w) for w in want]

@@ -109,7 +109,12 @@ def summary(spec, rr) -> str:
             f"lost {_total(eps, 'lost')}, stale {_total(eps, 'stale')}; "
             f"rejected by boards {n_rejected}{by_code}; ignored by boards "
             f"{'?' if ignored is None else ignored}; "
-            f"radio loss {spec.radio.loss}, latency {spec.radio.latency}, jitter {spec.radio.jitter}; "
+            + _faults(spec, sensing, slots, died))
+
+
+def _faults(spec, sensing: str, slots: list, died: list) -> str:
+    """Both summaries' end: the fault settings, the slot handshake, the boards lost."""
+    return (f"radio loss {spec.radio.loss}, latency {spec.radio.latency}, jitter {spec.radio.jitter}; "
             f"{sensing}; "
             + (f"slot handshake correct in {sum(slots)}/{len(slots)} episodes" if slots
                else "slots by the world")
@@ -140,11 +145,7 @@ def _free_summary(spec, rr, n_rejected, by_code, ignored, sensing, slots, died) 
             f"lost {_total(eps, 'lost')}; rejected by boards {n_rejected}{by_code}; "
             f"ignored by boards {'?' if ignored is None else ignored}; "
             f"layer timeout {spec.layer_timeout_ms} ms; "
-            f"radio loss {spec.radio.loss}, latency {spec.radio.latency}, jitter {spec.radio.jitter}; "
-            f"{sensing}; "
-            + (f"slot handshake correct in {sum(slots)}/{len(slots)} episodes" if slots
-               else "slots by the world")
-            + (f"; boards lost mid-episode {died}" if died else ""))
+            + _faults(spec, sensing, slots, died))
 
 
 def report(spec, rr, args) -> None:

@@ -323,17 +323,11 @@ def table() -> str:
 
 
 def main(argv: list[str]) -> int:
-    outputs = {HEADER: header(), KCONFIG: kconfig(KCONFIG.read_text())}
-    if "--check" in argv:
-        stale = [p for p, text in outputs.items() if not p.is_file() or p.read_text() != text]
-        for p in outputs:
-            print(f"{p}: {f'STALE: run {COMMAND}' if p in stale else 'up to date'}")
-        return 1 if stale else 0
-    print(table())
-    for p, text in outputs.items():
-        p.write_text(text)
-        print(f"wrote {p}")
-    return 0
+    from .protocol_header import write_generated
+
+    if "--check" not in argv:
+        print(table())
+    return write_generated({HEADER: header(), KCONFIG: kconfig(KCONFIG.read_text())}, COMMAND, argv)
 
 
 if __name__ == "__main__":

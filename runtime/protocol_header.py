@@ -169,17 +169,21 @@ def document(text: str) -> str:
     return text
 
 
-def main(argv: list[str]) -> int:
-    outputs = {OUT: header(), DOC: document(DOC.read_text())}
+def write_generated(outputs: dict, command: str, argv: list[str]) -> int:
+    """Write each generated file (path -> text), or with --check report which are stale (exit 1)."""
     if "--check" in argv:
-        stale = [p for p, text in outputs.items() if p.read_text() != text]
+        stale = [p for p, text in outputs.items() if not p.is_file() or p.read_text() != text]
         for p in outputs:
-            print(f"{p}: {f'STALE: run {COMMAND}' if p in stale else 'up to date'}")
+            print(f"{p}: {f'STALE: run {command}' if p in stale else 'up to date'}")
         return 1 if stale else 0
     for p, text in outputs.items():
         p.write_text(text)
         print(f"wrote {p}")
     return 0
+
+
+def main(argv: list[str]) -> int:
+    return write_generated({OUT: header(), DOC: document(DOC.read_text())}, COMMAND, argv)
 
 
 if __name__ == "__main__":

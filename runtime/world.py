@@ -115,6 +115,16 @@ def message_head(wire: bytes) -> tuple[int, int, int]:
     return tick, layer, sender
 
 
+def hear(radio, sender: int, layer: int, tick: int, alive: set[int]):
+    """One broadcast through the radio: (receivers now, [(receiver, delay in ticks)] later, receivers
+    in range the loss draw dropped), live receivers only; the draws are those of `tick`."""
+    heard = radio.route(sender, layer, tick=tick)
+    lost = int(radio.in_range[sender].sum()) - len(heard)
+    now = [j for j, d in heard if d == 0 and j in alive]
+    later = [(j, d) for j, d in heard if d > 0 and j in alive]
+    return now, later, lost
+
+
 @dataclass
 class TickRouter:
     """One tick's radio bookkeeping, shared by the Zenoh world and LocalTeam: who hears a broadcast,
@@ -147,20 +157,13 @@ class TickRouter:
             self.stale += 1
             return []
         self.sent[layer].add(sender)
-        radio = self.server.radio
-        heard = radio.route(sender, layer)
-        self.lost += int(radio.in_range[sender].sum()) - len(heard)
-        now = []
-        for j, delay in heard:
-            if j not in self.alive:
-                continue
-            if delay == 0:
-                now.append((j, wire))
-            else:  # delivered at the start of tick + delay; the board uses it while <= A_MAX old
-                self.pending[tick + delay].append((j, wire))
-                self.late += 1
+        now, later, lost = hear(self.server.radio, sender, layer, tick, self.alive)
+        self.lost += lost
+        for j, delay in later:  # delivered at the start of tick + delay; used while <= A_MAX old
+            self.pending[tick + delay].append((j, wire))
+        self.late += len(later)
         self.delivered += len(now)
-        return now
+        return [(j, wire) for j in now]
 
     def newly_complete(self) -> list[int]:
         """Layers every live board has now sent and that were not closed yet."""
@@ -192,21 +195,14 @@ class FreeRouter:
     def broadcast(self, sender: int, wire: bytes, now: float) -> list[tuple[int, bytes]]:
         """A board's NEIGHBOUR_MSG at wall time `now`: the (receiver, wire) deliveries due now."""
         tick, layer, _ = message_head(wire)
-        radio = self.server.radio
-        heard = radio.route(sender, layer, tick=tick)
-        self.lost += int(radio.in_range[sender].sum()) - len(heard)
-        out = []
-        for j, delay in heard:
-            if j not in self.alive:
-                continue
-            if delay == 0:
-                out.append((j, wire))
-                self.delivered += 1
-            else:
-                self._seq += 1
-                heapq.heappush(self.due_heap, (now + delay * self.period_s, self._seq, j, wire))
-                self.late += 1
-        return out
+        at_once, later, lost = hear(self.server.radio, sender, layer, tick, self.alive)
+        self.lost += lost
+        for j, delay in later:
+            self._seq += 1
+            heapq.heappush(self.due_heap, (now + delay * self.period_s, self._seq, j, wire))
+        self.late += len(later)
+        self.delivered += len(at_once)
+        return [(j, wire) for j in at_once]
 
     def next_due(self) -> float | None:
         return self.due_heap[0][0] if self.due_heap else None

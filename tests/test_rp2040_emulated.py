@@ -56,10 +56,8 @@ def link(request):
     return request.param
 
 
-@pytest.fixture(scope="session")
-def rp2040_image(n10_export, link):
-    """The int8 n10 export as an SDK image for rp2040js (host link `link`, loop on core 0), built
-    once per link."""
+def _sdk_image(n10_export, layer_ms, link: str):
+    """The int8 n10 export built as an SDK image for rp2040js (skips where a tool is missing)."""
     require("node")
     require("cmake")
     require("arm-none-eabi-gcc")
@@ -71,7 +69,14 @@ def rp2040_image(n10_export, link):
     require_dep(pico_build.find_sdk, "Pico SDK")
     require_dep(emulated.find_bootrom, "RP2040 boot ROM")
     emulated.ensure_runner()
-    return emulated.build_image(n10_export("int8"), LAYER_MS, link=link)
+    return emulated.build_image(n10_export("int8"), layer_ms, link=link)
+
+
+@pytest.fixture(scope="session")
+def rp2040_image(n10_export, link):
+    """The int8 n10 export as an SDK image for rp2040js (host link `link`, loop on core 0), built
+    once per link."""
+    return _sdk_image(n10_export, LAYER_MS, link)
 
 
 def test_one_emulated_board_says_hello_and_answers(rp2040_image, link, n10_export):
@@ -172,18 +177,7 @@ NBRS = 8  # the emulated board's neighbours in the late-frames test
 def shipped_uart_image(n10_export):
     """The int8 n10 export as the UART image ships: no layer timeout given, so board_config.h takes
     link_timing.h's (LINK_UART0_LAYER_TIMEOUT_MS_E2), and uart_init at LINK_UART0_BAUD."""
-    require("node")
-    require("cmake")
-    require("arm-none-eabi-gcc")
-    from tools import require_dep
-
-    from swarmform.runtime import emulated
-    from swarmform.toolchain import pico_build
-
-    require_dep(pico_build.find_sdk, "Pico SDK")
-    require_dep(emulated.find_bootrom, "RP2040 boot ROM")
-    emulated.ensure_runner()
-    return emulated.build_image(n10_export("int8"), None, link="uart")
+    return _sdk_image(n10_export, None, "uart")
 
 
 def _ring(team: int, seed: int = 3):

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import torch
 
 from swarmform.hil_sim.limits import LATENT_DIM
+from swarmform.hil_sim.radio import Radio, RadioConfig
 from swarmform.hil_sim.sensing import nearest_first
 from swarmform.hil_sim.world import World
 
@@ -100,10 +101,8 @@ class RadioTeam:
     message with delay 0 is in before the layer closes.  Tests hold this to the batched form
     (trainer.links): the same radio, routed two ways."""
 
-    def __init__(self, actor: Actor, world: World, e: int, cfg, seed: int, episode: int,
+    def __init__(self, actor: Actor, world: World, e: int, cfg: RadioConfig, seed: int, episode: int,
                  k_max: int = K_MAX, dtype=torch.float32):
-        from swarmform.hil_sim.radio import Radio
-
         self.actor, self.world, self.e, self.k_max, self.dtype = actor, world, e, k_max, dtype
         self.radio = Radio(cfg, world.n, seed, episode, world.cfg.r_comm)
         self.cache: list[dict[tuple[int, int], tuple[int, object]]] = [{} for _ in range(world.n)]
