@@ -195,14 +195,14 @@ def tick_inputs(defs: dict[str, str], k: int, seed: int = 0) -> dict[str, np.nda
     k_max = int(defs["POLICY_K_MAX"])
     int8 = defs["POLICY_SCHEME_NAME"] == '"int8"'
 
-    def val(n, q):
+    def val(n, q, dtype=np.int16):
         x = rng.uniform(-1.0, 1.0, n)
-        return np.round(x * (1 << int(defs[q]))).astype(np.int16) if int8 else x.astype(np.float32)
+        return np.round(x * (1 << int(defs[q]))).astype(dtype) if int8 else x.astype(np.float32)
 
     mask = np.zeros(k_max, np.uint8)
     mask[:k] = 1
     return {"bench_node": val(node_dim, "POLICY_Q_NODE"),
-            "bench_edge": val(k_max * edge_dim, "POLICY_Q_EDGE"), "bench_mask": mask,
+            "bench_edge": val(k_max * edge_dim, "POLICY_Q_EDGE", np.int32), "bench_mask": mask,
             "bench_m0_nbr": val(k_max * hid, "POLICY_Q_MSG0"),
             "bench_m1_nbr": val(k_max * hid, "POLICY_Q_MSG1"),
             "bench_h": (np.round(rng.uniform(-0.5, 0.5, hid) * 32767).astype(np.int16) if int8

@@ -8,7 +8,7 @@
 #include "policy.h"
 
 policy_feat_t bench_node[POLICY_NODE_DIM];
-policy_feat_t bench_edge[POLICY_K_MAX * POLICY_EDGE_DIM];
+policy_edge_t bench_edge[POLICY_K_MAX * POLICY_EDGE_DIM];
 uint8_t bench_mask[POLICY_K_MAX];
 policy_msg_t bench_m0[POLICY_MSG0_LEN];
 policy_msg_t bench_m0_nbr[POLICY_K_MAX * POLICY_MSG0_LEN];

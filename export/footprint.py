@@ -33,7 +33,9 @@ def macs_per_tick(hidden: int, k: int = K_MAX, node_dim: int = NODE_DIM, edge_di
     h = hidden
     encode = node_dim * h + h * h
     message = h * h  # each of the two layers, on the sender
-    receive = h + k * (edge_dim * h + h + h + h)  # own score; per edge U e, a_src.m, a_edge.q, sum
+    # own score; U ebar once; per edge a_src.m, u_a.e and the attention-weighted sums of m and e
+    # (the folded form of nn.h: before the fold, U e ran once per edge, k x edge_dim x h)
+    receive = h + edge_dim * h + k * (2 * h + 2 * edge_dim)
     gru = 6 * h * h + 2 * h
     return encode + 2 * message + 2 * receive + gru + 2 * h
 
@@ -52,7 +54,8 @@ def weight_bytes(hidden: int, scheme: str, node_dim: int = NODE_DIM, edge_dim: i
             total += out * inp + 4 * out + (4 * out if bias else 0)
         else:
             total += out * inp + 4 * out + out + (4 * out if bias else 0)  # w, mult, shift, bias
-    per_attention = {"f32": 3 * 4 * h, "w8a32": 3 * h + 3 * 4, "int8": 3 * h + 3 * 4 + 3}[scheme]
+    rows_a = 2 * h + edge_dim  # a_dst, a_src and the folded u_a = U^T a_edge
+    per_attention = {"f32": 4 * rows_a, "w8a32": rows_a + 3 * 4, "int8": rows_a + 3 * 4 + 3}[scheme]
     return total + 2 * per_attention
 
 
@@ -60,10 +63,10 @@ def working_ram(hidden: int, scheme: str, k: int = K_MAX, node_dim: int = NODE_D
                 edge_dim: int = EDGE_DIM) -> int:
     """Bytes a board holds for one tick: inputs, neighbour messages, state, and policy_work_t."""
     e = 2 if scheme == "int8" else 4  # features, messages, state, action
-    acc = 4
+    acc = 4  # accumulators, and the int8 scheme's int32 edge features (policy_edge_t)
     # node, edges, own m0 and m1, neighbours' m0 and m1, GRU state, action; the mask bytes
-    io = e * (node_dim + k * edge_dim + 2 * hidden + 2 * k * hidden + hidden + 2) + k
-    work = e * (2 * hidden + k * hidden) + acc * (k + hidden)  # policy_work_t
+    io = e * (node_dim + 2 * hidden + 2 * k * hidden + hidden + 2) + acc * k * edge_dim + k
+    work = e * 2 * hidden + acc * (edge_dim + k + hidden)  # policy_work_t (ebar: the weighted mean edge)
     return io + work
 
 

@@ -53,20 +53,25 @@ class _Graph:
         return self.op("Add", [y, self.const(f"{prefix}.bias", self.sd[f"{prefix}.bias"])], out)
 
     def gat_receive(self, layer: str, m_own: str, m_nbr: str, edge: str, mask: str) -> str:
-        col = lambda v: self.const(f"{layer}.{v}", self.sd[f"{layer}.{v}"].reshape(-1, 1))  # noqa: E731
+        """EdgeGAT.receive, folded as the C does it (nn.h): u_a = U^T a_edge scores the edges and
+        U is applied once, to the attention-weighted mean edge."""
+        col = lambda name, v: self.const(f"{layer}.{name}", v.reshape(-1, 1).astype(np.float32))  # noqa: E731
         ax2 = self.const(f"{layer}.axes2", np.array([2], np.int64))
         ax1 = self.const(f"{layer}.axes1", np.array([1], np.int64))
-        q = self.linear(edge, f"{layer}.u", bias=False)  # (B, K, H)
-        s_dst = self.op("MatMul", [m_own, col("a_dst")])  # (B, 1)
-        s_src = self.op("Squeeze", [self.op("MatMul", [m_nbr, col("a_src")]), ax2])  # (B, K)
-        s_edge = self.op("Squeeze", [self.op("MatMul", [q, col("a_edge")]), ax2])
+        u = self.sd[f"{layer}.u.weight"].astype(np.float64)
+        u_a = u.T @ self.sd[f"{layer}.a_edge"].astype(np.float64)  # (E,)
+        s_dst = self.op("MatMul", [m_own, col("a_dst", self.sd[f"{layer}.a_dst"])])  # (B, 1)
+        s_src = self.op("Squeeze", [self.op("MatMul", [m_nbr, col("a_src", self.sd[f"{layer}.a_src"])]), ax2])
+        s_edge = self.op("Squeeze", [self.op("MatMul", [edge, col("u_a", u_a)]), ax2])  # (B, K)
         s_sum = self.op("Add", [self.op("Add", [s_dst, s_src]), s_edge])
         score = self.op("LeakyRelu", [s_sum], alpha=ATTENTION_SLOPE)
         masked = self.op("Where", [mask, score, self.const(f"{layer}.neg", np.array(-1e30, np.float32))])
-        alpha = self.op("Mul", [self.op("Softmax", [masked], axis=-1),
-                                self.op("Cast", [mask], to=TensorProto.FLOAT)])  # alone: all 0
-        agg = self.op("MatMul", [self.op("Unsqueeze", [alpha, ax1]), self.op("Add", [m_nbr, q])])
-        return self.op("Elu", [self.op("Add", [m_own, self.op("Squeeze", [agg, ax1])])], alpha=1.0)
+        alpha = self.op("Unsqueeze", [self.op("Mul", [self.op("Softmax", [masked], axis=-1),
+                                                      self.op("Cast", [mask], to=TensorProto.FLOAT)]), ax1])
+        m_agg = self.op("Squeeze", [self.op("MatMul", [alpha, m_nbr]), ax1])  # (B, H); alone: 0
+        ebar = self.op("Squeeze", [self.op("MatMul", [alpha, edge]), ax1])  # (B, E)
+        q = self.linear(ebar, f"{layer}.u", bias=False)  # (B, H)
+        return self.op("Elu", [self.op("Add", [self.op("Add", [m_own, m_agg]), q])], alpha=1.0)
 
     def model(self, name: str, inputs, outputs, meta: dict[str, str]) -> onnx.ModelProto:
         g = helper.make_graph(self.nodes, name, inputs, outputs, initializer=self.inits)

@@ -13,6 +13,10 @@ two make the nonlinearities shift-indexed (act_int8.c), and let the attention su
 the GRU's two gate halves add as plain integers.  With int16 activations the power of two costs
 at most one bit of the 15.
 
+Edge features are the exception: int32 of EDGE_BITS = 19 bits.  The policy steers by small spring
+features, and at int16 their rounding alone cost as much action error as every weight together;
+they feed only dot products of EDGE_DIM terms, so the wider type costs little.
+
 Stored activations are int16 (ACT_BITS = 16), chosen by measurement (see export/README.md):
 the same pipeline with int8 activations (abits=8 here; Python reference only) loses an order of
 magnitude in action error, mostly at the inputs, whose contract ranges span 0.01..10.
@@ -52,7 +56,8 @@ LINEAR = (
     ("head", "head.weight", "head.bias"),
 )
 ATTENTION = (("gat1", "gat1"), ("gat2", "gat2"))  # C prefix, torch module
-VECTORS = ("a_dst", "a_src", "a_edge")
+VECTORS = ("a_dst", "a_src", "u_a")  # the attention rows the C holds; u_a = U^T a_edge (folded)
+EDGE_BITS = 19  # int8 scheme: edge features are int32 of 19 bits (|e| < 2^18), see gat_int8.c
 
 # int8 scheme: the calibrated tensor points and which format each layer reads and writes.
 # A format key names a group of tensors that must share one Q format (see calibrate.py).
@@ -130,6 +135,7 @@ def frac_for(maxabs: float, where: str, abits: int = ACT_BITS, headroom: float =
 
 
 def _tensors(actor: Actor) -> dict[str, np.ndarray]:
+    """The float64 tensors the C holds, folded: u_a = U^T a_edge replaces a_edge."""
     sd = {k: v.detach().to(torch.float64).numpy() for k, v in actor.state_dict().items()}
     out = {}
     for name, w, b in LINEAR:
@@ -137,8 +143,30 @@ def _tensors(actor: Actor) -> dict[str, np.ndarray]:
         if b is not None:
             out[f"{name}_b"] = sd[b]
     for prefix, mod in ATTENTION:
+        out[f"{prefix}_a_dst"] = sd[f"{mod}.a_dst"]
+        out[f"{prefix}_a_src"] = sd[f"{mod}.a_src"]
+        out[f"{prefix}_u_a"] = sd[f"{mod}.u.weight"].T @ sd[f"{mod}.a_edge"]
+    return out
+
+
+def weight_grid(actor: Actor) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The int8 weight grid both quantized schemes share: name -> (q int8, scale per row).
+
+    Every LINEAR weight is quantized per output row.  An attention layer's vectors are rows of
+    their own: a_dst and a_src (H each), and the edge term folded to the edge features,
+    u_a = U^T a_edge (EDGE_DIM), because the board computes a_edge . (U e_j) as u_a . e_j (one dot
+    product of EDGE_DIM per neighbour instead of an H x EDGE_DIM projection).  This is the one
+    definition of what "on the grid" means: quantization-aware fine-tuning (trainer/quant_aware.py)
+    snaps a model onto it, so exporting that model loses nothing to weight rounding.
+    """
+    t = _tensors(actor)
+    out = {}
+    for name, _, _ in LINEAR:
+        out[f"{name}_w"] = quantize_rows(t[f"{name}_w"])
+    for prefix, _ in ATTENTION:
         for v in VECTORS:
-            out[f"{prefix}_{v}"] = sd[f"{mod}.{v}"]
+            q, s = quantize_rows(t[f"{prefix}_{v}"][None])
+            out[f"{prefix}_{v}"] = (q[0], s)
     return out
 
 
@@ -159,10 +187,12 @@ def quantize(actor: Actor, scheme: str, ranges: dict[str, float] | None = None,
             if b is not None:
                 arrays[f"{name}_b"] = t[f"{name}_b"].astype(np.float32)
         for prefix, _ in ATTENTION:
-            q, s = quantize_rows(np.stack([t[f"{prefix}_{v}"] for v in VECTORS]))
-            for v, row in zip(VECTORS, q, strict=True):
-                arrays[f"{prefix}_{v}"] = row
-            arrays[f"{prefix}_a_scale"] = s.astype(np.float32)
+            scales = []
+            for v in VECTORS:  # one scale per row: u_a has EDGE_DIM entries, the others H
+                q, s = quantize_rows(t[f"{prefix}_{v}"][None])
+                arrays[f"{prefix}_{v}"] = q[0]
+                scales.append(s[0])
+            arrays[f"{prefix}_a_scale"] = np.array(scales, np.float32)
         return QuantModel(scheme, _c_order(arrays), {})
     if scheme == "int8":
         if ranges is None:
@@ -186,12 +216,16 @@ def _quantize_int(t: dict[str, np.ndarray], ranges: dict[str, float], abits: int
         if key not in ranges:
             raise ValueError(f"calibration has no range for {key!r}")
         top = max(ranges[key], 1.0) if key in ELU_OUT else ranges[key]
-        fr[key] = frac_for(top, f"activation {key!r}", abits, headroom)
+        bits = EDGE_BITS if key == "edge" else abits
+        fr[key] = frac_for(top, f"activation {key!r}", bits, headroom)
     fr["state"] = abits - 1  # GRU state and action: Q15 (|h| <= 1 by construction)
     gates = (fr["gate_r"], fr["gate_z"], fr["gate_n"])
     arrays: dict[str, np.ndarray] = {}
 
-    def dense(name: str, w: np.ndarray, b: np.ndarray | None, f_in: int, f_out, limit: float):
+    edge_qmax = 2 ** (EDGE_BITS - 1) - 1
+
+    def dense(name: str, w: np.ndarray, b: np.ndarray | None, f_in: int, f_out, limit: float,
+              in_qmax: int = qmax):
         q, s = quantize_rows(w)
         rows = w.shape[0]
         f_out_row = np.array([f_out(r) for r in range(rows)])
@@ -209,11 +243,11 @@ def _quantize_int(t: dict[str, np.ndarray], ranges: dict[str, float], abits: int
                 bq[r] = int(np.rint(bq_real))
             m = s[r] * 2.0 ** (int(f_out_row[r]) - f_in)
             mult[r], shift[r] = quantize_multiplier(m, where)
-            # worst case over every int16 input: the accumulator and the requantized result
-            acc_bound = abs(int(bq[r])) + int(np.abs(q[r].astype(np.int64)).sum()) * qmax
+            # worst case over every input (int16, or the int32 edges): accumulator, requantized result
+            acc_bound = abs(int(bq[r])) + int(np.abs(q[r].astype(np.int64)).sum()) * in_qmax
             if acc_bound >= 2 ** 31:
                 raise ScaleOverflowError(f"{where}: the int32 accumulator can reach {acc_bound} "
-                                         f"(|bias| + sum |w| x {qmax})")
+                                         f"(|bias| + sum |w| x {in_qmax})")
             if acc_bound * m >= limit:
                 raise ScaleOverflowError(f"{where}: requantized output can reach {acc_bound * m:.3g}, "
                                          f"beyond {limit:.3g}")
@@ -230,7 +264,7 @@ def _quantize_int(t: dict[str, np.ndarray], ranges: dict[str, float], abits: int
             f_out = lambda r, dst=dst: fr[dst]  # noqa: E731
             limit = 2.0 ** 31
         q, _, bq, mult, shift = dense(name, t[f"{name}_w"], t.get(f"{name}_b") if b else None,
-                                      f_in, f_out, limit)
+                                      f_in, f_out, limit, edge_qmax if src == "edge" else qmax)
         arrays[f"{name}_w"] = q
         if b is not None:
             arrays[f"{name}_b"] = bq
@@ -238,16 +272,19 @@ def _quantize_int(t: dict[str, np.ndarray], ranges: dict[str, float], abits: int
         arrays[f"{name}_shift"] = shift
     for prefix, _ in ATTENTION:
         src, dst = ATTN_IO[prefix]
-        vec = np.stack([t[f"{prefix}_{v}"] for v in VECTORS])
-        q, _, _, mult, shift = dense(f"{prefix}_a", vec, None, fr[src], lambda r, dst=dst: fr[dst],
-                                     2.0 ** 29)  # three terms are added into one score
-        for v, row in zip(VECTORS, q, strict=True):
-            arrays[f"{prefix}_{v}"] = row
-        arrays[f"{prefix}_a_mult"] = mult
-        arrays[f"{prefix}_a_shift"] = shift
+        mults, shifts = [], []
+        for v in VECTORS:  # a_dst, a_src read messages; u_a reads the int32 edges
+            f_in, in_qmax = (fr["edge"], edge_qmax) if v == "u_a" else (fr[src], qmax)
+            q, _, _, mult, shift = dense(f"{prefix}_{v}", t[f"{prefix}_{v}"][None], None, f_in,
+                                         lambda r, dst=dst: fr[dst], 2.0 ** 29, in_qmax)  # 3 terms added
+            arrays[f"{prefix}_{v}"] = q[0]
+            mults.append(mult[0])
+            shifts.append(shift[0])
+        arrays[f"{prefix}_a_mult"] = np.array(mults, np.int32)
+        arrays[f"{prefix}_a_shift"] = np.array(shifts, np.uint8)
         out = {"gat1": "gat1", "gat2": "gat2"}[prefix]
         step = fr[out] - fr[src]
-        if step > 14:  # gat_int8.c scales m_own + sum alpha v (< 3 x 2^15) by 2^step in int32
+        if step > 14:  # gat_int8.c scales m_own + sum alpha m + U ebar (< 3 x 2^15) by 2^step in int32
             raise ScaleOverflowError(f"layer {prefix!r}: output format Q{fr[out]} is {step} bits finer "
                                      f"than its message format Q{fr[src]} (at most 14)")
     defines = {"POLICY_ACT_BITS": abits}

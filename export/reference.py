@@ -16,9 +16,10 @@ import numpy as np
 
 from swarmform.trainer.actor import ATTENTION_SLOPE
 
-from .quantize import ATTENTION, LINEAR, VECTORS, QuantModel
+from .quantize import ATTENTION, EDGE_BITS, LINEAR, VECTORS, QuantModel
 
 I64 = np.int64
+EDGE_QMAX = 2 ** (EDGE_BITS - 1) - 1  # obs.h OBS_EDGE_QMAX
 Q15_ONE = 1 << 15
 LOG2E_Q30 = 1549082005  # round(log2(e) * 2^30)
 LRELU_SLOPE_Q15 = round(ATTENTION_SLOPE * Q15_ONE)  # 6554; nn_consts.h's NN_LEAKY_SLOPE_Q15
@@ -48,13 +49,14 @@ def dense_f(w, b, x):
     return y if b is None else y + b
 
 
-def gat_receive_f(u, a_dst, a_src, a_edge, m_own, m_nbr, edge, mask):
-    """m_own (B, H), m_nbr (B, K, H), edge (B, K, E), mask (B, K) -> (B, H)."""
-    q = edge @ u.T
-    s = (m_own @ a_dst)[..., None] + m_nbr @ a_src + q @ a_edge
+def gat_receive_f(u, a_dst, a_src, u_a, m_own, m_nbr, edge, mask):
+    """m_own (B, H), m_nbr (B, K, H), edge (B, K, E), mask (B, K) -> (B, H); the folded form
+    (nn.h): scores from u_a . e_j, U applied once to ebar = sum_j alpha_j e_j."""
+    s = (m_own @ a_dst)[..., None] + m_nbr @ a_src + edge @ u_a
     s = np.where(s >= 0, s, ATTENTION_SLOPE * s)
     alpha = softmax_masked_f(s, mask)
-    return elu_f(m_own + np.einsum("...k,...kh->...h", alpha, m_nbr + q))
+    ebar = np.einsum("...k,...ke->...e", alpha, edge)
+    return elu_f(m_own + np.einsum("...k,...kh->...h", alpha, m_nbr) + ebar @ u.T)
 
 
 def gru_f(w_ih, w_hh, b_ih, b_hh, x, h):
@@ -88,7 +90,7 @@ class FloatReference:
     def _gat(self, prefix, m_own, m_nbr, edge, mask):
         p = self.p
         return gat_receive_f(p[f"{prefix}_u_w"], p[f"{prefix}_a_dst"], p[f"{prefix}_a_src"],
-                             p[f"{prefix}_a_edge"], m_own, m_nbr, edge, mask)
+                             p[f"{prefix}_u_a"], m_own, m_nbr, edge, mask)
 
     def stage_a(self, node):
         p = self.p
@@ -202,18 +204,20 @@ def dense_q(w, b, mult, shift, x):
     return requant(acc, mult, shift)
 
 
-def gat_receive_q(u, u_mult, u_shift, a_dst, a_src, a_edge, a_mult, a_shift, msg_frac, score_frac,
+def gat_receive_q(u, u_mult, u_shift, a_dst, a_src, u_a, a_mult, a_shift, msg_frac, score_frac,
                   out_frac, m_own, m_nbr, edge, mask, qmax=32767):
-    m_own, m_nbr = np.asarray(m_own, I64), np.asarray(m_nbr, I64)
-    q = np.where(mask[..., None], sat(dense_q(u, None, u_mult, u_shift, edge), qmax), 0)
+    """gat_int8.c: edges int32 (EDGE_BITS), U ebar requantized into the message format."""
+    m_own, m_nbr, edge = np.asarray(m_own, I64), np.asarray(m_nbr, I64), np.asarray(edge, I64)
     s_dst = requant(m_own @ np.asarray(a_dst, I64), a_mult[0], a_shift[0])
     s = (s_dst[..., None] + requant(m_nbr @ np.asarray(a_src, I64), a_mult[1], a_shift[1])
-         + requant(q @ np.asarray(a_edge, I64), a_mult[2], a_shift[2]))
+         + requant(edge @ np.asarray(u_a, I64), a_mult[2], a_shift[2]))
     score = np.where(mask, leaky_relu_q(s), 0)
     alpha = softmax_masked_q15(score, mask, score_frac)
-    v = np.where(mask[..., None], m_nbr + q, 0)
-    acc = np.einsum("...k,...kh->...h", alpha, v)
-    pre = rescale(m_own + round_shift(acc, 15), out_frac - msg_frac)
+    keep = mask[..., None]
+    ebar = round_shift(np.einsum("...k,...ke->...e", alpha, np.where(keep, edge, 0)), 15)
+    q = sat(dense_q(u, None, u_mult, u_shift, ebar), qmax)
+    acc = np.einsum("...k,...kh->...h", alpha, np.where(keep, m_nbr, 0))
+    pre = rescale(m_own + q + round_shift(acc, 15), out_frac - msg_frac)
     return sat(elu_q(pre, out_frac), qmax)
 
 
@@ -242,8 +246,8 @@ class IntReference:
     def quantize_node(self, x):
         return sat(np.rint(np.asarray(x, np.float64) * 2.0 ** self.f["node"]), self.qmax).astype(I64)
 
-    def quantize_edge(self, x):
-        return sat(np.rint(np.asarray(x, np.float64) * 2.0 ** self.f["edge"]), self.qmax).astype(I64)
+    def quantize_edge(self, x):  # int32 of EDGE_BITS (obs_quantize_edge)
+        return sat(np.rint(np.asarray(x, np.float64) * 2.0 ** self.f["edge"]), EDGE_QMAX).astype(I64)
 
     def quantize_state(self, h):
         return sat(np.rint(np.asarray(h, np.float64) * 2.0 ** self.f["state"]), self.qmax).astype(I64)
@@ -255,7 +259,7 @@ class IntReference:
     def _gat(self, prefix, msg, score, out, m_own, m_nbr, edge, mask):
         a, f = self.a, self.f
         return gat_receive_q(a[f"{prefix}_u_w"], a[f"{prefix}_u_mult"], a[f"{prefix}_u_shift"],
-                             a[f"{prefix}_a_dst"], a[f"{prefix}_a_src"], a[f"{prefix}_a_edge"],
+                             a[f"{prefix}_a_dst"], a[f"{prefix}_a_src"], a[f"{prefix}_u_a"],
                              a[f"{prefix}_a_mult"], a[f"{prefix}_a_shift"], f[msg], f[score], f[out],
                              m_own, m_nbr, edge, mask, self.qmax)
 

@@ -90,14 +90,14 @@ def reference_step(actor: Actor, b: BoardBatch) -> Reference:
 
 # ---- calibration ------------------------------------------------------------------------------
 def _gat_trace(layer, m_own, m_nbr, edge, mask, out: dict, tag: str) -> torch.Tensor:
-    """EdgeGAT.receive, keeping what the int8 scheme stores (same arithmetic as the actor)."""
-    q = layer.u(edge)
-    score = ((m_own * layer.a_dst).sum(-1, keepdim=True) + (m_nbr * layer.a_src).sum(-1)
-             + (q * layer.a_edge).sum(-1))
+    """EdgeGAT.receive (folded, as the actor and the C), keeping what the int8 scheme stores."""
+    u_a = layer.u.weight.t() @ layer.a_edge
+    score = ((m_own * layer.a_dst).sum(-1, keepdim=True) + (m_nbr * layer.a_src).sum(-1) + edge @ u_a)
     alpha = torch.softmax(F.leaky_relu(score, ATTENTION_SLOPE).masked_fill(~mask, -1e30), -1)
-    alpha = alpha * mask.to(score.dtype)
-    pre = m_own + (alpha.unsqueeze(-1) * (m_nbr + q)).sum(-2)
-    out[f"q_{tag}"] = q[mask]
+    a = (alpha * mask.to(score.dtype)).unsqueeze(-1)
+    q = layer.u((a * edge).sum(-2))  # U ebar, in the message format
+    pre = m_own + (a * m_nbr).sum(-2) + q
+    out[f"q_{tag}"] = q
     out[f"score{tag}"] = score[mask]
     out[f"gat{tag}"] = pre
     return F.elu(pre)

@@ -33,7 +33,7 @@ from swarmform.trainer.observe import observe
 from swarmform.trainer.policy import ActorPolicy
 
 from .errors import ArtefactError
-from .quantize import quantize
+from .quantize import EDGE_BITS, quantize
 from .reference import reference_for
 from .rollout import PARITY_SEED_BASE, BoardBatch, per_board, reference_step, rollouts
 
@@ -53,9 +53,12 @@ def arrays_hash(arrays: dict[str, np.ndarray]) -> str:
 
 
 # ---- running the C on boards --------------------------------------------------------------------
-def to_fixed(x: np.ndarray, frac: int) -> np.ndarray:
-    """A feature as the int8 scheme's boards hold it: round(x 2^frac), saturated to int16."""
-    return np.clip(np.rint(np.asarray(x, np.float64) * 2.0**frac), -32767, 32767).astype(np.int16)
+def to_fixed(x: np.ndarray, frac: int, bits: int = 16) -> np.ndarray:
+    """A feature as the int8 scheme's boards hold it: round(x 2^frac), saturated to `bits` signed
+    bits (node features int16; edges int32 of EDGE_BITS, obs_quantize_edge)."""
+    top = 2 ** (bits - 1) - 1
+    q = np.clip(np.rint(np.asarray(x, np.float64) * 2.0**frac), -top, top)
+    return q.astype(np.int16 if bits <= 16 else np.int32)
 
 
 def c_tick(lib: PolicyLib, fracs: dict[str, int] | None, b: BoardBatch, h: np.ndarray):
@@ -65,7 +68,7 @@ def c_tick(lib: PolicyLib, fracs: dict[str, int] | None, b: BoardBatch, h: np.nd
     """
     node, edge, mask, nbr = b.node.numpy(), b.edge.numpy(), b.mask.numpy(), b.nbr.numpy()
     if lib.scheme == "int8":
-        node, edge = to_fixed(node, fracs["node"]), to_fixed(edge, fracs["edge"])
+        node, edge = to_fixed(node, fracs["node"]), to_fixed(edge, fracs["edge"], EDGE_BITS)
     keep = mask[..., None]
     m0 = lib.stage_a(node)
     m1 = lib.stage_b(m0, np.where(keep, m0[nbr], 0), edge, mask)

@@ -188,11 +188,11 @@ def _hand_macs(h: int, fn: int, fe: int, k: int, aggregate: bool) -> int:
     enc = fn * h + h * h  # enc1 (fn -> h), enc2 (h -> h)
     per_layer = (h * h  # the sender's message W h
                  + h  # own score term a_dst . m_i
-                 + k * fe * h  # edge projection U e_ji for each neighbour
+                 + fe * h  # U ebar, once: sum_j alpha_ji U e_ji = U sum_j alpha_ji e_ji
                  + k * h  # a_src . m_j
-                 + k * h)  # a_edge . (U e_ji)
+                 + k * fe)  # (U^T a_edge) . e_ji
     if aggregate:
-        per_layer += k * h  # sum_j alpha_ji (m_j + U e_ji)
+        per_layer += k * (h + fe)  # sum_j alpha_ji m_j and sum_j alpha_ji e_ji
     gru = 3 * h * h + 3 * h * h  # three gates, input and hidden matrices
     head = 2 * h
     return enc + 2 * per_layer + gru + head
@@ -203,14 +203,14 @@ def test_macs_by_hand():
     assert (actor.hidden, actor.node_dim, actor.edge_dim) == (32, NODE_DIM, EDGE_DIM) == (32, 45, 20)
     m8 = actor.macs(8)
     assert 10_000 <= m8 <= 100_000
-    assert m8 == _hand_macs(32, 45, 20, 8, aggregate=True) == 22_560
-    # linear in k; the per-neighbour cost is the two layers' edge work
-    assert actor.macs(16) - actor.macs(8) == 8 * 2 * (20 * 32 + 3 * 32)
+    assert m8 == _hand_macs(32, 45, 20, 8, aggregate=True) == 13_728
+    # linear in k; the per-neighbour cost is the two layers' edge work (folded: no H x E per edge)
+    assert actor.macs(16) - actor.macs(8) == 8 * 2 * (2 * 32 + 2 * 20)
     # and the count follows the layer shapes: the encoder's and GRU's weights are all multiplied
     n_weights = sum(p.numel() for name, p in actor.named_parameters()
                     if name.startswith(("enc", "gru", "head")) and name.endswith(("weight", "weight_ih",
                                                                                     "weight_hh")))
-    assert actor.macs(0) == n_weights + 2 * (32 * 32 + 32)
+    assert actor.macs(0) == n_weights + 2 * (32 * 32 + 32 + 32 * 20)
 
 
 def test_message_sizes():

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from test_obs import py_observe, robot
 
+from swarmform.export.quantize import EDGE_BITS
 from swarmform.export.verify import to_fixed
 from swarmform.runtime import protocol as P
 from swarmform.trainer import contract
@@ -124,7 +125,7 @@ def test_one_tick_equals_the_policy_on_the_contracts_features(built, seed, n):
     out = b.feed("SENSE", _sense(r, 7))
     kept, valid, node, edge = py_observe(r)
     if q is not None:  # the int8 board holds its features as to_fixed does
-        node, edge = to_fixed(node, q["node"]), to_fixed(edge, q["edge"])
+        node, edge = to_fixed(node, q["node"]), to_fixed(edge, q["edge"], EDGE_BITS)
     keep = np.flatnonzero(kept)
     m0 = policy.stage_a(node[None])[0]
     assert len(out) == 1 and out[0][1]["tick"] == 7 and out[0][1]["sender"] == r["slot"]
@@ -142,7 +143,7 @@ def test_one_tick_equals_the_policy_on_the_contracts_features(built, seed, n):
     assert lib.host_board_ignored() == 0
     mask = np.zeros(K, np.uint8)
     mask[:len(keep)] = valid[keep]
-    e = np.zeros((K, edge.shape[1]), dt)
+    e = np.zeros((K, edge.shape[1]), policy.edge_dtype)
     e[:len(keep)] = edge[keep]
     nb0 = np.zeros((K, H), dt)
     nb0[:len(keep)] = m0_nbr[keep]

@@ -93,17 +93,19 @@ def test_gat_receive_every_scheme(nn, models, prefix):
         m_own, m_nbr = rng.normal(0, 1, H), rng.normal(0, 1, (K_MAX, H))
         edge = rng.normal(0, 1, (K_MAX, EDGE_DIM))
         got_f = nn.gat_f32(f[f"{prefix}_u_w"], f[f"{prefix}_a_dst"], f[f"{prefix}_a_src"],
-                           f[f"{prefix}_a_edge"], m_own, m_nbr, edge, mask)
+                           f[f"{prefix}_u_a"], m_own, m_nbr, edge, mask)
         got_w = nn.gat_w8a32(w8[f"{prefix}_u_w"], w8[f"{prefix}_u_scale"], w8[f"{prefix}_a_dst"],
-                             w8[f"{prefix}_a_src"], w8[f"{prefix}_a_edge"], w8[f"{prefix}_a_scale"],
+                             w8[f"{prefix}_a_src"], w8[f"{prefix}_u_a"], w8[f"{prefix}_a_scale"],
                              m_own, m_nbr, edge, mask)
         for ref, got in ((ref_f, got_f), (ref_w, got_w)):
             _close(got, ref._gat(prefix, m_own[None], m_nbr[None], edge[None], mask[None])[0])
         mq = rng.integers(-(6 << fr[msg]), 6 << fr[msg], H)
         nq = rng.integers(-(6 << fr[msg]), 6 << fr[msg], (K_MAX, H))
         eq = rng.integers(-(6 << fr["edge"]), 6 << fr["edge"], (K_MAX, EDGE_DIM))
+        if rng.random() < 0.3:  # edges at the ends of their 19-bit range (the split sums in gat_int8.c)
+            eq = rng.choice([-(2**18 - 1), 2**18 - 1, -1, 0, 255, -256], (K_MAX, EDGE_DIM))
         params = (q[f"{prefix}_u_w"], q[f"{prefix}_u_mult"], q[f"{prefix}_u_shift"], q[f"{prefix}_a_dst"],
-                  q[f"{prefix}_a_src"], q[f"{prefix}_a_edge"], q[f"{prefix}_a_mult"],
+                  q[f"{prefix}_a_src"], q[f"{prefix}_u_a"], q[f"{prefix}_a_mult"],
                   q[f"{prefix}_a_shift"], fr[msg], fr[score], fr[out])
         want = R.gat_receive_q(*params, mq[None], nq[None], eq[None], mask[None])[0]
         got = nn.gat_int8(*params, mq, nq, eq, mask)
@@ -113,7 +115,7 @@ def test_gat_receive_every_scheme(nn, models, prefix):
 def test_gat_of_a_robot_alone_is_elu_of_its_own_message(nn, models):
     f = models["f32"].arrays
     m_own = np.linspace(-2, 2, H)
-    got = nn.gat_f32(f["gat1_u_w"], f["gat1_a_dst"], f["gat1_a_src"], f["gat1_a_edge"], m_own,
+    got = nn.gat_f32(f["gat1_u_w"], f["gat1_a_dst"], f["gat1_a_src"], f["gat1_u_a"], m_own,
                      np.full((K_MAX, H), 7.0), np.full((K_MAX, EDGE_DIM), 3.0), np.zeros(K_MAX, bool))
     _close(got, R.elu_f(m_own), 1e-6)
 

@@ -80,13 +80,15 @@ def test_weight_bytes_known_before_quantizing():
         for scheme in ("f32", "w8a32", "int8"):
             qm = quantize(a, scheme, RANGES if scheme == "int8" else None)
             assert footprint.weight_bytes(hidden, scheme) == qm.weight_bytes
-    assert footprint.weight_bytes(32, "f32") == 4 * sum(p.numel() for n, p in _actor().named_parameters()
-                                                       if n != "log_std")
+    # f32 holds every parameter, except that each a_edge (H) is held folded as u_a = U^T a_edge (E)
+    assert footprint.weight_bytes(32, "f32") == 4 * (sum(p.numel() for n, p in _actor().named_parameters()
+                                                         if n != "log_std") + 2 * (20 - 32))
 
 
 def test_macs_counted_from_the_loops():
-    # enc 45x32 + 32x32; two messages 32x32; two receives 32 + 16 x (20x32 + 3x32); GRU 6x32x32 + 64; head
-    assert footprint.macs_per_tick(32, 16) == 1440 + 1024 + 2048 + 2 * (32 + 16 * 736) + 6208 + 64
+    # enc 45x32 + 32x32; two messages 32x32; two receives 32 + 20x32 + 16 x (2x32 + 2x20); GRU; head
+    assert footprint.macs_per_tick(32, 16) == 1440 + 1024 + 2048 + 2 * (32 + 640 + 16 * 104) + 6208 + 64 == 15_456
+    assert footprint.macs_per_tick(32, 8) == 13_792
 
 
 def test_budgets_refuse_a_model_too_large():

@@ -130,6 +130,7 @@ class PolicyLib:
         self.model_hash = lib.host_model_hash().decode()
         self.work_bytes = lib.host_work_bytes()
         self.dtype = np.int16 if self.scheme == "int8" else np.float32
+        self.edge_dtype = np.int32 if self.scheme == "int8" else np.float32  # policy.h policy_edge_t
 
     def stage_a(self, node: np.ndarray) -> np.ndarray:
         node = _c(node, self.dtype)
@@ -138,14 +139,14 @@ class PolicyLib:
         return m0
 
     def stage_b(self, m0_own, m0_nbr, edge, mask) -> np.ndarray:
-        m0_own, m0_nbr, edge = _c(m0_own, self.dtype), _c(m0_nbr, self.dtype), _c(edge, self.dtype)
+        m0_own, m0_nbr, edge = _c(m0_own, self.dtype), _c(m0_nbr, self.dtype), _c(edge, self.edge_dtype)
         mask = _c(mask, np.uint8)
         m1 = np.zeros_like(m0_own)
         self.lib.host_stage_b(m0_own.shape[0], _p(m0_own), _p(m0_nbr), _p(edge), _p(mask), _p(m1))
         return m1
 
     def stage_c(self, m1_own, m1_nbr, edge, mask, h) -> tuple[np.ndarray, np.ndarray]:
-        m1_own, m1_nbr, edge = _c(m1_own, self.dtype), _c(m1_nbr, self.dtype), _c(edge, self.dtype)
+        m1_own, m1_nbr, edge = _c(m1_own, self.dtype), _c(m1_nbr, self.dtype), _c(edge, self.edge_dtype)
         mask, h = _c(mask, np.uint8), np.array(h, dtype=self.dtype, order="C")
         act = np.zeros((m1_own.shape[0], 2), self.dtype)
         self.lib.host_stage_c(m1_own.shape[0], _p(m1_own), _p(m1_nbr), _p(edge), _p(mask), _p(h),
@@ -156,19 +157,19 @@ class PolicyLib:
 # ---- the bare ops (per-layer tests) -------------------------------------------------------------
 class _GatF32(ctypes.Structure):
     _fields_ = [("hidden", ctypes.c_int), ("edge_dim", ctypes.c_int), ("u", ctypes.c_void_p),
-                ("a_dst", ctypes.c_void_p), ("a_src", ctypes.c_void_p), ("a_edge", ctypes.c_void_p)]
+                ("a_dst", ctypes.c_void_p), ("a_src", ctypes.c_void_p), ("u_a", ctypes.c_void_p)]
 
 
 class _GatW8(ctypes.Structure):
     _fields_ = [("hidden", ctypes.c_int), ("edge_dim", ctypes.c_int), ("u", ctypes.c_void_p),
                 ("u_scale", ctypes.c_void_p), ("a_dst", ctypes.c_void_p), ("a_src", ctypes.c_void_p),
-                ("a_edge", ctypes.c_void_p), ("a_scale", ctypes.c_void_p)]
+                ("u_a", ctypes.c_void_p), ("a_scale", ctypes.c_void_p)]
 
 
 class _GatQ(ctypes.Structure):
     _fields_ = [("hidden", ctypes.c_int), ("edge_dim", ctypes.c_int), ("u", ctypes.c_void_p),
                 ("u_mult", ctypes.c_void_p), ("u_shift", ctypes.c_void_p), ("a_dst", ctypes.c_void_p),
-                ("a_src", ctypes.c_void_p), ("a_edge", ctypes.c_void_p), ("a_mult", ctypes.c_void_p),
+                ("a_src", ctypes.c_void_p), ("u_a", ctypes.c_void_p), ("a_mult", ctypes.c_void_p),
                 ("a_shift", ctypes.c_void_p), ("msg_frac", ctypes.c_int), ("score_frac", ctypes.c_int),
                 ("out_frac", ctypes.c_int)]
 
@@ -255,31 +256,32 @@ class NNLib:
         return y
 
     # graph attention
-    def gat_f32(self, u, a_dst, a_src, a_edge, m_own, m_nbr, edge, mask) -> np.ndarray:
-        keep = [_c(v, F32) for v in (u, a_dst, a_src, a_edge)]
+    def gat_f32(self, u, a_dst, a_src, u_a, m_own, m_nbr, edge, mask) -> np.ndarray:
+        keep = [_c(v, F32) for v in (u, a_dst, a_src, u_a)]
         p = _GatF32(u.shape[0], u.shape[1], *(_p(v) for v in keep))
         return self._gat(self.lib.nn_gat_receive_f32, p, F32, m_own, m_nbr, edge, mask)
 
-    def gat_w8a32(self, u, u_scale, a_dst, a_src, a_edge, a_scale, m_own, m_nbr, edge, mask):
-        keep = [_c(u, I8), _c(u_scale, F32), _c(a_dst, I8), _c(a_src, I8), _c(a_edge, I8),
+    def gat_w8a32(self, u, u_scale, a_dst, a_src, u_a, a_scale, m_own, m_nbr, edge, mask):
+        keep = [_c(u, I8), _c(u_scale, F32), _c(a_dst, I8), _c(a_src, I8), _c(u_a, I8),
                 _c(a_scale, F32)]
         p = _GatW8(u.shape[0], u.shape[1], *(_p(v) for v in keep))
         return self._gat(self.lib.nn_gat_receive_w8a32, p, F32, m_own, m_nbr, edge, mask)
 
-    def gat_int8(self, u, u_mult, u_shift, a_dst, a_src, a_edge, a_mult, a_shift, msg_frac,
+    def gat_int8(self, u, u_mult, u_shift, a_dst, a_src, u_a, a_mult, a_shift, msg_frac,
                  score_frac, out_frac, m_own, m_nbr, edge, mask):
         keep = [_c(u, I8), _c(u_mult, I32), _c(u_shift, U8), _c(a_dst, I8), _c(a_src, I8),
-                _c(a_edge, I8), _c(a_mult, I32), _c(a_shift, U8)]
+                _c(u_a, I8), _c(a_mult, I32), _c(a_shift, U8)]
         p = _GatQ(u.shape[0], u.shape[1], *(_p(v) for v in keep), msg_frac, score_frac, out_frac)
         return self._gat(self.lib.nn_gat_receive_int8, p, I16, m_own, m_nbr, edge, mask)
 
     def _gat(self, fn, params, dt, m_own, m_nbr, edge, mask):
-        m_own, m_nbr, edge, mask = _c(m_own, dt), _c(m_nbr, dt), _c(edge, dt), _c(mask, U8)
+        et = I32 if dt == I16 else F32  # int8 scheme: int32 edges (policy.h policy_edge_t)
+        m_own, m_nbr, edge, mask = _c(m_own, dt), _c(m_nbr, dt), _c(edge, et), _c(mask, U8)
         k, hid = m_nbr.shape
         h = np.zeros(hid, dt)
-        q = np.zeros((k, hid), dt)
-        score = np.zeros(k, I32 if dt == I16 else F32)
-        fn(ctypes.byref(params), _p(m_own), _p(m_nbr), _p(edge), _p(mask), k, _p(h), _p(q), _p(score))
+        ebar = np.zeros(edge.shape[-1], et)
+        score = np.zeros(k, et)
+        fn(ctypes.byref(params), _p(m_own), _p(m_nbr), _p(edge), _p(mask), k, _p(h), _p(ebar), _p(score))
         return h
 
     # GRU

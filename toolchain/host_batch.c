@@ -23,7 +23,7 @@ void host_stage_a(int b, const policy_feat_t *node, policy_msg_t *m0)
 }
 
 void host_stage_b(int b, const policy_msg_t *m0_own, const policy_msg_t *m0_nbr,
-                  const policy_feat_t *edge, const uint8_t *mask, policy_msg_t *m1)
+                  const policy_edge_t *edge, const uint8_t *mask, policy_msg_t *m1)
 {
     policy_work_t work;
     int i;
@@ -36,7 +36,7 @@ void host_stage_b(int b, const policy_msg_t *m0_own, const policy_msg_t *m0_nbr,
 }
 
 void host_stage_c(int b, const policy_msg_t *m1_own, const policy_msg_t *m1_nbr,
-                  const policy_feat_t *edge, const uint8_t *mask, policy_state_t *h,
+                  const policy_edge_t *edge, const uint8_t *mask, policy_state_t *h,
                   policy_act_t *action)
 {
     policy_work_t work;

@@ -12,6 +12,8 @@ One tick of robot i:
   score_ji = leaky_relu(a_dst . m_i + a_src . m_j + a_edge . (U e_ji), ATTENTION_SLOPE), masked to
   neighbours.
 Sending W h rather than h puts the H x H product on the sender, once, instead of on every receiver.
+The receiver computes the same thing folded (EdgeGAT.receive): sum_j a_ji U e_ji = U (sum_j a_ji e_ji)
+and a_edge . (U e_ji) = (U^T a_edge) . e_ji, so U is applied once per layer, not once per neighbour.
 """
 
 from __future__ import annotations
@@ -49,12 +51,14 @@ class EdgeGAT(nn.Module):
     def receive(self, m_own: torch.Tensor, m_nbr: torch.Tensor, edge: torch.Tensor,
                 mask: torch.Tensor) -> torch.Tensor:
         """m_own (B, H); m_nbr (B, K, H); edge (B, K, E); mask (B, K) -> (B, H)."""
-        q = self.u(edge)
+        u_a = self.u.weight.t() @ self.a_edge  # a_edge . (U e) = (U^T a_edge) . e
         score = F.leaky_relu((m_own * self.a_dst).sum(-1, keepdim=True) + (m_nbr * self.a_src).sum(-1)
-                             + (q * self.a_edge).sum(-1), ATTENTION_SLOPE)
+                             + edge @ u_a, ATTENTION_SLOPE)
         score = score.masked_fill(~mask, -1e30)
         alpha = torch.softmax(score, dim=-1) * mask.to(score.dtype)  # a robot alone attends to no one
-        return F.elu(m_own + (alpha.unsqueeze(-1) * (m_nbr + q)).sum(-2))
+        a = alpha.unsqueeze(-1)
+        # sum_j alpha_j (m_j + U e_j) = sum_j alpha_j m_j + U (sum_j alpha_j e_j)
+        return F.elu(m_own + (a * m_nbr).sum(-2) + self.u((a * edge).sum(-2)))
 
 
 class Actor(nn.Module):
@@ -111,8 +115,8 @@ class Actor(nn.Module):
         """Multiply-accumulates of one robot's tick with k neighbours."""
         h, fn, fe = self.hidden, self.node_dim, self.edge_dim
         enc = fn * h + h * h
-        # message; own score; per edge: U e, a_src.m, a_edge.q, and the attention-weighted sum
-        layer = h * h + h + k * (fe * h + 3 * h)
+        # message; own score; U ebar; per edge: a_src.m, u_a.e, and the weighted sums of m and e
+        layer = h * h + h + fe * h + k * (2 * h + 2 * fe)
         gru = 3 * (h * h + h * h)
         return enc + 2 * layer + gru + 2 * h
 

@@ -100,7 +100,7 @@ typedef struct {
     int k;
     uint8_t mask[POLICY_K_MAX]; /* stage b: kept, a usable m0 cached, sender in the team */
     policy_feat_t node[POLICY_NODE_DIM];
-    policy_feat_t edge[POLICY_K_MAX * POLICY_EDGE_DIM];
+    policy_edge_t edge[POLICY_K_MAX * POLICY_EDGE_DIM];
     float scratch[POLICY_K_MAX * POLICY_EDGE_DIM]; /* float features, kept for stage c's msg_age */
     policy_msg_t m0_own[POLICY_MSG0_LEN], m1_own[POLICY_MSG1_LEN];
     /* the running stage's neighbour messages, gathered from the cache into the K_MAX rows the

@@ -174,3 +174,14 @@ void obs_quantize(const float *x, int n, int frac, int16_t *q)
         q[i] = (int16_t)lrintf(v);
     }
 }
+
+void obs_quantize_edge(const float *x, int n, int frac, int32_t *q)
+{
+    const float s = ldexpf(1.0f, frac), top = (float)OBS_EDGE_QMAX;
+    int i;
+    for (i = 0; i < n; ++i) {
+        float v = x[i] * s;
+        v = v != v ? 0.0f : clampf(v, -top, top);
+        q[i] = (int32_t)lrintf(v);
+    }
+}

@@ -65,4 +65,9 @@ void obs_edges(const float vel_body[2], const obs_nbr_t *nbr, const uint8_t *kee
 /* int16 fixed point for the int8 scheme: round(x * 2^frac), saturated to +-32767. */
 void obs_quantize(const float *x, int n, int frac, int16_t *q);
 
+/* The same for edge features, which the int8 scheme keeps as int32 of EDGE_BITS = 19 bits
+ * (export/quantize.py): round(x 2^frac) clipped to +-OBS_EDGE_QMAX, NaN to 0. */
+#define OBS_EDGE_QMAX 262143 /* 2^18 - 1 */
+void obs_quantize_edge(const float *x, int n, int frac, int32_t *q);
+
 #endif /* OBS_H */

@@ -16,9 +16,9 @@
 #if POLICY_SCHEME == POLICY_SCHEME_F32
 
 static const nn_gat_f32_params gat1 = {H, POLICY_EDGE_DIM, policy_gat1_u_w, policy_gat1_a_dst,
-                                       policy_gat1_a_src, policy_gat1_a_edge};
+                                       policy_gat1_a_src, policy_gat1_u_a};
 static const nn_gat_f32_params gat2 = {H, POLICY_EDGE_DIM, policy_gat2_u_w, policy_gat2_a_dst,
-                                       policy_gat2_a_src, policy_gat2_a_edge};
+                                       policy_gat2_a_src, policy_gat2_u_a};
 static const nn_gru_f32_params gru = {H, H, policy_gru_ih_w, policy_gru_hh_w, policy_gru_ih_b,
                                       policy_gru_hh_b};
 
@@ -34,22 +34,22 @@ void policy_stage_a(const policy_feat_t node[POLICY_NODE_DIM], policy_msg_t m0[P
 
 void policy_stage_b(const policy_msg_t m0_own[POLICY_MSG0_LEN],
                     const policy_msg_t m0_nbr[POLICY_K_MAX * POLICY_MSG0_LEN],
-                    const policy_feat_t edge[POLICY_K_MAX * POLICY_EDGE_DIM],
+                    const policy_edge_t edge[POLICY_K_MAX * POLICY_EDGE_DIM],
                     const uint8_t mask[POLICY_K_MAX], policy_msg_t m1[POLICY_MSG1_LEN],
                     policy_work_t *work)
 {
-    nn_gat_receive_f32(&gat1, m0_own, m0_nbr, edge, mask, K, work->h_a, work->q, work->score);
+    nn_gat_receive_f32(&gat1, m0_own, m0_nbr, edge, mask, K, work->h_a, work->ebar, work->score);
     nn_dense_f32(policy_gat2_msg_w, policy_gat2_msg_b, H, H, work->h_a, m1);
 }
 
 void policy_stage_c(const policy_msg_t m1_own[POLICY_MSG1_LEN],
                     const policy_msg_t m1_nbr[POLICY_K_MAX * POLICY_MSG1_LEN],
-                    const policy_feat_t edge[POLICY_K_MAX * POLICY_EDGE_DIM],
+                    const policy_edge_t edge[POLICY_K_MAX * POLICY_EDGE_DIM],
                     const uint8_t mask[POLICY_K_MAX], policy_state_t h[POLICY_HIDDEN],
                     policy_act_t action[POLICY_ACT_DIM], policy_work_t *work)
 {
     int i;
-    nn_gat_receive_f32(&gat2, m1_own, m1_nbr, edge, mask, K, work->h_a, work->q, work->score);
+    nn_gat_receive_f32(&gat2, m1_own, m1_nbr, edge, mask, K, work->h_a, work->ebar, work->score);
     nn_gru_f32(&gru, work->h_a, h, work->h_b);
     nn_dense_f32(policy_head_w, policy_head_b, POLICY_ACT_DIM, H, h, action);
     for (i = 0; i < POLICY_ACT_DIM; ++i) {
@@ -60,10 +60,10 @@ void policy_stage_c(const policy_msg_t m1_own[POLICY_MSG1_LEN],
 #elif POLICY_SCHEME == POLICY_SCHEME_W8A32
 
 static const nn_gat_w8a32_params gat1 = {H, POLICY_EDGE_DIM, policy_gat1_u_w, policy_gat1_u_scale,
-                                         policy_gat1_a_dst, policy_gat1_a_src, policy_gat1_a_edge,
+                                         policy_gat1_a_dst, policy_gat1_a_src, policy_gat1_u_a,
                                          policy_gat1_a_scale};
 static const nn_gat_w8a32_params gat2 = {H, POLICY_EDGE_DIM, policy_gat2_u_w, policy_gat2_u_scale,
-                                         policy_gat2_a_dst, policy_gat2_a_src, policy_gat2_a_edge,
+                                         policy_gat2_a_dst, policy_gat2_a_src, policy_gat2_u_a,
                                          policy_gat2_a_scale};
 static const nn_gru_w8a32_params gru = {H, H, policy_gru_ih_w, policy_gru_hh_w, policy_gru_ih_scale,
                                         policy_gru_hh_scale, policy_gru_ih_b, policy_gru_hh_b};
@@ -80,22 +80,22 @@ void policy_stage_a(const policy_feat_t node[POLICY_NODE_DIM], policy_msg_t m0[P
 
 void policy_stage_b(const policy_msg_t m0_own[POLICY_MSG0_LEN],
                     const policy_msg_t m0_nbr[POLICY_K_MAX * POLICY_MSG0_LEN],
-                    const policy_feat_t edge[POLICY_K_MAX * POLICY_EDGE_DIM],
+                    const policy_edge_t edge[POLICY_K_MAX * POLICY_EDGE_DIM],
                     const uint8_t mask[POLICY_K_MAX], policy_msg_t m1[POLICY_MSG1_LEN],
                     policy_work_t *work)
 {
-    nn_gat_receive_w8a32(&gat1, m0_own, m0_nbr, edge, mask, K, work->h_a, work->q, work->score);
+    nn_gat_receive_w8a32(&gat1, m0_own, m0_nbr, edge, mask, K, work->h_a, work->ebar, work->score);
     nn_dense_w8a32(policy_gat2_msg_w, policy_gat2_msg_scale, policy_gat2_msg_b, H, H, work->h_a, m1);
 }
 
 void policy_stage_c(const policy_msg_t m1_own[POLICY_MSG1_LEN],
                     const policy_msg_t m1_nbr[POLICY_K_MAX * POLICY_MSG1_LEN],
-                    const policy_feat_t edge[POLICY_K_MAX * POLICY_EDGE_DIM],
+                    const policy_edge_t edge[POLICY_K_MAX * POLICY_EDGE_DIM],
                     const uint8_t mask[POLICY_K_MAX], policy_state_t h[POLICY_HIDDEN],
                     policy_act_t action[POLICY_ACT_DIM], policy_work_t *work)
 {
     int i;
-    nn_gat_receive_w8a32(&gat2, m1_own, m1_nbr, edge, mask, K, work->h_a, work->q, work->score);
+    nn_gat_receive_w8a32(&gat2, m1_own, m1_nbr, edge, mask, K, work->h_a, work->ebar, work->score);
     nn_gru_w8a32(&gru, work->h_a, h, work->h_b);
     nn_dense_w8a32(policy_head_w, policy_head_scale, policy_head_b, POLICY_ACT_DIM, H, h, action);
     for (i = 0; i < POLICY_ACT_DIM; ++i) {
@@ -113,11 +113,11 @@ void policy_stage_c(const policy_msg_t m1_own[POLICY_MSG1_LEN],
 
 static const nn_gat_int8_params gat1 = {
     H, POLICY_EDGE_DIM, policy_gat1_u_w, policy_gat1_u_mult, policy_gat1_u_shift,
-    policy_gat1_a_dst, policy_gat1_a_src, policy_gat1_a_edge, policy_gat1_a_mult,
+    policy_gat1_a_dst, policy_gat1_a_src, policy_gat1_u_a, policy_gat1_a_mult,
     policy_gat1_a_shift, POLICY_Q_MSG0, POLICY_Q_SCORE1, POLICY_Q_GAT1};
 static const nn_gat_int8_params gat2 = {
     H, POLICY_EDGE_DIM, policy_gat2_u_w, policy_gat2_u_mult, policy_gat2_u_shift,
-    policy_gat2_a_dst, policy_gat2_a_src, policy_gat2_a_edge, policy_gat2_a_mult,
+    policy_gat2_a_dst, policy_gat2_a_src, policy_gat2_u_a, policy_gat2_a_mult,
     policy_gat2_a_shift, POLICY_Q_MSG1, POLICY_Q_SCORE2, POLICY_Q_GAT2};
 static const nn_gru_int8_params gru = {
     H, H, policy_gru_ih_w, policy_gru_hh_w, policy_gru_ih_b, policy_gru_hh_b, policy_gru_ih_mult,
@@ -157,11 +157,11 @@ void policy_stage_a(const policy_feat_t node[POLICY_NODE_DIM], policy_msg_t m0[P
 
 void policy_stage_b(const policy_msg_t m0_own[POLICY_MSG0_LEN],
                     const policy_msg_t m0_nbr[POLICY_K_MAX * POLICY_MSG0_LEN],
-                    const policy_feat_t edge[POLICY_K_MAX * POLICY_EDGE_DIM],
+                    const policy_edge_t edge[POLICY_K_MAX * POLICY_EDGE_DIM],
                     const uint8_t mask[POLICY_K_MAX], policy_msg_t m1[POLICY_MSG1_LEN],
                     policy_work_t *work)
 {
-    nn_gat_receive_int8(&gat1, m0_own, m0_nbr, edge, mask, K, work->h_a, work->q, work->score);
+    nn_gat_receive_int8(&gat1, m0_own, m0_nbr, edge, mask, K, work->h_a, work->ebar, work->score);
     nn_dense_int8(policy_gat2_msg_w, policy_gat2_msg_b, policy_gat2_msg_mult, policy_gat2_msg_shift,
                   H, H, work->h_a, work->acc);
     store(work->acc, m1, H);
@@ -169,12 +169,12 @@ void policy_stage_b(const policy_msg_t m0_own[POLICY_MSG0_LEN],
 
 void policy_stage_c(const policy_msg_t m1_own[POLICY_MSG1_LEN],
                     const policy_msg_t m1_nbr[POLICY_K_MAX * POLICY_MSG1_LEN],
-                    const policy_feat_t edge[POLICY_K_MAX * POLICY_EDGE_DIM],
+                    const policy_edge_t edge[POLICY_K_MAX * POLICY_EDGE_DIM],
                     const uint8_t mask[POLICY_K_MAX], policy_state_t h[POLICY_HIDDEN],
                     policy_act_t action[POLICY_ACT_DIM], policy_work_t *work)
 {
     int i;
-    nn_gat_receive_int8(&gat2, m1_own, m1_nbr, edge, mask, K, work->h_a, work->q, work->score);
+    nn_gat_receive_int8(&gat2, m1_own, m1_nbr, edge, mask, K, work->h_a, work->ebar, work->score);
     nn_gru_int8(&gru, work->h_a, h, work->h_b);
     nn_dense_int8(policy_head_w, policy_head_b, policy_head_mult, policy_head_shift, POLICY_ACT_DIM,
                   H, h, work->acc);

@@ -13,8 +13,8 @@
  * Element types follow the scheme the model was exported for (POLICY_SCHEME):
  *   f32, w8a32  everything float
  *   int8        features, messages, state and action int16 fixed point: feature x is stored as
- *               round(x * 2^POLICY_Q_NODE) (node) or round(x * 2^POLICY_Q_EDGE) (edge), clipped
- *               to +-32767; messages are Q POLICY_Q_MSG0 / POLICY_Q_MSG1; state and action Q15.
+ *               round(x * 2^POLICY_Q_NODE) (node, int16, clipped to +-32767) or
+ *               round(x * 2^POLICY_Q_EDGE) (edge, int32, clipped to +-(2^18 - 1)); messages are Q POLICY_Q_MSG0 / POLICY_Q_MSG1; state and action Q15.
  */
 #ifndef POLICY_H
 #define POLICY_H
@@ -26,12 +26,14 @@
 
 #if POLICY_SCHEME == POLICY_SCHEME_INT8
 typedef int16_t policy_feat_t;
+typedef int32_t policy_edge_t; /* edge features: int32, |e| < 2^18 (nn.h, gat_int8.c) */
 typedef int16_t policy_msg_t;
 typedef int16_t policy_state_t;
 typedef int16_t policy_act_t;
 typedef int32_t policy_acc_t;
 #elif POLICY_SCHEME == POLICY_SCHEME_F32 || POLICY_SCHEME == POLICY_SCHEME_W8A32
 typedef float policy_feat_t;
+typedef float policy_edge_t;
 typedef float policy_msg_t;
 typedef float policy_state_t;
 typedef float policy_act_t;
@@ -44,7 +46,7 @@ typedef float policy_acc_t;
 typedef struct {
     policy_msg_t h_a[POLICY_HIDDEN];
     policy_msg_t h_b[POLICY_HIDDEN];
-    policy_msg_t q[POLICY_K_MAX * POLICY_HIDDEN]; /* U e of each neighbour */
+    policy_edge_t ebar[POLICY_EDGE_DIM]; /* the attention-weighted mean edge */
     policy_acc_t score[POLICY_K_MAX];
     policy_acc_t acc[POLICY_HIDDEN];
 } policy_work_t;
@@ -54,13 +56,13 @@ void policy_stage_a(const policy_feat_t node[POLICY_NODE_DIM], policy_msg_t m0[P
 
 void policy_stage_b(const policy_msg_t m0_own[POLICY_MSG0_LEN],
                     const policy_msg_t m0_nbr[POLICY_K_MAX * POLICY_MSG0_LEN],
-                    const policy_feat_t edge[POLICY_K_MAX * POLICY_EDGE_DIM],
+                    const policy_edge_t edge[POLICY_K_MAX * POLICY_EDGE_DIM],
                     const uint8_t mask[POLICY_K_MAX], policy_msg_t m1[POLICY_MSG1_LEN],
                     policy_work_t *work);
 
 void policy_stage_c(const policy_msg_t m1_own[POLICY_MSG1_LEN],
                     const policy_msg_t m1_nbr[POLICY_K_MAX * POLICY_MSG1_LEN],
-                    const policy_feat_t edge[POLICY_K_MAX * POLICY_EDGE_DIM],
+                    const policy_edge_t edge[POLICY_K_MAX * POLICY_EDGE_DIM],
                     const uint8_t mask[POLICY_K_MAX], policy_state_t h[POLICY_HIDDEN],
                     policy_act_t action[POLICY_ACT_DIM], policy_work_t *work);
 
@@ -70,7 +72,7 @@ void policy_stage_c(const policy_msg_t m1_own[POLICY_MSG1_LEN],
  * layer's POLICY_Q_MSG* format). */
 void policy_node_in(const float x[POLICY_NODE_DIM], policy_feat_t node[POLICY_NODE_DIM]);
 void policy_edges_in(const float x[POLICY_K_MAX * POLICY_EDGE_DIM],
-                     policy_feat_t edge[POLICY_K_MAX * POLICY_EDGE_DIM]);
+                     policy_edge_t edge[POLICY_K_MAX * POLICY_EDGE_DIM]);
 void policy_action_out(const policy_act_t action[POLICY_ACT_DIM], float out[POLICY_ACT_DIM]);
 
 /* Own layer message m into msg's encoding, frac, count and elements (z, v_body, slot untouched). */

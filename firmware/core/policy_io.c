@@ -27,10 +27,10 @@ void policy_node_in(const float x[POLICY_NODE_DIM], policy_feat_t node[POLICY_NO
 }
 
 void policy_edges_in(const float x[POLICY_K_MAX * POLICY_EDGE_DIM],
-                     policy_feat_t edge[POLICY_K_MAX * POLICY_EDGE_DIM])
+                     policy_edge_t edge[POLICY_K_MAX * POLICY_EDGE_DIM])
 {
 #if POLICY_SCHEME == POLICY_SCHEME_INT8
-    obs_quantize(x, POLICY_K_MAX * POLICY_EDGE_DIM, POLICY_Q_EDGE, edge);
+    obs_quantize_edge(x, POLICY_K_MAX * POLICY_EDGE_DIM, POLICY_Q_EDGE, edge);
 #else
     memcpy(edge, x, sizeof(float) * POLICY_K_MAX * POLICY_EDGE_DIM);
 #endif

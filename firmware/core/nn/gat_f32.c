@@ -1,8 +1,10 @@
 /*
  * gat_f32.c - the receiver's half of one edge-aware attention layer, float.
  *
- * Mirrors trainer/actor.py EdgeGAT.receive for one robot: neighbour rows are padded to k_max and
- * masked; a robot with no neighbour gets h = elu(m_own).
+ * Mirrors trainer/actor.py EdgeGAT.receive for one robot, in its folded form: the edge
+ * projection U is applied once, to the attention-weighted mean edge (sum_j a_j U e_j =
+ * U sum_j a_j e_j), and the score's edge term is u_a . e_j with u_a = U^T a_edge folded at export.
+ * Neighbour rows are padded to k_max and masked; a robot with no neighbour gets h = elu(m_own).
  */
 #include "nn.h"
 
@@ -18,29 +20,37 @@ static float dot_f32(const float *a, const float *b, int n)
 
 void nn_gat_receive_f32(const nn_gat_f32_params *p, const float *m_own, const float *m_nbr,
                         const float *edge, const uint8_t *mask, int k_max, float *h,
-                        float *q_buf, float *score_buf)
+                        float *ebar, float *score_buf)
 {
-    const int H = p->hidden;
+    const int H = p->hidden, E = p->edge_dim;
     int j, c;
     /* the receiver's own score term is the same for every neighbour: once */
     const float s_dst = dot_f32(p->a_dst, m_own, H);
     for (j = 0; j < k_max; ++j) {
-        float *q = q_buf + (long)j * H;
         float s;
         if (!mask[j]) {
             score_buf[j] = 0.0f;
             continue;
         }
-        nn_dense_f32(p->u, 0, H, p->edge_dim, edge + (long)j * p->edge_dim, q);
-        s = s_dst + dot_f32(p->a_src, m_nbr + (long)j * H, H) + dot_f32(p->a_edge, q, H);
+        s = s_dst + dot_f32(p->a_src, m_nbr + (long)j * H, H) + dot_f32(p->u_a, edge + (long)j * E, E);
         score_buf[j] = s >= 0.0f ? s : NN_LEAKY_SLOPE_F32 * s; /* leaky_relu */
     }
     nn_softmax_masked_f32(score_buf, mask, k_max);
-    for (c = 0; c < H; ++c) {
-        float acc = m_own[c];
+    for (c = 0; c < E; ++c) {
+        float acc = 0.0f;
         for (j = 0; j < k_max; ++j) {
             if (mask[j]) {
-                acc += score_buf[j] * (m_nbr[(long)j * H + c] + q_buf[(long)j * H + c]);
+                acc += score_buf[j] * edge[(long)j * E + c];
+            }
+        }
+        ebar[c] = acc;
+    }
+    nn_dense_f32(p->u, 0, H, E, ebar, h); /* U ebar */
+    for (c = 0; c < H; ++c) {
+        float acc = m_own[c] + h[c];
+        for (j = 0; j < k_max; ++j) {
+            if (mask[j]) {
+                acc += score_buf[j] * m_nbr[(long)j * H + c];
             }
         }
         h[c] = acc;

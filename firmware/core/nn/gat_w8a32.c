@@ -1,6 +1,7 @@
 /*
  * gat_w8a32.c - the receiver's half of one edge-aware attention layer: int8 weights with float
- * scales (per output channel for U, one per attention vector), float activations.
+ * scales (per output channel for U, one per attention row: a_dst, a_src, u_a), float activations.
+ * The folded form of gat_f32.c.
  */
 #include "nn.h"
 
@@ -16,29 +17,37 @@ static float dot_w8(const int8_t *a, float scale, const float *x, int n)
 
 void nn_gat_receive_w8a32(const nn_gat_w8a32_params *p, const float *m_own, const float *m_nbr,
                           const float *edge, const uint8_t *mask, int k_max, float *h,
-                          float *q_buf, float *score_buf)
+                          float *ebar, float *score_buf)
 {
-    const int H = p->hidden;
+    const int H = p->hidden, E = p->edge_dim;
     int j, c;
     const float s_dst = dot_w8(p->a_dst, p->a_scale[0], m_own, H);
     for (j = 0; j < k_max; ++j) {
-        float *q = q_buf + (long)j * H;
         float s;
         if (!mask[j]) {
             score_buf[j] = 0.0f;
             continue;
         }
-        nn_dense_w8a32(p->u, p->u_scale, 0, H, p->edge_dim, edge + (long)j * p->edge_dim, q);
         s = s_dst + dot_w8(p->a_src, p->a_scale[1], m_nbr + (long)j * H, H)
-            + dot_w8(p->a_edge, p->a_scale[2], q, H);
+            + dot_w8(p->u_a, p->a_scale[2], edge + (long)j * E, E);
         score_buf[j] = s >= 0.0f ? s : NN_LEAKY_SLOPE_F32 * s; /* leaky_relu */
     }
     nn_softmax_masked_f32(score_buf, mask, k_max);
-    for (c = 0; c < H; ++c) {
-        float acc = m_own[c];
+    for (c = 0; c < E; ++c) {
+        float acc = 0.0f;
         for (j = 0; j < k_max; ++j) {
             if (mask[j]) {
-                acc += score_buf[j] * (m_nbr[(long)j * H + c] + q_buf[(long)j * H + c]);
+                acc += score_buf[j] * edge[(long)j * E + c];
+            }
+        }
+        ebar[c] = acc;
+    }
+    nn_dense_w8a32(p->u, p->u_scale, 0, H, E, ebar, h); /* U ebar */
+    for (c = 0; c < H; ++c) {
+        float acc = m_own[c] + h[c];
+        for (j = 0; j < k_max; ++j) {
+            if (mask[j]) {
+                acc += score_buf[j] * m_nbr[(long)j * H + c];
             }
         }
         h[c] = acc;

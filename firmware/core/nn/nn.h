@@ -56,47 +56,50 @@ void nn_dense_int8(const int8_t *w, const int32_t *b, const int32_t *mult, const
                    int n_out, int n_in, const int16_t *x, int32_t *y);
 
 /* ---- graph attention: the receiver's half of one EdgeGAT layer (gat_*.c) -----------------------
- * h = elu(m_own + sum_j alpha_j (m_nbr[j] + U e[j])),
- * alpha = softmax_j over masked j of leaky_relu(a_dst.m_own + a_src.m_nbr[j] + a_edge.(U e[j])), with
+ * h = elu(m_own + sum_j alpha_j m_nbr[j] + U ebar),  ebar = sum_j alpha_j e[j],
+ * alpha = softmax_j over masked j of leaky_relu(a_dst.m_own + a_src.m_nbr[j] + u_a.e[j]), with
  * slope NN_LEAKY_SLOPE_F32 below zero (NN_LEAKY_SLOPE_Q15 in the int8 scheme).
- * m_nbr is [k_max][hidden], edge is [k_max][edge_dim]; q_buf ([k_max][hidden]) and
- * score_buf ([k_max]) are scratch. */
+ * This is trainer/actor.py's EdgeGAT folded at export: sum_j alpha_j U e_j = U ebar (one H x E
+ * projection per layer instead of one per neighbour) and a_edge.(U e_j) = u_a.e_j, u_a = U^T a_edge.
+ * m_nbr is [k_max][hidden], edge is [k_max][edge_dim]; ebar ([edge_dim]) and score_buf ([k_max])
+ * are scratch. */
 typedef struct {
     int hidden, edge_dim;
     const float *u;                          /* [hidden][edge_dim] edge projection, no bias */
-    const float *a_dst, *a_src, *a_edge;     /* [hidden] */
+    const float *a_dst, *a_src;              /* [hidden] */
+    const float *u_a;                        /* [edge_dim] U^T a_edge */
 } nn_gat_f32_params;
 
 typedef struct {
     int hidden, edge_dim;
     const int8_t *u;
     const float *u_scale;                    /* [hidden] per output channel */
-    const int8_t *a_dst, *a_src, *a_edge;
-    const float *a_scale;                    /* [3] one scale per attention vector: dst, src, edge */
+    const int8_t *a_dst, *a_src, *u_a;
+    const float *a_scale;                    /* [3] one scale per attention row: dst, src, u_a */
 } nn_gat_w8a32_params;
 
 typedef struct {
     int hidden, edge_dim;
     const int8_t *u;
-    const int32_t *u_mult;                   /* U e requantized into the message format */
+    const int32_t *u_mult;                   /* U ebar requantized into the message format */
     const uint8_t *u_shift;
-    const int8_t *a_dst, *a_src, *a_edge;
+    const int8_t *a_dst, *a_src, *u_a;
     const int32_t *a_mult;                   /* [3] the three dot products into the score format */
     const uint8_t *a_shift;                  /* [3] */
-    int msg_frac;                            /* messages and U e: Q msg_frac */
+    int msg_frac;                            /* messages and U ebar: Q msg_frac */
     int score_frac;                          /* attention scores: Q score_frac */
     int out_frac;                            /* elu input and output: Q out_frac */
-} nn_gat_int8_params;
+} nn_gat_int8_params;                        /* edges: int32, Q POLICY_Q_EDGE, |e| < 2^18 */
 
 void nn_gat_receive_f32(const nn_gat_f32_params *p, const float *m_own, const float *m_nbr,
                         const float *edge, const uint8_t *mask, int k_max, float *h,
-                        float *q_buf, float *score_buf);
+                        float *ebar, float *score_buf);
 void nn_gat_receive_w8a32(const nn_gat_w8a32_params *p, const float *m_own, const float *m_nbr,
                           const float *edge, const uint8_t *mask, int k_max, float *h,
-                          float *q_buf, float *score_buf);
+                          float *ebar, float *score_buf);
 void nn_gat_receive_int8(const nn_gat_int8_params *p, const int16_t *m_own, const int16_t *m_nbr,
-                         const int16_t *edge, const uint8_t *mask, int k_max, int16_t *h,
-                         int16_t *q_buf, int32_t *score_buf);
+                         const int32_t *edge, const uint8_t *mask, int k_max, int16_t *h,
+                         int32_t *ebar, int32_t *score_buf);
 
 /* ---- GRU cell, torch.nn.GRUCell semantics, gate order (r, z, n) (gru_*.c) ------------------------
  * r = sig(Wir x + bir + Whr h + bhr), z = sig(Wiz x + biz + Whz h + bhz),

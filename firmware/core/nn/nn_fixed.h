@@ -161,4 +161,16 @@ static inline int32_t nn_dot_q(const int8_t *a, const int16_t *x, int n)
     return acc;
 }
 
+/* sum_i a[i] x[i] for int32 inputs (the int8 scheme's edge features, EDGE_BITS wide): the
+ * exporter bounds sum |a| x 2^(EDGE_BITS-1) below 2^31, so the int32 sum cannot overflow. */
+static inline int32_t nn_dot_q32(const int8_t *a, const int32_t *x, int n)
+{
+    int32_t acc = 0;
+    int i;
+    for (i = 0; i < n; ++i) {
+        acc += (int32_t)a[i] * x[i];
+    }
+    return acc;
+}
+
 #endif /* NN_FIXED_H */
