@@ -14,6 +14,7 @@ import pytest
 import torch
 
 from swarmform.cli import main
+from swarmform.export import footprint
 from swarmform.export.quantize import quantize
 from swarmform.export.reference import reference_for
 from swarmform.export.rollout import reference_step, rollouts, trace
@@ -83,7 +84,7 @@ def test_export_writes_every_artefact(model, exports):
         man = json.loads((d / "manifest.json").read_text())
         assert man["scheme"] == scheme and man["model"]["hash"] == weights_hash(actor)
         assert man["model"]["contract_version"] == contract.CONTRACT_VERSION
-        assert man["macs_per_tick"] > 30_000 and man["dims"]["k_max"] == contract.K_MAX
+        assert man["macs_per_tick"] == footprint.macs_per_tick(actor.hidden) and man["dims"]["k_max"] == contract.K_MAX
         assert man["sizes"]["weight_bytes"] == sum(a["bytes"] for a in man["arrays"].values())
         assert man["messages"]["m0"]["bytes"] == 32 * (2 if scheme == "int8" else 4)
     man = json.loads((exports["int8"] / "manifest.json").read_text())
