@@ -90,6 +90,40 @@ def ref_tick(ref, fracs, b: BoardBatch, h: np.ndarray):
     return act, h
 
 
+def by_stage(actor, qm, batches, refs) -> dict[str, dict[str, float]]:
+    """The scheme's error split by where it arises, on the parity inputs (Python references, which
+    equal the C): each stage alone, fed torch's own inputs in the scheme's encoding; and, for int8,
+    the weights' share (w8a32, the same int8 weights with float activations, whole tick)."""
+    ref = reference_for(qm)
+    f = getattr(ref, "f", None)  # int8: the Q formats
+    enc = (lambda x, key: np.rint(np.asarray(x, np.float64) * 2.0 ** f[key])) if f else (lambda x, key: x)
+    dec = (lambda x, key: np.asarray(x, np.float64) / 2.0 ** f[key]) if f else (lambda x, key: x)
+    errs = {k: [] for k in ("stage a: m0", "stage b: m1", "stage c: GRU state", "stage c: action")}
+    weights_only = []
+    w8 = reference_for(quantize(actor, "w8a32")) if qm.scheme == "int8" else None
+    for b, r in zip(batches, refs, strict=True):
+        node, edge, mask = b.node.numpy(), b.edge.numpy(), b.mask.numpy()
+        if f:
+            node, edge = ref.quantize_node(node), ref.quantize_edge(edge)
+        m0 = ref.stage_a(node)
+        errs["stage a: m0"].append(dec(m0, "msg0") - r.m0.numpy())
+        m0_t, m1_t = enc(r.m0.numpy(), "msg0"), enc(r.m1.numpy(), "msg1")
+        keep = mask[..., None]
+        m1 = ref.stage_b(m0_t, np.where(keep, m0_t[b.nbr.numpy()], 0), edge, mask)
+        errs["stage b: m1"].append(dec(m1, "msg1") - r.m1.numpy())
+        h = ref.quantize_state(b.h.numpy()) if f else b.h.numpy().astype(np.float64)
+        act, h_out = ref.stage_c(m1_t, np.where(keep, m1_t[b.nbr.numpy()], 0), edge, mask, h)
+        errs["stage c: GRU state"].append(dec(h_out, "state") - r.h_out.numpy())
+        errs["stage c: action"].append(dec(act, "state") - r.action.numpy())
+        if w8 is not None:
+            a8, _ = ref_tick(w8, None, b, b.h.numpy().astype(np.float64))
+            weights_only.append(a8 - r.action.numpy())
+    out = {k: _dist(np.concatenate(v)) for k, v in errs.items()}
+    if w8 is not None:
+        out["weights alone (w8a32), whole tick"] = _dist(np.concatenate(weights_only))
+    return out
+
+
 class CPolicy:
     """The compiled C policy as a benchmark-protocol policy (trainer.policy.ActorPolicy's
     interface): features from swarmform.trainer.observe, then the three C stages per robot."""
@@ -256,6 +290,12 @@ def verify(folder: Path, seeds: int = 5, episodes: int | None = None, horizon: i
         rep.checks.append(Check(f"C {scheme} vs float64 reference on the same weights, max |diff|",
                                 ref_err, C_F32_BOUND))
     rep.doc["parity"] = {"onnx": worst, "c_vs_reference": ref_err, "board_ticks": boards}
+    if scheme != "f32":
+        rep.doc["by_stage"] = by_stage(actor, qm, batches, refs)
+        rep.lines.append("where the error comes from (each stage fed torch's inputs, its output against torch's; "
+                         "max / mean |diff|):")
+        for name, d in rep.doc["by_stage"].items():
+            rep.lines.append(f"  {name:<34} max {d['max']:.2e}  mean {d['mean']:.2e}")
 
     # 3. closed loop
     if closed_loop:
