@@ -40,7 +40,7 @@ from swarmform.trainer.actor import Actor
 from .errors import ScaleOverflowError
 
 ACT_BITS = 16
-HEADROOM = 2.0  # calibrated |x| is doubled (one bit) before a format is chosen
+HEADROOM = 1.5  # calibrated |x| is scaled by 1.5 before a format is chosen (2.0 cost 30 % more action error)
 MAX_FRAC = 24  # finest format the integer activations accept (act_int8.c)
 
 # The linear layers in C order: name, torch weight, torch bias (None: no bias).
@@ -70,6 +70,12 @@ LAYER_IO = {  # layer -> (input format, output format); "state" is the fixed Q15
 }
 ATTN_IO = {"gat1": ("msg0", "score1"), "gat2": ("msg1", "score2")}
 ELU_OUT = ("enc1", "enc2", "gat1", "gat2")  # these formats also hold elu's -1 floor
+# Formats of int32 values that feed a nonlinearity directly and are never stored as int16 (the
+# attention scores, the GRU's gate pre-activations, the head's mu): chosen for PRE_BITS-bit
+# signed values, finer than the stored activations.  Their rounding was most of the int8 error
+# that is not the weights' (export/README.md).
+PRE_ACT = ("score1", "score2", "gate_r", "gate_z", "gate_n", "mu")
+PRE_BITS = 22
 
 
 @dataclass
@@ -216,7 +222,7 @@ def _quantize_int(t: dict[str, np.ndarray], ranges: dict[str, float], abits: int
         if key not in ranges:
             raise ValueError(f"calibration has no range for {key!r}")
         top = max(ranges[key], 1.0) if key in ELU_OUT else ranges[key]
-        bits = EDGE_BITS if key == "edge" else abits
+        bits = EDGE_BITS if key == "edge" else (PRE_BITS if key in PRE_ACT else abits)
         fr[key] = frac_for(top, f"activation {key!r}", bits, headroom)
     fr["state"] = abits - 1  # GRU state and action: Q15 (|h| <= 1 by construction)
     gates = (fr["gate_r"], fr["gate_z"], fr["gate_n"])
