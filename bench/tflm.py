@@ -29,7 +29,7 @@ Why it is a fair comparison:
     neither is quantization-aware trained.
 What differs, and is reported rather than hidden:
   * TFLite picks real-valued per-tensor scales from calibrated min/max; swarmform uses power-of-two
-    formats with one bit of headroom;
+    formats with 1.5x headroom;
   * TFLite has no integer ELU in 16x8 mode, and its int8 converter wraps ELU in float (dequantize,
     float ELU, quantize).  Each mode is therefore run twice: 'int ELU' rewrites ELU exactly in ops
     TFLM runs in integer, elu(x) = relu(x) + 2t / (1 - t) with t = tanh(min(x, 0) / 2), the
