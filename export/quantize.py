@@ -162,7 +162,7 @@ def weight_grid(actor: Actor) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     their own: a_dst and a_src (H each), and the edge term folded to the edge features,
     u_a = U^T a_edge (EDGE_DIM), because the board computes a_edge . (U e_j) as u_a . e_j (one dot
     product of EDGE_DIM per neighbour instead of an H x EDGE_DIM projection).  This is the one
-    definition of what "on the grid" means: quantization-aware fine-tuning (trainer/quant_aware.py)
+    definition of what "on the grid" means: quantization-aware fine-tuning (export/quant_aware.py)
     snaps a model onto it, so exporting that model loses nothing to weight rounding.
     """
     t = _tensors(actor)

@@ -202,6 +202,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="overwrite a folder holding another export (another model, scheme or target) "
                         "or files that are no part of an export")
 
+    # its options are export.quant_aware's, one per QATConfig field: that module imports torch, so
+    # the arguments are passed through and parsed there (`swarmform quant-aware --help` lists them)
+    p = sub.add_parser("quant-aware", add_help=False,
+                       help="fine-tune a model onto the int8 export grid (QAT): exporting it then loses "
+                       "nothing to weight rounding")
+    p.add_argument("qat_args", nargs=argparse.REMAINDER)
     p = sub.add_parser("verify", help="parity report of an export folder; exit 1 if a bound breaks")
     p.add_argument("dir")
     p.add_argument("--seeds", type=int, default=5, help="closed loop: seeds per shape")
@@ -302,6 +308,10 @@ def _set_threads(args) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["quant-aware"]:  # its own parser (above), --help included
+        from swarmform.export.quant_aware import main as qat_main
+        return qat_main(argv[1:], prog="swarmform quant-aware")
     args = build_parser().parse_args(argv)
     try:
         _precheck(args)
