@@ -293,15 +293,37 @@ def _exchange(natives, msgs: list[bytes]) -> list[list[bytes]]:
     return out
 
 
+def _function_ranges(elf: Path, out: Path) -> Path:
+    """The ELF's function symbols as run_image.mjs --prof reads them: "start end name", sorted."""
+    from elftools.elf.elffile import ELFFile
+
+    with open(elf, "rb") as f:
+        syms = {(s["st_value"] & ~1, s["st_size"], s.name) for s in ELFFile(f).get_section_by_name(".symtab")
+                .iter_symbols() if s["st_info"]["type"] == "STT_FUNC" and s["st_size"] > 0}
+    rows, end = [], -1
+    for start, size, name in sorted(syms):
+        if start >= end:  # aliases of one address: the first name
+            rows.append(f"{start:x} {start + size:x} {name}")
+            end = start + size
+    out.write_text("\n".join(rows) + "\n")
+    return out
+
+
+def _prof(line: str) -> dict[str, int]:
+    body = line.split(" ", 1)[1] if " " in line else ""
+    return {k: int(float(v)) for k, v in (kv.split("=") for kv in body.split(",") if kv)}
+
+
 def rp2040js_ticks(policy: Path, ks=RP2040JS_KS, copy_to_ram: bool = False, ticks: int = RP2040JS_TICKS,
-                   baud: int | None = None):
+                   baud: int | None = None, profile: bool = False):
     """The whole board tick of the SDK image in rp2040js cycles, K neighbours each: robot 0 is the
     emulated board, robots 1..K native engines (runtime/engine.py) that make its neighbours'
     messages.  Each tick's frames (SENSE, then the K layer-0 and K layer-1 messages) are queued at
     once on a UART without wire time (--baud 0), so the window from the SENSE's first byte entering
     the RX FIFO to the ACTION's last byte written is the board's own work: frame decoding, features,
     the three policy stages, encoding.  Per K: {"k", "tick_cycles", "stages": [a, b, c] cycles,
-    "exact": the board's frames equal native board 0's}."""
+    "exact": the board's frames equal native board 0's}; with `profile`, "profile": cycles per
+    function over the last tick (from the previous ACTION's last byte to this one's)."""
     from swarmform.runtime import protocol as P
     from swarmform.runtime.emulated import Rp2040Engine, build_image
     from swarmform.runtime.engine import open_engine
@@ -312,8 +334,11 @@ def rp2040js_ticks(policy: Path, ks=RP2040JS_KS, copy_to_ram: bool = False, tick
     for k in ks:
         team = _scene(k + 1)
         natives = [open_engine("native", Path(policy), i, 5000) for i in range(k + 1)]
-        eng = Rp2040Engine(image, baud=RP2040JS_BAUD if baud is None else baud, trace=True,
-                           extra=("--fn", ",".join(f"{n[-1]}={a:#x}" for n, a in fns.items())))
+        extra = ("--fn", ",".join(f"{n[-1]}={a:#x}" for n, a in fns.items()))
+        if profile:
+            ranges = _function_ranges(image.with_suffix(".elf"), Path(tempfile.mkdtemp()) / "ranges.txt")
+            extra += ("--prof", str(ranges))
+        eng = Rp2040Engine(image, baud=RP2040JS_BAUD if baud is None else baud, trace=True, extra=extra)
         frames: list = []
         got = __import__("queue").Queue()
         eng.attach(got.put)
@@ -346,8 +371,13 @@ def rp2040js_ticks(policy: Path, ks=RP2040JS_KS, copy_to_ram: bool = False, tick
         start = int(rx[1 + t * per_tick_in][1])  # after EPISODE: SENSE, 2K messages per tick
         end = int(tx[1 + t * per_tick_out + 2][1])  # after HELLO: m0, m1, ACTION per tick
         stages = [int(c) for _, _, c in fn[3 * t:3 * t + 3]]
-        rows.append({"k": k, "tick_cycles": end - start, "stages": stages, "exact": bool(exact),
-                     "ram": copy_to_ram})
+        row = {"k": k, "tick_cycles": end - start, "stages": stages, "exact": bool(exact), "ram": copy_to_ram}
+        if profile:
+            prof = [_prof(ln) for ln in eng.stderr_text().splitlines() if ln.startswith("prof")]
+            a, b = prof[1 + (t - 1) * per_tick_out + 2], prof[1 + t * per_tick_out + 2]
+            row["profile"] = dict(sorted(((n, c - a.get(n, 0)) for n, c in b.items() if c > a.get(n, 0)),
+                                         key=lambda kv: -kv[1]))
+        rows.append(row)
     return rows
 
 

@@ -17,11 +17,13 @@ from swarmform.trainer.actor import ARCH
 from swarmform.trainer.contract_c import c_float
 
 CTYPE = {np.dtype(np.float32): "float", np.dtype(np.int8): "int8_t", np.dtype(np.int32): "int32_t",
-         np.dtype(np.uint8): "uint8_t"}
+         np.dtype(np.uint8): "uint8_t", np.dtype(np.uint32): "uint32_t"}
 PER_LINE = 8
 
 
 def _c_value(v, dtype: np.dtype) -> str:
+    if dtype == np.uint32:
+        return f"0x{int(v):08x}u"
     return c_float(v) if dtype == np.float32 else str(int(v))
 
 
@@ -37,6 +39,48 @@ def _define(name: str, value) -> str:
     elif isinstance(value, str) and not isinstance(value, Raw) and not value.startswith("POLICY_"):
         value = '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
     return f"#define {name} {value}"
+
+
+# ---- the int8 scheme's packed matrices (firmware/core/nn/nn.h) ----------------------------------
+PACK_ROWS = 8  # nn_fixed.h NN_PACK_ROWS: the rows one pass of the int8 kernel computes
+GATE_BLOCKS = {"gru_ih_w": 3, "gru_hh_w": 3}  # the GRU's gates (r, z, n) are packed apart
+
+
+def pack_int8(w: np.ndarray, blocks: int = 1) -> np.ndarray:
+    """An int8 [out][in] matrix as the int8 kernels read it (nn.h "packed"), as uint32 words: each
+    of `blocks` equal blocks of rows split into groups of PACK_ROWS rows (the last group of a
+    block holds the rest), each group written column by column, a column as ceil(rows / 4)
+    words holding four rows each (row 4k + b in bits 8b..8b+7 of word k), every weight as the
+    byte w + 128; the bytes of a last word's missing rows are 128 (weight 0).  The C recovers
+    w exactly (nn_fixed.h); the words make every group 4-byte aligned for the M0+'s LDR."""
+    w = np.asarray(w)
+    if w.dtype != np.int8 or w.ndim != 2 or w.shape[0] % blocks:
+        raise ValueError(f"pack_int8: an int8 matrix of {blocks} equal row blocks, not {w.dtype} {w.shape}")
+    rows = w.shape[0] // blocks
+    words = []
+    for b in range(0, w.shape[0], rows):
+        for g in range(b, b + rows, PACK_ROWS):
+            grp = w[g:min(g + PACK_ROWS, b + rows)].astype(np.int64) + 128  # [rows][in]
+            pad = -len(grp) % 4
+            grp = np.concatenate([grp, np.full((pad, w.shape[1]), 128, np.int64)])
+            quads = grp.reshape(-1, 4, w.shape[1])  # [word][byte][in]
+            col = (quads << (8 * np.arange(4))[None, :, None]).sum(1)  # [word][in]
+            words.append(col.T.reshape(-1))  # column by column
+    return np.concatenate(words).astype(np.uint32)
+
+
+def c_arrays(qm) -> dict[str, tuple[np.ndarray, str]]:
+    """name -> (the array as policy_model.c holds it, a note): QuantModel.arrays, with the int8
+    scheme's weight matrices packed (the manifest hashes the unpacked QuantModel.arrays)."""
+    out = {}
+    for name, arr in qm.arrays.items():
+        if qm.scheme == "int8" and arr.dtype == np.int8 and arr.ndim == 2:
+            out[name] = (pack_int8(arr, GATE_BLOCKS.get(name, 1)),
+                         "packed (nn.h): groups of 8 rows column by column, 4 rows of w + 128 a word"
+                         + (", each gate apart" if name in GATE_BLOCKS else ""))
+        else:
+            out[name] = (arr, "")
+    return out
 
 
 def _element_scales(rows) -> np.ndarray:
@@ -78,8 +122,9 @@ def header(qm, info: dict) -> str:
               _define("POLICY_ACT_BITS", qm.defines["POLICY_ACT_BITS"])]
         L += [_define(k, v) for k, v in qm.defines.items() if k.startswith("POLICY_Q_")]
         L.append("")
-    L.append("/* weights: row-major [out][in], rows of the GRU in torch's gate order r, z, n */")
-    for name, arr in qm.arrays.items():
+    L.append("/* weights: row-major [out][in] (int8 scheme: packed, nn.h), rows of the GRU in torch's "
+             "gate order r, z, n */")
+    for name, (arr, _) in c_arrays(qm).items():
         L.append(f"extern const {CTYPE[arr.dtype]} policy_{name}[{arr.size}];")
     L += ["", "extern const char policy_model_hash[];", "", "#endif /* POLICY_MODEL_H */", ""]
     return "\n".join(L)
@@ -101,9 +146,9 @@ def source(qm, info: dict) -> str:
          f'const char policy_model_hash[] = "{info["hash"]}";', ""]
     L += _array("float", "policy_node_scale", _element_scales(contract.table_rows(contract.NODE_FEATURES)))
     L += _array("float", "policy_edge_scale", _element_scales(contract.table_rows(contract.EDGE_FEATURES)))
-    for name, arr in qm.arrays.items():
-        shape = "x".join(str(s) for s in arr.shape)
-        L += ["", f"/* {name}: {shape} */"]
+    for name, (arr, note) in c_arrays(qm).items():
+        shape = "x".join(str(s) for s in qm.arrays[name].shape)
+        L += ["", f"/* {name}: {shape}{', ' + note if note else ''} */"]
         L += _array(CTYPE[arr.dtype], f"policy_{name}", arr)
     L.append("")
     return "\n".join(L)

@@ -24,6 +24,7 @@ EXAMPLES = {
     "robustness": "swarmform robustness --model models/n10.pt --seeds 5",
     "score": "swarmform score finals.jsonl",
     "export": "swarmform export --model models/n10.pt --quant int8 --target rp2040 --out n10_int8",
+    "quant-aware": "swarmform quant-aware --model models/n10.pt --out runs/qat_n10",
     "verify": "swarmform verify n10_int8 --json parity.json",
     "firmware": "swarmform firmware build --target host --policy n10_int8 --out fw_host",
     "firmware build": "swarmform firmware build --target pico --link usb --policy n10_int8 --out fw_pico",

@@ -195,6 +195,14 @@ class _GruQ(ctypes.Structure):
 F32, I8, I16, I32, U8 = np.float32, np.int8, np.int16, np.int32, np.uint8
 
 
+def pack_int8(w: np.ndarray, blocks: int = 1) -> np.ndarray:
+    """An int8 matrix in the packed layout the int8 kernels read (export/codegen.py pack_int8;
+    imported here, not at the top: the runtime's native engine must not load export/)."""
+    from swarmform.export.codegen import pack_int8 as pack
+
+    return pack(w, blocks)
+
+
 class NNLib:
     """firmware/core/nn built alone; each method runs one op on one board's inputs."""
 
@@ -248,11 +256,13 @@ class NNLib:
         return y
 
     def dense_int8(self, w, b, mult, shift, x) -> np.ndarray:
-        w, mult, shift, x = _c(w, I8), _c(mult, I32), _c(shift, U8), _c(x, I16)
+        """w: the int8 [out][in] matrix, packed here as policy_model.c holds it (codegen.pack_int8)."""
+        n_out, n_in = np.shape(w)
+        w, mult, shift, x = pack_int8(_c(w, I8)), _c(mult, I32), _c(shift, U8), _c(x, I16)
         b = None if b is None else _c(b, I32)
-        y = np.zeros(w.shape[0], I32)
-        self.lib.nn_dense_int8(_p(w), None if b is None else _p(b), _p(mult), _p(shift), w.shape[0],
-                               w.shape[1], _p(x), _p(y))
+        y = np.zeros(n_out, I32)
+        self.lib.nn_dense_int8(_p(w), None if b is None else _p(b), _p(mult), _p(shift), n_out, n_in,
+                               _p(x), _p(y))
         return y
 
     # graph attention
@@ -269,7 +279,7 @@ class NNLib:
 
     def gat_int8(self, u, u_mult, u_shift, a_dst, a_src, u_a, a_mult, a_shift, msg_frac,
                  score_frac, out_frac, m_own, m_nbr, edge, mask):
-        keep = [_c(u, I8), _c(u_mult, I32), _c(u_shift, U8), _c(a_dst, I8), _c(a_src, I8),
+        keep = [pack_int8(_c(u, I8)), _c(u_mult, I32), _c(u_shift, U8), _c(a_dst, I8), _c(a_src, I8),
                 _c(u_a, I8), _c(a_mult, I32), _c(a_shift, U8)]
         p = _GatQ(u.shape[0], u.shape[1], *(_p(v) for v in keep), msg_frac, score_frac, out_frac)
         return self._gat(self.lib.nn_gat_receive_int8, p, I16, m_own, m_nbr, edge, mask)
@@ -296,8 +306,8 @@ class NNLib:
         return self._gru(self.lib.nn_gru_w8a32, p, F32, x, h)
 
     def gru_int8(self, w_ih, w_hh, b_ih, b_hh, m_ih, m_hh, s_ih, s_hh, gate_frac, x, h) -> np.ndarray:
-        keep = [_c(w_ih, I8), _c(w_hh, I8), _c(b_ih, I32), _c(b_hh, I32), _c(m_ih, I32),
-                _c(m_hh, I32), _c(s_ih, U8), _c(s_hh, U8)]
+        keep = [pack_int8(_c(w_ih, I8), 3), pack_int8(_c(w_hh, I8), 3), _c(b_ih, I32), _c(b_hh, I32),
+                _c(m_ih, I32), _c(m_hh, I32), _c(s_ih, U8), _c(s_hh, U8)]
         p = _GruQ(w_hh.shape[1], w_ih.shape[1], *(_p(v) for v in keep), (ctypes.c_int * 3)(*gate_frac))
         return self._gru(self.lib.nn_gru_int8, p, I16, x, h)
 

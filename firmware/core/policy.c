@@ -110,6 +110,9 @@ void policy_stage_c(const policy_msg_t m1_own[POLICY_MSG1_LEN],
 #if POLICY_ACT_BITS != 16
 #error "the int8 kernels store activations as int16 (POLICY_ACT_BITS 16)"
 #endif
+#if POLICY_K_MAX > NN_GAT_K_MAX
+#error "nn_gat_receive_int8 takes at most NN_GAT_K_MAX neighbours (nn.h)"
+#endif
 
 static const nn_gat_int8_params gat1 = {
     H, POLICY_EDGE_DIM, policy_gat1_u_w, policy_gat1_u_mult, policy_gat1_u_shift,
@@ -129,7 +132,7 @@ static void elu_store(const int32_t *pre, int16_t *out, int n, int frac)
 {
     int i;
     for (i = 0; i < n; ++i) {
-        out[i] = nn_sat16(nn_elu_q(pre[i], frac));
+        out[i] = nn_sat16(nn_elu_q_inline(pre[i], frac));
     }
 }
 

@@ -4,7 +4,7 @@
 //
 //   node run_image.mjs --bootrom rp2040-bootrom-b1.bin --image swarmform_pico.bin|.uf2
 //                      [--link uart|usb] [--baud 921600|0] [--idle freeze|wall] [--trace]
-//                      [--fn name=0xADDR,...]
+//                      [--fn name=0xADDR,...] [--prof FILE]
 //
 // --link uart (default): the image of `--link uart --core 0`, its UART0 is the link, as follows.
 // Bytes read from stdin enter UART0's RX FIFO one per character time (10 bit times, 8N1) of
@@ -82,7 +82,7 @@ const USB_BUF_AVAILABLE = 1 << 10;
 const USB_BUF_LEN = 0x3ff;
 
 function parseArgs(argv) {
-  const a = { link: 'uart', baud: 921600, idle: 'freeze', trace: false, fn: [], controlFd: -1 };
+  const a = { link: 'uart', baud: 921600, idle: 'freeze', trace: false, fn: [], controlFd: -1, prof: null };
   for (let i = 0; i < argv.length; i++) {
     const [k, inline] = argv[i].split('=', 2);
     const val = () => (argv[i].includes('=') ? argv[i].slice(k.length + 1) : argv[++i]);
@@ -93,6 +93,7 @@ function parseArgs(argv) {
     else if (k === '--idle') a.idle = val();
     else if (k === '--trace') a.trace = true;
     else if (k === '--control-fd') a.controlFd = Number(val());
+    else if (k === '--prof') a.prof = val();
     else if (k === '--fn') {
       for (const item of val().split(',').filter(Boolean)) {
         const [name, addr] = item.split('=');
@@ -175,7 +176,10 @@ function deliver(byte) {
 function fromBoard(b) { // a byte the board wrote (UART: to UARTDR; USB: its packet reached the host)
   stats.tx_bytes++;
   if (b === 0) stats.tx_frames++;
-  if (trace && b === 0) trace(`tx ${core.cycles} ${clock.nanos}`);
+  if (trace && b === 0) {
+    trace(`tx ${core.cycles} ${clock.nanos}`);
+    if (profCycles) trace(`prof ${profNames.map((n, i) => (profCycles[i] ? `${n}=${profCycles[i]}` : '')).filter(Boolean).join(',')}`);
+  }
 }
 
 const rxAlarm = clock.createAlarm(() => {
@@ -297,6 +301,25 @@ const usb = args.link === 'usb' ? (() => {
   return { ctrl, cdc };
 })() : null;
 
+// ---- flat profile (--prof FILE: lines "start end name", hex addresses, sorted by start) -----------
+// Every instruction's cycles go to the function whose [start, end) holds its PC (interrupt handlers
+// are functions of their own, so nothing is counted twice); "other" takes what no range holds.  With
+// --trace a "prof name=cycles,..." line of the running totals follows every "tx" line.
+const profRanges = args.prof ? readFileSync(args.prof, 'utf8').trim().split('\n')
+  .map((l) => l.split(' ')).map(([a, b, n]) => [parseInt(a, 16), parseInt(b, 16), n]) : [];
+const profNames = [...profRanges.map((r) => r[2]), 'other'];
+const profCycles = args.prof ? new Float64Array(profNames.length) : null;
+function profIndex(pc) {
+  let lo = 0, hi = profRanges.length - 1;
+  while (lo <= hi) {
+    const mid = (lo + hi) >> 1;
+    if (pc < profRanges[mid][0]) hi = mid - 1;
+    else if (pc >= profRanges[mid][1]) lo = mid + 1;
+    else return mid;
+  }
+  return profRanges.length;
+}
+
 // ---- function cycle counts (--fn) ------------------------------------------------------------------
 const fnAt = new Map(args.fn.map(([n, a]) => [a, n]));
 const open = []; // [name, startCycles, returnPC]
@@ -343,7 +366,9 @@ function run() {
           trace?.(`fn ${n} ${core.cycles - c0}`);
         }
       }
+      const pc0 = profCycles ? core.PC : 0;
       const cyc = core.executeInstruction();
+      if (profCycles) profCycles[profIndex(pc0)] += cyc;
       clock.tick(cyc * 1e9 / mcu.clkSys);
       if (emptyPolls >= idlePolls) break;
     }

@@ -7,8 +7,9 @@
  *          activations, int32 accumulators, requantization by an integer multiplier and shift
  *
  * Every op is a plain loop over caller-owned buffers: no malloc, no recursion, no static state.
- * Matrices are row-major [out][in], as torch stores nn.Linear weights.  Neighbour inputs are
- * padded to k_max rows with a mask; a masked-out row is never read.
+ * Matrices are row-major [out][in], as torch stores nn.Linear weights, except in the int8 scheme
+ * (below: packed).  Neighbour inputs are padded to k_max rows with a mask; a masked-out row is
+ * never read.
  *
  * The exporter (export/ in the Python package) generates only the data these functions read; the
  * Python reference of every op (export/reference.py) is held to them by tests/test_export_ops.py.
@@ -26,6 +27,14 @@
  * nonlinearity directly stay int32.  Probabilities and the GRU state are Q15 (32768 = 1.0).   */
 #define NN_Q15_ONE 32768
 #define NN_ACT_MAX 32767
+
+/* int8 matrices are "packed" uint32 words (export/codegen.py pack_int8 writes them): the rows
+ * split into groups of 8 (the last group of a matrix holds the rest, n_out mod 8 rows), each
+ * group stored column by column, a column as ceil(rows / 4) words of four rows (row 4k + b of
+ * the group in bits 8b..8b+7 of word k), each weight as the byte w + 128 (a missing row's byte is
+ * 128, weight 0).  The GRU packs each gate's block of rows (r, z, n) on its own.  Why: one pass
+ * of the kernel (dense_int8.c) loads each input once for eight rows and four weights with one
+ * word load, and the offset binary makes every byte's sum share one correction (nn_fixed.h). */
 
 /* ---- activations (act_f32.c: used by the f32 and w8a32 schemes) ---------------------------- */
 void nn_elu_f32(float *x, int n);                       /* in place: x > 0 ? x : expm1(x) */
@@ -51,8 +60,8 @@ void nn_dense_f32(const float *w, const float *b, int n_out, int n_in, const flo
 void nn_dense_w8a32(const int8_t *w, const float *scale, const float *b, int n_out, int n_in,
                     const float *x, float *y);
 /* acc = b[o] + sum_i w[o][i] x[i] (int32; the exporter proved it cannot overflow), then
- * y[o] = round(acc * mult[o] / 2^shift[o]) in the output Q format; b may be NULL */
-void nn_dense_int8(const int8_t *w, const int32_t *b, const int32_t *mult, const uint8_t *shift,
+ * y[o] = round(acc * mult[o] / 2^shift[o]) in the output Q format; w packed; b may be NULL */
+void nn_dense_int8(const uint32_t *w, const int32_t *b, const int32_t *mult, const uint8_t *shift,
                    int n_out, int n_in, const int16_t *x, int32_t *y);
 
 /* ---- graph attention: the receiver's half of one EdgeGAT layer (gat_*.c) -----------------------
@@ -62,7 +71,8 @@ void nn_dense_int8(const int8_t *w, const int32_t *b, const int32_t *mult, const
  * This is trainer/actor.py's EdgeGAT folded at export: sum_j alpha_j U e_j = U ebar (one H x E
  * projection per layer instead of one per neighbour) and a_edge.(U e_j) = u_a.e_j, u_a = U^T a_edge.
  * m_nbr is [k_max][hidden], edge is [k_max][edge_dim]; ebar ([edge_dim]) and score_buf ([k_max])
- * are scratch. */
+ * are scratch.  The int8 op takes k_max <= NN_GAT_K_MAX (it lists the neighbours on its stack). */
+#define NN_GAT_K_MAX 32
 typedef struct {
     int hidden, edge_dim;
     const float *u;                          /* [hidden][edge_dim] edge projection, no bias */
@@ -80,7 +90,7 @@ typedef struct {
 
 typedef struct {
     int hidden, edge_dim;
-    const int8_t *u;
+    const uint32_t *u;                       /* packed */
     const int32_t *u_mult;                   /* U ebar requantized into the message format */
     const uint8_t *u_shift;
     const int8_t *a_dst, *a_src, *u_a;
@@ -120,7 +130,7 @@ typedef struct {
 
 typedef struct {
     int hidden, in_dim;
-    const int8_t *w_ih, *w_hh;
+    const uint32_t *w_ih, *w_hh;             /* packed, each gate's rows on their own */
     const int32_t *b_ih, *b_hh;              /* at the scale of their accumulators */
     const int32_t *m_ih, *m_hh;              /* requantization into the gate formats */
     const uint8_t *s_ih, *s_hh;

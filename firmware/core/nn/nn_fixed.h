@@ -25,6 +25,25 @@ typedef char nn_require_arithmetic_shift[((-8) >> 1) == -4 ? 1 : -1];
 #define NN_INLINE static inline
 #endif
 
+/* Loops that gcc compiles well alone but spills registers in once inlined into a larger body
+ * (Thumb-1 has eight low registers) are kept out of line. */
+#if defined(__GNUC__)
+#define NN_NOINLINE __attribute__((noinline))
+#else
+#define NN_NOINLINE
+#endif
+
+/* gcc's Cortex-M0+ cost model prices MULS as the slow (32-cycle) multiplier the core can be built
+ * with, so at -O2/-O3 it expands a multiplication by a constant into a chain of shifts and adds
+ * (two dozen instructions for 23637); the RP2040's M0+ has the single-cycle multiplier.  Hiding
+ * the constant's value from the optimiser (an empty asm that "changes" the register) keeps the
+ * one MULS.  It emits no instruction, and elsewhere it is nothing. */
+#if defined(__GNUC__) && defined(__thumb__) && defined(__ARM_ARCH_6M__)
+#define NN_OPAQUE(v) __asm__("" : "+l"(v))
+#else
+#define NN_OPAQUE(v) ((void)0)
+#endif
+
 /* Saturate to the stored-activation range +-32767. */
 static inline int16_t nn_sat16(int32_t x)
 {
@@ -100,20 +119,40 @@ static inline int32_t nn_rescale(int32_t x, int s)
     return x;
 }
 
+/* floor(a b / 2^32), the high word of the exact 64-bit product, for 0 <= b < 2^31 (a
+ * requantization multiplier) and any int32 a: four 16 x 16 multiplies like nn_mul64_hi, with the
+ * carries of the middle terms folded in two steps instead of three and no low word.
+ * a b = a1 b1 2^32 + (a1 b0 + a0 b1) 2^16 + a0 b0 (a1 = a >> 16 signed, b1 = b >> 16 in [0, 2^15),
+ * a0, b0 in [0, 2^16)), and floor((X 2^16 + Y) / 2^32) = floor((X + floor(Y / 2^16)) / 2^16) for
+ * Y >= 0 (floors by powers of two compose).  So with u = a0 b1 + floor(a0 b0 / 2^16), in
+ * [0, 2^31 - 2^15) (65535 x 32767 + 65535), and v = a1 b0 + (u & 0xFFFF), in
+ * [-32768 x 65535, 32767 x 65535 + 65535] (inside int32 both ways):
+ * hi = a1 b1 + (u >> 16) + (v >> 16), each term and sum well inside int32 (|a1 b1| <= 2^30). */
+NN_INLINE int32_t nn_mul_hi_pos(int32_t a, int32_t b)
+{
+    const uint32_t a0 = (uint32_t)a & 0xFFFFu, b0 = (uint32_t)b & 0xFFFFu;
+    const int32_t a1 = a >> 16, b1 = b >> 16;
+    const uint32_t u = a0 * (uint32_t)b1 + ((a0 * b0) >> 16);
+    const int32_t v = a1 * (int32_t)b0 + (int32_t)(u & 0xFFFFu);
+    return a1 * b1 + (int32_t)(u >> 16) + (v >> 16);
+}
+
 /* Requantize an int32 accumulator: round(acc * mult / 2^shift), shift in [1, 62], computed as the
  * exact 64-bit product and rounding shift (in 32-bit pieces: same result as doing it in int64).
  * mult carries the real multiplier's 31 significant bits (2^30 <= mult < 2^31); the exporter
  * checked that the result of every channel fits int32 for any input. */
-static inline int32_t nn_requant(int32_t acc, int32_t mult, int shift)
+NN_INLINE int32_t nn_requant(int32_t acc, int32_t mult, int shift)
 {
     uint32_t lo;
-    const int32_t hi = nn_mul64_hi(acc, mult, &lo);
+    int32_t hi;
     if (shift > 32) {
-        /* the usual case: the rounding bit 2^(shift-1) lies in the high word and the low word
-         * cannot carry into the result; |hi| <= 2^30 (|acc mult| < 2^62), so adding the
-         * rounding bit cannot overflow */
-        return (hi + ((int32_t)1 << (shift - 33))) >> (shift - 32);
+        /* the usual case (nearly every row of the models/n10.pt export; shifts 30..47): the
+         * rounding bit 2^(shift-1) lies in the high word, so the low word cannot change the
+         * result, round((hi 2^32 + lo) / 2^shift) = floor((hi + 2^(shift-33)) / 2^(shift-32));
+         * |hi| <= 2^30 (|acc mult| < 2^62), so adding the rounding bit cannot overflow */
+        return (nn_mul_hi_pos(acc, mult) + ((int32_t)1 << (shift - 33))) >> (shift - 32);
     }
+    hi = nn_mul64_hi(acc, mult, &lo);
     return nn_round_shift_hilo(hi, lo, shift);
 }
 
@@ -125,52 +164,99 @@ static inline int32_t nn_mul_q15(int32_t a, int32_t b)
     return nn_round_shift_hilo(hi, lo, 15);
 }
 
-/* sum_i a[i] x[i] of an int8 row and an int16 vector into int32.  The exporter bounds
- * |bias| + sum |a| x 32767 below 2^31, so no partial sum overflows in whatever order it is added.
- * Unrolled by hand (-Os does not): eight terms a step, then four, then one at a time, with
- * post-incremented pointers, which is the form gcc compiles for the Cortex-M0+ without spilling
- * (about 6.6 instructions per term against 9 for the indexed loop). */
-static inline int32_t nn_dot_q(const int8_t *a, const int16_t *x, int n)
+/* The same for a factor 0 <= b <= 2^15 (a probability, the attention slope), in two multiplies:
+ * with a = a1 2^16 + a0 (a1 = a >> 16 signed, 0 <= a0 < 2^16), a b + 2^14 = (2 a1 b) 2^15 +
+ * (a0 b + 2^14), so the rounded quotient is 2 a1 b + floor((a0 b + 2^14) / 2^15) exactly.
+ * a0 b + 2^14 <= 65535 x 32768 + 16384 < 2^31; 2 a1 b lies in [-2^31, 2^31 - 2^16] and the sum
+ * is the true result, |result| <= |a|.  Equal to nn_mul_q15(a, b). */
+NN_INLINE int32_t nn_mul_q15_pos(int32_t a, int32_t b)
 {
-    int32_t acc = 0;
-    const int8_t *const end = a + n;
-    /* the n mod 8 leading terms first (4 + 2 + 1), then eight a step */
-    if (n & 1) {
-        acc += (int32_t)*a++ * *x++;
-    }
-    if (n & 2) {
-        acc += (int32_t)*a++ * *x++;
-        acc += (int32_t)*a++ * *x++;
-    }
-    if (n & 4) {
-        acc += (int32_t)*a++ * *x++;
-        acc += (int32_t)*a++ * *x++;
-        acc += (int32_t)*a++ * *x++;
-        acc += (int32_t)*a++ * *x++;
-    }
-    while (a != end) {
-        acc += (int32_t)*a++ * *x++;
-        acc += (int32_t)*a++ * *x++;
-        acc += (int32_t)*a++ * *x++;
-        acc += (int32_t)*a++ * *x++;
-        acc += (int32_t)*a++ * *x++;
-        acc += (int32_t)*a++ * *x++;
-        acc += (int32_t)*a++ * *x++;
-        acc += (int32_t)*a++ * *x++;
-    }
-    return acc;
+    NN_OPAQUE(b);
+    return 2 * ((a >> 16) * b) + (int32_t)((((uint32_t)a & 0xFFFFu) * (uint32_t)b + 16384u) >> 15);
 }
 
-/* sum_i a[i] x[i] for int32 inputs (the int8 scheme's edge features, EDGE_BITS wide): the
- * exporter bounds sum |a| x 2^(EDGE_BITS-1) below 2^31, so the int32 sum cannot overflow. */
-static inline int32_t nn_dot_q32(const int8_t *a, const int32_t *x, int n)
+/* nn_elu_q with its x >= 0 half (the identity) inline: the call, and the register saves the
+ * negative half needs, only where exp is needed */
+static inline int32_t nn_elu_q_inline(int32_t x, int frac)
 {
-    int32_t acc = 0;
+    return x >= 0 ? x : nn_elu_q(x, frac);
+}
+
+/* ---- the multiply-accumulate kernels (dense_int8.c) -------------------------------------------
+ * Matrices of the int8 scheme are stored packed (nn.h): rows in groups of NN_PACK_ROWS, each
+ * group column by column, a column as words of four rows, every weight w as the byte w + 128.
+ * One call computes one group of rows of y = requant(W x + b), the whole of a dense layer's work
+ * for those rows:
+ *     acc[r] = sum_i (w[i][r] + 128) x[i] - corr + bias[r],  corr = 128 sum_i x[i],
+ *     y[r]   = nn_requant(acc[r], mult[r], shift[r]),
+ * so acc[r] = sum_i w[i][r] x[i] + bias[r].  The offset-binary sum and the correction are formed
+ * modulo 2^32 (uint32), where the order and the wrap of partial sums do not matter: the exporter
+ * bounds |bias| + sum |w| |x| below 2^31, so the int32 the true sum is converted back to is exact.
+ * corr is computed once per input vector (nn_corr16) and shared by all its rows.
+ * Why: see dense_int8.c (the Cortex-M0+ kernel multiplies whole words of weights). */
+#define NN_PACK_ROWS 8
+
+/* the uint32 words of a packed block of `rows` rows of n columns, and the offset of the group
+ * that starts at row o (a multiple of NN_PACK_ROWS) inside it */
+#define NN_PACK_WORDS(rows, n) \
+    ((long)((rows) / NN_PACK_ROWS) * 2 * (n) + (long)(((rows) % NN_PACK_ROWS + 3) / 4) * (n))
+#define NN_PACK_AT(o, n) ((long)(o) / 4 * (n))
+
+typedef struct {
+    int32_t *y;                              /* [rows] the requantized outputs */
+    const int32_t *bias;                     /* [rows] at the accumulator's scale, or NULL */
+    const int32_t *mult;                     /* [rows] */
+    const uint8_t *shift;                    /* [rows] */
+    uint32_t corr;                           /* 128 sum_i x[i] (mod 2^32) */
+} nn_rq;
+
+/* one full group (NN_PACK_ROWS rows) of packed weights w, int16 or int32 inputs x[0..n) */
+void nn_dot_q(const uint32_t *w, const int16_t *x, int n, const nn_rq *q);
+void nn_dot_q32(const uint32_t *w, const int32_t *x, int n, const nn_rq *q);
+/* the same for a short last group of rows < NN_PACK_ROWS rows */
+void nn_dot_rows_q(const uint32_t *w, const int16_t *x, int n, int rows, const nn_rq *q);
+void nn_dot_rows_q32(const uint32_t *w, const int32_t *x, int n, int rows, const nn_rq *q);
+/* nn_requant out of line: the Cortex-M0+ kernels call it for a shift <= 32 */
+int32_t nn_requant_call(int32_t acc, int32_t mult, int shift);
+
+/* The group of rows [0, rows), rows <= NN_PACK_ROWS, whose packed words start at w */
+static inline void nn_group_q(const uint32_t *w, const int16_t *x, int n, int rows, const nn_rq *q)
+{
+    if (rows == NN_PACK_ROWS) {
+        nn_dot_q(w, x, n, q);
+    } else {
+        nn_dot_rows_q(w, x, n, rows, q);
+    }
+}
+
+static inline void nn_group_q32(const uint32_t *w, const int32_t *x, int n, int rows, const nn_rq *q)
+{
+    if (rows == NN_PACK_ROWS) {
+        nn_dot_q32(w, x, n, q);
+    } else {
+        nn_dot_rows_q32(w, x, n, rows, q);
+    }
+}
+
+/* 128 sum_i x[i] modulo 2^32: the offset-binary correction of an input vector */
+static inline uint32_t nn_corr16(const int16_t *x, int n)
+{
+    uint32_t s = 0;
     int i;
     for (i = 0; i < n; ++i) {
-        acc += (int32_t)a[i] * x[i];
+        s += (uint32_t)(int32_t)x[i];
     }
-    return acc;
+    return s << 7;
+}
+
+static inline uint32_t nn_corr32(const int32_t *x, int n)
+{
+    uint32_t s = 0;
+    int i;
+    for (i = 0; i < n; ++i) {
+        s += (uint32_t)x[i];
+    }
+    return s << 7;
 }
 
 #endif /* NN_FIXED_H */
