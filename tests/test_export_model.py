@@ -354,3 +354,16 @@ def test_export_refuses_a_folder_holding_another_model(model, tmp_path, capsys):
 def test_verify_refuses_a_folder_that_is_not_an_export(tmp_path, capsys):
     assert main(["verify", str(tmp_path)]) == 2
     assert "manifest.json: no such file" in capsys.readouterr().err
+
+
+def test_shipped_n10_int8_export_error_is_at_tflm_level(n10_export):
+    """The shipped n10 is on the int8 weight grid (swarmform quant-aware), so its int8 export's action
+    error is activation rounding only: at most 0.03 max and 0.003 mean on held-out board-ticks (what
+    TFLM's int16-activation kernels reach on a network of this structure; bench/tflm.py on these
+    very weights gives about 0.3 max).  Four held-out episodes, no closed loop."""
+    from swarmform.export.verify import verify
+
+    rep = verify(n10_export("int8"), parity_episodes=4, closed_loop=False, progress=False)
+    err = rep.doc["c_vs_torch"]
+    assert err["max"] <= 0.03 and err["mean"] <= 0.003, err
+    assert rep.doc["by_stage"]["weights alone (w8a32), whole tick"]["max"] <= 1e-4  # on the grid
