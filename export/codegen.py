@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from swarmform.toolchain.host import pack_int8  # the packed layout (nn.h), shared with NNLib
 from swarmform.trainer import contract, contract_c
 from swarmform.trainer.actor import ARCH
 from swarmform.trainer.contract_c import c_float
@@ -42,31 +43,7 @@ def _define(name: str, value) -> str:
 
 
 # ---- the int8 scheme's packed matrices (firmware/core/nn/nn.h) ----------------------------------
-PACK_ROWS = 8  # nn_fixed.h NN_PACK_ROWS: the rows one pass of the int8 kernel computes
 GATE_BLOCKS = {"gru_ih_w": 3, "gru_hh_w": 3}  # the GRU's gates (r, z, n) are packed apart
-
-
-def pack_int8(w: np.ndarray, blocks: int = 1) -> np.ndarray:
-    """An int8 [out][in] matrix as the int8 kernels read it (nn.h "packed"), as uint32 words: each
-    of `blocks` equal blocks of rows split into groups of PACK_ROWS rows (the last group of a
-    block holds the rest), each group written column by column, a column as ceil(rows / 4)
-    words holding four rows each (row 4k + b in bits 8b..8b+7 of word k), every weight as the
-    byte w + 128; the bytes of a last word's missing rows are 128 (weight 0).  The C recovers
-    w exactly (nn_fixed.h); the words make every group 4-byte aligned for the M0+'s LDR."""
-    w = np.asarray(w)
-    if w.dtype != np.int8 or w.ndim != 2 or w.shape[0] % blocks:
-        raise ValueError(f"pack_int8: an int8 matrix of {blocks} equal row blocks, not {w.dtype} {w.shape}")
-    rows = w.shape[0] // blocks
-    words = []
-    for b in range(0, w.shape[0], rows):
-        for g in range(b, b + rows, PACK_ROWS):
-            grp = w[g:min(g + PACK_ROWS, b + rows)].astype(np.int64) + 128  # [rows][in]
-            pad = -len(grp) % 4
-            grp = np.concatenate([grp, np.full((pad, w.shape[1]), 128, np.int64)])
-            quads = grp.reshape(-1, 4, w.shape[1])  # [word][byte][in]
-            col = (quads << (8 * np.arange(4))[None, :, None]).sum(1)  # [word][in]
-            words.append(col.T.reshape(-1))  # column by column
-    return np.concatenate(words).astype(np.uint32)
 
 
 def c_arrays(qm) -> dict[str, tuple[np.ndarray, str]]:

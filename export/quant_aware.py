@@ -488,8 +488,8 @@ def run_from_args(args: argparse.Namespace, command: str) -> int:
 
 
 def main(argv: list[str] | None = None, prog: str = "python -m swarmform.export.quant_aware") -> int:
-    parser = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0],
-                                     epilog="example: swarmform quant-aware --model models/n10.pt --out runs/qat_n10")
+    example = "example: swarmform quant-aware --model models/n10.pt --out runs/qat_n10"
+    parser = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0], epilog=example)
     add_arguments(parser)
     argv = sys.argv[1:] if argv is None else list(argv)
     return run_from_args(parser.parse_args(argv), f"{prog} " + " ".join(argv))

@@ -292,8 +292,8 @@ def verify(folder: Path, seeds: int = 5, episodes: int | None = None, horizon: i
     rep.doc["parity"] = {"onnx": worst, "c_vs_reference": ref_err, "board_ticks": boards}
     if scheme != "f32":
         rep.doc["by_stage"] = by_stage(actor, qm, batches, refs)
-        rep.lines.append("where the error comes from (each stage fed torch's inputs, its output against torch's; "
-                         "max / mean |diff|):")
+        rep.lines.append("where the error comes from (each stage fed torch's inputs, its output against "
+                         "torch's; max / mean |diff|):")
         for name, d in rep.doc["by_stage"].items():
             rep.lines.append(f"  {name:<34} max {d['max']:.2e}  mean {d['mean']:.2e}")
 

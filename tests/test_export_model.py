@@ -84,7 +84,8 @@ def test_export_writes_every_artefact(model, exports):
         man = json.loads((d / "manifest.json").read_text())
         assert man["scheme"] == scheme and man["model"]["hash"] == weights_hash(actor)
         assert man["model"]["contract_version"] == contract.CONTRACT_VERSION
-        assert man["macs_per_tick"] == footprint.macs_per_tick(actor.hidden) and man["dims"]["k_max"] == contract.K_MAX
+        assert man["macs_per_tick"] == footprint.macs_per_tick(actor.hidden)
+        assert man["dims"]["k_max"] == contract.K_MAX
         assert man["sizes"]["weight_bytes"] == sum(a["bytes"] for a in man["arrays"].values())
         assert man["messages"]["m0"]["bytes"] == 32 * (2 if scheme == "int8" else 4)
     man = json.loads((exports["int8"] / "manifest.json").read_text())

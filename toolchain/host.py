@@ -195,12 +195,34 @@ class _GruQ(ctypes.Structure):
 F32, I8, I16, I32, U8 = np.float32, np.int8, np.int16, np.int32, np.uint8
 
 
-def pack_int8(w: np.ndarray, blocks: int = 1) -> np.ndarray:
-    """An int8 matrix in the packed layout the int8 kernels read (export/codegen.py pack_int8;
-    imported here, not at the top: the runtime's native engine must not load export/)."""
-    from swarmform.export.codegen import pack_int8 as pack
+# The int8 scheme's packed matrices (firmware/core/nn/nn.h).  Defined here, beside NNLib whose
+# wrappers pack the reference's matrices, and used by export/codegen.py for policy_model.c (the
+# toolchain may not import export/).
+PACK_ROWS = 8  # nn_fixed.h NN_PACK_ROWS: the rows one pass of the int8 kernel computes
 
-    return pack(w, blocks)
+
+def pack_int8(w: np.ndarray, blocks: int = 1) -> np.ndarray:
+    """An int8 [out][in] matrix as the int8 kernels read it (nn.h "packed"), as uint32 words: each
+    of `blocks` equal blocks of rows split into groups of PACK_ROWS rows (the last group of a
+    block holds the rest), each group written column by column, a column as ceil(rows / 4)
+    words holding four rows each (row 4k + b in bits 8b..8b+7 of word k), every weight as the
+    byte w + 128; the bytes of a last word's missing rows are 128 (weight 0).  The C recovers
+    w exactly (nn_fixed.h); the words make every group 4-byte aligned for the M0+'s LDR."""
+    w = np.asarray(w)
+    if w.dtype != np.int8 or w.ndim != 2 or w.shape[0] % blocks:
+        raise ValueError(f"pack_int8: an int8 matrix of {blocks} equal row blocks, not {w.dtype} "
+                         f"{w.shape}")
+    rows = w.shape[0] // blocks
+    words = []
+    for b in range(0, w.shape[0], rows):
+        for g in range(b, b + rows, PACK_ROWS):
+            grp = w[g:min(g + PACK_ROWS, b + rows)].astype(np.int64) + 128  # [rows][in]
+            pad = -len(grp) % 4
+            grp = np.concatenate([grp, np.full((pad, w.shape[1]), 128, np.int64)])
+            quads = grp.reshape(-1, 4, w.shape[1])  # [word][byte][in]
+            col = (quads << (8 * np.arange(4))[None, :, None]).sum(1)  # [word][in]
+            words.append(col.T.reshape(-1))  # column by column
+    return np.concatenate(words).astype(np.uint32)
 
 
 class NNLib:
@@ -256,7 +278,7 @@ class NNLib:
         return y
 
     def dense_int8(self, w, b, mult, shift, x) -> np.ndarray:
-        """w: the int8 [out][in] matrix, packed here as policy_model.c holds it (codegen.pack_int8)."""
+        """w: the int8 [out][in] matrix, packed here as policy_model.c holds it (pack_int8)."""
         n_out, n_in = np.shape(w)
         w, mult, shift, x = pack_int8(_c(w, I8)), _c(mult, I32), _c(shift, U8), _c(x, I16)
         b = None if b is None else _c(b, I32)

@@ -14,7 +14,8 @@
 #define NN_LOG2E_Q30 1549082005 /* round(log2(e) * 2^30) */
 #define NN_LOG2E_HI 23637u      /* NN_LOG2E_Q30 = 2^16 NN_LOG2E_HI + NN_LOG2E_LO */
 #define NN_LOG2E_LO 7573u
-typedef char nn_require_log2e_split[NN_LOG2E_HI * 65536u + NN_LOG2E_LO == (uint32_t)NN_LOG2E_Q30 ? 1 : -1];
+typedef char nn_require_log2e_split[NN_LOG2E_HI * 65536u + NN_LOG2E_LO == (uint32_t)NN_LOG2E_Q30
+                                    ? 1 : -1];
 
 #if defined(__thumb__) && defined(__ARM_ARCH_6M__) && !defined(NN_PORTABLE_C)
 /* Cortex-M0+: nn_exp_q15 is the assembly below, which takes the common case (the two-multiply
@@ -122,12 +123,14 @@ table:
 }
 
 #ifdef NN_EXP_ASM
-/* The C's steps for x < 0, -x < 2^17 and 2 <= frac <= 26 (every sigmoid, tanh, elu and softmax
- * input of the models so far), anything else to nn_exp_q15_c with its arguments untouched.
- * gcc spends about 70 cycles on it inlined (constants rebuilt, high registers juggled) plus
- * the caller's saves; this is 55 with no register to save.
- * r0 x, r1 frac; r2 X = -x, then the table entries; r3 frac - 2, then n; ip n; all caller-saved.
- * The order of the tests does not change the result: every path computes the C's value. */
+/* The C's steps, instruction for instruction, for 2 <= frac <= 26: x >= 0, the zero beyond
+ * 2^(frac+4), the two-multiply form for -x < 2^17 and the Xh/Xl form for frac <= 18 (every
+ * sigmoid, tanh, elu and softmax input of the n10 export but a few softmax tails), then the
+ * table; anything else goes to nn_exp_q15_c with its arguments restored.  gcc -O3 inlined the C
+ * into sigmoid, tanh and elu at some 70 cycles (constants rebuilt, high registers juggled, and
+ * the callers' register saves); this is about 55 and saves no register.  The order of the tests
+ * does not change the result: every path computes the C's value.
+ * r0 x, r1 frac; r2 X = -x, then the table entries; r3 frac - 2, then n; ip n; all caller-saved. */
 __asm__(
     "    .pushsection .text.nn_exp_q15,\"ax\",%progbits\n"
     "    .syntax unified\n"
@@ -276,7 +279,8 @@ int32_t nn_elu_q(int32_t x, int frac)
 }
 
 /* nn_mul_q15_pos needs the slope in [0, 2^15] */
-typedef char nn_require_slope_q15[NN_LEAKY_SLOPE_Q15 >= 0 && NN_LEAKY_SLOPE_Q15 <= NN_Q15_ONE ? 1 : -1];
+typedef char nn_require_slope_q15[NN_LEAKY_SLOPE_Q15 >= 0 && NN_LEAKY_SLOPE_Q15 <= NN_Q15_ONE
+                                  ? 1 : -1];
 
 int32_t nn_leaky_relu_q(int32_t x)
 {

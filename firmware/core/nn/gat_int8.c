@@ -484,7 +484,8 @@ void nn_gat_receive_int8(const nn_gat_int8_params *p, const int16_t *m_own, cons
         }
         for (r = 0; r < rows; ++r) {
             /* |out| < 2^30 + 2^20: adding the rounding half cannot overflow */
-            const int32_t pre = (int32_t)m_own[c + r] + nn_sat16(uq[r]) + ((out[r] + ((int32_t)1 << 14)) >> 15);
+            const int32_t pre = (int32_t)m_own[c + r] + nn_sat16(uq[r])
+                                + ((out[r] + ((int32_t)1 << 14)) >> 15);
             h[c + r] = nn_sat16(nn_elu_q_inline(nn_rescale(pre, shift_out), p->out_frac));
         }
     }

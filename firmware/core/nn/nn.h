@@ -28,13 +28,14 @@
 #define NN_Q15_ONE 32768
 #define NN_ACT_MAX 32767
 
-/* int8 matrices are "packed" uint32 words (export/codegen.py pack_int8 writes them): the rows
- * split into groups of 8 (the last group of a matrix holds the rest, n_out mod 8 rows), each
- * group stored column by column, a column as ceil(rows / 4) words of four rows (row 4k + b of
- * the group in bits 8b..8b+7 of word k), each weight as the byte w + 128 (a missing row's byte is
- * 128, weight 0).  The GRU packs each gate's block of rows (r, z, n) on its own.  Why: one pass
- * of the kernel (dense_int8.c) loads each input once for eight rows and four weights with one
- * word load, and the offset binary makes every byte's sum share one correction (nn_fixed.h). */
+/* int8 matrices are "packed" uint32 words (written by export/codegen.py with toolchain/host.py
+ * pack_int8): the rows split into groups of 8 (the last group of a matrix holds the rest, n_out
+ * mod 8 rows), each group stored column by column, a column as ceil(rows / 4) words of four rows
+ * (row 4k + b of the group in bits 8b..8b+7 of word k), each weight as the byte w + 128 (a
+ * missing row's byte is 128, weight 0).  The GRU packs each gate's block of rows (r, z, n) on its
+ * own.  Why: one pass of the kernel (dense_int8.c) loads each input once for eight rows and four
+ * weights with one word load, and the offset binary makes every byte's sum share one correction
+ * (nn_fixed.h). */
 
 /* ---- activations (act_f32.c: used by the f32 and w8a32 schemes) ---------------------------- */
 void nn_elu_f32(float *x, int n);                       /* in place: x > 0 ? x : expm1(x) */
@@ -72,7 +73,7 @@ void nn_dense_int8(const uint32_t *w, const int32_t *b, const int32_t *mult, con
  * projection per layer instead of one per neighbour) and a_edge.(U e_j) = u_a.e_j, u_a = U^T a_edge.
  * m_nbr is [k_max][hidden], edge is [k_max][edge_dim]; ebar ([edge_dim]) and score_buf ([k_max])
  * are scratch.  The int8 op takes k_max <= NN_GAT_K_MAX (it lists the neighbours on its stack). */
-#define NN_GAT_K_MAX 32
+#define NN_GAT_K_MAX 16 /* the contract's K_MAX; policy.c checks it */
 typedef struct {
     int hidden, edge_dim;
     const float *u;                          /* [hidden][edge_dim] edge projection, no bias */
