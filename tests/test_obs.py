@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 
+from swarmform.export.quantize import EDGE_BITS
 from swarmform.export.verify import to_fixed
 from swarmform.trainer import contract
 
@@ -145,12 +146,33 @@ def test_set_age_is_the_contracts_with_age(clib):
     assert set(np.unique(got[:, -1])) <= {0.0, F32(1 / 3), F32(2 / 3), 1.0}
 
 
+def _hard_floats() -> np.ndarray:
+    """Values where a bit-level rounding goes wrong if it can: exact ties at every step size (to
+    even, both signs), their float neighbours, subnormals, zeros, the saturation edges, inf."""
+    rng = np.random.default_rng(0)
+    ties = np.concatenate([(np.arange(-40, 40) + 0.5) * 2.0**-k for k in range(0, 20)])
+    x = np.concatenate([rng.normal(0, 3, 2000), rng.normal(0, 1e-4, 500), ties,
+                        [0.0, -0.0, 1e-45, -1e-45, 1e-40, 1e9, -1e9, 8.0, -8.0, 7.99999, 16.0, 32768.0]])
+    x = x.astype(F32)
+    return np.concatenate([x, np.nextafter(x, F32(np.inf)), np.nextafter(x, F32(-np.inf)),
+                           np.array([np.inf, -np.inf], F32)])
+
+
 def test_quantize_matches_the_int8_boards_form(clib):
-    x = np.concatenate([np.random.default_rng(0).normal(0, 3, 500), [0.5, 1.5, -2.5, 1e9, -1e9]]).astype(F32)
-    for frac in (8, 12, 14):
+    """obs_quantize rounds from the float's bits: it must equal lrint of the scaled, clipped value
+    (verify.to_fixed, numpy's rint: to nearest, ties to even) for every float, node and edge form."""
+    x = _hard_floats()
+    for frac in (0, 8, 12, 14, 15, 20, 24):
         q = np.zeros(x.size, np.int16)
         clib.host_quantize(_p(x), x.size, frac, _p(q))
         np.testing.assert_array_equal(q, to_fixed(x, frac))
+        q32 = np.zeros(x.size, np.int32)
+        clib.host_quantize_edge(_p(x), x.size, frac, _p(q32))
+        np.testing.assert_array_equal(q32, to_fixed(x, frac, EDGE_BITS))
+    nan = np.array([np.nan, -np.nan], F32)
+    q = np.ones(2, np.int16)
+    clib.host_quantize(_p(nan), 2, 12, _p(q))
+    assert q.tolist() == [0, 0]  # NaN -> 0: never a wild actuator
 
 
 def test_ties_at_the_cut_go_to_the_lower_index(clib):

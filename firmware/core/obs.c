@@ -164,24 +164,62 @@ void obs_edges(const float vel_body[2], const obs_nbr_t *nbr, const uint8_t *kee
     }
 }
 
+/* round(x 2^frac) to nearest, ties to even (lrintf's default mode, numpy's rint), saturated to
+ * +-qmax, NaN to 0: the same integer as lrintf(clampf(x * ldexpf(1, frac), -qmax, qmax)), from the
+ * float's bits.  Scaling by 2^frac only moves the exponent, so it is exact, and the rounding is
+ * integer work: on the FPU-less RP2040 the float multiply, clamp and lrintf it replaces cost
+ * about 110 cycles a feature, 35k of an 8-neighbour tick (bench/firmware.py --profile). */
+static inline int32_t fixed_rne(float x, int frac, int32_t qmax)
+{
+    union {
+        float f;
+        uint32_t u;
+    } v;
+    uint32_t mant, q;
+    int e, sh;
+    v.f = x;
+    if (!(v.u << 1)) {
+        return 0; /* +-0: the padded and masked-out edge rows, half of them at 8 neighbours */
+    }
+    e = (int)((v.u >> 23) & 0xFFu);
+    if (e == 0xFF) { /* inf saturates, NaN is 0: never a wild actuator */
+        return (v.u & 0x7FFFFFu) ? 0 : ((v.u >> 31) ? -qmax : qmax);
+    }
+    mant = v.u & 0x7FFFFFu;
+    if (e) {
+        mant |= 0x800000u; /* |x| = mant 2^(e - 150) */
+    } else {
+        e = 1; /* subnormal: |x| = mant 2^-149 */
+    }
+    sh = e - 150 + frac; /* |x| 2^frac = mant 2^sh */
+    if (sh >= 0) {
+        q = sh > 7 ? (uint32_t)qmax + 1u : mant << sh; /* mant < 2^24: >= 2^31 only past sh 7 */
+    } else if (sh < -24) {
+        q = 0; /* below 2^-1: rounds to 0 */
+    } else {
+        const int s = -sh;
+        const uint32_t rem = mant & ((1u << s) - 1u), half = 1u << (s - 1);
+        q = mant >> s;
+        q += rem > half || (rem == half && (q & 1u)); /* to nearest, ties to even */
+    }
+    if (q > (uint32_t)qmax) {
+        q = (uint32_t)qmax;
+    }
+    return (v.u >> 31) ? -(int32_t)q : (int32_t)q;
+}
+
 void obs_quantize(const float *x, int n, int frac, int16_t *q)
 {
-    const float s = ldexpf(1.0f, frac);
     int i;
     for (i = 0; i < n; ++i) {
-        float v = x[i] * s;
-        v = v != v ? 0.0f : clampf(v, -32767.0f, 32767.0f); /* NaN -> 0: never a wild actuator */
-        q[i] = (int16_t)lrintf(v);
+        q[i] = (int16_t)fixed_rne(x[i], frac, 32767);
     }
 }
 
 void obs_quantize_edge(const float *x, int n, int frac, int32_t *q)
 {
-    const float s = ldexpf(1.0f, frac), top = (float)OBS_EDGE_QMAX;
     int i;
     for (i = 0; i < n; ++i) {
-        float v = x[i] * s;
-        v = v != v ? 0.0f : clampf(v, -top, top);
-        q[i] = (int32_t)lrintf(v);
+        q[i] = fixed_rne(x[i], frac, OBS_EDGE_QMAX);
     }
 }

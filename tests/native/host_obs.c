@@ -45,3 +45,4 @@ int host_observe(int n, const float *rel_pos, const float *rel_heading, const fl
 }
 
 void host_quantize(const float *x, int n, int frac, int16_t *q) { obs_quantize(x, n, frac, q); }
+void host_quantize_edge(const float *x, int n, int frac, int32_t *q) { obs_quantize_edge(x, n, frac, q); }

@@ -178,7 +178,7 @@ function fromBoard(b) { // a byte the board wrote (UART: to UARTDR; USB: its pac
   if (b === 0) stats.tx_frames++;
   if (trace && b === 0) {
     trace(`tx ${core.cycles} ${clock.nanos}`);
-    if (profCycles) trace(`prof ${profNames.map((n, i) => (profCycles[i] ? `${n}=${profCycles[i]}` : '')).filter(Boolean).join(',')}`);
+    if (profCycles) trace(`prof ${[...profNames.map((n, i) => (profCycles[i] ? `${n}=${profCycles[i]}` : '')), ...[...profOther].map(([r, c]) => `${r}=${c}`)].filter(Boolean).join(',')}`);
   }
 }
 
@@ -309,6 +309,7 @@ const profRanges = args.prof ? readFileSync(args.prof, 'utf8').trim().split('\n'
   .map((l) => l.split(' ')).map(([a, b, n]) => [parseInt(a, 16), parseInt(b, 16), n]) : [];
 const profNames = [...profRanges.map((r) => r[2]), 'other'];
 const profCycles = args.prof ? new Float64Array(profNames.length) : null;
+const profOther = new Map();
 function profIndex(pc) {
   let lo = 0, hi = profRanges.length - 1;
   while (lo <= hi) {
@@ -368,7 +369,14 @@ function run() {
       }
       const pc0 = profCycles ? core.PC : 0;
       const cyc = core.executeInstruction();
-      if (profCycles) profCycles[profIndex(pc0)] += cyc;
+      if (profCycles) {
+        const i = profIndex(pc0);
+        profCycles[i] += cyc;
+        if (i === profRanges.length) { // no symbol: by 4 KB region (boot ROM, SDK code without size)
+          const r = `other@${(pc0 >>> 12 << 12).toString(16)}`;
+          profOther.set(r, (profOther.get(r) || 0) + cyc);
+        }
+      }
       clock.tick(cyc * 1e9 / mcu.clkSys);
       if (emptyPolls >= idlePolls) break;
     }
