@@ -53,8 +53,13 @@ TP_AREA = RAM_BASE + RAM_SIZE - 0x800  # thread pointer (picolibc's errno may be
 CLOCK_MHZ = {"rp2040": 133, "rp2350": 150, "esp32c3": 160}
 RUNS = (("rp2040", "int8"), ("rp2350", "f32"), ("rp2350", "w8a32"), ("esp32c3", "int8"),
         ("esp32c3", "w8a32"))
-# RP2040 int8 targets (issue 5): tick at 8 neighbours, flash, static RAM
-TICK_MS_MAX, K_CHECK, FLASH_MAX, RAM_MAX = 2.0, 8, 128 * KB, 16 * KB
+# RP2040 int8 bars at 8 neighbours: the policy stages a+b+c in 1 ms of rp2040js cycles at 133 MHz,
+# the whole board tick (frames in, observation, policy, frames out) in 2 ms; flash and static RAM
+# within the budget (issue 5) and no worse than before the compiler work of issue 13 (PREVIOUS)
+K_CHECK, POLICY_CYCLES_MAX, TICK_MS_MAX, FLASH_MAX, RAM_MAX = 8, 133_000, 2.0, 128 * KB, 16 * KB
+# bde0cb8, the same bench on n10 (contract v2, before the folded GAT and the M0+ kernels)
+PREVIOUS = {"macs": 22_624, "stage_cycles": 345_908, "tick_cycles": 966_007, "instructions": 266_809,
+            "flash": 20_120, "static_ram": 4_334}
 
 
 def header_defines(policy: Path) -> dict[str, str]:
@@ -442,7 +447,6 @@ def main(argv=None) -> int:
                     print(f"  {n:>9} {100 * n / r['instructions']:5.1f}%  {name}")
     chk = next(r for r in rows if r["target"] == "rp2040" and r["neighbours"] == K_CHECK)
     cyc, why = ([], "--no-rp2040js") if args.no_rp2040js else rp2040js_section(rp2040_policy)
-    tick_check = ("tick at K=8 (unicorn instructions, ~1/cycle)", chk["ms"], TICK_MS_MAX, "ms")
     if cyc:
         instr = {k: run_tick("rp2040", rp2040_policy, k)["instructions"] for k in RP2040JS_KS}
         print(f"\nRP2040 int8 board tick in rp2040js cycles (SDK image, firmware/ports/pico, UART0 at "
@@ -458,19 +462,35 @@ def main(argv=None) -> int:
                   f"{'yes' if r['exact'] else 'NO':>5}")
         print(RP2040JS_NOTE)
         c8 = next(r for r in cyc if r["k"] == K_CHECK and not r["ram"])
-        tick_check = ("policy stages at K=8 (rp2040js cycles, code in flash)",
-                      sum(c8["stages"]) / (CLOCK_MHZ["rp2040"] * 1e3), TICK_MS_MAX, "ms")
+        checks = [("policy stages a+b+c at K=8 (rp2040js cycles, code in flash)", sum(c8["stages"]),
+                   POLICY_CYCLES_MAX, "cycles"),
+                  ("whole board tick at K=8 (rp2040js)", c8["tick_cycles"] / (CLOCK_MHZ["rp2040"] * 1e3),
+                   TICK_MS_MAX, "ms")]
+        print(f"previous (bde0cb8) at K=8: stages {PREVIOUS['stage_cycles']:,} cycles, tick "
+              f"{PREVIOUS['tick_cycles']:,} cycles, {PREVIOUS['macs']:,} MACs; now {sum(c8['stages']):,}, "
+              f"{c8['tick_cycles']:,}, {chk['macs']:,} MACs "
+              f"({sum(c8['stages']) / chk['macs']:.2f} cycles a MAC; the floor is 1)")
+        if args.profile:
+            prof = rp2040js_ticks(rp2040_policy, (K_CHECK,), profile=True)[0]["profile"]
+            total = sum(c for n, c in prof.items() if "@" not in n)
+            print(f"\nwhole tick at K={K_CHECK}, rp2040js cycles per function (flat; 'other' has no symbol, "
+                  f"split by 4 KB region, other@2000 is the boot ROM's float code):")
+            for name, c in prof.items():
+                if c * 200 >= total:
+                    print(f"  {c:>9} {100 * c / total:5.1f}%  {name}")
         ok_exact = all(r["exact"] for r in cyc)
     else:
-        print(f"\nrp2040js cycles: not measured ({why}); the tick is judged on instructions")
+        print(f"\nrp2040js cycles: not measured ({why}); the policy is judged on instructions")
+        checks = [("policy stages a+b+c at K=8 (unicorn instructions, ~1/cycle)", chk["instructions"],
+                   POLICY_CYCLES_MAX, "instructions")]
         ok_exact = True
     ok = ok_exact
-    for what, val, lim, unit in (tick_check,
-                                 ("flash", chk["flash"] / KB, FLASH_MAX / KB, "KB"),
-                                 ("static RAM", chk["static_ram"] / KB, RAM_MAX / KB, "KB")):
+    checks += [("flash", chk["flash"], min(FLASH_MAX, PREVIOUS["flash"]), "B"),
+               ("static RAM", chk["static_ram"], min(RAM_MAX, PREVIOUS["static_ram"]), "B")]
+    for what, val, lim, unit in checks:
         verdict = "PASS" if val <= lim else "FAIL"
         ok &= verdict == "PASS"
-        print(f"RP2040 int8 {what}: {val:.3f} {unit} <= {lim:g} {unit}: {verdict}")
+        print(f"RP2040 int8 {what}: {val:,.3f} {unit} <= {lim:,g} {unit}: {verdict}")
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
     return 0 if ok else 1
