@@ -40,10 +40,11 @@ def _batched(model, shape, cfg: RadioConfig, ticks: int) -> np.ndarray:
                          ids=["loss+latency", "jitter+loss", "phase+loss"])
 def test_boards_on_the_runtime_radio_equal_the_batched_radio(n10_export, cfg):
     """torch boards (board.c with the actor's stages in Python, float32 wire) in the in-process
-    lockstep team vs the batched actor in float64 features: positions within 2e-6 after 40 ticks.
+    lockstep team vs the batched actor in float64 features: positions within 2e-5 after 40 ticks.
     The two differ by float rounding only, which contacts amplify (measured: 1e-8 up to tick 35,
-    then 1.7e-7 at 40 and 1.4e-5 at 59 with loss + latency; 4e-7 at 40 with jitter); one message
-    used differently, or at another age, moves a robot by 1e-4 or more at once."""
+    then 1.7e-7 at 40 and 1.4e-5 at 59 with loss + latency; 4e-7 at 40 with jitter; 3.2e-6 at 40
+    with jitter + loss on the quant-aware n10, whose board features use obs.c's own sin/cos); one
+    message used differently, or at another age, moves a robot by 1e-4 or more at once."""
     from tools import require
 
     require("gcc")
@@ -60,7 +61,7 @@ def test_boards_on_the_runtime_radio_equal_the_batched_radio(n10_export, cfg):
     assert stats["late"] > 0 or cfg.loss > 0  # the radio did get in the way
     assert stats["errors"] == 0  # no board answered a late, early or repeated message with ERROR
     want = _batched(model, shape, cfg, TICKS)
-    assert np.abs(result.final - want).max() < 2e-6
+    assert np.abs(result.final - want).max() < 2e-5
 
 
 def test_refusing_late_messages_is_what_breaks_a_late_radio(n10_export):

@@ -25,7 +25,8 @@ from swarmform.firmware import CORE, PORTS, ROOT
 from swarmform.hil_sim.errors import InputError
 
 HERE = Path(__file__).resolve().parent
-STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"]
+# -ffp-contract=off: no fused multiply-add, so float code gives the same bits on every target (obs.c)
+STRICT = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-ffp-contract=off"]
 CFLAGS = [*STRICT, "-O2", "-fPIC"]
 
 

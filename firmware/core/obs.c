@@ -18,6 +18,31 @@ static float clampf(float x, float lo, float hi) { return x < lo ? lo : (x > hi 
 
 static float norm2(const float v[2]) { return sqrtf(v[0] * v[0] + v[1] * v[1]); }
 
+/* sin and cos of a heading difference from + - * only, in a fixed order.  libm's sinf/cosf differ
+ * in the last bits between glibc, newlib and the RP2040 SDK's boot-ROM float code; the int8
+ * scheme's 19-bit edge features resolve such differences, and a native board and an emulated
+ * RP2040 fed the same frames must compute the same action (tests/test_rp2040_emulated.py).  IEEE
+ * + - * and sqrt are correctly rounded on every target, so these are the same bits everywhere
+ * (builds must not contract a * b + c into a fused multiply-add: firmware flags, -ffp-contract=off).
+ * Range reduction by quadrant with pi/2 in two parts (|x| <= 4 pi: headings are differences of two
+ * angles in [-pi, pi]), then Taylor polynomials on [-pi/4, pi/4]; error about 2e-7 against sin
+ * and cos in double, what the float32 contract computes to within its own rounding. */
+static void sincos_heading(float x, float *s, float *c)
+{
+    const float k = (float)(int32_t)(x * 0.636619772f + (x >= 0.0f ? 0.5f : -0.5f)); /* x / (pi/2) */
+    const float r = (x - k * 1.57079625f) - k * 7.54978995e-8f; /* pi/2 = 1.57079625 + 7.5498e-8 */
+    const float r2 = r * r;
+    const float sr = r + r * r2 * (-1.66666672e-1f + r2 * (8.33333377e-3f + r2 * (-1.98412698e-4f
+                                                                                 + r2 * 2.75573188e-6f)));
+    const float cr = 1.0f + r2 * (-0.5f + r2 * (4.16666679e-2f + r2 * (-1.38888892e-3f + r2 * 2.48015876e-5f)));
+    switch ((int32_t)k & 3) {
+    case 0: *s = sr; *c = cr; break;
+    case 1: *s = cr; *c = -sr; break;
+    case 2: *s = -sr; *c = -cr; break;
+    default: *s = -cr; *c = sr; break;
+    }
+}
+
 int obs_keep_nearest(const obs_nbr_t *nbr, int n, uint8_t keep[POLICY_K_MAX])
 {
     /* insertion into a list sorted by (distance, index), at most K_MAX long */
@@ -107,8 +132,7 @@ int obs_edge(const float vel_body[2], const obs_nbr_t *n, const obs_msg0_t *m, c
     }
     dist = sqrtf(px * px + py * py);
     safe = dist > 1e-9f ? dist : 1e-9f;
-    ch = cosf(n->rel_heading);
-    sh = sinf(n->rel_heading);
+    sincos_heading(n->rel_heading, &sh, &ch);
     d_des = d_row[m->slot]; /* D[rho_j, rho_i]: own row, the sender's column (D is symmetric) */
     err = dist - d_des;
     w = POLICY_WORLD_D / (d_des > POLICY_WORLD_D ? d_des : POLICY_WORLD_D);

@@ -48,6 +48,8 @@ add_executable(swarmform_pico
 target_include_directories(swarmform_pico PRIVATE ${CMAKE_CURRENT_LIST_DIR} ${FW}/core ${FW}/ports/common
                            ${SWARMFORM_POLICY})
 target_compile_definitions(swarmform_pico PRIVATE SWARMFORM_BOARD_ID=${SWARMFORM_BOARD_ID}u)
+# no fused multiply-add (the RP2350's M33 has vfma): float features give the host's bits (obs.c)
+target_compile_options(swarmform_pico PRIVATE -ffp-contract=off)
 if(NOT SWARMFORM_LAYER_TIMEOUT_MS STREQUAL "")
   target_compile_definitions(swarmform_pico PRIVATE SWARMFORM_LAYER_TIMEOUT_MS=${SWARMFORM_LAYER_TIMEOUT_MS}u)
 endif()

@@ -19,3 +19,5 @@ idf_component_register(
        ${FW}/core/policy_io.c ${FW}/core/policy.c ${FW}/core/mixer.c ${NN_SRC} ${SWARMFORM_POLICY}/policy_model.c
        ${FW}/ports/common/port_loop.c ${FW}/ports/common/frame_route.c ${FW}/ports/common/drive.c
   INCLUDE_DIRS ${FW}/core ${FW}/ports/common ${SWARMFORM_POLICY})
+# no fused multiply-add (the LX6 has madd.s): float features give the same bits as on the host (obs.c)
+target_compile_options(${COMPONENT_LIB} PRIVATE -ffp-contract=off)
