@@ -490,7 +490,8 @@ def main(argv=None) -> int:
     for what, val, lim, unit in checks:
         verdict = "PASS" if val <= lim else "FAIL"
         ok &= verdict == "PASS"
-        print(f"RP2040 int8 {what}: {val:,.3f} {unit} <= {lim:,g} {unit}: {verdict}")
+        shown = f"{val:,}" if isinstance(val, int) else f"{val:,.3f}"
+        print(f"RP2040 int8 {what}: {shown} {unit} <= {lim:,g} {unit}: {verdict}")
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
     return 0 if ok else 1

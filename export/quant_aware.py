@@ -49,7 +49,7 @@ from swarmform.trainer.actor import ATTENTION_SLOPE, Actor
 from swarmform.trainer.checkpoint import atomic_save, expected_fields, load_model, save_model, weights_hash
 from swarmform.trainer.common import TRAIN_SEED_BASE, VALID_SEED_BASE, RunLog, mixed_templates, validate
 from swarmform.trainer.contract import with_age
-from swarmform.trainer.dagger import _past, bc_loss
+from swarmform.trainer.dagger import bc_loss, unroll_chunk
 from swarmform.trainer.links import Links, MessageHistory
 from swarmform.trainer.observe import body_velocity, observe
 from swarmform.trainer.radio_mix import sample_radios
@@ -283,21 +283,12 @@ def chunk_loss(student: Actor, roll: dict, t0: int, eps: torch.Tensor, cfg: QATC
     """The student unrolled over one chunk from its recorded GRU state (radio: on the recorded copies)."""
     weights = fake_quant_weights(student)  # the grid of the current weights, with the STE's gradient
     h = roll["h" if cfg.chunk_start == "student" else "h_teacher"][t0][eps]
-    radio = "age0" in roll
-    if radio:
-        past0, past1 = _past(roll, "m0", t0, eps), _past(roll, "m1", t0, eps)
+
+    def forward(node, edge, mask, h, links):
+        return qat_forward(student, node, edge, mask, h, links, weights)
+
     loss = 0.0
-    for t in range(t0, t0 + cfg.chunk):
-        links = None
-        if radio:
-            links = Links(roll["age0"][t][eps].long(), roll["age1"][t][eps].long(), roll["mask"][t][eps],
-                          roll["mask1"][t][eps], past0, past1)
-        mu, h = qat_forward(student, roll["node"][t][eps], roll["edge"][t][eps], roll["mask"][t][eps], h,
-                            links, weights)
-        if radio:  # this tick's messages join the history the next tick reads
-            past0 = torch.cat([links.sent[0].unsqueeze(0), past0[:-1]], 0)
-            past1 = torch.cat([links.sent[1].unsqueeze(0), past1[:-1]], 0)
-        action = torch.tanh(mu)
+    for t, action in unroll_chunk(forward, roll, t0, eps, cfg.chunk, h):
         loss = loss + distill_loss(action, roll["label"][t][eps])
         if cfg.alpha_spring > 0:
             loss = loss + cfg.alpha_spring * bc_loss(action, roll["spring"][t][eps], cfg.alpha_cos)

@@ -185,20 +185,16 @@ def quantize(actor: Actor, scheme: str, ranges: dict[str, float] | None = None,
         return QuantModel(scheme, {k: v.astype(np.float32) for k, v in t.items()},
                           {})
     if scheme == "w8a32":
-        arrays = {}
+        grid, arrays = weight_grid(actor), {}
         for name, _, b in LINEAR:
-            q, s = quantize_rows(t[f"{name}_w"])
-            arrays[f"{name}_w"] = q
+            arrays[f"{name}_w"], s = grid[f"{name}_w"]
             arrays[f"{name}_scale"] = s.astype(np.float32)
             if b is not None:
                 arrays[f"{name}_b"] = t[f"{name}_b"].astype(np.float32)
-        for prefix, _ in ATTENTION:
-            scales = []
-            for v in VECTORS:  # one scale per row: u_a has EDGE_DIM entries, the others H
-                q, s = quantize_rows(t[f"{prefix}_{v}"][None])
-                arrays[f"{prefix}_{v}"] = q[0]
-                scales.append(s[0])
-            arrays[f"{prefix}_a_scale"] = np.array(scales, np.float32)
+        for prefix, _ in ATTENTION:  # one scale per row: u_a has EDGE_DIM entries, the others H
+            for v in VECTORS:
+                arrays[f"{prefix}_{v}"] = grid[f"{prefix}_{v}"][0]
+            arrays[f"{prefix}_a_scale"] = np.array([grid[f"{prefix}_{v}"][1][0] for v in VECTORS], np.float32)
         return QuantModel(scheme, _c_order(arrays), {})
     if scheme == "int8":
         if ranges is None:

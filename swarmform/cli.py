@@ -203,12 +203,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="overwrite a folder holding another export (another model, scheme or target) "
                         "or files that are no part of an export")
 
-    # its options are export.quant_aware's, one per QATConfig field: that module imports torch, so
-    # the arguments are passed through and parsed there (`swarmform quant-aware --help` lists them)
-    p = sub.add_parser("quant-aware", add_help=False,
-                       help="fine-tune a model onto the int8 export grid (QAT): exporting it then loses "
-                       "nothing to weight rounding")
-    p.add_argument("qat_args", nargs=argparse.REMAINDER)
+    # listed here; its options are export.quant_aware's (one per QATConfig field) and that module
+    # imports torch, so main() hands the command to its own parser (`swarmform quant-aware --help`)
+    sub.add_parser("quant-aware", add_help=False,
+                   help="fine-tune a model onto the int8 export grid (QAT): exporting it then loses "
+                   "nothing to weight rounding")
     p = sub.add_parser("verify", help="parity report of an export folder; exit 1 if a bound breaks")
     p.add_argument("dir")
     p.add_argument("--seeds", type=int, default=5, help="closed loop: seeds per shape")

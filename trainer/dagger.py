@@ -106,6 +106,27 @@ def _past(roll: dict, key: str, t0: int, eps: torch.Tensor) -> torch.Tensor:
     return torch.stack(rows)
 
 
+def unroll_chunk(forward, roll: dict, t0: int, eps: torch.Tensor, steps: int, h: torch.Tensor):
+    """Yield (t, tanh(mu)) for `steps` ticks of a recorded rollout from GRU state h.
+
+    forward(node, edge, mask, h, links) -> (mu, h).  With a radio the actor reads the recorded
+    copies of its neighbours' messages (links); this tick's messages join the history the next tick
+    reads, with their graph, so a stale message carries the gradient back to the tick that sent it."""
+    radio = "age0" in roll
+    if radio:
+        past0, past1 = _past(roll, "m0", t0, eps), _past(roll, "m1", t0, eps)
+    for t in range(t0, t0 + steps):
+        links = None
+        if radio:
+            links = Links(roll["age0"][t][eps].long(), roll["age1"][t][eps].long(), roll["mask"][t][eps],
+                          roll["mask1"][t][eps], past0, past1)
+        mu, h = forward(roll["node"][t][eps], roll["edge"][t][eps], roll["mask"][t][eps], h, links)
+        if radio:
+            past0 = torch.cat([links.sent[0].unsqueeze(0), past0[:-1]], 0)
+            past1 = torch.cat([links.sent[1].unsqueeze(0), past1[:-1]], 0)
+        yield t, torch.tanh(mu)
+
+
 def bc_loss(pred: torch.Tensor, target: torch.Tensor, alpha_cos: float) -> torch.Tensor:
     """Eq. 3.12: MSE weighted down for slow labels, plus 1 - cos where the teacher moves clearly."""
     speed = target.norm(dim=-1)
@@ -132,21 +153,9 @@ def train_epoch(actor: Actor, opt: torch.optim.Optimizer, fifo: list[dict], cfg:
     for k in order:
         r, t0, eps = jobs[k]
         roll = fifo[r]
-        h = roll["h"][t0][eps]
-        radio = "age0" in roll
-        if radio:
-            past0, past1 = _past(roll, "m0", t0, eps), _past(roll, "m1", t0, eps)
         loss = 0.0
-        for t in range(t0, t0 + cfg.chunk):
-            links = None
-            if radio:
-                links = Links(roll["age0"][t][eps].long(), roll["age1"][t][eps].long(), roll["mask"][t][eps],
-                              roll["mask1"][t][eps], past0, past1)
-            mu, h = actor(roll["node"][t][eps], roll["edge"][t][eps], roll["mask"][t][eps], h, links)
-            if radio:  # this tick's messages join the history with their graph
-                past0 = torch.cat([links.sent[0].unsqueeze(0), past0[:-1]], 0)
-                past1 = torch.cat([links.sent[1].unsqueeze(0), past1[:-1]], 0)
-            loss = loss + bc_loss(torch.tanh(mu), roll["target"][t][eps], cfg.alpha_cos)
+        for t, action in unroll_chunk(actor, roll, t0, eps, cfg.chunk, roll["h"][t0][eps]):
+            loss = loss + bc_loss(action, roll["target"][t][eps], cfg.alpha_cos)
         loss = loss / cfg.chunk
         opt.zero_grad()
         loss.backward()

@@ -234,8 +234,8 @@ static void gather0(board_t *b)
     policy_edges_in(b->scratch, b->edge);
 }
 
-/* Stage c's: mask1 (in layer 0 and a usable m1), stage b's edges with layer 1's msg_age (quantized
- * again through the door, so every scheme sees it in its own form), the gathered m1. */
+/* Stage c's: mask1 (in layer 0 and a usable m1), stage b's edges with layer 1's msg_age (that column
+ * quantized again through the door, so every scheme sees it in its own form), the gathered m1. */
 static void gather1(board_t *b, uint8_t mask1[K])
 {
     uint8_t a[K];
@@ -251,7 +251,7 @@ static void gather1(board_t *b, uint8_t mask1[K])
         }
     }
     obs_set_age(b->scratch, a, mask1);
-    policy_edges_in(b->scratch, b->edge);
+    policy_edge_ages_in(b->scratch, b->edge);
 }
 
 static size_t finish_m1(board_t *b, uint8_t *out, size_t cap)

@@ -73,6 +73,9 @@ void policy_stage_c(const policy_msg_t m1_own[POLICY_MSG1_LEN],
 void policy_node_in(const float x[POLICY_NODE_DIM], policy_feat_t node[POLICY_NODE_DIM]);
 void policy_edges_in(const float x[POLICY_K_MAX * POLICY_EDGE_DIM],
                      policy_edge_t edge[POLICY_K_MAX * POLICY_EDGE_DIM]);
+/* policy_edges_in for the msg_age column only: stage c's edges are stage b's with the layer-1 ages */
+void policy_edge_ages_in(const float x[POLICY_K_MAX * POLICY_EDGE_DIM],
+                         policy_edge_t edge[POLICY_K_MAX * POLICY_EDGE_DIM]);
 void policy_action_out(const policy_act_t action[POLICY_ACT_DIM], float out[POLICY_ACT_DIM]);
 
 /* Own layer message m into msg's encoding, frac, count and elements (z, v_body, slot untouched). */

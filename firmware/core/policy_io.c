@@ -36,6 +36,20 @@ void policy_edges_in(const float x[POLICY_K_MAX * POLICY_EDGE_DIM],
 #endif
 }
 
+void policy_edge_ages_in(const float x[POLICY_K_MAX * POLICY_EDGE_DIM],
+                         policy_edge_t edge[POLICY_K_MAX * POLICY_EDGE_DIM])
+{
+    int r;
+    for (r = 0; r < POLICY_K_MAX; ++r) {
+        const int i = r * POLICY_EDGE_DIM + POLICY_EDGE_MSG_AGE_OFFSET;
+#if POLICY_SCHEME == POLICY_SCHEME_INT8
+        obs_quantize_edge(x + i, 1, POLICY_Q_EDGE, edge + i);
+#else
+        edge[i] = x[i];
+#endif
+    }
+}
+
 void policy_action_out(const policy_act_t action[POLICY_ACT_DIM], float out[POLICY_ACT_DIM])
 {
     int i;

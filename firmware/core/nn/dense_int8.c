@@ -77,16 +77,7 @@ int32_t nn_requant_call(int32_t acc, int32_t mult, int shift)
 typedef char nn_require_rq_layout[sizeof(void *) == 4 && sizeof(nn_rq) == 20 ? 1 : -1];
 
 #define NN_DOT_ASM(name, xload, xstep, body, cols)                                               \
-    "    .global " name "\n"                                                                      \
-    "    .type " name ", %function\n"                                                             \
-    "    .thumb_func\n"                                                                           \
-    name ":\n"                                                                                    \
-    "    push {r4, r5, r6, r7, lr}\n"                                                             \
-    "    mov r4, r8\n"                                                                            \
-    "    mov r5, r9\n"                                                                            \
-    "    mov r6, r10\n"                                                                           \
-    "    mov r7, r11\n"                                                                           \
-    "    push {r4, r5, r6, r7}\n"                                                                 \
+    NN_ASM_ENTRY(name)                                                                            \
     "    lsls r2, r2, #" xstep "\n"      /* n in bytes of x */                                    \
     "    adds r4, r1, r2\n"                                                                       \
     "    push {r3, r4}\n"                /* q, the end of x */                                    \

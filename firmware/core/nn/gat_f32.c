@@ -37,23 +37,25 @@ void nn_gat_receive_f32(const nn_gat_f32_params *p, const float *m_own, const fl
     }
     nn_softmax_masked_f32(score_buf, mask, k_max);
     for (c = 0; c < E; ++c) {
-        float acc = 0.0f;
-        for (j = 0; j < k_max; ++j) {
-            if (mask[j]) {
-                acc += score_buf[j] * edge[(long)j * E + c];
-            }
-        }
-        ebar[c] = acc;
+        ebar[c] = 0.0f;
     }
+    nn_weighted_sum_f32(score_buf, mask, k_max, edge, E, ebar);
     nn_dense_f32(p->u, 0, H, E, ebar, h); /* U ebar */
     for (c = 0; c < H; ++c) {
-        float acc = m_own[c] + h[c];
-        for (j = 0; j < k_max; ++j) {
-            if (mask[j]) {
-                acc += score_buf[j] * m_nbr[(long)j * H + c];
+        h[c] += m_own[c];
+    }
+    nn_weighted_sum_f32(score_buf, mask, k_max, m_nbr, H, h);
+    nn_elu_f32(h, H);
+}
+
+void nn_weighted_sum_f32(const float *alpha, const uint8_t *mask, int k, const float *rows, int n, float *acc)
+{
+    int j, c;
+    for (j = 0; j < k; ++j) {
+        if (mask[j]) {
+            for (c = 0; c < n; ++c) {
+                acc[c] += alpha[j] * rows[(long)j * n + c];
             }
         }
-        h[c] = acc;
     }
-    nn_elu_f32(h, H);
 }

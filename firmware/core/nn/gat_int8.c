@@ -41,16 +41,7 @@ void nn_gat_wsum4_s32(const nn_term *terms, int off, int32_t out[8]);
  * int32 row LDR, MULS, ADD) and 8 of pointer steps and loop.  wsum: the terms are walked with
  * LDM (coef and row in 3 cycles) until the 0 coef; lr holds the column offset. */
 #define NN_GAT_DOT4(name, rload, rstep)                                                           \
-    "    .global " name "\n"                                                                      \
-    "    .type " name ", %function\n"                                                             \
-    "    .thumb_func\n"                                                                           \
-    name ":\n"                                                                                    \
-    "    push {r4, r5, r6, r7, lr}\n"                                                             \
-    "    mov r4, r8\n"                                                                            \
-    "    mov r5, r9\n"                                                                            \
-    "    mov r6, r10\n"                                                                           \
-    "    mov r7, r11\n"                                                                           \
-    "    push {r4, r5, r6, r7}\n"                                                                 \
+    NN_ASM_ENTRY(name)                                                                            \
     "    ldr r4, [r1, #0]\n"                                                                      \
     "    ldr r5, [r1, #4]\n"                                                                      \
     "    ldr r6, [r1, #8]\n"                                                                      \
@@ -148,16 +139,7 @@ __asm__(
     "    muls r1, r2, r1\n"
     "    \\add \\acc, r1\n"
     "    .endm\n"
-    "    .global nn_gat_wsum8_s16\n"
-    "    .type nn_gat_wsum8_s16, %function\n"
-    "    .thumb_func\n"
-    "nn_gat_wsum8_s16:\n"
-    "    push {r4, r5, r6, r7, lr}\n"
-    "    mov r4, r8\n"
-    "    mov r5, r9\n"
-    "    mov r6, r10\n"
-    "    mov r7, r11\n"
-    "    push {r4, r5, r6, r7}\n"
+    NN_ASM_ENTRY("nn_gat_wsum8_s16")
     "    push {r2}\n"                    /* out */
     "    mov lr, r1\n"                   /* the column offset */
     "    movs r4, #0\n"
@@ -216,16 +198,7 @@ __asm__(
     "    \\addh \\hi, r4\n"
     "    add \\lo, r1\n"
     "    .endm\n"
-    "    .global nn_gat_wsum4_s32\n"
-    "    .type nn_gat_wsum4_s32, %function\n"
-    "    .thumb_func\n"
-    "nn_gat_wsum4_s32:\n"
-    "    push {r4, r5, r6, r7, lr}\n"
-    "    mov r4, r8\n"
-    "    mov r5, r9\n"
-    "    mov r6, r10\n"
-    "    mov r7, r11\n"
-    "    push {r4, r5, r6, r7}\n"
+    NN_ASM_ENTRY("nn_gat_wsum4_s32")
     "    push {r2}\n"                    /* out */
     "    mov lr, r1\n"                   /* the column offset */
     "    movs r5, #0\n"
@@ -273,39 +246,27 @@ __asm__(
 
 #else
 
-void nn_gat_dot4_s16(const int8_t *a, const int16_t *const rows[4], int n, int32_t out[4])
-{
-    int32_t s0 = 0, s1 = 0, s2 = 0, s3 = 0;
-    int i;
-    for (i = 0; i < n; ++i) {
-        const int32_t ai = a[i];
-        s0 += ai * rows[0][i];
-        s1 += ai * rows[1][i];
-        s2 += ai * rows[2][i];
-        s3 += ai * rows[3][i];
+/* one int8 row a against four rows of int16 (messages) or int32 (edges) elements */
+#define NN_GAT_DOT4_C(name, elem)                                                                 \
+    void name(const int8_t *a, const elem *const rows[4], int n, int32_t out[4])                  \
+    {                                                                                             \
+        int32_t s0 = 0, s1 = 0, s2 = 0, s3 = 0;                                                   \
+        int i;                                                                                    \
+        for (i = 0; i < n; ++i) {                                                                 \
+            const int32_t ai = a[i];                                                              \
+            s0 += ai * rows[0][i];                                                                \
+            s1 += ai * rows[1][i];                                                                \
+            s2 += ai * rows[2][i];                                                                \
+            s3 += ai * rows[3][i];                                                                \
+        }                                                                                         \
+        out[0] = s0;                                                                              \
+        out[1] = s1;                                                                              \
+        out[2] = s2;                                                                              \
+        out[3] = s3;                                                                              \
     }
-    out[0] = s0;
-    out[1] = s1;
-    out[2] = s2;
-    out[3] = s3;
-}
 
-void nn_gat_dot4_s32(const int8_t *a, const int32_t *const rows[4], int n, int32_t out[4])
-{
-    int32_t s0 = 0, s1 = 0, s2 = 0, s3 = 0;
-    int i;
-    for (i = 0; i < n; ++i) {
-        const int32_t ai = a[i];
-        s0 += ai * rows[0][i];
-        s1 += ai * rows[1][i];
-        s2 += ai * rows[2][i];
-        s3 += ai * rows[3][i];
-    }
-    out[0] = s0;
-    out[1] = s1;
-    out[2] = s2;
-    out[3] = s3;
-}
+NN_GAT_DOT4_C(nn_gat_dot4_s16, int16_t)
+NN_GAT_DOT4_C(nn_gat_dot4_s32, int32_t)
 
 void nn_gat_wsum8_s16(const nn_term *terms, int off, int32_t out[8])
 {

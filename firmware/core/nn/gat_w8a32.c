@@ -34,23 +34,13 @@ void nn_gat_receive_w8a32(const nn_gat_w8a32_params *p, const float *m_own, cons
     }
     nn_softmax_masked_f32(score_buf, mask, k_max);
     for (c = 0; c < E; ++c) {
-        float acc = 0.0f;
-        for (j = 0; j < k_max; ++j) {
-            if (mask[j]) {
-                acc += score_buf[j] * edge[(long)j * E + c];
-            }
-        }
-        ebar[c] = acc;
+        ebar[c] = 0.0f;
     }
+    nn_weighted_sum_f32(score_buf, mask, k_max, edge, E, ebar);
     nn_dense_w8a32(p->u, p->u_scale, 0, H, E, ebar, h); /* U ebar */
     for (c = 0; c < H; ++c) {
-        float acc = m_own[c] + h[c];
-        for (j = 0; j < k_max; ++j) {
-            if (mask[j]) {
-                acc += score_buf[j] * m_nbr[(long)j * H + c];
-            }
-        }
-        h[c] = acc;
+        h[c] += m_own[c];
     }
+    nn_weighted_sum_f32(score_buf, mask, k_max, m_nbr, H, h);
     nn_elu_f32(h, H);
 }

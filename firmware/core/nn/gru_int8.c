@@ -28,19 +28,10 @@ void nn_gru_int8(const nn_gru_int8_params *p, const int16_t *x, int16_t *h, int1
             const int row = g * H + j0; /* the group's first row; gate blocks are packed apart */
             const long w_ih = g * NN_PACK_WORDS(H, D) + NN_PACK_AT(j0, D);
             const long w_hh = g * NN_PACK_WORDS(H, H) + NN_PACK_AT(j0, H);
-            nn_rq q;
-            q.y = gi[g];
-            q.bias = p->b_ih + row;
-            q.mult = p->m_ih + row;
-            q.shift = p->s_ih + row;
-            q.corr = corr_x;
-            nn_group_q(p->w_ih + w_ih, x, D, rows, &q);
-            q.y = gh[g];
-            q.bias = p->b_hh + row;
-            q.mult = p->m_hh + row;
-            q.shift = p->s_hh + row;
-            q.corr = corr_h;
-            nn_group_q(p->w_hh + w_hh, h, H, rows, &q);
+            const nn_rq qi = {gi[g], p->b_ih + row, p->m_ih + row, p->s_ih + row, corr_x};
+            const nn_rq qh = {gh[g], p->b_hh + row, p->m_hh + row, p->s_hh + row, corr_h};
+            nn_group_q(p->w_ih + w_ih, x, D, rows, &qi);
+            nn_group_q(p->w_hh + w_hh, h, H, rows, &qh);
         }
         for (r = 0; r < rows; ++r) {
             const int j = j0 + r;

@@ -102,6 +102,9 @@ typedef struct {
     int out_frac;                            /* elu input and output: Q out_frac */
 } nn_gat_int8_params;                        /* edges: int32, Q POLICY_Q_EDGE, |e| < 2^18 */
 
+/* acc[c] += sum over masked j < k of alpha[j] rows[j][c] (c < n), in j order: the attention-weighted
+ * sums of the float schemes' GAT (gat_f32.c) */
+void nn_weighted_sum_f32(const float *alpha, const uint8_t *mask, int k, const float *rows, int n, float *acc);
 void nn_gat_receive_f32(const nn_gat_f32_params *p, const float *m_own, const float *m_nbr,
                         const float *edge, const uint8_t *mask, int k_max, float *h,
                         float *ebar, float *score_buf);

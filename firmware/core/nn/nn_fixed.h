@@ -44,6 +44,21 @@ typedef char nn_require_arithmetic_shift[((-8) >> 1) == -4 ? 1 : -1];
 #define NN_OPAQUE(v) ((void)0)
 #endif
 
+/* The entry of a Thumb-1 assembly function (dense_int8.c, gat_int8.c) as a string: its symbol, then
+ * every callee-saved register pushed, r8-r11 through r4-r7 (Thumb-1 PUSH takes low registers only).
+ * The matching exit pops {r4-r7}, moves them back to r8-r11 and pops {r4-r7, pc}. */
+#define NN_ASM_ENTRY(name)                                                                        \
+    "    .global " name "\n"                                                                      \
+    "    .type " name ", %function\n"                                                             \
+    "    .thumb_func\n"                                                                           \
+    name ":\n"                                                                                    \
+    "    push {r4, r5, r6, r7, lr}\n"                                                             \
+    "    mov r4, r8\n"                                                                            \
+    "    mov r5, r9\n"                                                                            \
+    "    mov r6, r10\n"                                                                           \
+    "    mov r7, r11\n"                                                                           \
+    "    push {r4, r5, r6, r7}\n"
+
 /* Saturate to the stored-activation range +-32767. */
 static inline int16_t nn_sat16(int32_t x)
 {
