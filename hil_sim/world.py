@@ -68,10 +68,7 @@ class World:
         self.slot = torch.as_tensor(np.asarray(start.slot), dtype=torch.long, device=self.device)
         #: (E, N, N) template distances indexed by slot: the shape as the robots know it
         self.d_slot = torch.stack([t(tp.distances) for tp in templates])
-        #: (E, N, N) desired distance between robots i and j: D[rho_i, rho_j]
-        self.d_pair = torch.gather(
-            torch.gather(self.d_slot, 1, self.slot[:, :, None].expand(-1, -1, self.n)),
-            2, self.slot[:, None, :].expand(-1, self.n, -1))
+        self.set_slots(self.slot)
         self.vel = torch.zeros_like(self.pos)  # world-frame displacement of the last step / dt
         self.last_action = torch.zeros_like(self.pos)
         self.contact = torch.zeros(e, len(self._pi), dtype=torch.bool, device=self.device)
@@ -83,6 +80,14 @@ class World:
         self._sensed: Sensing | None = None
         self.radio: BatchedRadio | None = None
         self._ages: tuple[torch.Tensor, torch.Tensor] | None = None
+
+    def set_slots(self, slot: torch.Tensor) -> None:
+        """The slots the robots hold now (they may trade them: trainer.frame), and d_pair with them."""
+        self.slot = torch.as_tensor(slot, dtype=torch.long, device=self.device)
+        #: (E, N, N) desired distance between robots i and j: D[rho_i, rho_j]
+        self.d_pair = torch.gather(
+            torch.gather(self.d_slot, 1, self.slot[:, :, None].expand(-1, -1, self.n)),
+            2, self.slot[:, None, :].expand(-1, self.n, -1))
 
     # ---- one tick -------------------------------------------------------------------------------
     def sense(self) -> Sensing:

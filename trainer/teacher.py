@@ -61,21 +61,45 @@ def spring_action_one(neighbours: list[tuple[float, float, float]], cfg: WorldCo
     return u, w
 
 
-#: teacher variants by name: the thesis' springs, and the edge-weighted springs the actor learns from
-VARIANTS = {"thesis": 0.0, "weighted": 2.0}
+FRAME_GAIN = 20.0  # force per metre toward the target point: u saturates beyond 0.1 mm
+FRAME_KEEP_OUT = 0.040  # the frame teacher pushes off any neighbour nearer than this (metres)
+
+
+def frame_action(target: torch.Tensor, sensed: Sensing, cfg: WorldConfig = DEFAULT) -> torch.Tensor:
+    """(E, N, 2) actions: drive to the (E, N, 2) body-frame target point (trainer.frame), pushed off
+    neighbours nearer than FRAME_KEEP_OUT by a spring of unit stiffness."""
+    m = sensed.mask.to(target.dtype)
+    r = sensed.range
+    push = m * (r - FRAME_KEEP_OUT).clamp(max=0.0)
+    unit = sensed.rel_pos / r.clamp(min=1e-12).unsqueeze(-1)
+    force = FRAME_GAIN * target + (push.unsqueeze(-1) * unit).sum(2)
+    return force_to_action(force, cfg)
+
+
+#: teacher variants by name: the thesis' springs, the edge-weighted springs, and the shared frame
+#: (trainer.frame: frame consensus and slot swaps, then drive to the slot's point)
+VARIANTS = {"thesis": 0.0, "weighted": 2.0, "frame": None}
 
 
 class SpringTeacher:
-    """The teacher as a policy of the benchmark protocol: act(world) -> (E, N, 2)."""
+    """The teacher as a policy of the benchmark protocol: act(world) -> (E, N, 2).
+
+    The frame variant runs the boards' frame estimator and swap handshake itself (one SwarmFrame
+    per reset), so it must be the only thing stepping the frame in its world."""
 
     def __init__(self, variant: str = "thesis"):
         if variant not in VARIANTS:
             raise ValueError(f"unknown teacher variant {variant!r}: expected one of {sorted(VARIANTS)}")
         self.variant, self.weight_power = variant, VARIANTS[variant]
         self.name = "teacher" if variant == "thesis" else f"teacher-{variant}"
+        self.frame = None
 
-    def reset(self, world) -> None:  # stateless
-        pass
+    def reset(self, world) -> None:
+        if self.variant == "frame":
+            from .frame import SwarmFrame
+            self.frame = SwarmFrame(world)
 
     def act(self, world) -> torch.Tensor:
+        if self.variant == "frame":
+            return frame_action(self.frame.tick(world), world.sense(), world.cfg)
         return spring_action(world.sense(), world.d_pair, world.cfg, weight_power=self.weight_power)

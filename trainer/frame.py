@@ -1,0 +1,216 @@
+"""The shared template frame and local slot swaps: what every board runs before its policy, batched.
+
+Distances alone do not tell a robot where its slot is, and a robot whose short-edge partners are out
+of range is pushed away by the long edges it does see: at N = 21 one episode in four split the team.
+So every board also keeps an estimate of where the template sits, and the team agrees on it by
+talking to neighbours only:
+
+  frame   robot i holds the template's origin c_i and x-axis o_i (a unit vector) in its own body
+          frame.  Each tick it (1) moves them by its own odometry (the turn it commanded and the
+          displacement it measured), then (2) averages them with every neighbour's copy, brought
+          into its frame by the relative pose it sensed at the tick that copy was sent,
+          c_j -> p_ij + R(th_j - th_i) c_j, and then by its own odometry since (pairing a copy
+          with today's pose instead drags the frame along with every robot's last step and
+          turn: the estimates then drift by centimetres and tens of degrees).  Starting
+          from "the template sits on me, along my heading", the estimates converge to one frame
+          (multi-hop: a robot hears of robots it never sees), and its slot's point
+          target_i = c_i + R(o_i) q_{rho_i} is where it should drive, in its own body frame.
+  swaps   which robot takes which point is the team's choice (the scorer matches by the Hungarian
+          method), so neighbours swap slots when that brings both nearer their points:
+          gain_ij = |t(q_i)|^2 + |p_j - t(q_j)|^2 - |t(q_j)|^2 - |p_j - t(q_i)|^2 = 2 p_j . R(o_i)(q_i - q_j).
+          Handshake over lossy radio: i proposes j in its message (its best neighbour, by a margin);
+          when i's copy of j's previous-tick message proposes i back, i takes j's slot from that copy
+          and stays pending.  A later copy of j (sent at or after the swap) that does not carry
+          i's old slot means j never took part: i takes its old slot back (only j could have taken
+          it).  Both stay pending, proposing to nobody, for SWAP_PENDING_TICKS after the swap, so
+          every copy of the partner sent in that window shows the swap's outcome and nothing later.
+
+Every input is the robot's own odometry, its sensing (relative pose of neighbours in range) and
+what neighbours sent in their layer-0 message: c, o, slot and proposal (the receiver computes q
+from the slot with the template it holds).  At stage a of tick t a board uses the newest copies
+it held before tick t's exchange, so the estimate it sends at tick t never waits for that tick's
+messages.  The world's radio (hil_sim.radio) decides which copies those are; without a radio,
+every message of tick t - 1 from a robot then in range.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from swarmform.hil_sim.sensing import body_velocity
+
+from .contract import A_MAX, K_MAX, keep_nearest
+
+SWAP_MARGIN = 0.05  # gain (in d^2) a swap must bring: no swapping back and forth over noise
+SWAP_PENDING_TICKS = 8  # ticks a swap stays open to a revert; 20 % loss misses all 8 copies 3e-6 of the time
+_L = A_MAX + 2  # sent-message history: ages 0..A_MAX + 1 relative to the current tick
+
+
+def rotate(o: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """R(o) v for unit vectors o = (cos, sin), broadcasting over leading axes."""
+    return torch.stack([o[..., 0] * v[..., 0] - o[..., 1] * v[..., 1],
+                        o[..., 1] * v[..., 0] + o[..., 0] * v[..., 1]], -1)
+
+
+class SwarmFrame:
+    """The frame estimates and swap handshakes of E x N boards, stepped once per world tick.
+
+    Call `tick(world)` at the start of every tick, before any policy acts: it updates every
+    robot's estimate and slot (writing the slots into the world: they are what each robot knows of
+    itself) and returns the (E, N, 2) targets in each robot's body frame, in metres."""
+
+    def __init__(self, world, margin: float = SWAP_MARGIN, swaps: bool = True):
+        e, n, dt = world.episodes, world.n, world.dtype
+        self.margin, self.swaps_on = margin * world.cfg.d ** 2, swaps
+        self.q = torch.stack([torch.as_tensor(t.points, dtype=dt) for t in world.templates])  # (E, N, 2)
+        self.c = torch.zeros(e, n, 2, dtype=dt)  # the template's origin, in each robot's body frame
+        self.o = torch.zeros(e, n, 2, dtype=dt)
+        self.o[..., 0] = 1.0  # ... and its x-axis: at first along the robot's heading
+        self.slot = world.slot.clone()
+        # what every robot sent 0..A_MAX + 1 ticks ago (index 0: this tick, filled by tick())
+        self.sent_co = torch.zeros(_L, e, n, 4, dtype=dt)
+        self.sent_slot = self.slot.expand(_L, -1, -1).clone()
+        self.sent_prop = torch.full((_L, e, n), -1, dtype=torch.long)
+        # what every robot sensed 0..A_MAX + 1 ticks ago (rel_pos, then rel_heading), and its own
+        # motion since: x_now = R(odo_turn[a]) x_then + odo_shift[a]
+        self.seen = torch.zeros(_L, e, n, n, 3, dtype=dt)
+        self.odo_turn = torch.zeros(_L, e, n, dtype=dt)
+        self.odo_shift = torch.zeros(_L, e, n, 2, dtype=dt)
+        self.prop = torch.full((e, n), -1, dtype=torch.long)  # partner proposed in the last message
+        self.pend = torch.full((e, n), -1, dtype=torch.long)  # partner of a pending swap
+        self.pend_old = torch.zeros(e, n, dtype=torch.long)  # slot held before it
+        self.pend_new = torch.zeros(e, n, dtype=torch.long)
+        self.pend_t = torch.zeros(e, n, dtype=torch.long)
+        self.prev_age: torch.Tensor | None = None  # (E, N, N) newest layer-0 copy's age, last tick
+        self.t = world.t
+        self.started = False
+        self.swaps = 0  # swaps taken (each side counts), reverts counted apart
+        self.reverts = 0
+
+    # ---- one tick ---------------------------------------------------------------------------------
+    def tick(self, world) -> torch.Tensor:
+        if world.t != self.t + (1 if self.started else 0):
+            raise ValueError(f"SwarmFrame stepped at world tick {world.t} after tick {self.t}: call "
+                             "tick() once per world step")
+        sensed = world.sense()
+        e, n = self.slot.shape
+        if self.started:
+            self._odometry(world)
+            self.sent_co = self.sent_co.roll(1, 0)
+            self.sent_slot = self.sent_slot.roll(1, 0)
+            self.sent_prop = self.sent_prop.roll(1, 0)
+            self.seen = self.seen.roll(1, 0)
+        self.t, self.started = world.t, True
+        self.seen[0] = torch.cat([sensed.rel_pos, sensed.rel_heading[..., None]], -1)
+        kept = keep_nearest(sensed.mask, sensed.range, K_MAX)
+        if self.prev_age is None:  # the first tick: nothing received yet
+            usable = torch.zeros_like(kept)
+            age = torch.ones(e, n, n, dtype=torch.long)
+        else:
+            usable = kept & (self.prev_age <= A_MAX)
+            age = (self.prev_age.clamp(max=A_MAX) + 1)  # the copy's age now
+        ei = torch.arange(e)[:, None, None]
+        jj = torch.arange(n)[None, None, :]
+        co_j = self.sent_co[age, ei, jj]  # (E, N, N, 4) in j's frame
+        slot_j = self.sent_slot[age, ei, jj]
+        prop_j = self.sent_prop[age, ei, jj]
+        self._consensus(usable, age, co_j)
+        if self.swaps_on:
+            self._settle(usable, age, slot_j)
+            self._commit(usable, age, slot_j, prop_j)
+            self._propose(sensed, usable, slot_j)
+        else:
+            self.prop.fill_(-1)
+        self.sent_co[0] = torch.cat([self.c, self.o], -1)
+        self.sent_slot[0] = self.slot
+        self.sent_prop[0] = torch.where(self.pend >= 0, torch.full_like(self.prop, -1), self.prop)
+        if world.radio is not None:
+            self.prev_age = world.message_ages()[0]
+        else:  # every tick-t message reaches every robot in range at tick t
+            self.prev_age = torch.where(sensed.mask, 0, 1 << 20)
+        world.set_slots(self.slot)
+        return self.targets()
+
+    def targets(self) -> torch.Tensor:
+        return self.c + rotate(self.o, torch.gather(self.q, 1, self.slot[..., None].expand(-1, -1, 2)))
+
+    # ---- the parts --------------------------------------------------------------------------------
+    def _odometry(self, world) -> None:
+        """Into this tick's body frame: turned by the commanded w, moved by the measured v."""
+        turn = world.last_action[..., 1] * world.cfg.dtheta_max
+        back = torch.stack([torch.cos(turn), -torch.sin(turn)], -1)  # R(-turn)
+        step = body_velocity(world.heading, world.vel) * world.cfg.dt
+        self.c = rotate(back, self.c) - step
+        self.o = rotate(back, self.o)
+        # the motion since each earlier tick: this step after the motion up to the last tick
+        turn_then = self.odo_turn.roll(1, 0)
+        shift_then = self.odo_shift.roll(1, 0)
+        self.odo_turn = turn_then - turn
+        self.odo_shift = rotate(back, shift_then) - step
+        self.odo_turn[0] = 0.0
+        self.odo_shift[0] = 0.0
+
+    def _consensus(self, usable, age, co_j) -> None:
+        n = self.c.shape[1]
+        ei = torch.arange(self.c.shape[0])[:, None, None]
+        ii = torch.arange(n)[None, :, None]
+        jj = torch.arange(n)[None, None, :]
+        then = self.seen[age, ei, ii, jj]  # (E, N, N, 3): how i saw j when j sent that copy
+        rel = torch.stack([torch.cos(then[..., 2]), torch.sin(then[..., 2])], -1)
+        c_then = then[..., :2] + rotate(rel, co_j[..., :2])  # j's origin, in i's frame back then
+        o_then = rotate(rel, co_j[..., 2:])
+        turn = self.odo_turn[age, ei, ii]  # (E, N, N): i's own motion since
+        since = torch.stack([torch.cos(turn), torch.sin(turn)], -1)
+        c_in = rotate(since, c_then) + self.odo_shift[age, ei, ii]
+        o_in = rotate(since, o_then)
+        w = usable.to(self.c.dtype).unsqueeze(-1)
+        count = 1.0 + w.sum(2)
+        self.c = (self.c + (w * c_in).sum(2)) / count
+        o = self.o + (w * o_in).sum(2)
+        self.o = o / o.norm(dim=-1, keepdim=True).clamp(min=1e-12)
+
+    def _settle(self, usable, age, slot_j) -> None:
+        """Pending swaps: a copy of the partner sent since the swap says whether it took part."""
+        pend = self.pend >= 0
+        if not bool(pend.any()):
+            return
+        p = self.pend.clamp(min=0)[..., None]
+        seen = torch.gather(usable, 2, p).squeeze(-1) & pend
+        sent_at = self.t - torch.gather(age, 2, p).squeeze(-1)
+        their = torch.gather(slot_j, 2, p).squeeze(-1)
+        fresh = seen & (sent_at >= self.pend_t)
+        # only the partner could have taken i's old slot (a swap with i): a copy of the partner that
+        # does not hold it means the partner never took part, and the old slot is still free
+        revert = fresh & (their != self.pend_old)
+        done = pend & (self.t - self.pend_t >= SWAP_PENDING_TICKS)
+        self.slot = torch.where(revert, self.pend_old, self.slot)
+        self.reverts += int(revert.sum())
+        self.pend = torch.where(revert | done, torch.full_like(self.pend, -1), self.pend)
+
+    def _commit(self, usable, age, slot_j, prop_j) -> None:
+        """i proposed j last tick and j's last-tick copy proposes i: take j's slot."""
+        asked = self.prop >= 0
+        p = self.prop.clamp(min=0)[..., None]
+        idx = torch.arange(self.slot.shape[1])[None, :]
+        back = (torch.gather(usable, 2, p).squeeze(-1) & (torch.gather(age, 2, p).squeeze(-1) == 1)
+                & (torch.gather(prop_j, 2, p).squeeze(-1) == idx))
+        go = asked & back & (self.pend < 0)
+        new = torch.gather(slot_j, 2, p).squeeze(-1)
+        self.pend_old = torch.where(go, self.slot, self.pend_old)
+        self.pend_new = torch.where(go, new, self.pend_new)
+        self.pend_t = torch.where(go, torch.full_like(self.pend_t, self.t), self.pend_t)
+        self.pend = torch.where(go, self.prop, self.pend)
+        self.slot = torch.where(go, new, self.slot)
+        self.swaps += int(go.sum())
+
+    def _propose(self, sensed, usable, slot_j) -> None:
+        """The neighbour whose slot would bring both nearest their points, if by the margin."""
+        q_own = torch.gather(self.q, 1, self.slot[..., None].expand(-1, -1, 2))  # (E, N, 2)
+        e = torch.arange(self.q.shape[0])[:, None, None]
+        q_j = self.q[e, slot_j]  # (E, N, N, 2) the point of j's slot, from j's copy
+        diff = rotate(self.o[:, :, None, :], q_own[:, :, None, :] - q_j)
+        gain = 2.0 * (sensed.rel_pos * diff).sum(-1)
+        gain = torch.where(usable & (slot_j != self.slot[..., None]), gain, torch.full_like(gain, -1.0))
+        best_gain, best = gain.max(-1)
+        ok = (best_gain > self.margin) & (self.pend < 0)
+        self.prop = torch.where(ok, best, torch.full_like(best, -1))
