@@ -14,10 +14,10 @@ from typing import Protocol
 import numpy as np
 import torch
 
-from .config import DEFAULT, SensorNoise, WorldConfig, episodes_for, horizon_for
+from .config import DEFAULT, SensorNoise, WorldConfig, episodes_for, horizon_for, seeds_for
 from .progress import progress as progress_bar
 from .radio import RadioConfig
-from .scoring import METRICS, EpisodeScore, mean_row, score_episode, summarize
+from .scoring import METRICS, EpisodeScore, is_achiral, mean_row, score_episode, summarize
 from .templates import Template
 from .world import World
 
@@ -61,7 +61,7 @@ class ShapeResult:
 @dataclass
 class EvalSpec:
     n: int
-    seeds: int = 5
+    seeds: int | None = None  # BENCHMARK default by N
     episodes: int | None = None  # per seed; BENCHMARK default by N
     horizon: int | None = None  # BENCHMARK default by N
     noise: SensorNoise | None = None
@@ -70,6 +70,7 @@ class EvalSpec:
     radio: RadioConfig | None = None  # None: every neighbour message arrives in its own tick
 
     def __post_init__(self):
+        self.seeds = seeds_for(self.n) if self.seeds is None else self.seeds
         self.episodes = episodes_for(self.n) if self.episodes is None else self.episodes
         self.horizon = horizon_for(self.n) if self.horizon is None else self.horizon
 
@@ -112,26 +113,37 @@ def _fmt(row: dict[str, float] | None) -> str:
     return "".join(f"{row[m]:>12.3f}" for m in METRICS)
 
 
+def in_mean(results: list[ShapeResult]) -> list[bool]:
+    """Which shapes the mean row counts: every achiral template (BENCHMARK.md); all, if none is."""
+    keep = [is_achiral(r.template.points) for r in results]
+    return keep if any(keep) else [True] * len(results)
+
+
 def format_table(n: int, results: list[ShapeResult], proto: EvalSpec,
                  label: str = "teacher", extra: dict[str, list[dict[str, float]]] | None = None) -> str:
     """One row per shape (plus any `extra` rows, e.g. the teacher beside a model), the thesis row
-    beside each, then the mean."""
+    beside each, then the mean over the achiral templates (a chiral one is marked with *)."""
     radio = "" if proto.radio is None else f"; radio: {proto.radio.label()}"
     lines = [f"N = {n}: {proto.seeds} seeds x {proto.episodes} episodes, horizon {proto.horizon}{radio}",
              f"{'shape':<16}{'policy':<18}" + "".join(f"{h:>12}" for h in _HEAD)]
     extra = extra or {}
+    keep = in_mean(results)
     for k, r in enumerate(results):
-        lab = r.template.label
+        lab = r.template.label + ("" if keep[k] else " *")
         lines.append(f"{lab:<16}{label:<18}" + _fmt(r.metrics))
         for name, rows in extra.items():
             lines.append(f"{'':<16}{name:<18}" + _fmt(rows[k]))
         lines.append(f"{'':<16}{'thesis':<18}" + _fmt(thesis_row(n, r.template.name)))
-    lines.append(f"{'mean':<16}{label:<18}" + _fmt(mean_row([r.metrics for r in results])))
+    counted = [r.metrics for r, k in zip(results, keep, strict=True) if k]
+    lines.append(f"{'mean':<16}{label:<18}" + _fmt(mean_row(counted)))
     for name, rows in extra.items():
-        lines.append(f"{'':<16}{name:<18}" + _fmt(mean_row(rows)))
+        rows_in = [x for x, k in zip(rows, keep, strict=True) if k]
+        lines.append(f"{'':<16}{name:<18}" + _fmt(mean_row(rows_in)))
     refs = [thesis_row(n, r.template.name) for r in results]
     if all(refs):
         lines.append(f"{'':<16}{'thesis':<18}" + _fmt(mean_row(refs)))
+    if not all(keep):
+        lines.append("* not its own mirror image: reported, left out of the mean (BENCHMARK.md)")
     return "\n".join(lines)
 
 
@@ -139,8 +151,10 @@ def write_json(path: str | Path, n: int, results: list[ShapeResult]) -> None:
     def clean(m):  # a metric that was not measured (coll/N of a re-scored dump) is null, not NaN
         return {k: (None if v != v else v) for k, v in m.items()}
 
-    rows = [{"shape": r.template.label, **clean(r.metrics)} for r in results]
-    doc = {"n": n, "rows": rows, "mean": clean(mean_row([r.metrics for r in results]))}
+    keep = in_mean(results)
+    pairs = list(zip(results, keep, strict=True))
+    rows = [{"shape": r.template.label, **clean(r.metrics), "in_mean": k} for r, k in pairs]
+    doc = {"n": n, "rows": rows, "mean": clean(mean_row([r.metrics for r, k in pairs if k]))}
     Path(path).write_text(json.dumps(doc, indent=2) + "\n")
 
 

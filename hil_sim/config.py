@@ -56,9 +56,17 @@ class SensorNoise:
         return self.range_std > 0 or self.bearing_std > 0 or self.heading_std > 0
 
 
+LARGE_TEAM = 100  # BENCHMARK.md's "Large teams" from here on: horizon 900, 2 seeds x 16 episodes
+
+
 def horizon_for(n: int) -> int:
-    """Benchmark horizon: 300 steps for N <= 10, 600 for larger teams."""
-    return 300 if n <= 10 else 600
+    """Benchmark horizon: 300 steps for N <= 10, 600 for larger teams, 900 for large teams."""
+    return 300 if n <= 10 else 600 if n < LARGE_TEAM else 900
+
+
+def seeds_for(n: int) -> int:
+    """Benchmark seeds per shape: 5, or 2 for large teams."""
+    return 5 if n < LARGE_TEAM else 2
 
 
 def episodes_for(n: int) -> int:

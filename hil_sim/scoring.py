@@ -47,6 +47,15 @@ def score_episode(final: np.ndarray, template: np.ndarray, d: float = DEFAULT.d)
                         rq[k] + centroid)
 
 
+def is_achiral(template: np.ndarray, d: float = DEFAULT.d) -> bool:
+    """Whether the points are their own mirror image up to a rotation (to the scorer's 1 degree).
+
+    Distances alone cannot tell a shape from its mirror image and the scorer allows no reflection,
+    so BENCHMARK.md reports a chiral template but leaves it out of the mean."""
+    q = np.asarray(template, dtype=np.float64)
+    return score_episode(q * np.array([1.0, -1.0]), q, d).match_d < 0.01
+
+
 def summarize(scores: list[EpisodeScore], collisions: np.ndarray, n: int) -> dict[str, float]:
     """Benchmark metrics over episodes; collisions are contact onsets per episode."""
     md = np.array([s.match_d for s in scores])

@@ -107,7 +107,8 @@ def _add_eval_args(p: argparse.ArgumentParser, n_default: int | None = 10) -> No
                    help="team size (any N >= 3)" if n_default else "team size (default: the model's)")
     p.add_argument("--shape", default="all",
                    help="triangular|hexagonal|circular|rectangular|all, or a JSON shape file")
-    p.add_argument("--seeds", type=int, default=5, help="seeds per shape")
+    p.add_argument("--seeds", type=int, default=None, help="seeds per shape (default: BENCHMARK's, "
+                   "5, or 2 from N = 100 on)")
     p.add_argument("--episodes", type=int, default=None, help="per seed (default: BENCHMARK's)")
     p.add_argument("--horizon", type=int, default=None, help="steps (default: BENCHMARK's)")
     p.add_argument("--noise", type=float, nargs=3, metavar=("RANGE_M", "BEARING_RAD", "HEADING_RAD"),
@@ -125,8 +126,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("teacher", help="run the BENCHMARK protocol with the spring teacher")
     _add_eval_args(p)
-    p.add_argument("--variant", default="thesis", choices=["thesis", "weighted"],
-                   help="thesis: eqs. 3.4-3.8 exactly; weighted: springs scaled by (d/D)^2")
+    p.add_argument("--variant", default="thesis", choices=["thesis", "weighted", "frame"],
+                   help="thesis: eqs. 3.4-3.8 exactly; weighted: springs scaled by (d/D)^2; frame: the "
+                   "boards agree on the template's frame and trade slots with neighbours, then drive "
+                   "to their slot's point (trainer/frame.py)")
 
     p = sub.add_parser("train", help="DAgger behaviour cloning, then MAPPO with a frozen-BC anchor")
     p.add_argument("--n", type=int, required=True)

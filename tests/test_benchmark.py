@@ -100,3 +100,25 @@ def test_json_and_dump_outputs(tmp_path):
     assert rec["shape"] == "rectangular" and rec["n"] == 6
     np.testing.assert_allclose(rec["episodes"], results[1].finals, atol=5e-8)
     np.testing.assert_allclose(rec["template"], tpls[1].points, atol=5e-8)
+
+
+def test_large_team_protocol_and_the_mirror_rule():
+    """BENCHMARK.md's large teams: horizon 900, 2 seeds x 16 episodes; a template that is not its own
+    mirror image (N = 100 triangular) is reported but left out of the mean."""
+    from swarmform.hil_sim.benchmark import ShapeResult, format_table, in_mean
+    from swarmform.hil_sim.scoring import is_achiral
+
+    spec = EvalSpec(100)
+    assert (spec.horizon, spec.seeds, spec.episodes) == (900, 2, 16)
+    assert (EvalSpec(28).horizon, EvalSpec(28).seeds) == (600, 5)
+    assert not is_achiral(builtin("triangular", 100).points)
+    for shape in ("rectangular", "circular", "hexagonal"):
+        assert is_achiral(builtin(shape, 100).points)
+    assert is_achiral(builtin("triangular", 105).points)
+    rows = [ShapeResult(builtin(s, 100), dict.fromkeys(METRICS, v), None, [])
+            for s, v in (("triangular", 0.0), ("rectangular", 1.0))]
+    assert in_mean(rows) == [False, True]
+    table = format_table(100, rows, spec, "x")
+    assert "triangular *" in table and "left out of the mean" in table
+    mean = [ln for ln in table.splitlines() if ln.startswith("mean")][0]
+    assert mean.split()[2] == "1.000"

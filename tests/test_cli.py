@@ -11,7 +11,7 @@ from swarmform.cli import main
 from swarmform.hil_sim.scoring import METRICS, score_episode
 from swarmform.hil_sim.templates import builtin
 
-ROW_KEYS = {"shape", *METRICS}
+ROW_KEYS = {"shape", "in_mean", *METRICS}
 
 
 @pytest.fixture(scope="module")

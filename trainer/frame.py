@@ -18,12 +18,14 @@ talking to neighbours only:
   swaps   which robot takes which point is the team's choice (the scorer matches by the Hungarian
           method), so neighbours swap slots when that brings both nearer their points:
           gain_ij = |t(q_i)|^2 + |p_j - t(q_j)|^2 - |t(q_j)|^2 - |p_j - t(q_i)|^2 = 2 p_j . R(o_i)(q_i - q_j).
-          Handshake over lossy radio: i proposes j in its message (its best neighbour, by a margin);
-          when i's copy of j's previous-tick message proposes i back, i takes j's slot from that copy
-          and stays pending.  A later copy of j (sent at or after the swap) that does not carry
-          i's old slot means j never took part: i takes its old slot back (only j could have taken
-          it).  Both stay pending, proposing to nobody, for SWAP_PENDING_TICKS after the swap, so
-          every copy of the partner sent in that window shows the swap's outcome and nothing later.
+          Handshake over a lossy, late radio: i proposes j in its message (its best neighbour, by a
+          margin); when i's newest copy of j proposes i and i's own message of that tick proposed j,
+          i takes the slot j held in that copy and stays pending.  A copy of j holding i's old
+          slot confirms the swap.  Once j has had every usable copy of the proposal (copies sent
+          from SWAP_DECIDED ticks after it), an unconfirmed copy without it means j never took
+          part: i takes its old slot back (only j could have taken it).  Both stay pending,
+          proposing to nobody, until that window closes, so every copy judged shows this swap's
+          outcome and nothing later.
 
 Every input is the robot's own odometry, its sensing (relative pose of neighbours in range) and
 what neighbours sent in their layer-0 message: c, o, slot and proposal (the receiver computes q
@@ -42,7 +44,8 @@ from swarmform.hil_sim.sensing import body_velocity
 from .contract import A_MAX, K_MAX, keep_nearest
 
 SWAP_MARGIN = 0.05  # gain (in d^2) a swap must bring: no swapping back and forth over noise
-SWAP_PENDING_TICKS = 8  # ticks a swap stays open to a revert; 20 % loss misses all 8 copies 3e-6 of the time
+SWAP_DECIDED = A_MAX + 2  # ticks after the proposals by which the partner has had every usable copy
+SWAP_PENDING_TICKS = 16  # then ticks a swap stays open to a revert: 50 % loss misses all 16 copies 2e-5 of the time
 _L = A_MAX + 2  # sent-message history: ages 0..A_MAX + 1 relative to the current tick
 
 
@@ -81,6 +84,7 @@ class SwarmFrame:
         self.pend_old = torch.zeros(e, n, dtype=torch.long)  # slot held before it
         self.pend_new = torch.zeros(e, n, dtype=torch.long)
         self.pend_t = torch.zeros(e, n, dtype=torch.long)
+        self.confirmed = torch.zeros(e, n, dtype=torch.bool)
         self.prev_age: torch.Tensor | None = None  # (E, N, N) newest layer-0 copy's age, last tick
         self.t = world.t
         self.started = False
@@ -104,10 +108,11 @@ class SwarmFrame:
         self.seen[0] = torch.cat([sensed.rel_pos, sensed.rel_heading[..., None]], -1)
         kept = keep_nearest(sensed.mask, sensed.range, K_MAX)
         if self.prev_age is None:  # the first tick: nothing received yet
-            usable = torch.zeros_like(kept)
+            usable = heard = torch.zeros_like(kept)
             age = torch.ones(e, n, n, dtype=torch.long)
         else:
-            usable = kept & (self.prev_age <= A_MAX)
+            heard = sensed.mask & (self.prev_age <= A_MAX)
+            usable = kept & heard
             age = (self.prev_age.clamp(max=A_MAX) + 1)  # the copy's age now
         ei = torch.arange(e)[:, None, None]
         jj = torch.arange(n)[None, None, :]
@@ -116,8 +121,10 @@ class SwarmFrame:
         prop_j = self.sent_prop[age, ei, jj]
         self._consensus(usable, age, co_j)
         if self.swaps_on:
-            self._settle(usable, age, slot_j)
-            self._commit(usable, age, slot_j, prop_j)
+            # the handshake reads every robot in range whose copy it holds, not only the K_MAX
+            # nearest the policy processes: a board keeps its partner's handshake fields apart
+            self._settle(heard, age, slot_j)
+            self._commit(heard, age, slot_j, prop_j)
             self._propose(sensed, usable, slot_j)
         else:
             self.prop.fill_(-1)
@@ -170,7 +177,10 @@ class SwarmFrame:
         self.o = o / o.norm(dim=-1, keepdim=True).clamp(min=1e-12)
 
     def _settle(self, usable, age, slot_j) -> None:
-        """Pending swaps: a copy of the partner sent since the swap says whether it took part."""
+        """Pending swaps, judged by copies of the partner (sent at tick T + 1 or later, T the tick of
+        the proposals): one holding i's old slot confirms; one sent in the window
+        [T + SWAP_DECIDED, T + SWAP_DECIDED + SWAP_PENDING_TICKS), when the partner has had every
+        usable copy of i's proposal, that does not hold it (unconfirmed) means it never took part."""
         pend = self.pend >= 0
         if not bool(pend.any()):
             return
@@ -178,28 +188,36 @@ class SwarmFrame:
         seen = torch.gather(usable, 2, p).squeeze(-1) & pend
         sent_at = self.t - torch.gather(age, 2, p).squeeze(-1)
         their = torch.gather(slot_j, 2, p).squeeze(-1)
-        fresh = seen & (sent_at >= self.pend_t)
-        # only the partner could have taken i's old slot (a swap with i): a copy of the partner that
-        # does not hold it means the partner never took part, and the old slot is still free
-        revert = fresh & (their != self.pend_old)
-        done = pend & (self.t - self.pend_t >= SWAP_PENDING_TICKS)
+        decided = self.pend_t + SWAP_DECIDED
+        self.confirmed |= seen & (sent_at > self.pend_t) & (their == self.pend_old)
+        revert = (seen & ~self.confirmed & (sent_at >= decided) & (sent_at < decided + SWAP_PENDING_TICKS)
+                  & (their != self.pend_old))
+        # a window without a copy that settles it: the partner most likely moved out of range before
+        # it heard the proposal (had it taken part and been heard, it would have confirmed)
+        done = pend & (self.t >= decided + SWAP_PENDING_TICKS)
+        revert = revert | (done & ~self.confirmed)
         self.slot = torch.where(revert, self.pend_old, self.slot)
         self.reverts += int(revert.sum())
         self.pend = torch.where(revert | done, torch.full_like(self.pend, -1), self.pend)
 
     def _commit(self, usable, age, slot_j, prop_j) -> None:
-        """i proposed j last tick and j's last-tick copy proposes i: take j's slot."""
-        asked = self.prop >= 0
-        p = self.prop.clamp(min=0)[..., None]
-        idx = torch.arange(self.slot.shape[1])[None, :]
-        back = (torch.gather(usable, 2, p).squeeze(-1) & (torch.gather(age, 2, p).squeeze(-1) == 1)
-                & (torch.gather(prop_j, 2, p).squeeze(-1) == idx))
-        go = asked & back & (self.pend < 0)
-        new = torch.gather(slot_j, 2, p).squeeze(-1)
+        """j's newest copy proposes i, and i proposed j in its own message of that same tick, holding
+        the slot it holds now: take the slot j held then.  (Without delays the copy is last tick's.)"""
+        e, n = self.slot.shape
+        idx = torch.arange(n)[None, :, None]
+        ei = torch.arange(e)[:, None, None]
+        mine = self.sent_prop[age, ei, idx]  # (E, N, N): what i proposed when j sent its copy
+        held = self.sent_slot[age, ei, idx] == self.slot[..., None]
+        both = usable & (prop_j == idx) & (mine == torch.arange(n)[None, None, :]) & held
+        go = both.any(-1) & (self.pend < 0)
+        j = both.to(torch.int8).argmax(-1)  # i proposed one robot per tick: at most one j... per age
+        new = torch.gather(slot_j, 2, j[..., None]).squeeze(-1)
         self.pend_old = torch.where(go, self.slot, self.pend_old)
         self.pend_new = torch.where(go, new, self.pend_new)
-        self.pend_t = torch.where(go, torch.full_like(self.pend_t, self.t), self.pend_t)
-        self.pend = torch.where(go, self.prop, self.pend)
+        sent = self.t - torch.gather(age, 2, j[..., None]).squeeze(-1)
+        self.pend_t = torch.where(go, sent, self.pend_t)  # the tick both proposals were sent
+        self.confirmed = self.confirmed & ~go
+        self.pend = torch.where(go, j, self.pend)
         self.slot = torch.where(go, new, self.slot)
         self.swaps += int(go.sum())
 

@@ -1,0 +1,117 @@
+"""The boards' shared frame and slot swaps (trainer/frame.py): odometry, consensus, the handshake."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from swarmform.hil_sim.benchmark import EvalSpec, run_shape
+from swarmform.hil_sim.radio import RadioConfig
+from swarmform.hil_sim.start import EpisodeStart
+from swarmform.hil_sim.templates import builtin
+from swarmform.hil_sim.world import World
+from swarmform.trainer.frame import SwarmFrame, rotate
+from swarmform.trainer.teacher import SpringTeacher, frame_action
+
+
+def _world_frame(world: World, frame: SwarmFrame) -> tuple[torch.Tensor, torch.Tensor]:
+    """Every robot's estimate (origin, x-axis) brought into the world frame, for checking only."""
+    own = torch.stack([torch.cos(world.heading), torch.sin(world.heading)], -1)
+    return world.pos + rotate(own, frame.c), rotate(own, frame.o)
+
+
+def _run(world: World, frame: SwarmFrame, ticks: int) -> None:
+    for _ in range(ticks):
+        world.step(frame_action(frame.tick(world), world.sense(), world.cfg))
+
+
+def test_odometry_keeps_a_lone_robots_estimate_still_in_the_world():
+    """No neighbour: the estimate only moves by the robot's own odometry, so in the world frame it
+    stays where it started while the robot drives and turns."""
+    world = World(3)
+    far = np.array([[[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]])  # out of each other's range
+    world.load(EpisodeStart(far, np.array([[0.3, -1.0, 2.0]]), np.zeros((1, 3, 4)), np.array([[0, 1, 2]])),
+               builtin("triangular", 3))
+    frame = SwarmFrame(world)
+    start = world.pos.clone()
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        frame.tick(world)
+        world.step(torch.as_tensor(rng.uniform(-1, 1, (1, 3, 2))))
+    frame.tick(world)
+    c_world, o_world = _world_frame(world, frame)
+    assert torch.allclose(c_world, start, atol=1e-12)
+    assert torch.allclose(o_world[0, :, 0], torch.cos(torch.tensor([0.3, -1.0, 2.0], dtype=torch.float64)))
+
+
+@pytest.mark.parametrize("radio", [None, RadioConfig(loss=0.3, latency=1, jitter=1)], ids=["ideal", "lossy"])
+def test_the_team_agrees_on_one_frame(radio):
+    """From 'the template sits on me', neighbour averaging reaches one frame for the whole team
+    (copies are paired with the pose sensed when they were sent, so stale copies do not drag it)."""
+    world = World(10, radio=radio)
+    world.reset(builtin("hexagonal", 10), seed=3, episodes=4)
+    frame = SwarmFrame(world, swaps=False)
+    _run(world, frame, 1)
+    c0, _ = _world_frame(world, frame)
+    assert (c0 - c0.mean(1, keepdim=True)).norm(dim=-1).max() > 0.01  # they start apart
+    _run(world, frame, 150)
+    frame.tick(world)
+    c, o = _world_frame(world, frame)
+    assert (c - c.mean(1, keepdim=True)).norm(dim=-1).max() < 1e-4
+    assert (o - o.mean(1, keepdim=True)).norm(dim=-1).max() < 1e-3
+
+
+@pytest.mark.parametrize("loss", [0.0, 0.5])
+def test_swaps_keep_the_slots_a_permutation(loss):
+    """Over the lossy radio the handshake takes and reverts swaps; every episode ends with every
+    slot held by exactly one robot, and swapping brings the robots to their points."""
+    n, e = 21, 8
+    world = World(n, radio=RadioConfig(loss=loss))
+    world.reset(builtin("rectangular", n), seed=1, episodes=e)
+    frame = SwarmFrame(world)
+    start = world.slot.clone()
+    _run(world, frame, 300)
+    assert frame.swaps > 0
+    if loss:
+        assert frame.reverts > 0  # the revert path ran, and still
+    for k in range(e):
+        assert sorted(world.slot[k].tolist()) == list(range(n)), f"episode {k}: {world.slot[k].tolist()}"
+    assert not torch.equal(world.slot, start)
+    assert torch.equal(world.d_pair[0, 0, 1], world.d_slot[0, world.slot[0, 0], world.slot[0, 1]])
+    assert float(frame.tick(world).norm(dim=-1).mean()) < 0.25 * world.cfg.d
+
+
+def test_swap_gain_is_the_pair_cost_drop():
+    """The closed form 2 p_j . R(o)(q_i - q_j) equals the drop of the pair's summed squared distances."""
+    rng = np.random.default_rng(5)
+    c, p = rng.normal(size=2), rng.normal(size=2)
+    a = rng.uniform(-math.pi, math.pi)
+    o = np.array([math.cos(a), math.sin(a)])
+    qi, qj = rng.normal(size=2), rng.normal(size=2)
+
+    def t(q):
+        return c + np.array([o[0] * q[0] - o[1] * q[1], o[1] * q[0] + o[0] * q[1]])
+
+    before = (t(qi) ** 2).sum() + ((p - t(qj)) ** 2).sum()
+    after = (t(qj) ** 2).sum() + ((p - t(qi)) ** 2).sum()
+    closed = 2 * p @ (t(qi) - t(qj))
+    assert math.isclose(before - after, closed, rel_tol=1e-12, abs_tol=1e-12)
+
+
+def test_ticking_out_of_step_is_refused():
+    world = World(5)
+    world.reset(builtin("circular", 5), seed=0, episodes=1)
+    frame = SwarmFrame(world)
+    frame.tick(world)
+    with pytest.raises(ValueError, match="once per world step"):
+        frame.tick(world)
+
+
+def test_frame_teacher_closes_a_large_circle():
+    """N = 21's large circle, which no spring teacher forms (0.006 on the full protocol)."""
+    spec = EvalSpec(21, seeds=1, episodes=8)
+    res = run_shape(SpringTeacher("frame"), builtin("circular", 21), spec, progress=False)
+    assert res.metrics["succ@0.25d"] >= 0.875
