@@ -45,7 +45,7 @@ from .contract import A_MAX, K_MAX, keep_nearest
 
 SWAP_MARGIN = 0.05  # gain (in d^2) a swap must bring: no swapping back and forth over noise
 SWAP_DECIDED = A_MAX + 2  # ticks after the proposals by which the partner has had every usable copy
-SWAP_PENDING_TICKS = 16  # then ticks a swap stays open to a revert: 50 % loss misses all 16 copies 2e-5 of the time
+SWAP_PENDING_TICKS = 16  # then ticks a swap stays open to a revert (50 % loss misses 16 copies: 2e-5)
 _L = A_MAX + 2  # sent-message history: ages 0..A_MAX + 1 relative to the current tick
 
 
