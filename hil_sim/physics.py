@@ -36,8 +36,9 @@ def pair_index(n: int, device=None) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def pair_distances(pos: torch.Tensor, pi: torch.Tensor, pj: torch.Tensor) -> torch.Tensor:
-    diff = pos[:, pj] - pos[:, pi]
-    return torch.sqrt((diff**2).sum(-1))
+    x, y = pos[..., 0], pos[..., 1]
+    dx, dy = x[:, pj] - x[:, pi], y[:, pj] - y[:, pi]
+    return torch.sqrt(dx * dx + dy * dy)
 
 
 def _sequential_pass(pos: torch.Tensor, cand: torch.Tensor, pi: torch.Tensor, pj: torch.Tensor,
@@ -112,6 +113,20 @@ def push_apart(pos: torch.Tensor, cfg: WorldConfig = DEFAULT, pre_dist: torch.Te
         slack_e[todo] = 2 * slack_e[todo] + 2 * moved[unsafe].max(1).values
         if bool((slack_e[todo] > 1e3).any()):  # pragma: no cover - every pair is a candidate long before
             raise RuntimeError("push_apart did not settle")
+    return out
+
+
+def push_apart_fast(pos: torch.Tensor, cfg: WorldConfig = DEFAULT,
+                    pre_dist: torch.Tensor | None = None) -> torch.Tensor:
+    """push_apart, by the compiled plain loop (hil_sim/native) where it is built: the same bits, and
+    no host sync per round.  Falls back to the torch pass (another device or dtype, no compiler)."""
+    from .native import load
+
+    lib = load() if pos.device.type == "cpu" and pos.dtype == torch.float64 else None
+    if lib is None:
+        return push_apart(pos, cfg, pre_dist=pre_dist)
+    out = pos.detach().clone(memory_format=torch.contiguous_format)
+    lib.swarmform_push_apart(out.data_ptr(), out.shape[0], out.shape[1], cfg.contact_dist)
     return out
 
 

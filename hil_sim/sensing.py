@@ -41,15 +41,58 @@ def comm_graph(pos: torch.Tensor, cfg: WorldConfig = DEFAULT) -> torch.Tensor:
     return (d2 < cfg.r_comm**2) & ~eye
 
 
+_OTHERS: dict[tuple[int, str], torch.Tensor] = {}  # (N, device) -> (N, N) bool, j != i
+
+
+def _others(n: int, device) -> torch.Tensor:
+    key = (n, str(device))
+    if key not in _OTHERS:
+        _OTHERS[key] = ~torch.eye(n, dtype=torch.bool, device=device)
+    return _OTHERS[key]
+
+
 def sense(pos: torch.Tensor, heading: torch.Tensor, cfg: WorldConfig = DEFAULT,
           noise: SensorNoise | None = None, generator: torch.Generator | None = None) -> Sensing:
-    diff = pos[:, None, :, :] - pos[:, :, None, :]  # [e, i, j] = p_j - p_i
-    eye = torch.eye(pos.shape[1], dtype=torch.bool, device=pos.device)
-    mask = ((diff**2).sum(-1) < cfg.r_comm**2) & ~eye
+    if noise is None or not noise.enabled:
+        fast = _sense_native(pos, heading, cfg)
+        if fast is not None:
+            return fast
+    return sense_torch(pos, heading, cfg, noise, generator)
+
+
+def _sense_native(pos: torch.Tensor, heading: torch.Tensor, cfg: WorldConfig) -> Sensing | None:
+    """sense() without noise by the compiled loop (hil_sim/native/sense.c): the same bits, one pass."""
+    from .native import load
+
+    if pos.device.type != "cpu" or pos.dtype != torch.float64 or heading.dtype != torch.float64:
+        return None
+    lib = load()
+    if lib is None:
+        return None
+    e, n = pos.shape[0], pos.shape[1]
+    pos, heading = pos.contiguous(), heading.contiguous()
+    c, s = torch.cos(heading), torch.sin(heading)
+    mask = torch.empty(e, n, n, dtype=torch.bool)
+    rel_pos = torch.empty(e, n, n, 2, dtype=torch.float64)
+    rel_heading = torch.empty(e, n, n, dtype=torch.float64)
+    rng = torch.empty(e, n, n, dtype=torch.float64)
+    lib.swarmform_sense(pos.data_ptr(), heading.data_ptr(), c.data_ptr(), s.data_ptr(), e, n, cfg.r_comm,
+                        mask.data_ptr(), rel_pos.data_ptr(), rel_heading.data_ptr(), rng.data_ptr())
+    return Sensing(mask, rel_pos, rel_heading, rng)
+
+
+def sense_torch(pos: torch.Tensor, heading: torch.Tensor, cfg: WorldConfig = DEFAULT,
+                noise: SensorNoise | None = None, generator: torch.Generator | None = None) -> Sensing:
+    """sense() in torch ops: any device and dtype, and sensing noise."""
+    # per component, (E, N, N) each: [e, i, j] = p_j - p_i (no (E, N, N, 2) temporaries to reduce)
+    x, y = pos[..., 0], pos[..., 1]
+    dx = x[:, None, :] - x[:, :, None]
+    dy = y[:, None, :] - y[:, :, None]
+    mask = (dx * dx + dy * dy < cfg.r_comm**2) & _others(pos.shape[1], pos.device)
     c = torch.cos(heading).unsqueeze(-1)
     s = torch.sin(heading).unsqueeze(-1)
-    bx = c * diff[..., 0] + s * diff[..., 1]
-    by = -s * diff[..., 0] + c * diff[..., 1]
+    bx = c * dx + s * dy
+    by = -s * dx + c * dy
     rel_heading = wrap(heading[:, None, :] - heading[:, :, None])
     if noise is not None and noise.enabled:
         rng = torch.sqrt(bx**2 + by**2)

@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from .config import DEFAULT, SensorNoise, WorldConfig
-from .physics import contacts, pair_distances, pair_index, push_apart, unicycle
+from .physics import contacts, pair_distances, pair_index, push_apart_fast, unicycle
 from .radio import BatchedRadio, RadioConfig
 from .sensing import Sensing, sense
 from .start import EpisodeStart, sample_batch
@@ -124,7 +124,7 @@ class World:
         onsets = self.onset_pairs.sum(1)
         self.contact = touching
         self.collisions += onsets
-        self.pos = push_apart(moved, self.cfg, pre_dist=pre)
+        self.pos = push_apart_fast(moved, self.cfg, pre_dist=pre)
         self.vel = (self.pos - old) / self.cfg.dt
         self.last_action = action.clamp(-1.0, 1.0)
         self.t += 1

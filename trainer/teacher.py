@@ -30,9 +30,11 @@ def spring_action(sensed: Sensing, d_pair: torch.Tensor, cfg: WorldConfig = DEFA
     if weight_power:
         m = m * (cfg.d / d_pair.clamp(min=cfg.d)) ** weight_power
     err = k * (r - d_pair) * m  # eq. 3.5: pull when too far, push when too close
-    unit = sensed.rel_pos / r.clamp(min=1e-12).unsqueeze(-1)
-    force = (err.unsqueeze(-1) * unit).sum(2)  # body frame
-    return force_to_action(force, cfg)
+    safe = r.clamp(min=1e-12)
+    # per component, summed over neighbours j (the last axis): the body-frame force
+    fx = (err * (sensed.rel_pos[..., 0] / safe)).sum(-1)
+    fy = (err * (sensed.rel_pos[..., 1] / safe)).sum(-1)
+    return force_to_action(torch.stack([fx, fy], -1), cfg)
 
 
 def force_to_action(force_body: torch.Tensor, cfg: WorldConfig = DEFAULT) -> torch.Tensor:
