@@ -261,9 +261,7 @@ def _scene(team: int, seed: int = 0):
     th = rng.uniform(-np.pi, np.pi, team)
     vel = rng.normal(0, 0.1, (team, 2))
     z = rng.normal(0, 1, (team, 4))
-    d = rng.uniform(0.1, 1.0, (team, team))
-    d = (d + d.T) / 2
-    np.fill_diagonal(d, 0)
+    q = rng.uniform(-0.3, 0.3, (team, 2))  # each robot's starting slot's point
 
     def body(i, v):
         c, s_ = np.cos(th[i]), np.sin(th[i])
@@ -273,7 +271,7 @@ def _scene(team: int, seed: int = 0):
     for i in range(team):
         nbr = [{"id": j, "rel_pos": body(i, pos[j] - pos[i]), "rel_heading": float(th[j] - th[i])}
                for j in range(team) if j != i]
-        out.append(({"team_size": team, "slot": i, "z": z[i].tolist(), "d_row": d[i].tolist()},
+        out.append(({"team_size": team, "slot": i, "z": z[i].tolist(), "q": q[i].tolist()},
                     {"vel_body": body(i, vel[i]), "nbr": nbr}))
     return out
 

@@ -56,9 +56,8 @@ static int make_seeds(seed_t *s)
     f.type = PROTO_T_EPISODE;
     f.u.episode.team_size = 6;
     f.u.episode.slot = 0;
-    for (i = 0; i < 6; ++i) {
-        f.u.episode.d_row[i] = 0.1f * (float)i;
-    }
+    f.u.episode.q[0] = 0.1f;
+    f.u.episode.q[1] = -0.2f;
     add(s, &n, &f);
     memset(&f, 0, sizeof f);
     f.type = PROTO_T_SENSE;

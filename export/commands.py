@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 from swarmform.hil_sim.config import horizon_for
+from swarmform.hil_sim.limits import TEAM_MAX
 from swarmform.hil_sim.templates import BUILTIN, ShapeError, builtin, resolve
 from swarmform.toolchain import manifest as manifest_io
 from swarmform.toolchain.onnx_stages import STAGES, manifest_entry
@@ -17,7 +18,7 @@ from swarmform.toolchain.targets import TARGETS
 from swarmform.trainer import contract_c
 from swarmform.trainer.actor import ARCH
 from swarmform.trainer.checkpoint import load_model
-from swarmform.trainer.contract import CONTRACT_VERSION, EDGE_DIM, K_MAX, NODE_DIM, ROLE_SLOTS
+from swarmform.trainer.contract import CONTRACT_VERSION, EDGE_DIM, K_MAX, NODE_DIM
 
 from . import codegen, footprint, onnx_graph
 from .errors import ExportError, OutputFolderError
@@ -136,7 +137,7 @@ def export(model: str | Path, scheme: str, out: str | Path, target: str = "host"
                   "contract_version": CONTRACT_VERSION, "n_train": n,
                   "shapes": [t.name for t in templates], "stage": meta.get("stage"),
                   "iteration": meta.get("iteration")},
-        "dims": {"hidden": actor.hidden, "node_dim": NODE_DIM, "edge_dim": EDGE_DIM, "n_max": ROLE_SLOTS,
+        "dims": {"hidden": actor.hidden, "node_dim": NODE_DIM, "edge_dim": EDGE_DIM, "n_max": TEAM_MAX,
                  "k_max": K_MAX, "act_dim": 2},
         "messages": {"m0": {"len": actor.hidden, "bytes": actor.hidden * elem},
                      "m1": {"len": actor.hidden, "bytes": actor.hidden * elem}},

@@ -53,7 +53,7 @@ from swarmform.trainer.dagger import bc_loss, unroll_chunk
 from swarmform.trainer.links import Links, MessageHistory
 from swarmform.trainer.observe import body_velocity, observe
 from swarmform.trainer.radio_mix import sample_radios
-from swarmform.trainer.teacher import VARIANTS, spring_action
+from swarmform.trainer.teacher import teacher_action
 
 from .quantize import ATTENTION, LINEAR, dequantize_rows, weight_grid
 
@@ -246,8 +246,7 @@ def collect(student: Actor, teacher: Actor, world: World, templates: list[Templa
                          ("h_teacher", h_t_in), ("label", label)):
                 rec[k].append(v)
         if record and cfg.alpha_spring > 0:
-            rec["spring"].append(spring_action(world.sense(), world.d_pair, world.cfg,
-                                               weight_power=VARIANTS[spring]).float())
+            rec["spring"].append(teacher_action(world, spring).float())
         mu_s, h_s = qat_forward(student, obs.node, obs.edge, obs.mask, h_s, obs.links, weights)
         action = torch.tanh(mu_s)
         gap += float(distill_loss(action, label))
@@ -359,7 +358,7 @@ def run_qat(out: Path, cfg: QATConfig, resume: bool = False, command: str | None
         cfg = replace(cfg, radio=meta.get("radio") or "off")
     n = int(meta["n_train"])
     templates = _templates(meta, n)
-    spring = meta.get("teacher", "weighted")
+    spring = meta.get("teacher", "frame")
     student = copy.deepcopy(teacher).requires_grad_(True).train()
     opt = torch.optim.Adam(student.parameters(), lr=cfg.lr)
     gen = torch.Generator().manual_seed(cfg.seed)

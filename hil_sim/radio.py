@@ -148,6 +148,7 @@ class BatchedRadio:
         e = len(self.cfgs)
         self.ring = max([c.max_delay for c in self.cfgs] + [0]) + 1
         self.newest = np.full((e, 2, n, n), NEVER, dtype=np.int64)  # [e, layer, receiver, sender]
+        self.held_before = self.newest[:, 0].copy()
         self.arriving = np.full((self.ring, e, 2, n, n), NEVER, dtype=np.int64)
         self.tick = -1
         self.counts = {"delivered": 0, "late": 0, "lost": 0}
@@ -161,6 +162,9 @@ class BatchedRadio:
         slot = tick % self.ring
         np.maximum(self.newest, self.arriving[slot], out=self.newest)
         self.arriving[slot] = NEVER
+        #: (E, N, N) tick of the newest layer-0 copy each receiver holds as `tick` begins: what came
+        #: in late up to now, none of this tick's own broadcasts (a board's stage a reads these)
+        self.held_before = self.newest[:, 0].copy()
         hear = in_range(np.asarray(pos), self.r_comm)  # (E, N, N), symmetric
         for k, cfg in enumerate(self.cfgs):
             if cfg.ideal:

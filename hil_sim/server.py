@@ -75,8 +75,13 @@ class EpisodeServer:
         return self.world.z[0, i].tolist()
 
     def shape_distances(self) -> np.ndarray:
-        """D[k, l] between slots: the shape as every robot knows it."""
+        """D[k, l] between slots: the shape's distances."""
         return self.world.d_slot[0].numpy()
+
+    def shape_points(self) -> np.ndarray:
+        """(N, 2) the shape's points by slot, metres: what the SHAPE a team is given says (a board
+        is told its starting slot's point; it learns others' from their messages)."""
+        return np.asarray(self.template.points, dtype=np.float64)
 
     def start_neighbours(self, i: int) -> list[int]:
         """Indices robot i senses at its start position (the handshake's first audience)."""

@@ -80,6 +80,9 @@ class World:
         self._sensed: Sensing | None = None
         self.radio: BatchedRadio | None = None
         self._ages: tuple[torch.Tensor, torch.Tensor] | None = None
+        #: what the robots' own programs keep between ticks (trainer.frame's estimates and
+        #: handshakes), by name; emptied at every episode start.  The world never reads it.
+        self.robot_state: dict = {}
 
     def set_slots(self, slot: torch.Tensor) -> None:
         """The slots the robots hold now (they may trade them: trainer.frame), and d_pair with them."""

@@ -268,8 +268,8 @@ class BoardPeer:
 
     def _begin(self, slot: int, rounds: int, claim: bool = True) -> None:
         e = self.episode
-        d_row = [float(x) for x in np.asarray(e["d"], dtype=np.float64)[slot]]
-        frame = P.encode("EPISODE", {"team_size": e["n"], "slot": slot, "z": e["z"], "d_row": d_row})
+        q = [float(x) for x in np.asarray(e["points"], dtype=np.float64)[slot]]
+        frame = P.encode("EPISODE", {"team_size": e["n"], "slot": slot, "z": e["z"], "q": q})
         self.dispatch(self.engine.feed(frame, self.now()))
         if self.clock is not None and self.clock.start is None:  # free-running: the crystal starts
             self.clock.begin(time.monotonic(), self.rate)

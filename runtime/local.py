@@ -31,10 +31,10 @@ def run_local(server: EpisodeServer, engines: list, handshake: bool = True,
         slots, rounds = run_in_process([server.latent(i)[0] for i in range(n)], nbrs)
     else:
         slots, rounds = server.slots.tolist(), 0
-    d = server.shape_distances()
+    points = server.shape_points()
     for i, eng in enumerate(engines):
         eng.feed(P.encode("EPISODE", {"team_size": n, "slot": slots[i], "z": server.latent(i),
-                                      "d_row": [float(x) for x in d[slots[i]]]}), 0)
+                                      "q": [float(x) for x in points[slots[i]]]}), 0)
     slot_of = np.asarray(slots)
     router = TickRouter(server, set(range(n)))
     actions = np.zeros((n, 2))

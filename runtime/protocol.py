@@ -16,14 +16,14 @@ import struct
 from dataclasses import dataclass
 
 # The sizes the wire shares with the world and the contract live in hil_sim.limits; they are names
-# of this module too, since the frame table below is built from them.  A model's role code covers
-# only the contract's ROLE_SLOTS (32) of TEAM_MAX slots: a board whose slot lies beyond them builds
-# an all-zero role (obs.c, contract.build_node).
+# of this module too, since the frame table below is built from them.
 from swarmform.hil_sim.limits import LATENT_DIM, SENSE_MAX, TEAM_MAX
 
-VERSION = 1
+# 2: EPISODE carries the starting slot's point instead of a distance row; a layer-0 message carries
+# the slot held now, its point, the sender's frame estimate and its swap proposal (trainer/frame.py)
+VERSION = 2
 ESPNOW_MAX = 250  # one ESP-NOW frame
-MSG_MAX_ELEMS = 48  # message vector length limit: keeps a layer-0 payload under ESPNOW_MAX
+MSG_MAX_ELEMS = 44  # message vector length limit: keeps a whole layer-0 frame under ESPNOW_MAX
 MODEL_HASH_BYTES = 8  # the first 16 hex digits of the model hash
 
 
@@ -82,10 +82,10 @@ FRAMES: tuple[Frame, ...] = (
     ), "board -> host at start-up and on request"),
     Frame("EPISODE", 0x02, (
         Field("team_size", "B", doc=f"N, robots in the team (1..{TEAM_MAX})"),
-        Field("slot", "B", doc="own slot rho_i (< team_size)"),
+        Field("slot", "B", doc="own robot id, and the slot rho_i it starts with (< team_size)"),
         Field("z", "f", LATENT_DIM, "own latent code z_i"),
-    ), "host -> board at episode start",
-        (Field("d", "f", doc="desired distance D[slot, j], metres"),), "d_row", "team_size", TEAM_MAX),
+        Field("q", "f", 2, "the starting slot's point of the shape, metres (the shape's own frame)"),
+    ), "host -> board at episode start"),
     Frame("SENSE", 0x03, (
         Field("tick", "I", doc="control tick"),
         Field("vel_body", "f", 2, "own velocity over the last step, body frame, m/s"),
@@ -126,8 +126,13 @@ MSG_HEAD: tuple[Field, ...] = (
 MSG0_EXTRA: tuple[Field, ...] = (  # after the vector, layer 0 only
     Field("z", "f", LATENT_DIM, "sender's latent code"),
     Field("v_body", "f", 2, "sender's velocity in its body frame, m/s"),
-    Field("slot", "B", doc="sender's slot"),
+    Field("slot", "B", doc="the slot the sender holds now (slots are traded: trainer/frame.py)"),
+    Field("q", "f", 2, "that slot's point of the shape, metres"),
+    Field("frame", "f", 4, "sender's estimate of the shape's frame in its body frame: origin x, y, "
+          "then x-axis cos, sin"),
+    Field("prop", "B", doc=f"robot id the sender proposes a slot swap to; {0xFF} (0xFF): none"),
 )
+NO_PROPOSAL = 0xFF
 MSG_HEAD_LEN = sum(f.size for f in MSG_HEAD)
 MSG0_EXTRA_LEN = sum(f.size for f in MSG0_EXTRA)
 assert MSG_HEAD_LEN + 4 * MSG_MAX_ELEMS + MSG0_EXTRA_LEN <= ESPNOW_MAX, "a layer-0 message must fit ESP-NOW"
@@ -372,7 +377,8 @@ def record_dtype(name: str):
 
 
 # ---- NEIGHBOUR_MSG payloads -----------------------------------------------------------------------
-def encode_message(layer: int, m, *, frac: int | None = None, z=None, v_body=None, slot=None) -> bytes:
+def encode_message(layer: int, m, *, frac: int | None = None, z=None, v_body=None, slot=None, q=(0.0, 0.0),
+                   frame=(0.0, 0.0, 1.0, 0.0), prop=NO_PROPOSAL) -> bytes:
     """Payload bytes of one layer message: m as float32, or as int16 Q`frac` when frac is given."""
     m = list(m)
     name = f"MSG{layer}"
@@ -389,7 +395,8 @@ def encode_message(layer: int, m, *, frac: int | None = None, z=None, v_body=Non
     else:
         out += struct.pack(f"<{len(m)}f", *m)
     if layer == 0:
-        out += _pack(name, MSG0_EXTRA, {"z": z, "v_body": v_body, "slot": slot})
+        out += _pack(name, MSG0_EXTRA, {"z": z, "v_body": v_body, "slot": slot, "q": q, "frame": frame,
+                                         "prop": prop})
     return out
 
 

@@ -26,7 +26,7 @@ LIMITS: tuple[tuple[str, int, str], ...] = (
     ("PROTO_VERSION", P.VERSION, "protocol version: a frame of another version is rejected (VERSION)"),
     ("PROTO_BODY_MAX", P.BODY_MAX, "largest body in bytes: version, type, the largest payload, CRC"),
     ("PROTO_WIRE_MAX", P.WIRE_MAX, "largest frame on the wire, COBS overhead and delimiter included"),
-    ("PROTO_TEAM_MAX", P.TEAM_MAX, "largest team: an EPISODE's team_size and its d_row records"),
+    ("PROTO_TEAM_MAX", P.TEAM_MAX, "largest team: an EPISODE's team_size (ids and slots are u8)"),
     ("PROTO_SENSE_MAX_NBR", P.SENSE_MAX, "neighbours one SENSE lists, the nearest first"),
     ("PROTO_LATENT_DIM", P.LATENT_DIM, "numbers in a latent code z (EPISODE, layer-0 message)"),
     ("PROTO_ESPNOW_MAX", P.ESPNOW_MAX, "bytes of one ESP-NOW frame: the largest NEIGHBOUR_MSG payload"),

@@ -119,7 +119,7 @@ def check_limits(spec: RunSpec) -> None:
         raise RunSpecError(f"clock drift {spec.drift}: must be in [0, 0.5)")
     if not 3 <= spec.n <= TEAM_MAX:
         raise RunSpecError(f"--boards {spec.n}: a team has 3 to {TEAM_MAX} robots (TEAM_MAX: an "
-                           "EPISODE frame's team_size and d_row are bounded by it)")
+                           "EPISODE frame's team_size is bounded by it)")
     bad = sorted({i for i in spec.external if not 0 <= i < spec.n})
     if bad:
         raise RunSpecError(f"--external: indices {bad} are not robots of a team of {spec.n} "

@@ -324,10 +324,10 @@ class WorldPeer:
                  "misses": 0, "stale": 0, "errors": 0, "rejected": defaultdict(int), "died": [],
                  "slots_ok": None, "flood_s": 0.0}
         truth = server.slots
-        d = server.shape_distances().tolist()
+        points = server.shape_points().tolist()
         for i in sorted(team):
-            msg = {"type": "start", "episode": server.episode, "n": self.n, "z": server.latent(i), "d": d,
-                   "neighbours": server.start_neighbours(i), "mode": self.mode}
+            msg = {"type": "start", "episode": server.episode, "n": self.n, "z": server.latent(i),
+                   "points": points, "neighbours": server.start_neighbours(i), "mode": self.mode}
             if self.mode == "free":
                 msg["rate"] = self.rate  # the boards' nominal tick rate (each board's crystal is its own)
             if self.slots_mode == "world":

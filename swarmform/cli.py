@@ -20,7 +20,6 @@ EXAMPLES = {
     "train": "swarmform train --n 10 --shapes all --out runs/n10",
     "eval": "swarmform eval --model models/n10.pt --shape hexagonal --plot finals.png",
     "plot": "swarmform plot runs/n10",
-    "upgrade-model": "swarmform upgrade-model old_v1.pt --out new_v2.pt",
     "robustness": "swarmform robustness --model models/n10.pt --seeds 5",
     "score": "swarmform score finals.jsonl",
     "export": "swarmform export --model models/n10.pt --quant int8 --target rp2040 --out n10_int8",
@@ -181,10 +180,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--runtime-episodes", type=int, default=1, help="--runtime: episodes per shape")
     p.add_argument("--runtime-only", action="store_true", help="--runtime rows only (no batched rows)")
 
-    p = sub.add_parser("upgrade-model", help="convert a contract-v1 model file to the equivalent v2 file")
-    p.add_argument("model", help="a v1 model file")
-    p.add_argument("--out", required=True, help="the v2 model file to write")
-
     p = sub.add_parser("plot", help="draw a run folder's training curves to PNG")
     p.add_argument("run")
     p.add_argument("--out", default=None, help="PNG path (default: RUN/curves.png)")
@@ -325,7 +320,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "robustness":
             from swarmform.robustness import cmd_robustness
             return cmd_robustness(args)
-        if args.command in ("train", "eval", "plot", "upgrade-model"):
+        if args.command in ("train", "eval", "plot"):
             from swarmform.trainer import commands
             return getattr(commands, f"cmd_{args.command.replace('-', '_')}")(args)
         if args.command == "score":

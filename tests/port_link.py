@@ -42,15 +42,14 @@ class Link:
 
 
 def scene(seed: int = 0, team: int = 3):
-    """`team` robots within sensing range of each other: positions, headings, velocities, z, D."""
+    """`team` robots within sensing range of each other: positions, headings, velocities, z, points
+    (one tick: the frame still sits on each robot, so its target is its own point)."""
     rng = np.random.default_rng(seed)
     pos = rng.uniform(-0.4, 0.4, (team, 2))
     th = rng.uniform(-np.pi, np.pi, team)
     vel = rng.normal(0, 0.1, (team, 2))
     z = rng.normal(0, 1, (team, 4)).astype(np.float32)
-    d = rng.uniform(0.1, 1.0, (team, team)).astype(np.float32)
-    d = (d + d.T) / 2
-    np.fill_diagonal(d, 0)
+    q = rng.uniform(-0.3, 0.3, (team, 2)).astype(np.float32)  # each robot's starting slot's point
 
     def body(i, v):
         c, s = np.cos(th[i]), np.sin(th[i])
@@ -64,7 +63,7 @@ def scene(seed: int = 0, team: int = 3):
             "rel_heading": np.array([th[j] - th[i] for j in others], np.float32),
             "vel_body": body(i, vel[i]), "prev_action": np.zeros(2, np.float32), "z": z[i], "slot": i,
             "msg_slot": np.array(others, np.uint8), "have": np.ones(team - 1, np.uint8),
-            "d_row": d[i], "team_size": team})
+            "q": q[i], "msg_q": q[others].reshape(-1, 2), "target": q[i].copy(), "team_size": team})
     for r in robots:  # what the neighbours' m0 messages carry
         r["msg_v"] = np.array([robots[j]["vel_body"] for j in r["msg_slot"]], np.float32).reshape(-1, 2)
         r["msg_z"] = np.array([robots[j]["z"] for j in r["msg_slot"]], np.float32).reshape(-1, 4)
@@ -72,8 +71,7 @@ def scene(seed: int = 0, team: int = 3):
 
 
 def episode(r) -> dict:
-    return {"team_size": r["team_size"], "slot": r["slot"], "z": r["z"].tolist(),
-            "d_row": r["d_row"].tolist()}
+    return {"team_size": r["team_size"], "slot": r["slot"], "z": r["z"].tolist(), "q": r["q"].tolist()}
 
 
 def sense(r, tick: int) -> dict:

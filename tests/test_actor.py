@@ -200,10 +200,10 @@ def _hand_macs(h: int, fn: int, fe: int, k: int, aggregate: bool) -> int:
 
 def test_macs_by_hand():
     actor = Actor()
-    assert (actor.hidden, actor.node_dim, actor.edge_dim) == (32, NODE_DIM, EDGE_DIM) == (32, 45, 20)
+    assert (actor.hidden, actor.node_dim, actor.edge_dim) == (32, NODE_DIM, EDGE_DIM) == (32, 16, 20)
     m8 = actor.macs(8)
     assert 10_000 <= m8 <= 100_000
-    assert m8 == _hand_macs(32, 45, 20, 8, aggregate=True) == 13_728
+    assert m8 == _hand_macs(32, 16, 20, 8, aggregate=True) == 12_800
     # linear in k; the per-neighbour cost is the two layers' edge work (folded: no H x E per edge)
     assert actor.macs(16) - actor.macs(8) == 8 * 2 * (2 * 32 + 2 * 20)
     # and the count follows the layer shapes: the encoder's and GRU's weights are all multiplied

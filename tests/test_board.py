@@ -77,13 +77,14 @@ def _scene(seed: int, n: int):
     r = robot(rng, n, team)
     r["rel_pos"] = rng.uniform(-0.6, 0.6, (n, 2)).astype(np.float32)
     ids = rng.permutation([s for s in range(team) if s != r["slot"]])[:n]
-    r["msg_slot"] = ids.astype(np.uint8)  # robot ids are slots
+    r["msg_slot"] = ids.astype(np.uint8)  # robot ids are the slots robots start with
     r["have"] = np.ones(n, np.uint8)
+    r["target"] = r["q"].copy()  # the first tick: the frame sits on the robot, so the target is its point
     return rng, r, team
 
 
 def _episode(r, team):
-    return {"team_size": team, "slot": r["slot"], "z": r["z"].tolist(), "d_row": r["d_row"].tolist()}
+    return {"team_size": team, "slot": r["slot"], "z": r["z"].tolist(), "q": r["q"].tolist()}
 
 
 def _sense(r, tick):
@@ -94,7 +95,8 @@ def _sense(r, tick):
 
 def _msg(tick, layer, sender, m, r=None, j=None, q=None):
     """A neighbour's message; q: the int8 formats (m is then int16, sent as Q16)."""
-    extra = {} if layer else {"z": r["msg_z"][j].tolist(), "v_body": r["msg_v"][j].tolist(), "slot": sender}
+    extra = {} if layer else {"z": r["msg_z"][j].tolist(), "v_body": r["msg_v"][j].tolist(), "slot": sender,
+                              "q": r["msg_q"][j].tolist()}
     frac = None if q is None else q[f"msg{layer}"]
     return {"tick": tick, "layer": layer, "sender": sender,
             "payload": P.encode_message(layer, m.tolist(), frac=frac, **extra)}

@@ -77,8 +77,9 @@ class Rig:
         self.team = team
         self.d_row = [0.0] + [0.2 + 0.05 * j for j in range(1, team)]
         self.vel = [0.03, -0.01]
+        # own point at the origin, sender j's at (d_row[j], 0): the desired distance is d_row[j]
         assert self.feed("EPISODE", {"team_size": team, "slot": 0, "z": [0.5, -0.5, 0.25, 0.0],
-                                     "d_row": self.d_row}) == []
+                                     "q": [0.0, 0.0]}) == []
 
     def pose(self, sender: int):
         return [0.05 * sender, 0.3 - 0.02 * sender], 0.1 * sender - 0.4
@@ -102,7 +103,8 @@ class Rig:
     def msg(self, sender, tick, layer, now=0, tag=None):
         """sender's layer message of its tick `tick` (contents from tag's tick when given)."""
         c = tick if tag is None else tag
-        extra = {} if layer else {"z": z_of(sender, c), "v_body": v_of(sender, c), "slot": sender}
+        extra = {} if layer else {"z": z_of(sender, c), "v_body": v_of(sender, c), "slot": sender,
+                                  "q": [self.d_row[sender] if sender < self.team else 0.0, 0.0]}
         return self.feed("NEIGHBOUR_MSG", {"tick": tick, "layer": layer, "sender": sender,
                                            "payload": P.encode_message(layer, m_of(sender, c, layer).tolist(),
                                                                        **extra)}, now)

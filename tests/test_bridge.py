@@ -46,9 +46,10 @@ LAYER_MS = 5000  # the QEMU image's fixed layer timeout (firmware/ports/qemu/mai
 # f32: the QEMU board's actions differ from the host build's by up to ~1.6e-6 (soft-float libm on
 # the M3 vs glibc; test_qemu_episode.py), and the closed loop feeds that back and grows it.  Max
 # |final position difference| to the all-emulated team, measured (circular, seed EVAL_SEED_BASE):
-# 80 ticks 4.7e-8 m, 100 ticks 1.7e-7 m, 200 ticks 4.9e-5 m, 300 ticks 6.6e-4 m.  The bound is about
-# 10x the measurement at the longest horizon of each band.  int8 is integer-only: exact at any length.
-F32_POS_BOUND = 1e-6 if TICKS <= 100 else 5e-4 if TICKS <= 200 else 5e-3
+# 80 ticks 4.7e-8 m, 100 ticks 1.7e-7 m, 200 ticks 4.9e-5 m, 300 ticks 6.6e-4 m (contract v2's n10);
+# contract v3's n10, whose boards also run the frame: 2.6e-6 m at this test's TICKS.  The bound is
+# about 10x the measurement at the longest horizon of each band.  int8 is integer-only: exact.
+F32_POS_BOUND = 3e-5 if TICKS <= 100 else 5e-4 if TICKS <= 200 else 5e-3
 
 
 @pytest.fixture(scope="module")
@@ -93,7 +94,7 @@ def test_serial_engine_talks_to_the_host_firmware(serial_mod, host_exe):
         assert eng.backend == "serial" and eng.poll(0) == []
         got: queue.Queue = queue.Queue()
         assert eng.feed(P.encode("EPISODE", {"team_size": 3, "slot": 0, "z": [0.1, 0.2, 0.3, 0.4],
-                                             "d_row": [0.0, 0.3, 0.3]}), 0) == []
+                                             "q": [0.0, 0.3]}), 0) == []
         eng.feed(P.encode("SENSE", {"tick": 7, "vel_body": [0.0, 0.0], "nbr": [
             {"id": 1, "rel_pos": [0.1, 0.0], "rel_heading": 0.0},
             {"id": 2, "rel_pos": [0.0, 0.1], "rel_heading": 0.5}]}), 0)

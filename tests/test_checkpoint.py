@@ -189,41 +189,19 @@ def test_malformed_field_is_a_model_file_error(saved, field, value):
     assert repr(field) in _error(path)
 
 
-def _v1_doc(actor: Actor) -> dict:
-    """A contract-v1 model file's document: the v2 actor without its msg_age columns."""
+def _old_doc(actor: Actor, version: int) -> dict:
+    """A model file of an earlier contract: v2 read a one-hot role over 32 slots (node_dim 45), v1
+    also lacked msg_age (edge_dim 19)."""
     sd = {k: v.clone() for k, v in actor.state_dict().items()}
-    for key in ("gat1.u.weight", "gat2.u.weight"):
-        sd[key] = sd[key][:, :-1].clone()
-    return {"format": FORMAT, "format_version": 1, "arch": ARCH, "contract_version": 1, "hidden": 32,
-            "node_dim": 45, "edge_dim": 19, "n_max": 32, "k_max": 16, "hash": "v1hash", "stage": "bc",
-            "n_train": 10, "state_dict": sd}
+    sd["enc1.weight"] = torch.zeros(32, 45)
+    return {"format": FORMAT, "format_version": 1, "arch": ARCH, "contract_version": version, "hidden": 32,
+            "node_dim": 45, "edge_dim": 20 if version == 2 else 19, "n_max": 32, "k_max": 16,
+            "hash": f"v{version}hash", "stage": "bc", "n_train": 10, "state_dict": sd}
 
 
-def test_v1_file_is_refused_naming_the_field_and_the_way_out(tmp_path):
+@pytest.mark.parametrize("version", [1, 2])
+def test_an_older_contracts_file_is_refused_naming_the_field_and_the_way_out(tmp_path, version):
     path = tmp_path / "old.pt"
-    torch.save(_v1_doc(_actor()), path)
+    torch.save(_old_doc(_actor(), version), path)
     msg = _error(path)
-    assert "'contract_version' is 1" in msg and "upgrade-model" in msg
-
-
-def test_upgrade_v1_gives_the_same_outputs_whatever_the_ages(tmp_path):
-    from swarmform.cli import main
-    from swarmform.trainer.contract import with_age
-
-    actor = _actor(3)
-    with torch.no_grad():
-        for key in ("gat1", "gat2"):
-            getattr(actor, key).u.weight[:, -1] = 0.0  # what a v1 actor is, seen as v2
-    src, dst = tmp_path / "old.pt", tmp_path / "new.pt"
-    torch.save(_v1_doc(actor), src)
-    assert main(["upgrade-model", str(src), "--out", str(dst)]) == 0
-    new, meta = load_model(dst)
-    assert meta["upgraded_from"] == "v1hash" and meta["contract_version"] == CONTRACT_VERSION
-    x, e = torch.randn(2, 4, new.node_dim), torch.randn(2, 4, 4, new.edge_dim)
-    m, h = torch.rand(2, 4, 4) > 0.3, torch.randn(2, 4, 32)
-    with torch.no_grad():
-        want = actor(x, e, m, h)[0]
-        for age in (0.0, 1.0, 3.0):  # the age column is read with weight 0
-            aged = with_age(e, torch.full((2, 4, 4), age), m)
-            assert torch.allclose(new(x, aged, m, h)[0], want, atol=1e-6)
-    assert main(["upgrade-model", str(dst), "--out", str(tmp_path / "again.pt")]) == 2  # a v2 file: refused
+    assert f"'contract_version' is {version}" in msg and "swarmform train" in msg

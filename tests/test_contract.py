@@ -24,7 +24,7 @@ from swarmform.trainer.contract import (
     NEAR_DIST,
     NODE_DIM,
     NODE_FEATURES,
-    ROLE_SLOTS,
+    TARGET_CLIP,
     build_edges,
     build_node,
     keep_nearest,
@@ -52,7 +52,7 @@ def test_dims_are_the_sum_of_the_table_sizes():
     assert NODE_DIM == sum(f.size for f in NODE_FEATURES)
     assert EDGE_DIM == sum(f.size for f in EDGE_FEATURES)
     # the numbers the exporter and the firmware are sized by
-    assert NODE_DIM == 2 + 1 + 1 + 1 + 1 + 2 + 1 + LATENT_DIM + ROLE_SLOTS == 45
+    assert NODE_DIM == 2 + 1 + 1 + 1 + 1 + 2 + 1 + LATENT_DIM + 2 + 1 == 16  # nothing sized by the team
     assert EDGE_DIM == 2 + 1 + 2 + 2 + 2 + LATENT_DIM + 1 + 1 + 2 + 2 + 1 == 20
     assert len({f.name for f in NODE_FEATURES}) == len(NODE_FEATURES)
     assert len({f.name for f in EDGE_FEATURES}) == len(EDGE_FEATURES)
@@ -162,8 +162,8 @@ def test_build_node_hand_case():
     vel = torch.tensor([[0.006, 0.008], [0.0, 0.0]], dtype=F64)  # speed 0.01 = 0.2 v_max
     prev = torch.tensor([[0.5, -0.2], [-0.1, 1.0]], dtype=F64)
     z = torch.tensor([[0.5, -1.0, 2.0, 0.0], [1.0, 1.0, 1.0, 1.0]], dtype=F64)
-    slot = torch.tensor([5, ROLE_SLOTS - 1])
-    x = build_node(vel, prev, z, slot, mask, dist, rel_pos)
+    target = torch.tensor([[0.03, -0.04], [0.3, 0.4]], dtype=F64)  # 0.05 m (inside the clip), 0.5 m
+    x = build_node(vel, prev, z, target, mask, dist, rel_pos)
     assert x.shape == (2, NODE_DIM)
 
     def check(row, name, want):
@@ -178,18 +178,16 @@ def test_build_node_hand_case():
     check(0, "prev_action", [0.5, -0.2])
     check(0, "degree", [4 / K_MAX])
     check(0, "z", [0.5, -1.0, 2.0, 0.0])
-    role = np.zeros(ROLE_SLOTS)
-    role[5] = 1
-    check(0, "role", role)
+    check(0, "target", [0.03 / D, -0.04 / D])
+    check(0, "target_far", [0.05 / R])
     # alone: nearest neighbour "at r_comm", no risk, not stuck (|u_prev| = 0.1 with speed 0 -> 0.1)
     check(1, "nn_dist", [R / D])
     check(1, "risk_near", [0.0])
     check(1, "risk_front", [0.0])
     check(1, "stuck", [0.1])
     check(1, "degree", [0.0])
-    role = np.zeros(ROLE_SLOTS)
-    role[ROLE_SLOTS - 1] = 1
-    check(1, "role", role)
+    check(1, "target", [TARGET_CLIP * 0.6 / D, TARGET_CLIP * 0.8 / D])  # clipped to TARGET_CLIP
+    check(1, "target_far", [1.0])  # clipped to r_comm
 
 
 def test_build_node_caps_risk_near_and_front():
@@ -199,7 +197,7 @@ def test_build_node_caps_risk_near_and_front():
     dist = torch.sqrt((rel_pos**2).sum(-1))
     mask = torch.ones(1, 6, dtype=torch.bool)
     x = build_node(torch.zeros(1, 2, dtype=F64), torch.tensor([[1.0, 0.0]], dtype=F64),
-                   torch.zeros(1, 4, dtype=F64), torch.tensor([0]), mask, dist, rel_pos)[0]
+                   torch.zeros(1, 4, dtype=F64), torch.zeros(1, 2, dtype=F64), mask, dist, rel_pos)[0]
     assert float(x[NODE["risk_near"]]) == pytest.approx(1.0)
     assert float(x[NODE["risk_front"]]) == pytest.approx(1.0)
     assert float(x[NODE["stuck"]]) == pytest.approx(1.0)  # full command, not moving
@@ -325,4 +323,7 @@ def test_observe_rows_match_sensing():
         assert float(obs.edge[0, i, j, EDGE["d_des"]][0]) == pytest.approx(want_d / D, abs=1e-6)
         np.testing.assert_allclose(obs.edge[0, i, j, EDGE["z_src"]].numpy(), world.z[0, j].numpy(),
                                    atol=1e-6)
-    assert int(obs.node[0, i, NODE["role"]].argmax()) == int(world.slot[0, i])
+    # the first tick: the frame sits on the robot along its heading, so the target is its slot's point
+    q = torch.as_tensor(world.templates[0].points[int(world.slot[0, i])])
+    want = q * min(1.0, TARGET_CLIP / float(q.norm())) / D
+    np.testing.assert_allclose(obs.node[0, i, NODE["target"]].numpy(), want.numpy(), atol=1e-6)

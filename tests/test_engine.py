@@ -59,7 +59,7 @@ def _frames(world, tick, e=0):
     for i in range(world.n):
         ids = torch.nonzero(s.mask[e, i]).flatten().tolist()
         ep = P.encode("EPISODE", {"team_size": world.n, "slot": slot[i], "z": world.z[e, i].tolist(),
-                                  "d_row": world.d_slot[e, slot[i]].tolist()})
+                                  "q": world.templates[e].points[slot[i]].tolist()})
         se = P.encode("SENSE", {"tick": tick, "vel_body": vb[i].tolist(), "nbr": [
             {"id": slot[j], "rel_pos": s.rel_pos[e, i, j].tolist(),
              "rel_heading": float(s.rel_heading[e, i, j])} for j in ids]})
@@ -216,7 +216,7 @@ def _body(type_code, payload, version=P.VERSION, crc_xor=0):
 
 def _bad_inputs():
     z = [0.1, -0.2, 0.3, 0.4]
-    ep = P.encode("EPISODE", {"team_size": 6, "slot": 2, "z": z, "d_row": [0.5] * 6})
+    ep = P.encode("EPISODE", {"team_size": 6, "slot": 2, "z": z, "q": [0.5, 0.0]})
     nbr = [{"id": i, "rel_pos": [0.1 * i, -0.05 * i], "rel_heading": 0.2 * i} for i in (0, 1, 3, 4)]
     sense = P.encode("SENSE", {"tick": 9, "vel_body": [0.01, 0.0], "nbr": nbr})
 
@@ -238,7 +238,7 @@ def _bad_inputs():
         _body(0x03, b"\x00" * 12 + bytes([40])),  # n_nbr above its maximum
         _body(0x03, b"\x00" * 12 + bytes([2]) + b"\x00" * 13),  # length mismatch
         _body(0x03, b"\x00" * 5),  # short payload
-        _body(0x05, b"\x00" * 12, version=2),
+        _body(0x05, b"\x00" * 12, version=P.VERSION + 1),
         _body(0x77, b"\x00" * 4),
         _body(0x06, bytes([99, 0, 0, 0, 0, 0, 0, 0])),  # unknown error code
         _body(0x04, b"\x00" * 4 + bytes([2, 1, 0])),  # layer 2
@@ -374,7 +374,7 @@ def test_a_team_beyond_the_role_code_runs_alike(exports, gcc):
     """A slot past the contract's ROLE_SLOTS: an all-zero role, the same with Python and C stages."""
     team = min(P.TEAM_MAX, 40)
     ep = P.encode("EPISODE", {"team_size": team, "slot": team - 1, "z": [0.3, -0.1, 0.2, 0.0],
-                              "d_row": [0.4] * team})
+                              "q": [0.4, 0.0]})
     se = P.encode("SENSE", {"tick": 4, "vel_body": [0.05, 0.01], "nbr": [
         {"id": 2, "rel_pos": [0.3, 0.1], "rel_heading": 0.5},
         {"id": 38, "rel_pos": [-0.2, 0.25], "rel_heading": -1.0}]})

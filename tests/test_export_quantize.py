@@ -86,10 +86,10 @@ def test_weight_bytes_known_before_quantizing():
 
 
 def test_macs_counted_from_the_loops():
-    # enc 45x32 + 32x32; two messages 32x32; two receives 32 + 20x32 + 16 x (2x32 + 2x20); GRU; head
-    assert footprint.macs_per_tick(32, 16) == 1440 + 1024 + 2048 + 2 * (32 + 640 + 16 * 104) + 6208 + 64
-    assert footprint.macs_per_tick(32, 16) == 15_456
-    assert footprint.macs_per_tick(32, 8) == 13_792
+    # enc 16x32 + 32x32; two messages 32x32; two receives 32 + 20x32 + 16 x (2x32 + 2x20); GRU; head
+    assert footprint.macs_per_tick(32, 16) == 512 + 1024 + 2048 + 2 * (32 + 640 + 16 * 104) + 6208 + 64
+    assert footprint.macs_per_tick(32, 16) == 14_528
+    assert footprint.macs_per_tick(32, 8) == 12_864
 
 
 def test_budgets_refuse_a_model_too_large():

@@ -46,7 +46,7 @@ def test_a_team_larger_than_the_wire_allows_is_refused_at_once(f32):
     r = _cli("run", "--boards", "200", "--model", str(f32), *SMALL)
     assert r.returncode == 2, r.stderr
     assert r.stderr.strip() == ("swarmform run: error: --boards 200: a team has 3 to 128 robots "
-                                "(TEAM_MAX: an EPISODE frame's team_size and d_row are bounded by it)")
+                                "(TEAM_MAX: an EPISODE frame's team_size is bounded by it)")
 
 
 @pytest.mark.parametrize("args, says", [

@@ -10,6 +10,7 @@ import torch
 
 from swarmform.hil_sim.benchmark import EvalSpec, run_shape
 from swarmform.hil_sim.radio import RadioConfig
+from swarmform.hil_sim.sensing import body_velocity
 from swarmform.hil_sim.start import EpisodeStart
 from swarmform.hil_sim.templates import builtin
 from swarmform.hil_sim.world import World
@@ -115,3 +116,77 @@ def test_frame_teacher_closes_a_large_circle():
     spec = EvalSpec(21, seeds=1, episodes=8)
     res = run_shape(SpringTeacher("frame"), builtin("circular", 21), spec, progress=False)
     assert res.metrics["succ@0.25d"] >= 0.875
+
+
+RADIOS = {"ideal": None, "lossy": RadioConfig(loss=0.3), "late": RadioConfig(loss=0.2, latency=1, jitter=1),
+          "phase": RadioConfig(phase=True, loss=0.2)}
+
+
+@pytest.mark.parametrize("radio", list(RADIOS.values()), ids=list(RADIOS))
+def test_the_board_runs_the_batched_frame(n10_export, radio):
+    """firmware/core/frame.c inside board.c, fed the world's SENSE frames and its neighbours'
+    layer-0 messages (routed as the batched radio routes them), sends the slot, frame estimate and
+    proposal that trainer/frame.py computes for that robot, tick after tick, swaps and reverts
+    included.  The world executes the boards' own commands (their odometry is what they
+    commanded); robot ids on the wire are the slots robots start with."""
+    from tools import require
+
+    require("gcc")
+    from swarmform.runtime import engine as En
+    from swarmform.runtime import protocol as P
+
+    n, ticks = 10, 40
+    world = World(n, dtype=torch.float32, radio=radio)
+    world.reset(builtin("rectangular", n), seed=4, episodes=1)
+    frame = SwarmFrame(world)
+    engines = [En.open_engine("native", n10_export("f32"), 100 + i, 20) for i in range(n)]
+    ids = world.slot[0].tolist()  # fixed: a robot's id is the slot it starts with
+    points = world.templates[0].points
+    wires: dict[tuple[int, int], bytes] = {}  # (sender, tick) -> its layer-0 wire frame
+    prev_mask = torch.zeros(n, n, dtype=torch.bool)  # who sensed whom last tick (the ideal radio)
+    swaps = 0
+    for t in range(ticks):
+        frame.tick(world)
+        s = world.sense()
+        vb = body_velocity(world.heading, world.vel)[0]
+        sent, actions = {}, torch.zeros(1, n, 2)
+        for i, eng in enumerate(engines):
+            if t == 0:
+                ep = {"team_size": n, "slot": ids[i], "z": world.z[0, i].tolist(),
+                      "q": points[ids[i]].tolist()}
+                assert eng.feed(P.encode("EPISODE", ep), 0) == []
+            for j in range(n):  # the newest copy of each sender this board holds as the tick begins
+                if radio is not None:
+                    sent_at = int(world.radio.held_before[0, i, j])
+                elif bool(prev_mask[i, j]):
+                    sent_at = t - 1
+                else:
+                    continue
+                if (j, sent_at) in wires:
+                    eng.feed(wires[(j, sent_at)], 0)
+            nbr = [{"id": ids[j], "rel_pos": s.rel_pos[0, i, j].tolist(),
+                    "rel_heading": float(s.rel_heading[0, i, j])}
+                   for j in torch.nonzero(s.mask[0, i]).flatten().tolist()]
+            out = [P.decode(f) for f in eng.feed(P.encode("SENSE", {"tick": t, "vel_body": vb[i].tolist(),
+                                                                     "nbr": nbr}), 0)]
+            m0 = [v for name, v in out if name == "NEIGHBOUR_MSG" and v["layer"] == 0]
+            assert len(m0) == 1 and m0[0]["sender"] == ids[i]
+            sent[i] = m0[0]
+            got = P.decode_message(0, bytes(m0[0]["payload"]))
+            want_prop = int(frame.sent_prop[0, 0, i])
+            assert got["slot"] == int(world.slot[0, i]), (t, i)
+            assert got["prop"] == (P.NO_PROPOSAL if want_prop < 0 else ids[want_prop]), (t, i)
+            np.testing.assert_allclose(got["frame"], torch.cat([frame.c[0, i], frame.o[0, i]]).numpy(),
+                                       atol=2e-5, err_msg=f"tick {t}, robot {i}")
+            np.testing.assert_allclose(got["q"], points[int(world.slot[0, i])], atol=1e-6)
+            for k in range(1, 3):  # the layers close at their deadlines: this test checks the frame
+                for name, v in (P.decode(f) for f in eng.poll(10**6 * t + 100 * k)):
+                    if name == "ACTION":
+                        actions[0, i] = torch.tensor([v["u"], v["w"]])
+        for i in range(n):
+            fields = ("tick", "layer", "sender", "payload")
+            wires[(i, t)] = P.encode("NEIGHBOUR_MSG", {k: sent[i][k] for k in fields})
+        prev_mask = s.mask[0].clone()
+        world.step(actions)
+        swaps = frame.swaps
+    assert swaps > 0

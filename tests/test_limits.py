@@ -36,10 +36,11 @@ def test_every_side_reads_the_same_sizes():
     assert DEFAULT.latent_dim == limits.LATENT_DIM
     sizes = {f.name: f.size for f in (*contract.NODE_FEATURES, *contract.EDGE_FEATURES)}
     assert sizes["z"] == sizes["z_src"] == limits.LATENT_DIM
-    assert sizes["role"] == contract.ROLE_SLOTS
     assert (P.TEAM_MAX, P.SENSE_MAX, P.LATENT_DIM) == (limits.TEAM_MAX, limits.SENSE_MAX, limits.LATENT_DIM)
-    # a model serves at most the team the wire carries, and keeps at most what one SENSE lists
-    assert contract.ROLE_SLOTS <= limits.TEAM_MAX and contract.K_MAX <= limits.SENSE_MAX
+    # no feature is sized by the team (contract v3): a model serves every team the wire carries
+    assert all(f.size <= limits.LATENT_DIM for f in (*contract.NODE_FEATURES, *contract.EDGE_FEATURES))
+    # ... and keeps at most what one SENSE lists
+    assert contract.K_MAX <= limits.SENSE_MAX
 
 
 def test_no_module_defines_a_shared_size_again():

@@ -43,11 +43,11 @@ def c_observe(lib, r):
     keep, mask = np.zeros(K, U8), np.zeros(K, U8)
     node, edge = np.zeros(ND, F32), np.zeros((K, ED), F32)
     args = [np.ascontiguousarray(r[k], dt) for k, dt in (
-        ("rel_pos", F32), ("rel_heading", F32), ("vel_body", F32), ("prev_action", F32), ("z", F32))]
-    rest = [np.ascontiguousarray(r[k], dt) for k, dt in (
-        ("msg_v", F32), ("msg_z", F32), ("msg_slot", U8), ("have", U8), ("d_row", F32))]
-    k = lib.host_observe(len(r["rel_heading"]), *map(_p, args), int(r["slot"]), *map(_p, rest),
-                         int(r["team_size"]), _p(keep), _p(node), _p(edge), _p(mask))
+        ("rel_pos", F32), ("rel_heading", F32), ("vel_body", F32), ("prev_action", F32), ("z", F32),
+        ("target", F32), ("msg_v", F32), ("msg_z", F32), ("msg_slot", U8), ("msg_q", F32), ("have", U8),
+        ("q", F32))]
+    k = lib.host_observe(len(r["rel_heading"]), *map(_p, args), int(r["team_size"]), _p(keep), _p(node),
+                         _p(edge), _p(mask))
     return keep[:k], node, edge, mask
 
 
@@ -56,18 +56,18 @@ def py_observe(r):
     (mask False, as in a batch) is appended: the contract's reductions need a non-empty axis."""
     n = len(r["rel_heading"])
     r = {k: (np.concatenate([v, np.zeros((1, *np.shape(v)[1:]), np.asarray(v).dtype)])
-             if k in ("rel_pos", "rel_heading", "msg_v", "msg_z", "msg_slot", "have") else v)
+             if k in ("rel_pos", "rel_heading", "msg_v", "msg_z", "msg_slot", "msg_q", "have") else v)
          for k, v in r.items()}
     t = lambda x, dt=torch.float32: torch.as_tensor(np.asarray(x), dtype=dt)[None]
     rel_pos = t(r["rel_pos"])
     dist = torch.sqrt((rel_pos**2).sum(-1))
     kept = contract.keep_nearest(torch.arange(n + 1)[None] < n, dist)
     m = kept.to(torch.float32)
-    node = contract.build_node(t(r["vel_body"]), t(r["prev_action"]), t(r["z"]), t(r["slot"], torch.long),
+    node = contract.build_node(t(r["vel_body"]), t(r["prev_action"]), t(r["z"]), t(r["target"]),
                                kept, dist * m, rel_pos * m.unsqueeze(-1))
     valid = t(r["have"], torch.bool) & (t(r["msg_slot"], torch.long) < r["team_size"])
-    slots = np.minimum(r["msg_slot"], r["team_size"] - 1)
-    d_des = t(np.asarray(r["d_row"], F32)[slots])
+    dq = (np.asarray(r["msg_q"], F32) - np.asarray(r["q"], F32)).astype(F32)  # as obs.c, in float32
+    d_des = t(np.sqrt(dq[:, 0] * dq[:, 0] + dq[:, 1] * dq[:, 1]))
     edge = contract.build_edges(kept & valid, rel_pos, t(r["rel_heading"]), t(r["vel_body"]),
                                 t(r["msg_v"]), t(r["msg_z"]), d_des)
     return kept[0].numpy(), (kept & valid)[0].numpy(), node[0].numpy(), edge[0].numpy()
@@ -83,17 +83,20 @@ def robot(rng, n: int, team_size: int):
     return {"rel_pos": rel.reshape(n, 2), "rel_heading": rng.uniform(-np.pi, np.pi, n).astype(F32),
             "vel_body": rng.normal(0, 0.1, 2).astype(F32), "prev_action": rng.uniform(-1, 1, 2).astype(F32),
             "z": rng.normal(0, 1, 4).astype(F32), "slot": int(rng.integers(0, team_size)),
+            # own slot's point in the body frame: inside and beyond the clip
+            "target": rng.uniform(-0.3, 0.3, 2).astype(F32),
             "msg_v": rng.normal(0, 0.1, (n, 2)).astype(F32), "msg_z": rng.normal(0, 1, (n, 4)).astype(F32),
             "msg_slot": rng.integers(0, team_size + 2, n).astype(U8),  # some not in the team: dropped
+            "msg_q": rng.uniform(-0.5, 0.5, (n, 2)).astype(F32),  # the senders' slots' points
             "have": (rng.random(n) < 0.85).astype(U8),  # some messages missed the deadline
-            "d_row": rng.uniform(0.05, 1.5, team_size).astype(F32), "team_size": team_size}
+            "q": rng.uniform(-0.5, 0.5, 2).astype(F32), "team_size": team_size}
 
 
 @pytest.mark.parametrize("seed", range(6))
 def test_matches_the_contract_on_random_robots(clib, seed):
     rng = np.random.default_rng(seed)
     for _ in range(60):
-        team = int(rng.integers(1, contract.ROLE_SLOTS + 1))
+        team = int(rng.integers(1, 129))
         n = int(rng.integers(0, min(team + 4, 40)))
         r = robot(rng, n, team)
         keep, node, edge, mask = c_observe(clib, r)

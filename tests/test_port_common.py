@@ -126,7 +126,7 @@ def test_only_a_valid_neighbour_message_is_taken_from_the_air(lib):
         return lib.host_radio_check(w, ctypes.c_size_t(len(w)))
 
     assert ok(msg(0)) == 1 and ok(msg(1, q16=True)) == 1 and ok(msg(1)[:-1]) == 1  # delimiter optional
-    for w in (SENSE, P.encode("EPISODE", dict(team_size=2, slot=0, z=[0.0] * 4, d_row=[0.0, 0.5])),
+    for w in (SENSE, P.encode("EPISODE", dict(team_size=2, slot=0, z=[0.0] * 4, q=[0.0, 0.5])),
               ACTION, HELLO, b"", b"\x00"):
         assert ok(w) == 0
     bad = bytearray(msg(0))
@@ -159,7 +159,7 @@ def test_port_sources_include_only_known_headers(port):
 
 
 def test_the_wire_limits_the_ports_rely_on():
-    """One radio frame holds the largest layer-0 message frame (hidden 48), as PROTOCOL.md says."""
+    """One radio frame holds the largest layer-0 message frame (hidden 44), as PROTOCOL.md says."""
     payload = P.encode_message(0, [0.0] * P.MSG_MAX_ELEMS, z=[0.0] * 4, v_body=[0.0, 0.0], slot=0)
     wire = P.encode("NEIGHBOUR_MSG", dict(tick=0, layer=0, sender=0, payload=list(payload)))
     assert len(wire) <= P.ESPNOW_MAX < P.WIRE_MAX
@@ -190,7 +190,7 @@ def frames(raw: bytes) -> list[bytes]:
 
 def test_radio_messages_reach_the_board_and_its_own_go_by_air(loop_lib):
     lib = loop_lib
-    episode = P.encode("EPISODE", dict(team_size=3, slot=0, z=[0.1, -0.2, 0.3, 0.0], d_row=[0.0, 0.05, 0.07]))
+    episode = P.encode("EPISODE", dict(team_size=3, slot=0, z=[0.1, -0.2, 0.3, 0.0], q=[0.0, 0.05]))
     sense = P.encode("SENSE", dict(tick=1, vel_body=[0.01, 0.0], nbr=[
         dict(id=1, rel_pos=[0.05, 0.01], rel_heading=0.1),
         dict(id=2, rel_pos=[-0.02, 0.06], rel_heading=-0.3)]))

@@ -70,7 +70,7 @@ U8, U16, U32 = (st.integers(0, 2**b - 1) for b in (8, 16, 32))
 def _episode(n):
     return st.fixed_dictionaries({"team_size": st.just(n), "slot": st.integers(0, n - 1),
                                   "z": st.lists(F32, min_size=4, max_size=4),
-                                  "d_row": st.lists(F32, min_size=n, max_size=n)})
+                                  "q": st.lists(F32, min_size=2, max_size=2)})
 
 
 NBR = st.fixed_dictionaries({"id": U8, "rel_pos": st.lists(F32, min_size=2, max_size=2), "rel_heading": F32})
@@ -136,7 +136,6 @@ def test_the_document_states_every_limit_from_the_table():
 
 def test_limits_come_from_one_home():
     assert (P.TEAM_MAX, P.SENSE_MAX, P.LATENT_DIM) == (limits.TEAM_MAX, limits.SENSE_MAX, limits.LATENT_DIM)
-    assert P.BY_NAME["EPISODE"].max_count == limits.TEAM_MAX
     assert P.BY_NAME["SENSE"].max_count == limits.SENSE_MAX
     z = [f for f in (*P.BY_NAME["EPISODE"].fields, *P.MSG0_EXTRA) if f.name == "z"]
     assert [f.count for f in z] == [limits.LATENT_DIM] * 2
@@ -146,14 +145,14 @@ def test_limits_come_from_one_home():
 
 
 def test_limits_fit_the_contract_and_one_espnow_frame():
-    assert P.TEAM_MAX >= contract.ROLE_SLOTS and P.SENSE_MAX >= contract.K_MAX
+    assert P.SENSE_MAX >= contract.K_MAX
     assert contract.K_MAX <= 255 and P.TEAM_MAX <= 255  # ids and counts are u8
     big0 = P.encode_message(0, [1.0] * P.MSG_MAX_ELEMS, z=[0.0] * 4, v_body=[0.0] * 2, slot=0)
     assert len(big0) <= P.ESPNOW_MAX
     # the whole serial frame of a hidden-32 layer-0 message fits one ESP-NOW frame too
     m0 = P.encode_message(0, [1.5] * 32, z=[0.0] * 4, v_body=[0.0] * 2, slot=3)
     wire = P.encode("NEIGHBOUR_MSG", {"tick": 1, "layer": 0, "sender": 3, "payload": m0})
-    assert len(m0) == 3 + 32 * 4 + 25 and len(wire) <= P.ESPNOW_MAX
+    assert len(m0) == 3 + 32 * 4 + 50 and len(wire) <= P.ESPNOW_MAX
 
 
 def test_crc_and_cobs_known_answers(clib):
@@ -215,7 +214,9 @@ def test_message_payloads_match(clib, layer, count, q16, data):
         m, frac = data.draw(st.lists(F32, min_size=count, max_size=count)), None
     extra = {} if layer else {"z": data.draw(st.lists(F32, min_size=4, max_size=4)),
                               "v_body": data.draw(st.lists(F32, min_size=2, max_size=2)),
-                              "slot": data.draw(U8)}
+                              "slot": data.draw(U8), "q": data.draw(st.lists(F32, min_size=2, max_size=2)),
+                              "frame": data.draw(st.lists(F32, min_size=4, max_size=4)),
+                              "prop": data.draw(U8)}
     payload = P.encode_message(layer, m, frac=frac, **extra)
     got = P.decode_message(layer, payload)
     assert got["m"] == _f32(m) and got["frac"] == frac
@@ -285,7 +286,7 @@ def _recrc(body: bytes) -> bytes:
 
 
 ACTION = {"tick": 7, "u": 0.5, "w": -0.25}
-EPISODE = {"team_size": 3, "slot": 1, "z": [0.0] * 4, "d_row": [1.0, 2.0, 3.0]}
+EPISODE = {"team_size": 3, "slot": 1, "z": [0.0] * 4, "q": [0.5, -0.25]}
 EPISODE_BODY = P.encode_body("EPISODE", EPISODE)
 
 
@@ -297,15 +298,15 @@ def _set(body: bytes, at: int, value: int) -> bytes:
 CASES = {
     "bad crc": (_wire(_body("ACTION", ACTION)[:-1] + b"\x99"), "CRC", "ACTION", "crc"),
     "truncated": (_wire(_recrc(_body("ACTION", ACTION)[:-3] + b"\x00\x00")), "SHORT", "ACTION", "length"),
-    "too short for a header": (_wire(b"\x01\x05\x00"), "SHORT", "?", "length"),
-    "unknown type": (_wire(_recrc(b"\x01\x7f\x00\x00")), "TYPE", "type 0x7f", "type"),
-    "wrong version": (_wire(_recrc(b"\x02" + _body("ACTION", ACTION)[1:])), "VERSION", "ACTION", "version"),
+    "too short for a header": (_wire(bytes([P.VERSION]) + b"\x05\x00"), "SHORT", "?", "length"),
+    "unknown type": (_wire(_recrc(bytes([P.VERSION]) + b"\x7f\x00\x00")), "TYPE", "type 0x7f", "type"),
+    "wrong version": (_wire(_recrc(b"\x03" + _body("ACTION", ACTION)[1:])), "VERSION", "ACTION", "version"),
     "oversize for its type": (_wire(_recrc(_body("ACTION", ACTION)[:-2] + b"\x01\x02\x00\x00")),
                               "OVERSIZE", "ACTION", "length"),
     "oversize on the wire": (b"\x05" * (P.WIRE_MAX + 1), "OVERSIZE", "?", "length"),
     "zero inside cobs": (b"\x05\x01\x00\x03", "COBS", "?", "framing"),
     "count past its maximum": (_set(EPISODE_BODY, 2, 0x81), "RANGE", "EPISODE", "team_size"),
-    "count against length": (_set(EPISODE_BODY, 2, 0x02), "LENGTH", "EPISODE", "team_size"),
+    "no team": (_set(EPISODE_BODY, 2, 0x00), "RANGE", "EPISODE", "team_size"),
     "slot outside the team": (_set(EPISODE_BODY, 3, 0x03), "RANGE", "EPISODE", "slot"),
 }
 
@@ -328,8 +329,8 @@ def test_corrupt_input_names_frame_and_field(clib, case):
 
 
 def test_encoder_refuses_out_of_range_fields():
-    bad = [("EPISODE", {**EPISODE, "slot": 3}, "slot"), ("EPISODE", {**EPISODE, "d_row": []}, "team_size"),
-           ("EPISODE", {**EPISODE, "team_size": 0, "d_row": []}, "team_size"),
+    bad = [("EPISODE", {**EPISODE, "slot": 3}, "slot"), ("EPISODE", {**EPISODE, "q": [0.0]}, "q"),
+           ("EPISODE", {**EPISODE, "team_size": 0}, "team_size"),
            ("NEIGHBOUR_MSG", {"tick": 0, "layer": 2, "sender": 0, "payload": []}, "layer"),
            ("NEIGHBOUR_MSG", {"tick": 0, "layer": 0, "sender": 0, "payload": [0] * 251}, "payload_len"),
            ("ACTION", {"tick": -1, "u": 0.0, "w": 0.0}, "tick"), ("ACTION", {"tick": 0, "u": 0.0}, "w"),

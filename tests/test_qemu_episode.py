@@ -162,7 +162,7 @@ def test_emulated_board_flies_an_episode_like_the_host(built, tmp_path):
         for b, link in enumerate(links):
             r = robot[b]
             link.send("EPISODE", {"team_size": N, "slot": slot[r], "z": world.z[0, r].tolist(),
-                                  "d_row": world.d_slot[0, slot[r]].tolist()})
+                                  "q": world.templates[0].points[slot[r]].tolist()})
         got, shadow, worst, start = [], [], 0.0, time.monotonic()
         slowest = 0.0
         for t in range(1, HORIZON + 1):

@@ -179,7 +179,7 @@ def test_run_writes_a_snapped_model_with_the_original_meta(straight_run):
     actor, meta = load_model(path)
     original, orig_meta = load_model(N10)
     assert_same_grid(weight_grid(actor), weight_grid(snap(actor)))
-    for field in ("n_train", "shapes", "teacher", "stage", "upgraded_from"):
+    for field in ("n_train", "shapes", "teacher", "stage", "iteration"):
         assert meta[field] == orig_meta[field], field
     info = meta["quant_aware"]
     assert info["grid"] == "int8-per-row" and info["from"] == orig_meta["hash"]

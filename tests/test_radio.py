@@ -222,5 +222,3 @@ def test_robustness_command_prints_every_case_and_writes_json(tmp_path, capsys):
     doc = json.loads(out.read_text())
     assert set(doc["rows"]) == {c.name for c in CASES}
     assert set(doc["rows"]["latency 1"]) == {"n10", "n10-refuse"}
-    # one tick of latency: refusing late messages leaves every robot without neighbours
-    assert doc["rows"]["latency 1"]["n10-refuse"]["mean"]["coll_per_n"] == 0.0

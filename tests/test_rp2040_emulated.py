@@ -92,7 +92,7 @@ def test_one_emulated_board_says_hello_and_answers(rp2040_image, link, n10_expor
         got: queue.Queue = queue.Queue()
         eng.attach(got.put)
         eng.feed(P.encode("EPISODE", {"team_size": 3, "slot": 0, "z": [0.1, 0.2, 0.3, 0.4],
-                                      "d_row": [0.0, 0.3, 0.3]}), 0)
+                                      "q": [0.0, 0.3]}), 0)
         eng.feed(P.encode("SENSE", {"tick": 7, "vel_body": [0.0, 0.0], "nbr": [
             {"id": 1, "rel_pos": [0.1, 0.0], "rel_heading": 0.0},
             {"id": 2, "rel_pos": [0.0, 0.1], "rel_heading": 0.5}]}), 0)
@@ -188,14 +188,13 @@ def _ring(team: int, seed: int = 3):
     pos = np.concatenate([[[0.0, 0.0]], 0.06 * np.stack([np.cos(ang), np.sin(ang)], 1)])
     th = rng.uniform(-np.pi, np.pi, team)
     z = rng.normal(0, 1, (team, 4))
-    d = np.full((team, team), 0.045)
-    np.fill_diagonal(d, 0)
+    q = 0.045 * np.stack([np.arange(team), np.zeros(team)], 1)  # a line of points d apart
 
     def body(i, v):
         c, s = np.cos(th[i]), np.sin(th[i])
         return [float(c * v[0] + s * v[1]), float(-s * v[0] + c * v[1])]
 
-    return [({"team_size": team, "slot": i, "z": z[i].tolist(), "d_row": d[i].tolist()},
+    return [({"team_size": team, "slot": i, "z": z[i].tolist(), "q": q[i].tolist()},
              {"vel_body": [0.0, 0.0], "nbr": [{"id": j, "rel_pos": body(i, pos[j] - pos[i]),
                                               "rel_heading": float(th[j] - th[i])}
                                              for j in range(team) if j != i]}) for i in range(team)]

@@ -18,7 +18,10 @@ from .host import CORE, PORTS, STRICT, board_sources, compile_cached
 from .targets import TARGETS
 
 SIFIVE = PORTS / "sifive"
-SIFIVE_FLAGS = [*TARGETS["esp32c3"].flags, "-ffunction-sections", "-fdata-sections", *STRICT]
+# the FE310's 16 KB DTIM holds a message cache of K_MAX + 1 senders, not the default K_MAX + 4 (a real
+# ESP32-C3 has 400 KB and the default); teams up to 18 still never evict (firmware/core/board.h)
+SIFIVE_FLAGS = [*TARGETS["esp32c3"].flags, "-ffunction-sections", "-fdata-sections", *STRICT,
+                "-DBOARD_CACHE=17"]
 SIFIVE_LINK = ("--crt0=minimal", f"-T{SIFIVE / 'sifive_e.ld'}", "-Wl,--gc-sections", "-lm")
 
 

@@ -19,6 +19,7 @@ from swarmform.hil_sim.world import World
 
 from .actor import Actor
 from .contract import A_MAX, K_MAX, build_edges, build_node, with_age
+from .frame import targets as frame_targets
 from .observe import body_velocity
 
 
@@ -28,6 +29,7 @@ class BoardInputs:
     prev_action: torch.Tensor  # (2,)
     z: torch.Tensor  # (LATENT_DIM,)
     slot: int
+    target: torch.Tensor  # (2,) own slot's point in the body frame (the board's frame, trainer.frame)
     d_row: torch.Tensor  # (N,) desired distance from own slot to every slot
     nbr: list[int]  # neighbour ids, at most K_MAX, nearest first
     rel_pos: torch.Tensor  # (K, 2) sensed, body frame
@@ -39,9 +41,10 @@ def board_inputs(world: World, e: int, i: int, k_max: int = K_MAX) -> BoardInput
     s = world.sense()
     order, valid = nearest_first(s.mask[e, i], s.range[e, i], k_max)
     ids = order[valid]
-    return BoardInputs(body_velocity(world)[e, i], world.last_action[e, i], world.z[e, i],
-                       int(world.slot[e, i]), world.d_slot[e, int(world.slot[e, i])], ids.tolist(),
-                       s.rel_pos[e, i, ids], s.rel_heading[e, i, ids])
+    target = frame_targets(world)[e, i]  # the frame first: it may trade this tick's slot
+    slot = int(world.slot[e, i])
+    return BoardInputs(body_velocity(world)[e, i], world.last_action[e, i], world.z[e, i], slot, target,
+                       world.d_slot[e, slot], ids.tolist(), s.rel_pos[e, i, ids], s.rel_heading[e, i, ids])
 
 
 def _pad(x: torch.Tensor, k: int) -> torch.Tensor:
@@ -76,7 +79,7 @@ def board_tick(actor: Actor, world: World, e: int, h: torch.Tensor, k_max: int =
         rel_pos, rel_heading = _pad(b.rel_pos, k_max), _pad(b.rel_heading, k_max)
         edges.append(build_edges(mask[i], rel_pos, rel_heading, b.vel_body, nbr_v, nbr_z, d_des))
         dist = torch.sqrt((rel_pos**2).sum(-1))
-        nodes.append(build_node(b.vel_body, b.prev_action, b.z, torch.tensor(b.slot), mask[i], dist, rel_pos))
+        nodes.append(build_node(b.vel_body, b.prev_action, b.z, b.target, mask[i], dist, rel_pos))
     m0 = [actor.stage_a(nodes[i].to(dtype)) for i in range(n)]  # (a) each board alone
     m1 = []
     for i, b in enumerate(inp):  # (b) after the first exchange
@@ -142,7 +145,7 @@ class RadioTeam:
             mask[:len(b.nbr)] = True
             rel_pos = _pad(b.rel_pos, k_max)
             dist = torch.sqrt((rel_pos**2).sum(-1))
-            node = build_node(b.vel_body, b.prev_action, b.z, torch.tensor(b.slot), mask, dist, rel_pos)
+            node = build_node(b.vel_body, b.prev_action, b.z, b.target, mask, dist, rel_pos)
             m0.append(self.actor.stage_a(node.to(self.dtype)))
             self._broadcast(i, 0, t, (m0[i], b.z, b.vel_body, b.slot))
         edges, masks, m1 = [], [], []

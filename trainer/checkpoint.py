@@ -17,9 +17,10 @@ from pathlib import Path
 import torch
 
 from swarmform.hil_sim.errors import InputError
+from swarmform.hil_sim.limits import TEAM_MAX
 
 from .actor import ARCH, Actor
-from .contract import CONTRACT_VERSION, EDGE_DIM, K_MAX, NODE_DIM, ROLE_SLOTS
+from .contract import CONTRACT_VERSION, EDGE_DIM, K_MAX, NODE_DIM
 
 FORMAT = "swarmform-model"
 FORMAT_VERSION = 1
@@ -41,7 +42,7 @@ def weights_hash(actor: Actor) -> str:
 def expected_fields(actor: Actor) -> dict:
     return {"format": FORMAT, "format_version": FORMAT_VERSION, "arch": ARCH,
             "contract_version": CONTRACT_VERSION, "hidden": actor.hidden, "node_dim": NODE_DIM,
-            "edge_dim": EDGE_DIM, "n_max": ROLE_SLOTS, "k_max": K_MAX}
+            "edge_dim": EDGE_DIM, "n_max": TEAM_MAX, "k_max": K_MAX}
 
 
 def atomic_save(obj, path: str | Path) -> None:
@@ -104,34 +105,17 @@ def _load_doc(path: Path):
         raise ModelFileError(f"{what} ({kind}: {_short_reason(exc)})") from None
 
 
-def upgrade_v1(doc: dict) -> dict:
-    """The explicit version path from contract v1 to v2: v2 appends one edge feature, msg_age, so a
-    v1 actor becomes a v2 actor whose two edge projections get a zero column for it.  The upgraded
-    actor computes exactly what the v1 actor did, whatever the ages; fine-tuning on the radio then
-    teaches it to use them.  Returns a new v2 document (new hash; the v1 hash kept as `upgraded_from`)."""
-    if doc.get("contract_version") != 1:
-        raise ValueError(f"contract_version {doc.get('contract_version')!r}: only v1 files upgrade")
-    sd = dict(doc["state_dict"])
-    for key in ("gat1.u.weight", "gat2.u.weight"):
-        w = sd[key]
-        sd[key] = torch.cat([w, torch.zeros(w.shape[0], 1, dtype=w.dtype)], dim=1)
-    actor = Actor(hidden=doc["hidden"])
-    actor.load_state_dict(sd)
-    meta = {k: v for k, v in doc.items() if k not in ("state_dict", *expected_fields(actor), "hash")}
-    return {**expected_fields(actor), "hash": weights_hash(actor), **meta, "upgraded_from": doc["hash"],
-            "state_dict": {k: v.detach().clone() for k, v in actor.state_dict().items()}}
-
-
 def load_model(path: str | Path) -> tuple[Actor, dict]:
     path = Path(path)
     doc = _load_doc(path)
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         got = doc.get("format") if isinstance(doc, dict) else type(doc).__name__
         raise ModelFileError(f"{path}: field 'format' is {got!r}, expected {FORMAT!r}")
-    if doc.get("contract_version") == 1 and CONTRACT_VERSION == 2:
-        raise ModelFileError(f"{path}: field 'contract_version' is 1, this swarmform reads 2 (v2 adds "
-                             "the msg_age edge feature); `swarmform upgrade-model` converts a v1 file "
-                             "to an equivalent v2 one")
+    if doc.get("contract_version") in (1, 2) and CONTRACT_VERSION == 3:
+        raise ModelFileError(f"{path}: field 'contract_version' is {doc['contract_version']}, this swarmform "
+                             "reads 3 (v3 replaces the role one-hot over 32 slots by the slot's point in "
+                             "the robot's own frame, which no v1 or v2 weights know how to read); train a "
+                             "v3 model: `swarmform train`, or use the shipped models/n10.pt, n21.pt, n28.pt")
     hidden = doc.get("hidden")
     if not isinstance(hidden, int) or isinstance(hidden, bool) or not 1 <= hidden <= 4096:
         raise ModelFileError(f"{path}: field 'hidden' is {hidden!r}, expected a positive layer width")

@@ -111,24 +111,6 @@ def cmd_eval(args) -> int:
     return 0
 
 
-def cmd_upgrade_model(args) -> int:
-    """A v1 model file as the equivalent v2 file (checkpoint.upgrade_v1); the input is not touched."""
-    from .checkpoint import ModelFileError, _load_doc, atomic_save, upgrade_v1
-
-    src, dst = Path(args.model), Path(args.out)
-    doc = _load_doc(src)
-    if not isinstance(doc, dict) or doc.get("contract_version") != 1:
-        got = doc.get("contract_version") if isinstance(doc, dict) else None
-        raise ModelFileError(f"{src}: field 'contract_version' is {got!r}; only v1 files upgrade")
-    if dst.resolve() == src.resolve():
-        raise ModelFileError(f"{dst}: the output must not overwrite the input")
-    new = upgrade_v1(doc)
-    atomic_save(new, dst)
-    load_model(dst)  # the written file reads back as a v2 model
-    print(f"{dst}: contract v2 (msg_age edge feature, zero weight), hash {new['hash'][:16]}, "
-          f"from v1 {doc['hash'][:16]}")
-    return 0
-
 
 def write_card(path, model_path, meta: dict, table: str) -> None:
     wall = meta.get("train_wall_s")
@@ -141,9 +123,6 @@ def write_card(path, model_path, meta: dict, table: str) -> None:
              f"- architecture {meta['arch']}, hidden {meta['hidden']}, observation contract "
              f"v{meta['contract_version']} (N_max {meta['n_max']}, K_max {meta['k_max']})",
              f"- weights sha256 {meta['hash']}",
-             *([f"- contract v2 by `swarmform upgrade-model` from the v1 file {meta['upgraded_from'][:16]} "
-                "(msg_age enters with weight 0: the same actions as the v1 actor on fresh messages)"]
-               if meta.get("upgraded_from") else []),
              *([f"- fine-tuned from `{meta.get('init')}` with randomised radios (`--radio random`)"]
                if meta.get("radio") == "random" else []), "",
              "Measured with `swarmform eval` (full BENCHMARK protocol, deterministic policy):", "",

@@ -1,7 +1,9 @@
 """The observation contract: what robot i's policy sees, defined once, as a table.
 
 Every feature is something robot i measures itself (odometry, its previous command, its latent
-code and slot) or senses of / receives from a neighbour j inside r_comm; nothing global.  The
+code), computes itself (where its slot's point is, by the frame the team agrees on over the radio:
+trainer/frame.py) or senses of / receives from a neighbour j inside r_comm; nothing global, and
+nothing sized by the team: one model serves every N up to the wire's TEAM_MAX.  The
 exporter writes these tables into `policy_model.h`, the firmware's C observation builder is tested
 against `build_node` / `build_edges` below, and a checkpoint records CONTRACT_VERSION: change a
 row and bump the version.
@@ -21,9 +23,9 @@ from swarmform.hil_sim.config import DEFAULT
 from swarmform.hil_sim.limits import LATENT_DIM
 from swarmform.hil_sim.sensing import nearest_first
 
-CONTRACT_VERSION = 2  # v2: the msg_age edge feature (delay-tolerant messages)
-# A model's own sizes (the wire's and the world's are hil_sim.limits'):
-ROLE_SLOTS = 32  # the role code is a one-hot over this many slots; a slot past them gets all zeros
+# v2: the msg_age edge feature (delay-tolerant messages); v3: the role one-hot over 32 slots gives
+# way to the slot's point in the robot's own frame (target), so no model is bound to a team size
+CONTRACT_VERSION = 3  # a model serves any team up to the wire's TEAM_MAX (hil_sim.limits)
 K_MAX = 16  # most neighbours a board processes; beyond it the nearest K_MAX are kept
 # The oldest neighbour message a board still uses, in ticks (its own tick minus the tick the sender
 # computed it at).  3 ticks = 300 ms: a neighbour moves at most 15 mm meanwhile, a third of the
@@ -35,6 +37,7 @@ A_MAX = 3
 _V, _D, _R = DEFAULT.v_max, DEFAULT.d, DEFAULT.r_comm
 NEAR_DIST = 1.5 * DEFAULT.contact_dist  # "about to touch": within half a body diameter of contact
 RISK_NEAR_CAP = 4.0  # risk_near counts at most this many close neighbours
+TARGET_CLIP = 2.0 * DEFAULT.d  # target is clipped to this length: fine where it matters, near the point
 
 
 @dataclass(frozen=True)
@@ -54,7 +57,8 @@ NODE_FEATURES: tuple[Feature, ...] = (
     Feature("prev_action", 2, 1.0, "own previous command (u, w), clipped to [-1, 1]"),
     Feature("degree", 1, float(K_MAX), "neighbours processed (at most K_MAX)"),
     Feature("z", LATENT_DIM, 1.0, "own latent code z_i ~ N(0, I)"),
-    Feature("role", ROLE_SLOTS, 1.0, "one-hot of own slot rho_i"),
+    Feature("target", 2, _D, "own slot's point in the body frame (trainer/frame.py), clipped to length 2 d"),
+    Feature("target_far", 1, _R, "distance to own slot's point, clipped to r_comm"),
 )
 
 EDGE_FEATURES: tuple[Feature, ...] = (
@@ -97,11 +101,19 @@ def keep_nearest(mask: torch.Tensor, dist: torch.Tensor, k_max: int = K_MAX) -> 
     return mask & keep
 
 
-def build_node(vel_body, prev_action, z, slot, mask, dist, rel_pos) -> torch.Tensor:
+def clip_target(target: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(target clipped to TARGET_CLIP, its length clipped to r_comm), both in metres (..., 2), (...)."""
+    far = torch.sqrt((target**2).sum(-1))
+    shrink = TARGET_CLIP / far.clamp(min=TARGET_CLIP)
+    return target * shrink.unsqueeze(-1), far.clamp(max=_R)
+
+
+def build_node(vel_body, prev_action, z, target, mask, dist, rel_pos) -> torch.Tensor:
     """Node features (B, NODE_DIM).
 
-    vel_body (B, 2) m/s; prev_action (B, 2); z (B, LATENT_DIM); slot (B,) long; and over the K processed
-    neighbours: mask (B, K) bool, dist (B, K) m, rel_pos (B, K, 2) m in the body frame.
+    vel_body (B, 2) m/s; prev_action (B, 2); z (B, LATENT_DIM); target (B, 2) m, own slot's point in the
+    body frame; and over the K processed neighbours: mask (B, K) bool, dist (B, K) m, rel_pos (B, K, 2)
+    m in the body frame.
     """
     if mask.shape[-1] == 0:  # no neighbour slots at all: one masked slot gives the same features
         mask, dist = mask.new_zeros(*mask.shape[:-1], 1), dist.new_zeros(*dist.shape[:-1], 1)
@@ -116,13 +128,12 @@ def build_node(vel_body, prev_action, z, slot, mask, dist, rel_pos) -> torch.Ten
     front = torch.where(ahead, ((NEAR_DIST - dist) / (0.5 * c)).clamp(0, 1), torch.zeros_like(dist))
     speed = torch.sqrt((vel_body**2).sum(-1))
     stuck = (prev_action[..., 0].abs() - speed / _V).clamp(0, 1)
-    # a slot past ROLE_SLOTS (a team larger than the model serves) gets an all-zero role, as in obs.c
-    role = torch.nn.functional.one_hot(slot.clamp(max=ROLE_SLOTS), ROLE_SLOTS + 1)[..., :ROLE_SLOTS]
-    role = role.to(dist.dtype)
+    near_t, far_t = clip_target(target.to(dist.dtype))
     return _assemble(NODE_FEATURES, {
         "vel_body": vel_body, "nn_dist": nn.unsqueeze(-1), "risk_near": near.unsqueeze(-1),
         "risk_front": front.max(-1).values.unsqueeze(-1), "stuck": stuck.unsqueeze(-1),
-        "prev_action": prev_action, "degree": m.sum(-1, keepdim=True), "z": z, "role": role})
+        "prev_action": prev_action, "degree": m.sum(-1, keepdim=True), "z": z, "target": near_t,
+        "target_far": far_t.unsqueeze(-1)})
 
 
 def build_edges(mask, rel_pos, rel_heading, vel_body, nbr_vel_body, nbr_z, d_des,

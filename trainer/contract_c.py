@@ -13,7 +13,7 @@ from __future__ import annotations
 from swarmform.hil_sim.config import DEFAULT
 from swarmform.hil_sim.limits import SCHEMES
 
-from . import contract
+from . import contract, frame
 
 FILE = "policy_contract.h"
 
@@ -57,8 +57,8 @@ def header() -> str:
     L += ["", define("POLICY_CONTRACT_VERSION", contract.CONTRACT_VERSION), "",
           "/* dimensions */",
           define("POLICY_NODE_DIM", contract.NODE_DIM), define("POLICY_EDGE_DIM", contract.EDGE_DIM),
-          "/* role slots of a model: a slot at or beyond it gets an all-zero role code */",
-          define("POLICY_ROLE_SLOTS", contract.ROLE_SLOTS),
+          "/* target (own slot's point) is clipped to this length, metres */",
+          define("POLICY_TARGET_CLIP", contract.TARGET_CLIP),
           "/* the most neighbours a board processes; beyond it the nearest POLICY_K_MAX are kept */",
           define("POLICY_K_MAX", contract.K_MAX), define("POLICY_ACT_DIM", 2),
           "/* the oldest neighbour message used, in ticks (own tick - sender's tick); older: masked */",
@@ -73,5 +73,10 @@ def header() -> str:
           define("POLICY_WORLD_NEAR_DIST", contract.NEAR_DIST),
           define("POLICY_WORLD_RISK_NEAR_CAP", contract.RISK_NEAR_CAP),
           define("POLICY_WORLD_DTHETA_MAX", DEFAULT.dtheta_max), "",
+          "/* the slot-swap handshake (trainer/frame.py, firmware/core/frame.c): the gain a swap must",
+          " * bring (m^2), and the ticks after the proposals a swap waits for, then stays open */",
+          define("POLICY_SWAP_MARGIN", frame.SWAP_MARGIN * DEFAULT.d ** 2),
+          define("POLICY_SWAP_DECIDED", f"{frame.SWAP_DECIDED}u"),
+          define("POLICY_SWAP_PENDING_TICKS", f"{frame.SWAP_PENDING_TICKS}u"), "",
           "#endif /* POLICY_CONTRACT_H */", ""]
     return "\n".join(L)

@@ -36,7 +36,7 @@ from .contract import A_MAX
 from .links import Links, MessageHistory
 from .observe import body_velocity, observe
 from .radio_mix import rollout_noise, sample_radios
-from .teacher import VARIANTS, spring_action
+from .teacher import teacher_action
 
 
 @dataclass
@@ -54,7 +54,7 @@ class BCConfig:
     alpha_cos: float = 0.2
     eval_every: int = 2
     eval_episodes: int = 16
-    teacher: str = "weighted"
+    teacher: str = "frame"
     seed: int = 0
     radio: str = "off"  # off: every message fresh; random: each episode its own radio (radio_mix)
     init: str | None = None  # a model file to start from (fine-tuning) instead of random weights
@@ -79,8 +79,7 @@ def collect(actor: Actor, world: World, templates: list[Template], cfg: BCConfig
     rec = {k: [] for k in keys}
     for _ in range(horizon):
         obs = observe(world, history=hist)
-        target = spring_action(world.sense(), world.d_pair, world.cfg,
-                               weight_power=VARIANTS[cfg.teacher]).float()
+        target = teacher_action(world, cfg.teacher).float()
         rec["node"].append(obs.node)
         rec["edge"].append(obs.edge)
         rec["mask"].append(obs.mask)

@@ -1,5 +1,9 @@
 """The shared template frame and local slot swaps: what every board runs before its policy, batched.
 
+firmware/core/frame.c is the same algorithm on one board (board.c runs it on every SENSE); the
+tests hold the C, fed the world's frames, to this file tick for tick.  The policy reads its
+result as the `target` node feature (trainer/contract.py, v3).
+
 Distances alone do not tell a robot where its slot is, and a robot whose short-edge partners are out
 of range is pushed away by the long edges it does see: at N = 21 one episode in four split the team.
 So every board also keeps an estimate of where the template sits, and the team agrees on it by
@@ -28,11 +32,14 @@ talking to neighbours only:
           outcome and nothing later.
 
 Every input is the robot's own odometry, its sensing (relative pose of neighbours in range) and
-what neighbours sent in their layer-0 message: c, o, slot and proposal (the receiver computes q
-from the slot with the template it holds).  At stage a of tick t a board uses the newest copies
-it held before tick t's exchange, so the estimate it sends at tick t never waits for that tick's
-messages.  The world's radio (hil_sim.radio) decides which copies those are; without a radio,
-every message of tick t - 1 from a robot then in range.
+what neighbours sent in their layer-0 message: c, o, the slot it holds, that slot's point q and
+the proposal.  A board is told only its starting slot's point (EPISODE); it learns the points of
+the slots it trades into from the partner's message, so its memory of the shape does not grow
+with the team.  At stage a of tick t a board uses the newest copies
+it held before tick t's exchange (those that came in late at the start of tick t included), so
+the estimate it sends at tick t never waits for that tick's messages.  The world's radio
+(hil_sim.radio, `held_before`) decides which copies those are; without a radio, every message of
+tick t - 1 from a robot then in range.
 """
 
 from __future__ import annotations
@@ -47,6 +54,19 @@ SWAP_MARGIN = 0.05  # gain (in d^2) a swap must bring: no swapping back and fort
 SWAP_DECIDED = A_MAX + 2  # ticks after the proposals by which the partner has had every usable copy
 SWAP_PENDING_TICKS = 16  # then ticks a swap stays open to a revert (50 % loss misses 16 copies: 2e-5)
 _L = A_MAX + 2  # sent-message history: ages 0..A_MAX + 1 relative to the current tick
+
+
+def targets(world) -> torch.Tensor:
+    """This tick's (E, N, 2) body-frame targets of every robot of `world`: its boards' SwarmFrame
+    (kept in world.robot_state, new at every episode start) ticked once per world tick, however many
+    policies (the actor, the teacher labelling its states) ask."""
+    state = world.robot_state
+    if state.get("frame_t") != world.t or "frame" not in state:
+        if "frame" not in state:
+            state["frame"] = SwarmFrame(world)
+        state["frame_targets"] = state["frame"].tick(world)
+        state["frame_t"] = world.t
+    return state["frame_targets"]
 
 
 def rotate(o: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
@@ -74,9 +94,9 @@ class SwarmFrame:
         self.sent_co = torch.zeros(_L, e, n, 4, dtype=dt)
         self.sent_slot = self.slot.expand(_L, -1, -1).clone()
         self.sent_prop = torch.full((_L, e, n), -1, dtype=torch.long)
-        # what every robot sensed 0..A_MAX + 1 ticks ago (rel_pos, then rel_heading), and its own
-        # motion since: x_now = R(odo_turn[a]) x_then + odo_shift[a]
-        self.seen = torch.zeros(_L, e, n, n, 3, dtype=dt)
+        # what every robot sensed 0..A_MAX + 1 ticks ago (rel_pos, rel_heading, 1 where kept),
+        # and its own motion since: x_now = R(odo_turn[a]) x_then + odo_shift[a]
+        self.seen = torch.zeros(_L, e, n, n, 4, dtype=dt)
         self.odo_turn = torch.zeros(_L, e, n, dtype=dt)
         self.odo_shift = torch.zeros(_L, e, n, 2, dtype=dt)
         self.prop = torch.full((e, n), -1, dtype=torch.long)  # partner proposed in the last message
@@ -105,8 +125,13 @@ class SwarmFrame:
             self.sent_prop = self.sent_prop.roll(1, 0)
             self.seen = self.seen.roll(1, 0)
         self.t, self.started = world.t, True
-        self.seen[0] = torch.cat([sensed.rel_pos, sensed.rel_heading[..., None]], -1)
         kept = keep_nearest(sensed.mask, sensed.range, K_MAX)
+        self.seen[0] = torch.cat([sensed.rel_pos, sensed.rel_heading[..., None],
+                                  kept[..., None].to(self.seen.dtype)], -1)
+        if world.radio is not None:  # the copies held as this tick begins (late ones included)
+            world.message_ages()  # routes this tick (once per tick, whoever asks first)
+            before = torch.from_numpy(world.t - world.radio.held_before)
+            self.prev_age = before - 1  # as if last tick's newest copy, one tick older now
         if self.prev_age is None:  # the first tick: nothing received yet
             usable = heard = torch.zeros_like(kept)
             age = torch.ones(e, n, n, dtype=torch.long)
@@ -131,9 +156,7 @@ class SwarmFrame:
         self.sent_co[0] = torch.cat([self.c, self.o], -1)
         self.sent_slot[0] = self.slot
         self.sent_prop[0] = torch.where(self.pend >= 0, torch.full_like(self.prop, -1), self.prop)
-        if world.radio is not None:
-            self.prev_age = world.message_ages()[0]
-        else:  # every tick-t message reaches every robot in range at tick t
+        if world.radio is None:  # every tick-t message reaches every robot in range at tick t
             self.prev_age = torch.where(sensed.mask, 0, 1 << 20)
         world.set_slots(self.slot)
         return self.targets()
@@ -170,7 +193,8 @@ class SwarmFrame:
         since = torch.stack([torch.cos(turn), torch.sin(turn)], -1)
         c_in = rotate(since, c_then) + self.odo_shift[age, ei, ii]
         o_in = rotate(since, o_then)
-        w = usable.to(self.c.dtype).unsqueeze(-1)
+        # a copy pairs with the pose sensed when it was sent: none if j was not kept then
+        w = (usable & (then[..., 3] > 0)).to(self.c.dtype).unsqueeze(-1)
         count = 1.0 + w.sum(2)
         self.c = (self.c + (w * c_in).sum(2)) / count
         o = self.o + (w * o_in).sum(2)

@@ -2,7 +2,8 @@
 
 The dense form keeps an (E, N, N) neighbour axis (j over all robots, masked to the K_MAX nearest
 inside r_comm).  What j "sends" (z_j, its body-frame velocity, its slot through D) is read from
-the world here; on boards it arrives in the layer-0 message.
+the world here; on boards it arrives in the layer-0 message.  Each robot's target comes from its
+board's frame estimate (trainer.frame.targets, ticked once per world tick).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from swarmform.hil_sim import sensing
 from swarmform.hil_sim.world import World
 
 from .contract import A_MAX, K_MAX, build_edges, build_node, keep_nearest
+from .frame import targets as frame_targets
 from .links import Links, MessageHistory, route
 
 
@@ -28,6 +30,17 @@ class Obs:
 
 def body_velocity(world: World) -> torch.Tensor:
     return sensing.body_velocity(world.heading, world.vel)
+
+
+def copy_distances(world: World, age0: torch.Tensor) -> torch.Tensor:
+    """(E, N, N) desired distance from i's slot now to the slot j held when it sent the copy i uses
+    (age0 ticks old): a copy carries its sender's slot of that tick, and slots are traded."""
+    sent = world.robot_state["frame"].sent_slot  # (A_MAX + 2, E, N): slots 0.. ticks ago
+    e, n = world.episodes, world.n
+    slot_j = sent[age0.clamp(max=sent.shape[0] - 1), torch.arange(e)[:, None, None],
+                  torch.arange(n)[None, None, :]]
+    rows = torch.gather(world.d_slot, 1, world.slot[:, :, None].expand(-1, -1, n))  # D[rho_i, :]
+    return torch.gather(rows, 2, slot_j)
 
 
 def observe(world: World, k_max: int = K_MAX, dtype: torch.dtype = torch.float32,
@@ -51,6 +64,7 @@ def observe(world: World, k_max: int = K_MAX, dtype: torch.dtype = torch.float32
     m = kept.to(world.dtype)
     rel_pos = sensed.rel_pos * m.unsqueeze(-1)
     dist = sensed.range * m
-    node = build_node(vb, world.last_action, world.z, world.slot, kept, dist, rel_pos)
-    edge = build_edges(mask, rel_pos, sensed.rel_heading * m, vb, nbr_v, nbr_z, world.d_pair * m, age0)
+    node = build_node(vb, world.last_action, world.z, frame_targets(world), kept, dist, rel_pos)
+    d_des = world.d_pair if age0 is None else copy_distances(world, age0)
+    edge = build_edges(mask, rel_pos, sensed.rel_heading * m, vb, nbr_v, nbr_z, d_des * m, age0)
     return Obs(node.to(dtype), edge.to(dtype), mask, links)

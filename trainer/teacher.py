@@ -83,25 +83,30 @@ def frame_action(target: torch.Tensor, sensed: Sensing, cfg: WorldConfig = DEFAU
 VARIANTS = {"thesis": 0.0, "weighted": 2.0, "frame": None}
 
 
+def teacher_action(world, variant: str) -> torch.Tensor:
+    """(E, N, 2) actions of teacher `variant` in `world` now (the label behaviour cloning fits)."""
+    if variant == "frame":
+        from .frame import targets
+        return frame_action(targets(world), world.sense(), world.cfg)
+    if variant not in VARIANTS:
+        raise ValueError(f"unknown teacher variant {variant!r}: expected one of {sorted(VARIANTS)}")
+    return spring_action(world.sense(), world.d_pair, world.cfg, weight_power=VARIANTS[variant])
+
+
 class SpringTeacher:
     """The teacher as a policy of the benchmark protocol: act(world) -> (E, N, 2).
 
-    The frame variant runs the boards' frame estimator and swap handshake itself (one SwarmFrame
-    per reset), so it must be the only thing stepping the frame in its world."""
+    The frame variant drives to the targets of the boards' frame estimator and swap handshake
+    (trainer.frame.targets: one per world and tick, shared with a student acting in that world)."""
 
     def __init__(self, variant: str = "thesis"):
         if variant not in VARIANTS:
             raise ValueError(f"unknown teacher variant {variant!r}: expected one of {sorted(VARIANTS)}")
         self.variant, self.weight_power = variant, VARIANTS[variant]
         self.name = "teacher" if variant == "thesis" else f"teacher-{variant}"
-        self.frame = None
 
-    def reset(self, world) -> None:
-        if self.variant == "frame":
-            from .frame import SwarmFrame
-            self.frame = SwarmFrame(world)
+    def reset(self, world) -> None:  # the frame variant's state is the boards', in the world
+        pass
 
     def act(self, world) -> torch.Tensor:
-        if self.variant == "frame":
-            return frame_action(self.frame.tick(world), world.sense(), world.cfg)
-        return spring_action(world.sense(), world.d_pair, world.cfg, weight_power=self.weight_power)
+        return teacher_action(world, self.variant)

@@ -77,7 +77,9 @@ static size_t send_msg(board_t *b, int layer, const policy_msg_t *m, uint8_t *ou
     policy_msg_out(layer, m, &msg);
     memcpy(msg.z, b->episode.z, sizeof msg.z);
     memcpy(msg.v_body, b->vel_body, sizeof msg.v_body);
-    msg.slot = b->episode.slot;
+    msg.slot = b->frame.slot;
+    memcpy(msg.q, b->frame.q, sizeof msg.q);
+    frame_message(&b->frame, msg.frame, &msg.prop);
     f.type = PROTO_T_NEIGHBOUR_MSG;
     f.u.nbr_msg.tick = b->tick;
     f.u.nbr_msg.layer = (uint8_t)layer;
@@ -165,6 +167,7 @@ static void store(board_t *b, board_entry_t *e, const proto_nbr_msg_t *m, const 
         e = victim(b);
         memset(e, 0, sizeof *e); /* nothing of an evicted sender may pass for the new one's */
         e->sender = m->sender;
+        e->fc[0].tick = e->fc[1].tick = UINT32_MAX; /* no frame copy yet: never before a tick */
     }
     memcpy(e->m[layer], v, sizeof e->m[layer]);
     e->tick[layer] = m->tick;
@@ -173,6 +176,14 @@ static void store(board_t *b, board_entry_t *e, const proto_nbr_msg_t *m, const 
         memcpy(e->msg0.z, msg->z, sizeof e->msg0.z);
         memcpy(e->msg0.v_body, msg->v_body, sizeof e->msg0.v_body);
         e->msg0.slot = msg->slot;
+        memcpy(e->msg0.q, msg->q, sizeof e->msg0.q);
+        e->fc[1] = e->fc[0];
+        e->fc[0].tick = m->tick;
+        e->fc[0].id = m->sender;
+        e->fc[0].slot = msg->slot;
+        e->fc[0].prop = msg->prop;
+        memcpy(e->fc[0].q, msg->q, sizeof e->fc[0].q);
+        memcpy(e->fc[0].frame, msg->frame, sizeof e->fc[0].frame);
     }
     b->heard_max = m->tick > b->heard_max ? m->tick : b->heard_max; /* the next label catches up */
 }
@@ -224,7 +235,7 @@ static void gather0(board_t *b)
     memset(a, 0, sizeof a);
     for (r = 0; r < b->k; ++r) {
         const board_entry_t *e = usable(b, r, 0, &a[r]);
-        if (e && obs_edge(b->vel_body, &b->nbr[b->keep[r]], &e->msg0, b->episode.d_row,
+        if (e && obs_edge(b->vel_body, &b->nbr[b->keep[r]], &e->msg0, b->frame.q,
                           b->episode.team_size, b->scratch + r * POLICY_EDGE_DIM)) {
             b->mask[r] = 1;
             memcpy(b->m_nbr + r * H, e->m[0], sizeof e->m[0]);
@@ -292,6 +303,7 @@ static size_t on_episode(board_t *b, const proto_episode_t *e, uint8_t *out, siz
         return error(b, PROTO_E_RANGE, PROTO_T_EPISODE, PROTO_EPISODE_TEAM_SIZE_F, out, cap);
     }
     b->episode = *e;
+    frame_init(&b->frame, e->slot, e->q);
     memset(b->h, 0, sizeof b->h);
     memset(b->prev_action, 0, sizeof b->prev_action);
     memset(b->cache, 0, sizeof b->cache); /* another episode: other slots, other clocks */
@@ -311,9 +323,29 @@ static uint32_t label(const board_t *b, uint32_t sensed)
     return t > b->heard_max ? t : b->heard_max;
 }
 
+/* The frame's view of the cache at label t: every sender's newest layer-0 copy sent before t. */
+static int frame_copies(const board_t *b, uint32_t t, frame_copy_t *copies)
+{
+    int i, h, n = 0;
+    for (i = 0; i < BOARD_CACHE && n < FRAME_COPIES_MAX; ++i) {
+        const board_entry_t *e = &b->cache[i];
+        if (!(e->have & HAVE(0))) {
+            continue;
+        }
+        for (h = 0; h < 2; ++h) {
+            if (e->fc[h].tick < t) {
+                copies[n++] = e->fc[h];
+                break;
+            }
+        }
+    }
+    return n;
+}
+
 static size_t on_sense(board_t *b, const proto_sense_t *s, uint32_t now_ms, uint8_t *out, size_t cap)
 {
-    float node[POLICY_NODE_DIM];
+    float node[POLICY_NODE_DIM], target[2];
+    frame_copy_t copies[BOARD_CACHE];
     int i;
     if (b->phase != BOARD_WAIT_SENSE) {
         return error(b, PROTO_E_ORDER, PROTO_T_SENSE, PROTO_SENSE_TICK_F, out, cap);
@@ -327,7 +359,9 @@ static size_t on_sense(board_t *b, const proto_sense_t *s, uint32_t now_ms, uint
         b->nbr[i].rel_heading = s->nbr[i].rel_heading;
     }
     b->k = obs_keep_nearest(b->nbr, s->n_nbr, b->keep);
-    obs_node(b->vel_body, b->prev_action, b->episode.z, b->episode.slot, b->nbr, b->keep, b->k, node);
+    frame_tick(&b->frame, b->tick, b->vel_body, b->prev_action, b->nbr, s->n_nbr, b->keep, b->k, copies,
+               frame_copies(b, b->tick, copies), target);
+    obs_node(b->vel_body, b->prev_action, b->episode.z, target, b->nbr, b->keep, b->k, node);
     policy_node_in(node, b->node);
     policy_stage_a(b->node, b->m0_own, &b->work);
     b->phase = BOARD_WAIT_M0;

@@ -11,6 +11,11 @@
  * EPISODE.  In lockstep (the world sends every SENSE tick) it is exactly the SENSE tick.  b->tick
  * is the label; own messages and the ACTION carry it.
  *
+ * Before stage a, the frame (frame.h) takes this SENSE and the cached layer-0 copies: it moves the
+ * board's estimate of where the shape sits, runs the slot-swap handshake and gives the target the
+ * node features take; the layer-0 message carries the slot held, its point, the estimate and the
+ * proposal.
+ *
  * Neighbour messages go into a cache, not into the running tick: per sender, the latest layer-0
  * message (sender tick, m0, z, v_body, slot) and the latest layer-1 message (sender tick, m1).  A
  * NEIGHBOUR_MSG is taken in every phase but NO_EPISODE and never answered ORDER: a radio or serial
@@ -31,7 +36,8 @@
  * waits until every neighbour it uses has a message of sender tick >= t (layer 1 with nobody in
  * layer 0 waits for nothing), or until the deadline: a neighbour that missed it is used with its
  * older cached message, or dropped if that is too old or absent; never waited on longer.  Robot ids
- * are slots: a SENSE id, a message's sender and own slot name the same robots.  Bad frames (a
+ * are the slots robots start the episode with (the EPISODE's slot): a SENSE id and a message's
+ * sender name the same robots, whatever slots they trade later.  Bad frames (a
  * message that does not decode or is not this model's, even a repeat; a SENSE while a tick runs;
  * anything but EPISODE or HELLO before an episode) are answered with an ERROR frame and counted,
  * never acted on.  A HELLO received (any field values) is answered with this board's HELLO, in any
@@ -53,6 +59,7 @@
 #include <stddef.h>
 #include <stdint.h>
 
+#include "frame.h"
 #include "obs.h"
 #include "policy.h"
 #include "protocol.h"
@@ -76,7 +83,11 @@ typedef enum { BOARD_NO_EPISODE, BOARD_WAIT_SENSE, BOARD_WAIT_M0, BOARD_WAIT_M1 
 /* One sender's latest message of each layer (have bit l: layer l cached; have 0: a free entry). */
 typedef struct {
     uint32_t tick[2]; /* the sender's tick of the layer-0 / layer-1 message */
-    obs_msg0_t msg0;  /* z, v_body, slot of the layer-0 message */
+    obs_msg0_t msg0;  /* z, v_body, slot, q of the layer-0 message */
+    /* what the frame reads of the newest two layer-0 messages ([0] the newest): at a SENSE it takes
+     * the newest one sent before this tick, so a neighbour whose message of this tick came in
+     * early still counts with its last tick's (frame.h) */
+    frame_copy_t fc[2];
     policy_msg_t m[2][POLICY_HIDDEN];
     uint8_t sender;
     uint8_t have;
@@ -93,6 +104,7 @@ typedef struct {
     uint32_t heard_max; /* highest sender tick cached since EPISODE */
     uint8_t ticked;     /* a SENSE ran this episode: the label moves on from tick */
     proto_episode_t episode;
+    frame_t frame; /* the shape's frame and the slot held (frame.h) */
     float vel_body[2];
     float prev_action[2];
     obs_nbr_t nbr[PROTO_SENSE_MAX_COUNT];

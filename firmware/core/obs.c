@@ -18,7 +18,7 @@ static float clampf(float x, float lo, float hi) { return x < lo ? lo : (x > hi 
 
 static float norm2(const float v[2]) { return sqrtf(v[0] * v[0] + v[1] * v[1]); }
 
-/* sin and cos of a heading difference from + - * only, in a fixed order.  libm's sinf/cosf differ
+/* obs_sincos: sin and cos of a heading difference from + - * only, in a fixed order.  libm's sinf/cosf differ
  * in the last bits between glibc, newlib and the RP2040 SDK's boot-ROM float code; the int8
  * scheme's 19-bit edge features resolve such differences, and a native board and an emulated
  * RP2040 fed the same frames must compute the same action (tests/test_rp2040_emulated.py).  IEEE
@@ -27,7 +27,7 @@ static float norm2(const float v[2]) { return sqrtf(v[0] * v[0] + v[1] * v[1]); 
  * Range reduction by quadrant with pi/2 in two parts (|x| <= 4 pi: headings are differences of two
  * angles in [-pi, pi]), then Taylor polynomials on [-pi/4, pi/4]; error about 2e-7 against sin
  * and cos in double, what the float32 contract computes to within its own rounding. */
-static void sincos_heading(float x, float *s, float *c)
+void obs_sincos(float x, float *s, float *c)
 {
     const float k = (float)(int32_t)(x * 0.636619772f + (x >= 0.0f ? 0.5f : -0.5f)); /* x / (pi/2) */
     const float r = (x - k * 1.57079625f) - k * 7.54978995e-8f; /* pi/2 = 1.57079625 + 7.5498e-8 */
@@ -81,10 +81,11 @@ int obs_keep_nearest(const obs_nbr_t *nbr, int n, uint8_t keep[POLICY_K_MAX])
 }
 
 void obs_node(const float vel_body[2], const float prev_action[2], const float z[PROTO_LATENT_DIM],
-              int slot, const obs_nbr_t *nbr, const uint8_t *keep, int k, float node[POLICY_NODE_DIM])
+              const float target[2], const obs_nbr_t *nbr, const uint8_t *keep, int k,
+              float node[POLICY_NODE_DIM])
 {
     const float near = POLICY_WORLD_NEAR_DIST, c = POLICY_WORLD_CONTACT_DIST;
-    float nn = POLICY_WORLD_R_COMM, risk_near = 0.0f, risk_front = 0.0f, u0, u1, speed;
+    float nn = POLICY_WORLD_R_COMM, risk_near = 0.0f, risk_front = 0.0f, u0, u1, speed, far, shrink;
     int r;
     for (r = 0; r < k; ++r) {
         const obs_nbr_t *n = &nbr[keep[r]];
@@ -117,23 +118,29 @@ void obs_node(const float vel_body[2], const float prev_action[2], const float z
     for (r = 0; r < POLICY_NODE_Z_SIZE; ++r) {
         node[POLICY_NODE_Z_OFFSET + r] = z[r] / POLICY_NODE_Z_SCALE;
     }
-    if (slot >= 0 && slot < POLICY_NODE_ROLE_SIZE) {
-        node[POLICY_NODE_ROLE_OFFSET + slot] = 1.0f / POLICY_NODE_ROLE_SCALE;
-    }
+    /* target: clipped to POLICY_TARGET_CLIP (contract.clip_target); target_far: its length, to r_comm */
+    far = norm2(target);
+    shrink = POLICY_TARGET_CLIP / (far > POLICY_TARGET_CLIP ? far : POLICY_TARGET_CLIP);
+    node[POLICY_NODE_TARGET_OFFSET] = target[0] * shrink / POLICY_NODE_TARGET_SCALE;
+    node[POLICY_NODE_TARGET_OFFSET + 1] = target[1] * shrink / POLICY_NODE_TARGET_SCALE;
+    node[POLICY_NODE_TARGET_FAR_OFFSET] =
+        (far < POLICY_WORLD_R_COMM ? far : POLICY_WORLD_R_COMM) / POLICY_NODE_TARGET_FAR_SCALE;
 }
 
-int obs_edge(const float vel_body[2], const obs_nbr_t *n, const obs_msg0_t *m, const float *d_row,
+int obs_edge(const float vel_body[2], const obs_nbr_t *n, const obs_msg0_t *m, const float own_q[2],
              int team_size, float *e)
 {
-    float px = n->rel_pos[0], py = n->rel_pos[1], dist, safe, ch, sh, d_des, err, w, vjx, vjy;
+    float px = n->rel_pos[0], py = n->rel_pos[1], dist, safe, ch, sh, d_des, err, w, vjx, vjy, dqx, dqy;
     int q;
     if (m->slot >= team_size) { /* no desired distance to it: not a member of this formation */
         return 0;
     }
     dist = sqrtf(px * px + py * py);
     safe = dist > 1e-9f ? dist : 1e-9f;
-    sincos_heading(n->rel_heading, &sh, &ch);
-    d_des = d_row[m->slot]; /* D[rho_j, rho_i]: own row, the sender's column (D is symmetric) */
+    obs_sincos(n->rel_heading, &sh, &ch);
+    dqx = m->q[0] - own_q[0];
+    dqy = m->q[1] - own_q[1];
+    d_des = sqrtf(dqx * dqx + dqy * dqy); /* D[rho_j, rho_i] from the two slots' points */
     err = dist - d_des;
     w = POLICY_WORLD_D / (d_des > POLICY_WORLD_D ? d_des : POLICY_WORLD_D);
     w = w * w;
@@ -174,7 +181,7 @@ void obs_set_age(float edge[POLICY_K_MAX * POLICY_EDGE_DIM], const uint8_t age[P
 }
 
 void obs_edges(const float vel_body[2], const obs_nbr_t *nbr, const uint8_t *keep, int k,
-               const obs_msg0_t *msg, const uint8_t *have, const float *d_row, int team_size,
+               const obs_msg0_t *msg, const uint8_t *have, const float own_q[2], int team_size,
                float edge[POLICY_K_MAX * POLICY_EDGE_DIM], uint8_t mask[POLICY_K_MAX])
 {
     int r;
@@ -182,7 +189,7 @@ void obs_edges(const float vel_body[2], const obs_nbr_t *nbr, const uint8_t *kee
     memset(mask, 0, POLICY_K_MAX);
     for (r = 0; r < k && r < POLICY_K_MAX; ++r) {
         if (have[r]) {
-            mask[r] = (uint8_t)obs_edge(vel_body, &nbr[keep[r]], &msg[r], d_row, team_size,
+            mask[r] = (uint8_t)obs_edge(vel_body, &nbr[keep[r]], &msg[r], own_q, team_size,
                                         edge + r * POLICY_EDGE_DIM);
         }
     }

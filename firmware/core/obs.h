@@ -32,22 +32,27 @@ typedef struct {
 typedef struct {
     float v_body[2]; /* its velocity in its own body frame, m/s */
     float z[PROTO_LATENT_DIM];
-    uint8_t slot;
+    uint8_t slot;    /* the slot it holds */
+    float q[2];      /* that slot's point, metres */
 } obs_msg0_t;
+
+/* sin and cos of an angle |x| <= 4 pi from + - * only: the same bits on every target (obs.c). */
+void obs_sincos(float x, float *s, float *c);
 
 /* Indices (ascending) of the nearest min(n, POLICY_K_MAX) neighbours, ties to the lower index,
  * as trainer.contract.keep_nearest; returns how many.  Non-finite positions are never kept. */
 int obs_keep_nearest(const obs_nbr_t *nbr, int n, uint8_t keep[POLICY_K_MAX]);
 
-/* Node features.  prev_action is clipped to [-1, 1]; a slot past the role code
- * (POLICY_NODE_ROLE_SIZE) gives an all-zero role. */
+/* Node features.  prev_action is clipped to [-1, 1]; target is own slot's point in the body frame
+ * (frame.h), metres. */
 void obs_node(const float vel_body[2], const float prev_action[2], const float z[PROTO_LATENT_DIM],
-              int slot, const obs_nbr_t *nbr, const uint8_t *keep, int k, float node[POLICY_NODE_DIM]);
+              const float target[2], const obs_nbr_t *nbr, const uint8_t *keep, int k,
+              float node[POLICY_NODE_DIM]);
 
-/* One edge row e (POLICY_EDGE_DIM) for sensed neighbour n whose layer-0 message is m; d_row is
- * own row of the desired-distance matrix, team_size entries.  Returns 1 (the row's mask), or 0
+/* One edge row e (POLICY_EDGE_DIM) for sensed neighbour n whose layer-0 message is m; own_q is the
+ * point of own slot, and the desired distance is |own_q - m->q|.  Returns 1 (the row's mask), or 0
  * with e untouched when the sender's slot is not in the team.  msg_age is left to obs_set_age. */
-int obs_edge(const float vel_body[2], const obs_nbr_t *n, const obs_msg0_t *m, const float *d_row,
+int obs_edge(const float vel_body[2], const obs_nbr_t *n, const obs_msg0_t *m, const float own_q[2],
              int team_size, float *e);
 
 /* Every row's msg_age: age[r] ticks / POLICY_EDGE_MSG_AGE_SCALE where mask[r], 0 elsewhere
@@ -59,7 +64,7 @@ void obs_set_age(float edge[POLICY_K_MAX * POLICY_EDGE_DIM], const uint8_t age[P
  * every message fresh (msg_age 0).  A row without a message, or whose sender's slot is not in the
  * team, and every row from k on, is zero with mask 0. */
 void obs_edges(const float vel_body[2], const obs_nbr_t *nbr, const uint8_t *keep, int k,
-               const obs_msg0_t *msg, const uint8_t *have, const float *d_row, int team_size,
+               const obs_msg0_t *msg, const uint8_t *have, const float own_q[2], int team_size,
                float edge[POLICY_K_MAX * POLICY_EDGE_DIM], uint8_t mask[POLICY_K_MAX]);
 
 /* int16 fixed point for the int8 scheme: round(x * 2^frac), saturated to +-32767. */

@@ -98,7 +98,7 @@ static int check_ranges(const proto_frame_t *f, proto_status_t *st)
 {
     switch (f->type) {
     case PROTO_T_EPISODE:
-        if (f->u.episode.team_size > PROTO_EPISODE_MAX_COUNT) {
+        if (f->u.episode.team_size > PROTO_TEAM_MAX) {
             return fail(st, PROTO_E_RANGE, f->type, PROTO_EPISODE_TEAM_SIZE_F);
         }
         if (f->u.episode.team_size < 1) {
@@ -153,11 +153,9 @@ static size_t put_payload(const proto_frame_t *f, uint8_t *p)
         for (k = 0; k < PROTO_LATENT_DIM; ++k) {
             put_f32(p + PROTO_EPISODE_Z_OFF + 4 * k, e->z[k]);
         }
-        for (k = 0; k < e->team_size; ++k) {
-            put_f32(p + PROTO_EPISODE_FIXED_LEN + PROTO_EPISODE_REC_LEN * k + PROTO_EPISODE_R_D_OFF,
-                    e->d_row[k]);
-        }
-        return PROTO_EPISODE_FIXED_LEN + PROTO_EPISODE_REC_LEN * (size_t)e->team_size;
+        put_f32(p + PROTO_EPISODE_Q_OFF, e->q[0]);
+        put_f32(p + PROTO_EPISODE_Q_OFF + 4, e->q[1]);
+        return PROTO_EPISODE_FIXED_LEN;
     }
     case PROTO_T_SENSE: {
         const proto_sense_t *s = &f->u.sense;
@@ -218,10 +216,8 @@ static void get_payload(proto_frame_t *f, const uint8_t *p)
         for (k = 0; k < PROTO_LATENT_DIM; ++k) {
             e->z[k] = get_f32(p + PROTO_EPISODE_Z_OFF + 4 * k);
         }
-        for (k = 0; k < e->team_size; ++k) {
-            e->d_row[k] = get_f32(p + PROTO_EPISODE_FIXED_LEN + PROTO_EPISODE_REC_LEN * k +
-                                  PROTO_EPISODE_R_D_OFF);
-        }
+        e->q[0] = get_f32(p + PROTO_EPISODE_Q_OFF);
+        e->q[1] = get_f32(p + PROTO_EPISODE_Q_OFF + 4);
         break;
     }
     case PROTO_T_SENSE: {
@@ -275,13 +271,7 @@ static int layout_of(int type, layout_t *l)
     case PROTO_T_HELLO: l->fixed = PROTO_HELLO_FIXED_LEN; return 1;
     case PROTO_T_ACTION: l->fixed = PROTO_ACTION_FIXED_LEN; return 1;
     case PROTO_T_ERROR: l->fixed = PROTO_ERROR_FIXED_LEN; return 1;
-    case PROTO_T_EPISODE:
-        l->fixed = PROTO_EPISODE_FIXED_LEN;
-        l->rec = PROTO_EPISODE_REC_LEN;
-        l->count_off = PROTO_EPISODE_TEAM_SIZE_OFF;
-        l->count_field = PROTO_EPISODE_TEAM_SIZE_F;
-        l->max_count = PROTO_EPISODE_MAX_COUNT;
-        return 1;
+    case PROTO_T_EPISODE: l->fixed = PROTO_EPISODE_FIXED_LEN; return 1;
     case PROTO_T_SENSE:
         l->fixed = PROTO_SENSE_FIXED_LEN;
         l->rec = PROTO_SENSE_REC_LEN;
@@ -474,6 +464,12 @@ size_t proto_msg_encode(int layer, const proto_msg_t *msg, uint8_t *out, size_t 
         put_f32(x + PROTO_MSG0_V_BODY_OFF, msg->v_body[0]);
         put_f32(x + PROTO_MSG0_V_BODY_OFF + 4, msg->v_body[1]);
         x[PROTO_MSG0_SLOT_OFF] = msg->slot;
+        put_f32(x + PROTO_MSG0_Q_OFF, msg->q[0]);
+        put_f32(x + PROTO_MSG0_Q_OFF + 4, msg->q[1]);
+        for (k = 0; k < 4; ++k) {
+            put_f32(x + PROTO_MSG0_FRAME_OFF + 4 * k, msg->frame[k]);
+        }
+        x[PROTO_MSG0_PROP_OFF] = msg->prop;
     }
     fail(st, PROTO_E_OK, MSG_FRAME, PROTO_NO_FIELD);
     return need;
@@ -518,6 +514,12 @@ int proto_msg_decode(int layer, const uint8_t *payload, size_t len, proto_msg_t 
         msg->v_body[0] = get_f32(x + PROTO_MSG0_V_BODY_OFF);
         msg->v_body[1] = get_f32(x + PROTO_MSG0_V_BODY_OFF + 4);
         msg->slot = x[PROTO_MSG0_SLOT_OFF];
+        msg->q[0] = get_f32(x + PROTO_MSG0_Q_OFF);
+        msg->q[1] = get_f32(x + PROTO_MSG0_Q_OFF + 4);
+        for (k = 0; k < 4; ++k) {
+            msg->frame[k] = get_f32(x + PROTO_MSG0_FRAME_OFF + 4 * k);
+        }
+        msg->prop = x[PROTO_MSG0_PROP_OFF];
     }
     return fail(st, PROTO_E_OK, MSG_FRAME, PROTO_NO_FIELD);
 }

@@ -24,7 +24,7 @@ typedef struct {
     uint8_t team_size;
     uint8_t slot;
     float z[PROTO_LATENT_DIM];
-    float d_row[PROTO_EPISODE_MAX_COUNT]; /* D[slot, j] for j < team_size */
+    float q[2]; /* the starting slot's point of the shape, metres */
 } proto_episode_t;
 
 typedef struct {
@@ -109,7 +109,7 @@ const char *proto_frame_name(int type);
 const char *proto_field_name(int type, int field);
 
 /* A NEIGHBOUR_MSG payload.  m holds floats (PROTO_MSG_ENC_F32) or int16 (PROTO_MSG_ENC_Q16, x =
- * q / 2^frac); z, v_body and slot only on layer 0. */
+ * q / 2^frac); z, v_body, slot, q, frame and prop only on layer 0. */
 typedef struct {
     uint8_t encoding;
     uint8_t frac;
@@ -120,8 +120,12 @@ typedef struct {
     } m;
     float z[PROTO_LATENT_DIM];
     float v_body[2];
-    uint8_t slot;
+    uint8_t slot;     /* the slot the sender holds now */
+    float q[2];       /* that slot's point, metres */
+    float frame[4];   /* the sender's frame estimate: origin x, y, x-axis cos, sin (its body frame) */
+    uint8_t prop;     /* robot id it proposes a swap to, PROTO_NO_PROPOSAL: none */
 } proto_msg_t;
+#define PROTO_NO_PROPOSAL 0xFFu
 
 /* Payload bytes of msg for `layer` into out (cap bytes): returns the length, or 0 when a field is
  * out of range or cap is too small (st says which). */

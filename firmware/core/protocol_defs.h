@@ -9,14 +9,14 @@
 
 #define PROTO_HEADER_LEN 2
 #define PROTO_CRC_LEN 2
-#define PROTO_VERSION 1  /* protocol version: a frame of another version is rejected (VERSION) */
-#define PROTO_BODY_MAX 534  /* largest body in bytes: version, type, the largest payload, CRC */
-#define PROTO_WIRE_MAX 538  /* largest frame on the wire, COBS overhead and delimiter included */
-#define PROTO_TEAM_MAX 128  /* largest team: an EPISODE's team_size and its d_row records */
+#define PROTO_VERSION 2  /* protocol version: a frame of another version is rejected (VERSION) */
+#define PROTO_BODY_MAX 433  /* largest body in bytes: version, type, the largest payload, CRC */
+#define PROTO_WIRE_MAX 436  /* largest frame on the wire, COBS overhead and delimiter included */
+#define PROTO_TEAM_MAX 128  /* largest team: an EPISODE's team_size (ids and slots are u8) */
 #define PROTO_SENSE_MAX_NBR 32  /* neighbours one SENSE lists, the nearest first */
 #define PROTO_LATENT_DIM 4  /* numbers in a latent code z (EPISODE, layer-0 message) */
 #define PROTO_ESPNOW_MAX 250  /* bytes of one ESP-NOW frame: the largest NEIGHBOUR_MSG payload */
-#define PROTO_MSG_MAX_ELEMS 48  /* longest message vector m (a model's hidden size) */
+#define PROTO_MSG_MAX_ELEMS 44  /* longest message vector m (a model's hidden size) */
 #define PROTO_MODEL_HASH_BYTES 8  /* bytes of the model hash a HELLO carries */
 #define PROTO_NO_FIELD 0xFFFFu
 
@@ -26,7 +26,7 @@
 #define PROTO_E_OVERSIZE 2  /* more than PROTO_WIRE_MAX wire bytes, or a payload longer than its type's largest */
 #define PROTO_E_SHORT 3  /* a body shorter than version + type + CRC, or a payload shorter than its fixed part */
 #define PROTO_E_CRC 4  /* CRC mismatch (checked before version and type, so noise never reads as a bad type) */
-#define PROTO_E_VERSION 5  /* a protocol version this codec does not speak (not 1) */
+#define PROTO_E_VERSION 5  /* a protocol version this codec does not speak (not 2) */
 #define PROTO_E_TYPE 6  /* unknown frame type */
 #define PROTO_E_LENGTH 7  /* the payload length is not fixed part + count x record (field: the count) */
 #define PROTO_E_RANGE 8  /* a count above its maximum; EPISODE team_size 0 or above 128, slot >= team_size; NEIGHBOUR_MSG layer > 1; ERROR code unknown */
@@ -58,20 +58,17 @@
 #define PROTO_HELLO_FIELD_NAMES "board_id", "fw_version", "contract_version", "model_hash"
 
 /* EPISODE: host -> board at episode start */
-#define PROTO_EPISODE_FIXED_LEN 18
-#define PROTO_EPISODE_MAX_LEN 530
+#define PROTO_EPISODE_FIXED_LEN 26
+#define PROTO_EPISODE_MAX_LEN 26
 #define PROTO_EPISODE_TEAM_SIZE_OFF 0  /* Bx1: N, robots in the team (1..128) */
 #define PROTO_EPISODE_TEAM_SIZE_F 0
-#define PROTO_EPISODE_SLOT_OFF 1  /* Bx1: own slot rho_i (< team_size) */
+#define PROTO_EPISODE_SLOT_OFF 1  /* Bx1: own robot id, and the slot rho_i it starts with (< team_size) */
 #define PROTO_EPISODE_SLOT_F 1
 #define PROTO_EPISODE_Z_OFF 2  /* fx4: own latent code z_i */
 #define PROTO_EPISODE_Z_F 2
-/* then team_size records 'd_row' */
-#define PROTO_EPISODE_REC_LEN 4
-#define PROTO_EPISODE_MAX_COUNT 128
-#define PROTO_EPISODE_R_D_OFF 0  /* fx1: desired distance D[slot, j], metres */
-#define PROTO_EPISODE_R_D_F 3
-#define PROTO_EPISODE_FIELD_NAMES "team_size", "slot", "z", "d_row.d"
+#define PROTO_EPISODE_Q_OFF 18  /* fx2: the starting slot's point of the shape, metres (the shape's own frame) */
+#define PROTO_EPISODE_Q_F 3
+#define PROTO_EPISODE_FIELD_NAMES "team_size", "slot", "z", "q"
 
 /* SENSE: host -> board each tick: what the robot's sensors report */
 #define PROTO_SENSE_FIXED_LEN 13
@@ -143,14 +140,20 @@
 #define PROTO_MSG_ENCODING_F 0
 #define PROTO_MSG_FRAC_OFF 1  /* Bx1: fraction bits for Q16 (0 for f32) */
 #define PROTO_MSG_FRAC_F 1
-#define PROTO_MSG_COUNT_OFF 2  /* Bx1: message length (hidden size), <= 48 */
+#define PROTO_MSG_COUNT_OFF 2  /* Bx1: message length (hidden size), <= 44 */
 #define PROTO_MSG_COUNT_F 2
-#define PROTO_MSG0_EXTRA_LEN 25
+#define PROTO_MSG0_EXTRA_LEN 50
 #define PROTO_MSG0_Z_OFF 0  /* fx4: sender's latent code */
 #define PROTO_MSG0_Z_F 0
 #define PROTO_MSG0_V_BODY_OFF 16  /* fx2: sender's velocity in its body frame, m/s */
 #define PROTO_MSG0_V_BODY_F 1
-#define PROTO_MSG0_SLOT_OFF 24  /* Bx1: sender's slot */
+#define PROTO_MSG0_SLOT_OFF 24  /* Bx1: the slot the sender holds now (slots are traded: trainer/frame.py) */
 #define PROTO_MSG0_SLOT_F 2
+#define PROTO_MSG0_Q_OFF 25  /* fx2: that slot's point of the shape, metres */
+#define PROTO_MSG0_Q_F 3
+#define PROTO_MSG0_FRAME_OFF 33  /* fx4: sender's estimate of the shape's frame in its body frame: origin x, y, then x-axis cos, sin */
+#define PROTO_MSG0_FRAME_F 4
+#define PROTO_MSG0_PROP_OFF 49  /* Bx1: robot id the sender proposes a slot swap to; 255 (0xFF): none */
+#define PROTO_MSG0_PROP_F 5
 
 #endif /* PROTOCOL_DEFS_H */

@@ -10,9 +10,9 @@ int host_node_dim(void) { return POLICY_NODE_DIM; }
 int host_edge_dim(void) { return POLICY_EDGE_DIM; }
 
 int host_observe(int n, const float *rel_pos, const float *rel_heading, const float vel_body[2],
-                 const float prev_action[2], const float z[4], int slot, const float *msg_v,
-                 const float *msg_z, const uint8_t *msg_slot, const uint8_t *have_by_nbr,
-                 const float *d_row, int team_size, uint8_t keep[POLICY_K_MAX], float *node, float *edge,
+                 const float prev_action[2], const float z[4], const float target[2], const float *msg_v,
+                 const float *msg_z, const uint8_t *msg_slot, const float *msg_q, const uint8_t *have_by_nbr,
+                 const float own_q[2], int team_size, uint8_t keep[POLICY_K_MAX], float *node, float *edge,
                  uint8_t mask[POLICY_K_MAX])
 {
     obs_nbr_t nbr[64];
@@ -37,10 +37,12 @@ int host_observe(int n, const float *rel_pos, const float *rel_heading, const fl
             msg[i].z[q] = msg_z[4 * j + q];
         }
         msg[i].slot = msg_slot[j];
+        msg[i].q[0] = msg_q[2 * j];
+        msg[i].q[1] = msg_q[2 * j + 1];
         have[i] = have_by_nbr[j];
     }
-    obs_node(vel_body, prev_action, z, slot, nbr, keep, k, node);
-    obs_edges(vel_body, nbr, keep, k, msg, have, d_row, team_size, edge, mask);
+    obs_node(vel_body, prev_action, z, target, nbr, keep, k, node);
+    obs_edges(vel_body, nbr, keep, k, msg, have, own_q, team_size, edge, mask);
     return k;
 }
 

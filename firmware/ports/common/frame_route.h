@@ -7,7 +7,7 @@
  * (COBS + 0x00) per radio frame, and everything else (HELLO, ACTION, ERROR) to serial; it hands
  * each ACTION's (tick, u, w) to the motor callback.  With no radio, every byte goes to serial
  * unchanged.  A NEIGHBOUR_MSG longer than one radio frame (PROTO_ESPNOW_MAX) is dropped and
- * counted; at hidden <= 48 (PROTO_MSG_MAX_ELEMS) none is (firmware/PROTOCOL.md).
+ * counted; at hidden <= 44 (PROTO_MSG_MAX_ELEMS) none is (firmware/PROTOCOL.md).
  *
  * In: a radio callback (another task) pushes each received frame into a route_rxq_t; the main
  * loop pops them and keeps only those route_radio_check() accepts: a valid NEIGHBOUR_MSG.  A

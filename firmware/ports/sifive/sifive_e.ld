@@ -10,6 +10,6 @@ __flash = 0x20400000;
 __flash_size = 0x00C00000; /* to the end of the HiFive1's 16 MB part */
 __ram = 0x80000000;
 __ram_size = 0x4000;
-__stack_size = DEFINED(__stack_size) ? __stack_size : 0x1800; /* 6 KB: the int8 board measured 4.4 KB deep */
+__stack_size = DEFINED(__stack_size) ? __stack_size : 0x1680; /* 5.6 KB: the int8 board measured 4.4 KB deep, and the frame (contract v3) adds about 0.8 KB in on_sense */
 
 INCLUDE picolibc.ld

@@ -1,0 +1,84 @@
+/*
+ * frame.h - the shape's frame the team agrees on, and the slot swaps, on one board
+ * (trainer/frame.py is the batched form, and the one the tests hold this to).
+ *
+ * A board keeps where it believes the shape sits: origin c and x-axis o (a unit vector) in its own
+ * body frame, starting as "on me, along my heading".  Each tick, before the policy's stage a:
+ *   1. odometry: c and o move by the turn it commanded and the displacement it measured;
+ *   2. consensus: c and o are averaged with each kept neighbour's copy (its layer-0 message),
+ *      brought into this board's frame by the pose it sensed at the tick that copy was sent, then
+ *      by its own motion since (a copy paired with today's pose drags the frame along);
+ *   3. the swap handshake: settle a pending swap (a copy of the partner holding this board's old
+ *      slot confirms it; an unconfirmed copy without it, once the partner has had every copy of
+ *      the proposal, reverts it; so does a window that closes unconfirmed), take a swap both sides
+ *      proposed in the same tick, and propose the neighbour whose slot would bring both nearest
+ *      their points (gain 2 p_j . R(o)(q_i - q_j) > POLICY_SWAP_MARGIN);
+ *   4. target = c + R(o) q: own slot's point in the body frame, the policy's target feature.
+ * Only own odometry, sensing and what neighbours sent are used.  Copies count from 1 to
+ * POLICY_A_MAX + 1 ticks old (the newest held before this tick's exchange); a board keeps its own
+ * past FRAME_HIST ticks (the kept neighbours' poses, its motion since, what it sent) to pair them:
+ * a copy from a neighbour it did not keep at the copy's tick is not averaged in.
+ *
+ * RAM: sizeof(frame_t) = FRAME_HIST x (13 x POLICY_K_MAX + 28) + 48 B, 1,228 B at POLICY_A_MAX 3
+ * and K_MAX 16 (5 ticks of the kept neighbours); nothing depends on the team size.
+ */
+#ifndef FRAME_H
+#define FRAME_H
+
+#include <stdint.h>
+
+#include "obs.h"
+
+#define FRAME_HIST (POLICY_A_MAX + 2)
+#define FRAME_NONE 0xFFu
+#define FRAME_COPIES_MAX 48 /* copies one tick reads at most (a board's message cache) */
+
+/* One past tick of this board: its label, the neighbours it kept (their sensed poses), its own
+ * motion since (a point then is R(turn) x + shift now) and what it sent (its slot and proposal). */
+typedef struct {
+    uint32_t tick;
+    float turn, shift[2];
+    float pose[POLICY_K_MAX][3]; /* rel_pos x, y, rel_heading */
+    uint8_t id[POLICY_K_MAX];
+    uint8_t n;
+    uint8_t slot, prop;
+    uint8_t valid;
+} frame_past_t;
+
+typedef struct {
+    float c[2], o[2]; /* the shape's origin and x-axis, body frame */
+    float q[2];       /* the point of the slot held */
+    float pend_q[2];  /* the point of the slot held before a pending swap */
+    uint32_t pend_t;  /* the tick both proposals of a pending swap were sent */
+    uint32_t swaps, reverts;
+    uint8_t id;       /* own robot id (the EPISODE's slot) */
+    uint8_t slot;     /* the slot held now */
+    uint8_t prop;     /* the robot proposed to in the last message, FRAME_NONE */
+    uint8_t pend;     /* the partner of a pending swap, FRAME_NONE */
+    uint8_t pend_old; /* the slot held before it */
+    uint8_t confirmed;
+    uint8_t started;
+    frame_past_t past[FRAME_HIST]; /* [0]: this tick */
+} frame_t;
+
+/* A neighbour's newest layer-0 copy, as the frame reads it. */
+typedef struct {
+    uint32_t tick; /* the sender's tick */
+    float q[2];
+    float frame[4]; /* c x, y, o cos, sin in the sender's body frame */
+    uint8_t id, slot, prop;
+} frame_copy_t;
+
+void frame_init(frame_t *f, uint8_t id, const float q[2]);
+
+/* One tick at label t, before stage a: nbr[0..n) as sensed (keep[0..k) the kept ones), copies of
+ * the neighbours heard; writes own target (metres, body frame). */
+void frame_tick(frame_t *f, uint32_t t, const float vel_body[2], const float prev_action[2],
+                const obs_nbr_t *nbr, int n, const uint8_t *keep, int k, const frame_copy_t *copies,
+                int n_copies, float target[2]);
+
+/* What this tick's layer-0 message carries: the frame estimate and the proposal (FRAME_NONE while
+ * a swap is pending). */
+void frame_message(const frame_t *f, float frame[4], uint8_t *prop);
+
+#endif /* FRAME_H */
