@@ -117,6 +117,16 @@ def _add_eval_args(p: argparse.ArgumentParser, n_default: int | None = 10) -> No
     p.add_argument("--dump-final", default=None, help="write final positions, one JSON line per shape")
 
 
+def _add_radio_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--loss", type=float, default=None,
+                   help="radio: loss probability per message and receiver (any radio flag turns the "
+                        "radio on: boards use cached copies of late or lost messages, hil_sim.radio)")
+    p.add_argument("--latency", type=int, default=None, help="radio latency, ticks")
+    p.add_argument("--jitter", type=int, default=None, help="radio: extra latency uniform in 0..JITTER ticks")
+    p.add_argument("--free-clocks", action="store_true",
+                   help="radio: boards on free-running clocks (random phase, +-2%% drift)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = Parser(prog="swarmform", description=__doc__.splitlines()[0],
                 epilog="example: swarmform demo   (the whole chain in a minute; then `swarmform CMD -h`)")
@@ -129,6 +139,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="thesis: eqs. 3.4-3.8 exactly; weighted: springs scaled by (d/D)^2; frame: the "
                    "boards agree on the template's frame and trade slots with neighbours, then drive "
                    "to their slot's point (trainer/frame.py)")
+    _add_radio_args(p)  # the frame teacher's boards talk over it; the spring teachers read no messages
 
     p = sub.add_parser("train", help="DAgger behaviour cloning, then MAPPO with a frozen-BC anchor")
     p.add_argument("--n", type=int, required=True)
@@ -154,13 +165,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", required=True)
     _add_eval_args(p, n_default=None)
     p.add_argument("--card", default=None, help="write a Markdown model card with the measured table")
-    p.add_argument("--loss", type=float, default=None,
-                   help="radio: loss probability per message and receiver (any radio flag turns the "
-                        "radio on: boards use cached copies of late or lost messages, hil_sim.radio)")
-    p.add_argument("--latency", type=int, default=None, help="radio latency, ticks")
-    p.add_argument("--jitter", type=int, default=None, help="radio: extra latency uniform in 0..JITTER ticks")
-    p.add_argument("--free-clocks", action="store_true",
-                   help="radio: boards on free-running clocks (random phase, +-2%% drift)")
+    _add_radio_args(p)
 
     p = sub.add_parser("robustness", help="the BENCHMARK protocol under radio and sensing faults")
     p.add_argument("--model", required=True)
