@@ -48,10 +48,10 @@
  *
  * RAM, measured for the RP2040 (n10 int8 export, K_MAX 16, hidden 32; arm-none-eabi-gcc
  * -mcpu=cortex-m0plus -mthumb -O2, a probe file of `char x[sizeof(board_t)]` arrays read with
- * arm-none-eabi-nm -S; firmware/README.md has the command): sizeof(board_t) = 11,080 B, of which
- * the cache is 5,376 B (BOARD_CACHE 32 x 168 B an entry) and the gathered neighbour messages
- * 1,024 B; the per-tick arrays they replace took 2,528 B (board_t was 7,200 B).  f32 on the host:
- * 18,272 B, the cache 9,472 B.
+ * arm-none-eabi-nm -S; firmware/README.md has the command): sizeof(board_t) = 10,828 B under
+ * contract v3, of which the cache is 4,800 B (BOARD_CACHE 20 x 240 B an entry, the frame's copies
+ * of the last two layer-0 messages included) and the frame 1,192 B (frame.h); contract v2's was
+ * 11,080 B (its 45 node features, no frame).
  */
 #ifndef BOARD_H
 #define BOARD_H

@@ -19,8 +19,9 @@
  * past FRAME_HIST ticks (the kept neighbours' poses, its motion since, what it sent) to pair them:
  * a copy from a neighbour it did not keep at the copy's tick is not averaged in.
  *
- * RAM: sizeof(frame_t) = FRAME_HIST x (13 x POLICY_K_MAX + 28) + 48 B, 1,228 B at POLICY_A_MAX 3
- * and K_MAX 16 (5 ticks of the kept neighbours); nothing depends on the team size.
+ * RAM: sizeof(frame_t) is 1,192 B on the RP2040 at POLICY_A_MAX 3 and K_MAX 16 (5 past ticks of
+ * the 16 kept neighbours' poses; arm-none-eabi-nm -S of a sizeof probe, as board.h); nothing in it
+ * depends on the team size.
  */
 #ifndef FRAME_H
 #define FRAME_H
