@@ -145,18 +145,18 @@ def batched_rate(n: int, e: int, steps: int) -> tuple[float, float]:
 def frame_rate(n: int, e: int, steps: int) -> tuple[float, float]:
     """Robot-steps/s of the world with the frame teacher acting, and the share of the time spent in
     the boards' frame and handshake (trainer.frame.SwarmFrame.tick)."""
+    from swarmform.trainer.frame import targets
+
     world = World(n)
     world.reset(builtin("hexagonal", n), seed=0, episodes=e)
-    teacher = SpringTeacher("frame")
-    teacher.reset(world)
     for _ in range(5):
-        world.step(teacher.act(world))
+        world.step(frame_action(targets(world), world.sense(), world.cfg))
     in_frame = 0.0
     t0 = time.perf_counter()
     with torch.no_grad():
         for _ in range(steps):
             f0 = time.perf_counter()
-            target = teacher.frame.tick(world)
+            target = targets(world)
             in_frame += time.perf_counter() - f0
             world.step(frame_action(target, world.sense(), world.cfg))
     wall = time.perf_counter() - t0
