@@ -297,13 +297,7 @@ __asm__(
     "    stm r3!, {r0, r1, r2, r4}\n"
     "    pop {r0, r1, r2, r4}\n"
     "    stm r3!, {r0, r1, r2, r4}\n"
-    "    pop {r4, r5, r6, r7}\n"
-    "    mov r8, r4\n"
-    "    mov r9, r5\n"
-    "    mov r10, r6\n"
-    "    mov r11, r7\n"
-    "    pop {r4, r5, r6, r7, pc}\n"
-    "    .size nn_dot_requant, . - nn_dot_requant\n"
+    NN_ASM_EXIT("nn_dot_requant")
     "    .popsection\n");
 
 #else

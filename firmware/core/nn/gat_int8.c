@@ -95,13 +95,7 @@ void nn_gat_wsum4_s32(const nn_term *terms, int off, int32_t out[8]);
     "    str r2, [r3, #8]\n"                                                                      \
     "    mov r2, r11\n"                                                                           \
     "    str r2, [r3, #12]\n"                                                                     \
-    "    pop {r4, r5, r6, r7}\n"                                                                  \
-    "    mov r8, r4\n"                                                                            \
-    "    mov r9, r5\n"                                                                            \
-    "    mov r10, r6\n"                                                                           \
-    "    mov r11, r7\n"                                                                           \
-    "    pop {r4, r5, r6, r7, pc}\n"                                                              \
-    "    .size " name ", . - " name "\n"
+    NN_ASM_EXIT(name)
 
 __asm__(
     "    .pushsection .text.nn_gat_kernels,\"ax\",%progbits\n"
@@ -179,13 +173,7 @@ __asm__(
     "    str r2, [r3, #24]\n"
     "    mov r2, r11\n"
     "    str r2, [r3, #28]\n"
-    "    pop {r4, r5, r6, r7}\n"
-    "    mov r8, r4\n"
-    "    mov r9, r5\n"
-    "    mov r10, r6\n"
-    "    mov r11, r7\n"
-    "    pop {r4, r5, r6, r7, pc}\n"
-    "    .size nn_gat_wsum8_s16, . - nn_gat_wsum8_s16\n"
+    NN_ASM_EXIT("nn_gat_wsum8_s16")
 
     /* wsum4_s32: r1 element (its low byte), r4 its high part, the hi sums in r5-r7, r8, the lo
      * sums in r9-r12: per term 9 + 4 x 8 = 41 cycles, 10.3 an element */
@@ -235,13 +223,7 @@ __asm__(
     "    str r2, [r3, #24]\n"
     "    mov r2, r12\n"
     "    str r2, [r3, #28]\n"
-    "    pop {r4, r5, r6, r7}\n"
-    "    mov r8, r4\n"
-    "    mov r9, r5\n"
-    "    mov r10, r6\n"
-    "    mov r11, r7\n"
-    "    pop {r4, r5, r6, r7, pc}\n"
-    "    .size nn_gat_wsum4_s32, . - nn_gat_wsum4_s32\n"
+    NN_ASM_EXIT("nn_gat_wsum4_s32")
     "    .popsection\n");
 
 #else

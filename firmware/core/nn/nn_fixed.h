@@ -46,7 +46,7 @@ typedef char nn_require_arithmetic_shift[((-8) >> 1) == -4 ? 1 : -1];
 
 /* The entry of a Thumb-1 assembly function (dense_int8.c, gat_int8.c) as a string: its symbol, then
  * every callee-saved register pushed, r8-r11 through r4-r7 (Thumb-1 PUSH takes low registers only).
- * The matching exit pops {r4-r7}, moves them back to r8-r11 and pops {r4-r7, pc}. */
+ * NN_ASM_EXIT is the matching exit: pop {r4-r7}, move them back to r8-r11, pop {r4-r7, pc}. */
 #define NN_ASM_ENTRY(name)                                                                        \
     "    .global " name "\n"                                                                      \
     "    .type " name ", %function\n"                                                             \
@@ -58,6 +58,15 @@ typedef char nn_require_arithmetic_shift[((-8) >> 1) == -4 ? 1 : -1];
     "    mov r6, r10\n"                                                                           \
     "    mov r7, r11\n"                                                                           \
     "    push {r4, r5, r6, r7}\n"
+
+#define NN_ASM_EXIT(name)                                                                         \
+    "    pop {r4, r5, r6, r7}\n"                                                                  \
+    "    mov r8, r4\n"                                                                            \
+    "    mov r9, r5\n"                                                                            \
+    "    mov r10, r6\n"                                                                           \
+    "    mov r11, r7\n"                                                                           \
+    "    pop {r4, r5, r6, r7, pc}\n"                                                              \
+    "    .size " name ", . - " name "\n"
 
 /* Saturate to the stored-activation range +-32767. */
 static inline int16_t nn_sat16(int32_t x)
