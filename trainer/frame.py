@@ -102,10 +102,9 @@ class SwarmFrame:
         self.prop = torch.full((e, n), -1, dtype=torch.long)  # partner proposed in the last message
         self.pend = torch.full((e, n), -1, dtype=torch.long)  # partner of a pending swap
         self.pend_old = torch.zeros(e, n, dtype=torch.long)  # slot held before it
-        self.pend_new = torch.zeros(e, n, dtype=torch.long)
         self.pend_t = torch.zeros(e, n, dtype=torch.long)
         self.confirmed = torch.zeros(e, n, dtype=torch.bool)
-        self.prev_age: torch.Tensor | None = None  # (E, N, N) newest layer-0 copy's age, last tick
+        self.in_range_last: torch.Tensor | None = None  # no radio: who heard whom last tick
         self.t = world.t
         self.started = False
         self.swaps = 0  # swaps taken (each side counts), reverts counted apart
@@ -128,17 +127,17 @@ class SwarmFrame:
         kept = keep_nearest(sensed.mask, sensed.range, K_MAX)
         self.seen[0] = torch.cat([sensed.rel_pos, sensed.rel_heading[..., None],
                                   kept[..., None].to(self.seen.dtype)], -1)
-        if world.radio is not None:  # the copies held as this tick begins (late ones included)
+        # (E, N, N) age of the newest copy each robot holds as this tick begins (late ones included)
+        if world.radio is not None:
             world.message_ages()  # routes this tick (once per tick, whoever asks first)
-            before = torch.from_numpy(world.t - world.radio.held_before)
-            self.prev_age = before - 1  # as if last tick's newest copy, one tick older now
-        if self.prev_age is None:  # the first tick: nothing received yet
-            usable = heard = torch.zeros_like(kept)
-            age = torch.ones(e, n, n, dtype=torch.long)
-        else:
-            heard = sensed.mask & (self.prev_age <= A_MAX)
-            usable = kept & heard
-            age = (self.prev_age.clamp(max=A_MAX) + 1)  # the copy's age now
+            held = torch.from_numpy(world.t - world.radio.held_before)
+        elif self.in_range_last is not None:  # every tick-(t - 1) message reached every robot in range
+            held = torch.where(self.in_range_last, 1, 1 << 20)
+        else:  # the first tick: nothing received yet
+            held = torch.full((e, n, n), 1 << 20)
+        heard = sensed.mask & (held <= A_MAX + 1)
+        usable = kept & heard
+        age = held.clamp(max=A_MAX + 1)
         ei = torch.arange(e)[:, None, None]
         jj = torch.arange(n)[None, None, :]
         co_j = self.sent_co[age, ei, jj]  # (E, N, N, 4) in j's frame
@@ -156,8 +155,7 @@ class SwarmFrame:
         self.sent_co[0] = torch.cat([self.c, self.o], -1)
         self.sent_slot[0] = self.slot
         self.sent_prop[0] = torch.where(self.pend >= 0, torch.full_like(self.prop, -1), self.prop)
-        if world.radio is None:  # every tick-t message reaches every robot in range at tick t
-            self.prev_age = torch.where(sensed.mask, 0, 1 << 20)
+        self.in_range_last = sensed.mask
         world.set_slots(self.slot)
         return self.targets()
 
@@ -237,7 +235,6 @@ class SwarmFrame:
         j = both.to(torch.int8).argmax(-1)  # i proposed one robot per tick: at most one j... per age
         new = torch.gather(slot_j, 2, j[..., None]).squeeze(-1)
         self.pend_old = torch.where(go, self.slot, self.pend_old)
-        self.pend_new = torch.where(go, new, self.pend_new)
         sent = self.t - torch.gather(age, 2, j[..., None]).squeeze(-1)
         self.pend_t = torch.where(go, sent, self.pend_t)  # the tick both proposals were sent
         self.confirmed = self.confirmed & ~go
