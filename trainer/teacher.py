@@ -102,7 +102,7 @@ class SpringTeacher:
     def __init__(self, variant: str = "thesis"):
         if variant not in VARIANTS:
             raise ValueError(f"unknown teacher variant {variant!r}: expected one of {sorted(VARIANTS)}")
-        self.variant, self.weight_power = variant, VARIANTS[variant]
+        self.variant = variant
         self.name = "teacher" if variant == "thesis" else f"teacher-{variant}"
 
     def reset(self, world) -> None:  # the frame variant's state is the boards', in the world
