@@ -74,10 +74,6 @@ class EpisodeServer:
     def latent(self, i: int) -> list[float]:
         return self.world.z[0, i].tolist()
 
-    def shape_distances(self) -> np.ndarray:
-        """D[k, l] between slots: the shape's distances."""
-        return self.world.d_slot[0].numpy()
-
     def shape_points(self) -> np.ndarray:
         """(N, 2) the shape's points by slot, metres: what the SHAPE a team is given says (a board
         is told its starting slot's point; it learns others' from their messages)."""
