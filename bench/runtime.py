@@ -15,22 +15,25 @@ client session (runtime.board.serve).  The bench assembles run() from the same p
    the same engines, world and radio bookkeeping with a Python queue for Zenoh, no handshake) for
    the same N and ticks: the ratio is what Zenoh, the processes and the scheduling cost.
 2. realtime at --rate Hz: N rises through --realtime until the miss rate (ACTIONs not in by the end
-   of their tick / (boards x ticks)) passes 1 %; the table names the largest N under 1 %.  Per run
-   the CPU seconds per tick of the world process (world thread + the in-process router's threads)
-   and of the workers (from /proc), to tell which side saturates the two cores.  --profile adds
-   the world thread's own sections per tick (SENSE encoding, publishing, radio routing, world step).
+   of their tick / (boards x ticks)) passes 1 %; the table names the largest N under 1 %.  Per run,
+   over the ticks only (from the first tick's end to the last's: start-up and the slot handshake
+   left out), the deliveries (radio messages received) and the world's puts per tick, and the CPU
+   of the world process (world thread + the in-process router's threads) and of the workers (from
+   /proc), per tick and per delivery, to tell which side saturates the two cores.  --hog runs the
+   sweep again beside a busy loop pinned to the last core.  --profile adds the world thread's own
+   sections per tick (SENSE encoding, publishing, radio routing, world step).
 3. board-to-board latency through the real world relay: the workers of these runs wrap each engine
    (a TracingEngine, this file; runtime/ is unchanged) and log time.monotonic() (CLOCK_MONOTONIC,
-   comparable across processes) when their engine emits a NEIGHBOUR_MSG (right before BoardPeer
-   puts it on radio/<i>/tx) and when a neighbour's delivery from radio/<j>/rx reaches the engine
-   (after the worker's event queue: the latency the firmware sees).  Pairs match on (tick, layer,
-   sender slot); p50/p99 over every delivery of the run.
+   comparable across processes) when their engine emits a NEIGHBOUR_MSG (right before its host puts
+   it in the up batch) and when a neighbour's delivery reaches the engine (after the worker's event
+   queue: the latency the firmware sees).  Pairs match on (tick, layer, sender slot); p50/p99 over
+   every delivery of the run.
 
-    python bench/runtime.py [--export DIR] [--quick] [--json FILE] [--profile]
+    python bench/runtime.py [--export DIR] [--quick] [--hog] [--json FILE] [--profile]
 
 Without --export the f32 export of --model is built once into a temporary folder
-(`swarmform export --quant f32 --target rp2350 --calib 4`).  The model is trained for N = 10 and
-runs at any N (boards beyond slot 31 get a zero role code): the throughput is what is measured.
+(`swarmform export --quant f32 --target rp2350 --calib 4`).  The model (n10 by default) runs at any
+N up to the wire's TEAM_MAX; these runs measure the runtime's throughput, not formation quality.
 """
 
 from __future__ import annotations
@@ -170,12 +173,28 @@ def zenoh_run(export: Path, n: int, ticks: int, mode: str, rate: float = 10.0, t
     session = zenoh.open(config("router", listen=[endpoint]))
     keys = Keys(spec.run)
     stamps: list[float] = []
-    world = W.WorldPeer(session, keys, n, mode, rate, spec.deadline_s,
-                        on_tick=lambda server, row: stamps.append(time.monotonic()))
+    procs: list = []
+    cpu_ticks: list[tuple[float, float, int, int]] = []  # (world, workers) CPU s, deliveries, puts
+
+    def on_tick(server, row):
+        stamps.append(time.monotonic())
+        if len(stamps) == 1 or server.done:  # the ticks' CPU, the handshake and start-up left out
+            cpu_ticks.append((cpu_s(os.getpid()), sum(cpu_s(p.pid) for p in procs), row["delivered"],
+                              puts[0]))
+
+    world = W.WorldPeer(session, keys, n, mode, rate, spec.deadline_s, on_tick=on_tick)
+    puts = [0]
+    put = world._put
+
+    def counted_put(key, payload):
+        puts[0] += 1
+        put(key, payload)
+
+    world._put = counted_put
     tmp = tempfile.mkdtemp(prefix="bench_rt_")
     w = min(n, os.cpu_count() or 1)
     ctx = mp.get_context("spawn")
-    procs, traces = [], []
+    traces = []
     t0 = time.monotonic()
     for k in range(w):
         path = os.path.join(tmp, f"trace{k}.npy") if trace else None
@@ -199,24 +218,28 @@ def zenoh_run(export: Path, n: int, ticks: int, mode: str, rate: float = 10.0, t
             sec.wrap(server, "sense_all", "world sense")
             sec.wrap(server, "step", "world step")
             sec.wrap(world, "_collect", "collect (incl. waits)")
-        cpu0 = (cpu_s(os.getpid()), sum(cpu_s(p.pid) for p in procs))
         t_ep = time.monotonic()
         res, stats = world.run_episode(server)
         t_ep = time.monotonic() - t_ep
-        cpu1 = (cpu_s(os.getpid()), sum(cpu_s(p.pid) for p in procs))
     finally:
         if sec:
             sec.restore()
         shutdown(world, session, procs, join_s=10)
     span = stamps[-1] - stamps[0] if len(stamps) > 1 else float("nan")
+    (w0, k0, d0, p0), (w1, k1, d1, p1) = cpu_ticks[0], cpu_ticks[-1]
+    gaps = max(1, len(stamps) - 1)  # tick intervals between the two samples
+    deliveries = max(1, d1 - d0)
     out = {"n": n, "mode": mode, "ticks": res.ticks, "join_s": t_join, "handshake_s": stats["flood_s"],
            "ticks_s": span, "tps": (len(stamps) - 1) / span if span > 0 else float("nan"),
            "misses": stats["misses"], "miss_rate": stats["misses"] / (n * res.ticks),
            "errors": stats["errors"], "stale": stats["stale"],
            "delivered_per_tick": (res.log[-1]["delivered"] / res.ticks) if res.log else 0.0,
-           # CPU over the whole episode (handshake included) per tick
-           "world_cpu_ms": 1e3 * (cpu1[0] - cpu0[0]) / res.ticks,
-           "workers_cpu_ms": 1e3 * (cpu1[1] - cpu0[1]) / res.ticks,
+           "broadcasts_per_tick": 2 * n,  # every board sends a layer-0 and a layer-1 message
+           # CPU between the first tick's end and the last's (handshake and start-up left out)
+           "world_cpu_ms": 1e3 * (w1 - w0) / gaps, "workers_cpu_ms": 1e3 * (k1 - k0) / gaps,
+           "world_us_per_delivery": 1e6 * (w1 - w0) / deliveries,
+           "workers_us_per_delivery": 1e6 * (k1 - k0) / deliveries,
+           "world_puts_per_tick": (p1 - p0) / gaps,
            "episode_s": t_ep}
     if sec:
         out["sections_ms"] = {k: 1e3 * v / res.ticks for k, v in sec.t.items()}
@@ -248,10 +271,70 @@ def local_run(export: Path, n: int, ticks: int, seed: int = 0) -> dict:
 
     server = EpisodeServer(builtin(SHAPE, n), seed, 0, ticks)
     engines = [open_engine("native", export, i, 5000) for i in range(n)]
-    t0 = time.perf_counter()
+    stamps, step = [], server.step
+
+    def timed_step(actions):  # the same span as the Zenoh run's: first tick's end to the last's
+        out = step(actions)
+        stamps.append(time.monotonic())
+        return out
+
+    server.step = timed_step
+    c0 = time.process_time()
     res, _ = run_local(server, engines, handshake=False)
-    dt = time.perf_counter() - t0
-    return {"n": n, "ticks": res.ticks, "tps": res.ticks / dt}
+    cpu = time.process_time() - c0
+    return {"n": n, "ticks": res.ticks, "tps": (len(stamps) - 1) / (stamps[-1] - stamps[0]),
+            "cpu_ms": 1e3 * cpu / res.ticks}
+
+
+# ---- the CPU hog ---------------------------------------------------------------------------------
+def _spin() -> None:
+    while True:
+        pass
+
+
+def start_hog() -> mp.Process:
+    """A busy loop pinned to the last core (a user's other work on the second core): the runtime's
+    processes stay unpinned and share what is left."""
+    p = mp.get_context("spawn").Process(target=_spin, daemon=True)
+    p.start()
+    os.sched_setaffinity(p.pid, {max(os.sched_getaffinity(0))})
+    return p
+
+
+# ---- the tables ---------------------------------------------------------------------------------
+def realtime_sweep(args, export: Path, sizes: list[int], hog: bool, rows: dict) -> int | None:
+    """N rising through `sizes` until the miss rate passes 1 %: the largest N under it."""
+    title = " with a CPU hog on the second core" if hog else ""
+    print(f"\n## 2{'b' if hog else ''}. realtime at {args.rate:g} Hz{title} ({args.rt_ticks} ticks; "
+          f"miss = ACTION late for its tick)\n")
+    hdr = ("| N | misses | miss rate | ticks/s | deliveries/tick | world puts/tick | world CPU ms/tick "
+           "| workers CPU ms/tick | world CPU us/delivery | workers CPU us/delivery |")
+    print(hdr + (" world-thread sections ms/tick |" if args.profile else ""))
+    print("|---:" * 10 + "|" + ("---|" if args.profile else ""), flush=True)
+    best = None
+    spinner = start_hog() if hog else None
+    try:
+        for n in sizes:
+            r = zenoh_run(export, n, args.rt_ticks, "realtime", rate=args.rate, profile=args.profile)
+            r["hog"] = hog
+            rows["realtime"].append(r)
+            extra = ""
+            if args.profile:
+                extra = " " + ", ".join(f"{k} {v:.1f}" for k, v in r["sections_ms"].items()) + " |"
+            print(f"| {n} | {r['misses']} | {100 * r['miss_rate']:.2f} % | {r['tps']:.2f} | "
+                  f"{r['delivered_per_tick']:.0f} | {r['world_puts_per_tick']:.0f} | "
+                  f"{r['world_cpu_ms']:.1f} | {r['workers_cpu_ms']:.1f} | {r['world_us_per_delivery']:.1f} | "
+                  f"{r['workers_us_per_delivery']:.1f} |{extra}", flush=True)
+            if r["miss_rate"] >= 0.01:
+                break
+            best = n
+    finally:
+        if spinner is not None:
+            spinner.terminate()
+            spinner.join(timeout=5)
+    print(f"\nlargest N under 1 % misses at {args.rate:g} Hz{title}: {best if best is not None else 'none'}"
+          f" (swept {','.join(map(str, sizes))})", flush=True)
+    return best
 
 
 # ---- the tables ---------------------------------------------------------------------------------
@@ -273,12 +356,14 @@ def main(argv=None) -> int:
     ap.add_argument("--export", type=Path, default=None, help="an export folder (default: build one)")
     ap.add_argument("--lockstep", default="10,28,100", help="team sizes of the lockstep table")
     ap.add_argument("--ticks", type=int, default=100, help="lockstep ticks per run")
-    ap.add_argument("--realtime", default="20,40,60,80,100,120,140,160,200",
+    ap.add_argument("--realtime", default="60,100,140,180,200,220,254",
                     help="team sizes of the realtime sweep, in order; it stops after the first over 1 %%")
     ap.add_argument("--rt-ticks", type=int, default=60)
     ap.add_argument("--rate", type=float, default=10.0)
     ap.add_argument("--latency", default="10,28", help="team sizes of the lockstep latency runs")
     ap.add_argument("--profile", action="store_true", help="world-thread sections in the realtime runs")
+    ap.add_argument("--hog", action="store_true",
+                    help="run the realtime sweep a second time beside a busy loop pinned to the last core")
     ap.add_argument("--quick", action="store_true", help="smoke run: N 4, few ticks, one run per table")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
@@ -291,36 +376,25 @@ def main(argv=None) -> int:
     rows: dict = {"machine": machine_note(), "lockstep": [], "realtime": [], "latency": []}
 
     print(f"## 1. lockstep ticks/s ({args.ticks} ticks after the boards joined)\n")
-    print("| N | Zenoh ticks/s | local ticks/s | Zenoh / local | join s | handshake s | deliveries/tick |")
-    print("|---:|---:|---:|---:|---:|---:|---:|", flush=True)
+    print("| N | Zenoh ticks/s | local ticks/s | Zenoh / local | deliveries/tick | world puts/tick "
+          "| world CPU ms/tick | workers CPU ms/tick | CPU us/delivery (world + workers) "
+          "| join s | handshake s |")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|", flush=True)
     for n in sizes(args.lockstep):
         z = zenoh_run(export, n, args.ticks, "lockstep")
         loc = local_run(export, n, args.ticks)
         rows["lockstep"].append({"zenoh": z, "local": loc})
         print(f"| {n} | {z['tps']:.1f} | {loc['tps']:.1f} | {z['tps'] / loc['tps']:.2f} | "
-              f"{z['join_s']:.1f} | {z['handshake_s']:.2f} | {z['delivered_per_tick']:.0f} |", flush=True)
+              f"{z['delivered_per_tick']:.0f} | {z['world_puts_per_tick']:.0f} | {z['world_cpu_ms']:.1f} | "
+              f"{z['workers_cpu_ms']:.1f} | "
+              f"{z['world_us_per_delivery'] + z['workers_us_per_delivery']:.1f} | "
+              f"{z['join_s']:.1f} | {z['handshake_s']:.2f} |", flush=True)
 
-    print(f"\n## 2. realtime at {args.rate:g} Hz ({args.rt_ticks} ticks; miss = ACTION late for its tick)\n")
-    hdr = "| N | misses | miss rate | ticks/s | world CPU ms/tick | workers CPU ms/tick | deliveries/tick |"
-    print(hdr + (" world-thread sections ms/tick |" if args.profile else ""))
-    print("|---:|---:|---:|---:|---:|---:|---:|" + ("---|" if args.profile else ""), flush=True)
     best = None
-    for n in sizes(args.realtime):
-        r = zenoh_run(export, n, args.rt_ticks, "realtime", rate=args.rate, profile=args.profile)
-        rows["realtime"].append(r)
-        extra = ""
-        if args.profile:
-            extra = " " + ", ".join(f"{k} {v:.1f}" for k, v in r["sections_ms"].items()) + " |"
-        print(f"| {n} | {r['misses']} | {100 * r['miss_rate']:.2f} % | {r['tps']:.2f} | "
-              f"{r['world_cpu_ms']:.1f} | {r['workers_cpu_ms']:.1f} | {r['delivered_per_tick']:.0f} |{extra}",
-              flush=True)
-        if r["miss_rate"] < 0.01:
-            best = n
-        else:
-            break
-    print(f"\nlargest N under 1 % misses at {args.rate:g} Hz: {best if best is not None else 'none'}"
-          f" (swept {args.realtime})", flush=True)
-    rows["realtime_best"] = best
+    for hog in ([False, True] if args.hog else [False]):
+        found = realtime_sweep(args, export, sizes(args.realtime), hog, rows)
+        best = found if not hog else best
+        rows["realtime_best_hog" if hog else "realtime_best"] = found
 
     print("\n## 3. board-to-board NEIGHBOUR_MSG latency through the world relay\n")
     print("| N | mode | deliveries | p50 ms | p99 ms | max ms |")

@@ -126,9 +126,21 @@ class Radio:
     def route(self, sender: int, layer: int, tick: int | None = None) -> list[tuple[int, int]]:
         """(receiver index, delay in ticks) for every robot that hears `sender`'s broadcast of
         `layer` (2: the handshake, whose round r draws as tick -1 - r) sent at `tick`."""
+        js, delays = self.route_arrays(sender, layer, tick)
+        return list(zip(js.tolist(), delays.tolist(), strict=True))
+
+    def tick_table(self, tick: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Every broadcast of `tick` at once: (heard, delay), each (2, N, N) [layer, sender, receiver]:
+        the receiver is in range and the loss draw kept it, and the delay it then has (route() of
+        every sender and layer)."""
         lost, delay = self._draw(self.tick if tick is None else tick)
-        hear = self.in_range[sender] & ~lost[layer, sender]
-        return [(int(j), int(delay[layer, sender, j])) for j in np.flatnonzero(hear)]
+        return self.in_range[None] & ~lost[:2], delay[:2]
+
+    def route_arrays(self, sender: int, layer: int, tick: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """route() as two arrays: receivers (ascending) and their delays."""
+        lost, delay = self._draw(self.tick if tick is None else tick)
+        js = np.flatnonzero(self.in_range[sender] & ~lost[layer, sender])
+        return js, delay[layer, sender, js]
 
 
 def in_range(pos: np.ndarray, r_comm: float) -> np.ndarray:

@@ -1,15 +1,17 @@
-"""A board on Zenoh: one session per board, relaying wire frames between the world and an engine.
+"""Boards on Zenoh: a host (one session) relaying wire frames between the world and its engines.
 
 The engine is anything with the board's frame interface (runtime/engine.py: native, onnx, torch;
 runtime/bridge.py: a real or emulated board on a serial line).  This file only moves frames:
-  world/<i>/sense  -> engine            engine NEIGHBOUR_MSG -> radio/<i>/tx
-  radio/<i>/rx     -> engine            engine ACTION, ERROR -> board/<i>/out
-and runs the board's side of the slot handshake (runtime/slots.py) on radio/<i>/flood_*, after
-which it hands the engine its EPISODE frame (team size, own slot, z, the slot's distance row).
+  host/<h>/down: SENSE, RX -> engine i      engine i's NEIGHBOUR_MSG, ACTION, ERROR -> host/<h>/up
+(records tagged with the board's index, runtime/hostlink.py), and runs each board's side of the slot
+handshake (runtime/slots.py) on radio/<i>/flood_*, after which it hands the engine its EPISODE frame
+(team size, own slot, z, the slot's point).
 
-A lockstep "close" on rx (runtime/world.py) makes the engine go on past the layer it is waiting
-for, as if its deadline had passed.  Many boards share one worker thread (`serve`): zenoh's
-callbacks only queue events, so each engine is driven by one thread and sees its frames in order.
+A lockstep CLOSE record (runtime/world.py) makes the engine go on past the layer it is waiting
+for, as if its deadline had passed.  All the boards of a host share one thread and one session
+(`serve`): zenoh's callbacks only queue events, so each engine is driven by one thread and sees its
+frames in order, and whatever the boards send while the thread works through the events waiting
+goes out in one put.
 
 Free-running (the world's `start` says mode "free", `swarmform run --clock free`): the board has
 a clock of its own (`BoardClock`), the world's SENSE frames are only its sensors' latest reading,
@@ -34,12 +36,13 @@ import traceback
 import numpy as np
 import zenoh
 
+from . import hostlink as H
 from . import protocol as P
 from . import slots as S
 from .keys import Keys, config
-from .world import CLOSE, parse_close, restamp_sense
+from .world import restamp_sense
 
-_T_MSG, _T_ACTION, _T_SENSE = (P.BY_NAME[n].code for n in ("NEIGHBOUR_MSG", "ACTION", "SENSE"))
+_T_MSG, _T_ACTION = (P.BY_NAME[n].code for n in ("NEIGHBOUR_MSG", "ACTION"))
 
 
 def now_ms() -> int:
@@ -88,11 +91,31 @@ class BoardClock:
                 "unsensed": self.unsensed}
 
 
+class Host:
+    """A Zenoh session's boards as the world sees them: one `down` key in, one `up` key out.  Boards
+    add their frames to `batch`; `flush` sends what is there in one put."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys):
+        self.name = str(session.zid())
+        self.batch = H.Batch()
+        self.puts = 0
+        self._up = session.declare_publisher(keys.up(self.name), reliability=zenoh.Reliability.RELIABLE,
+                                             congestion_control=zenoh.CongestionControl.BLOCK)
+
+    def flush(self) -> None:
+        if self.batch:
+            self._up.put(self.batch.take())
+            self.puts += 1
+
+    def close(self) -> None:
+        self._up.undeclare()
+
+
 class BoardPeer:
-    def __init__(self, session: zenoh.Session, keys: Keys, index: int, engine, events: queue.Queue,
-                 layer_timeout_ms: int, flood_round_s: float = 0.5, clock_seed: int = 0,
-                 max_drift: float = DRIFT):
-        self.s, self.k, self.i, self.engine = session, keys, index, engine
+    def __init__(self, session: zenoh.Session, keys: Keys, host: Host, index: int, engine,
+                 events: queue.Queue, layer_timeout_ms: int, flood_round_s: float = 0.5,
+                 clock_seed: int = 0, max_drift: float = DRIFT):
+        self.s, self.k, self.host, self.i, self.engine = session, keys, host, index, engine
         self.layer_timeout_ms, self.flood_round_s = layer_timeout_ms, flood_round_s
         self.clock_seed, self.max_drift = clock_seed, max_drift
         self.clock: BoardClock | None = None  # free-running: this episode's clock
@@ -110,19 +133,12 @@ class BoardPeer:
         # The engine's clock is the wall clock plus `skew`: a lockstep close adds more than a layer
         # timeout to it, so the engine's deadline for that layer (and every later one) has passed.
         self.skew = 0
-        self.sensed_tick: int | None = None  # the tick of the last SENSE the engine got
-        self.early: list[bytes] = []  # neighbours' messages of a tick whose SENSE is not here yet
         put = events.put
-        kinds = {"ctl": keys.ctl(index), "sense": keys.sense(index), "rx": keys.rx(index),
-                 "flood": keys.flood_rx(index)}
-        self._subs = [session.declare_subscriber(
-            key, lambda s, kind=kind: put((self, kind, s.payload.to_bytes(),
-                                           s.attachment.to_bytes() if s.attachment is not None else None)))
-            for kind, key in kinds.items()]
+        kinds = {"ctl": keys.ctl(index), "flood": keys.flood_rx(index)}
+        self._subs = [session.declare_subscriber(key, lambda s, k=kind: put((self, k, s.payload.to_bytes())))
+                      for kind, key in kinds.items()]
         opts = dict(reliability=zenoh.Reliability.RELIABLE, congestion_control=zenoh.CongestionControl.BLOCK)
-        self._tx = session.declare_publisher(keys.tx(index), **opts)
         self._flood_tx = session.declare_publisher(keys.flood_tx(index), **opts)
-        self._out = session.declare_publisher(keys.out(index), **opts)
         self._status = session.declare_publisher(keys.status(index), **opts)
         self._token = session.liveliness().declare_token(keys.alive(index))
         self.announce()
@@ -141,7 +157,7 @@ class BoardPeer:
             hello["model_hash"] = bytes(hello["model_hash"]).hex()
         backend = getattr(self.engine, "backend", "?")
         self._status.put(json.dumps({"type": "ready", "index": self.i, "backend": backend,
-                                     "hello": hello}).encode())
+                                     "host": self.host.name, "hello": hello}).encode())
 
     # ---- frames out -----------------------------------------------------------------------------
     def _note(self, t: int, tick: int, layer: int) -> None:
@@ -158,32 +174,31 @@ class BoardPeer:
             self.frames_out += 1
             t, tick, layer = P.frame_head(w)
             self._note(t, tick, layer)
-            (self._tx if t == _T_MSG else self._out).put(w)
+            self.host.batch.add(H.TX if t == _T_MSG else H.OUT, self.i, w)
 
     # ---- events ---------------------------------------------------------------------------------
-    def handle(self, kind: str, payload: bytes, attachment: bytes | None) -> None:
+    def handle(self, kind: str, payload: bytes) -> None:
         self.frames_in += 1
         if kind == "sense" and self.mode == "free":
             self.sensed = payload  # read at this board's next tick
         elif kind == "sense":
             if self.waiting is not None:
                 self._abandon()
-            t, tick, _ = P.frame_head(payload)
-            if t == _T_SENSE:  # (a bad frame: the engine answers it with an ERROR)
-                self.sensed_tick = tick
             self.dispatch(self.engine.feed(payload, self.now()))
-            held, self.early = self.early, []
-            for w in held:  # a neighbour that was faster than this board's own SENSE
-                if self._tick_of(w) == self.sensed_tick:
-                    self.dispatch(self.engine.feed(w, self.now()))
+        elif kind == "close":
+            if self.waiting == H.parse_close(payload):
+                self.skew += self.layer_timeout_ms + 1
+                self.dispatch(self.engine.poll(self.now()))
         elif kind == "rx":
-            if attachment == CLOSE:
-                if self.waiting == parse_close(payload):
-                    self.skew += self.layer_timeout_ms + 1
-                    self.dispatch(self.engine.poll(self.now()))
-            else:  # one or more frames back to back, each ending in 0x00 (the radio batches)
+            # Neighbours' messages, back to back.  A tick's SENSE and its deliveries come on the one
+            # down key, in order, so a message never overtakes its SENSE; a free-running board takes
+            # them whatever their tick (board.c caches each for the tick that uses it).
+            feed_all = getattr(self.engine, "feed_all", None)
+            if feed_all is not None:
+                self.dispatch(feed_all(payload, self.now()))
+            else:
                 for w in P.split_frames(payload):
-                    self._take(w)
+                    self.dispatch(self.engine.feed(w, self.now()))
         elif kind == "flood":
             self._on_flood(payload)
         elif kind == "frames":  # an engine that answers on its own thread (a serial board)
@@ -207,30 +222,13 @@ class BoardPeer:
                 self._note(*P.frame_head(w))
         self.waiting = None
 
-    def _take(self, wire: bytes) -> None:
-        """A neighbour's message from the radio."""
-        if self.mode == "free":  # whatever its tick: board.c caches it for the tick that uses it
-            self.dispatch(self.engine.feed(wire, self.now()))
-        elif self.episode is not None and (self.sensed_tick is None
-                                           or self._tick_of(wire) > self.sensed_tick):
-            # Its SENSE is still on the way: a board only takes messages of the tick it sensed
-            # (board.c answers ORDER), so hold it until then instead of losing it.
-            self.early.append(wire)
-        else:
-            self.dispatch(self.engine.feed(wire, self.now()))
-
-    @staticmethod
-    def _tick_of(wire: bytes) -> int:
-        t, tick, _ = P.frame_head(wire)
-        return tick if t == _T_MSG else -1
-
     def _on_ctl(self, msg: dict) -> None:
         t = msg.get("type")
         if t == "start":
             self.ignored_before = self._ignored() or 0
             self.episode = msg
             self.mode = msg.get("mode", "lockstep")
-            self.waiting, self.sensed_tick, self.early = None, None, []
+            self.waiting = None
             self.sensed = None
             self.clock = None
             if self.mode == "free":
@@ -324,7 +322,6 @@ class BoardPeer:
         if self.waiting is not None:
             self._abandon()
         wire = restamp_sense(self.sensed, k)
-        self.sensed_tick = k
         self.clock.run += 1
         self.dispatch(self.engine.feed(wire, self.now()))
 
@@ -337,44 +334,94 @@ class BoardPeer:
 def serve(endpoint: str, run: str, boards: list[tuple[int, object]], layer_timeout_ms: int,
           zenoh_mode: str = "client", max_s: float | None = None, parent: int | None = None,
           clock_seed: int = 0, max_drift: float = DRIFT) -> None:
-    """Run boards (index, engine) until the world stops them, the parent process is gone, or max_s.
-    clock_seed, max_drift: the boards' crystals in a free-running run (BoardClock)."""
+    """Run boards (index, engine) as one host until the world stops them, the parent process is
+    gone, or max_s.  clock_seed, max_drift: the boards' crystals in a free-running run (BoardClock)."""
     keys = Keys(run)
     events: queue.Queue = queue.Queue()
-    sessions, peers = [], []
+    session = zenoh.open(config(zenoh_mode, connect=[endpoint]))
+    host = Host(session, keys)
+    peers: dict[int, BoardPeer] = {}
+    # The down key first: a board's liveliness token tells the world it may send, so by then every
+    # subscriber a board listens on exists.
+    down = session.declare_subscriber(keys.down(host.name),
+                                      lambda s: events.put((None, "down", s.payload.to_bytes())))
     for index, engine in boards:
-        s = zenoh.open(config(zenoh_mode, connect=[endpoint]))
-        sessions.append(s)
-        peers.append(BoardPeer(s, keys, index, engine, events, layer_timeout_ms, clock_seed=clock_seed,
-                               max_drift=max_drift))
+        peers[index] = p = BoardPeer(session, keys, host, index, engine, events, layer_timeout_ms,
+                                     clock_seed=clock_seed, max_drift=max_drift)
         if hasattr(engine, "attach"):  # a serial engine pushes the board's answers into the queue
-            engine.attach(lambda w, p=peers[-1]: events.put((p, "frames", w, None)))
+            engine.attach(lambda w, p=p: events.put((p, "frames", w)))
     t_end = None if max_s is None else time.monotonic() + max_s
     t_timers = 0.0
     try:
-        while not all(p.stopped for p in peers):
+        while not all(p.stopped for p in peers.values()):
             if t_end is not None and time.monotonic() > t_end:
                 break
             if parent is not None and os.getppid() != parent:
                 break
-            try:
-                peer, kind, payload, att = events.get(timeout=0.002)
-                peer.handle(kind, payload, att)
-            except queue.Empty:
-                pass
+            for peer, kind, payload in _waiting(events, 0.002):
+                if peer is None:
+                    _down(peers, payload)
+                else:
+                    peer.handle(kind, payload)
             now = time.monotonic()
             if now >= t_timers:  # deadlines are milliseconds apart: check them every 2 ms, not per event
                 t_timers = now + 0.002
-                for p in peers:
+                for p in peers.values():
                     p.timers()
+            host.flush()
     finally:
-        for p in peers:
+        host.flush()
+        down.undeclare()
+        for p in peers.values():
             p.close()
-        for s in sessions:
-            s.close()
+        host.close()
+        session.close()
         for _, engine in boards:
             if hasattr(engine, "close"):
                 engine.close()
+
+
+def _waiting(events: queue.Queue, timeout: float, most: int = 256) -> list:
+    """The next event (waiting up to `timeout`) and every one already behind it: what the boards
+    answer to all of them shares one put."""
+    try:
+        out = [events.get(timeout=timeout)]
+    except queue.Empty:
+        return []
+    while len(out) < most:
+        try:
+            out.append(events.get_nowait())
+        except queue.Empty:
+            break
+    return out
+
+
+def _down(peers: dict[int, BoardPeer], payload: bytes) -> None:
+    """A batch from the world: each record to its board, in order.  An RX record's frame goes to the
+    boards it lists (the radio's receivers): collected per board and fed together, before that
+    board's next record of another kind and at the end.  A record for a board not on this host is a
+    stray and dropped."""
+    rx: dict[int, list[bytes]] = {}
+
+    def feed_rx(index: int) -> None:
+        frames = rx.pop(index, None)
+        if frames:
+            peers[index].handle("rx", b"".join(frames))
+
+    try:
+        for kind, arg, body in H.records(payload, H.DOWN):
+            if kind == H.RX:
+                receivers, wire = H.rx_parts(arg, body)
+                for j in receivers:
+                    if j in peers:
+                        rx.setdefault(j, []).append(wire)
+            elif arg in peers:
+                feed_rx(arg)
+                peers[arg].handle(H.KINDS[kind], body)
+    except H.BatchError as exc:
+        print(f"swarmform board: a bad batch on the down key, the rest dropped: {exc}", flush=True)
+    for index in list(rx):
+        feed_rx(index)
 
 
 def worker_main(endpoint: str, run: str, indices: list[int], backend: str, model: str,

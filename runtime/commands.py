@@ -175,20 +175,68 @@ def cmd_run(args) -> int:
     return 0
 
 
+def board_ids(text: str) -> list[int]:
+    """`--id` as written: an index, a list (5,6,7), a range (5-9), or a mix (0-2,7)."""
+    from .run import RunSpecError
+
+    out: list[int] = []
+    for part in text.split(","):
+        lo, sep, hi = part.strip().partition("-")
+        try:
+            span = range(int(lo), int(hi) + 1) if sep else [int(lo)]
+        except ValueError:
+            raise RunSpecError(f"--id {text!r}: board indices like 3, 0,4,5 or 5-9") from None
+        out += span
+    if not out or min(out) < 0 or len(set(out)) != len(out):
+        raise RunSpecError(f"--id {text!r}: distinct board indices 0..N-1")
+    return out
+
+
 def cmd_board(args) -> int:
-    """One board alone (another machine, or a second terminal), joining a run at --connect."""
+    """Boards joining a run at --connect from this machine: one Zenoh session (a host, hostlink.py)
+    serving every --id, each board its own engine."""
     from .board import serve
     from .engine import open_engine
 
+    ids = board_ids(args.id)
     model = _model_for(args.backend, args.model)
     if args.backend == "torch":
         import torch
 
         torch.set_num_threads(1)
-    engine = open_engine(args.backend, model, board_id=args.id, layer_timeout_ms=args.layer_timeout_ms)
-    print(f"board {args.id} ({args.backend}) joining run {args.run!r} at {args.connect}", flush=True)
-    serve(args.connect, args.run, [(args.id, engine)], args.layer_timeout_ms, zenoh_mode=args.zenoh_mode,
+    engines = [(i, open_engine(args.backend, model, board_id=i, layer_timeout_ms=args.layer_timeout_ms))
+               for i in ids]
+    label = f"board {ids[0]}" if len(ids) == 1 else f"boards {args.id}"
+    print(f"{label} ({args.backend}) joining run {args.run!r} at {args.connect}", flush=True)
+    serve(args.connect, args.run, engines, args.layer_timeout_ms, zenoh_mode=args.zenoh_mode,
           max_s=args.max_s, clock_seed=args.clock_seed)
+    return 0
+
+
+def cmd_router(args) -> int:
+    """A Zenoh router of this machine's boards: it listens for them and joins the run's router, so
+    boards on two machines (or two networks) reach one world."""
+    import time
+
+    import zenoh
+
+    from .keys import config
+    from .run import RunSpecError
+
+    try:
+        session = zenoh.open(config("router", listen=[args.listen], connect=args.connect or None))
+    except zenoh.ZError as exc:
+        raise RunSpecError(f"router --listen {args.listen}: {exc}") from None
+    print(f"router {session.zid()} listening on {args.listen}"
+          + (f", joined to {', '.join(args.connect)}" if args.connect else ""), flush=True)
+    end = None if args.max_s is None else time.monotonic() + args.max_s
+    try:
+        while end is None or time.monotonic() < end:
+            time.sleep(0.2 if end is None else max(0.0, min(0.2, end - time.monotonic())))
+    except KeyboardInterrupt:
+        pass
+    finally:
+        session.close()
     return 0
 
 
@@ -231,8 +279,8 @@ def add_parsers(sub) -> None:
     p.add_argument("--plot", default=None, help="draw final configurations to this PNG")
     p.add_argument("--dump-final", default=None, help="final positions, one JSON line per shape")
 
-    p = sub.add_parser("board", help="run one board that joins a run at --connect")
-    p.add_argument("--id", type=int, required=True, help="robot index 0..N-1")
+    p = sub.add_parser("board", help="run boards that join a run at --connect (one Zenoh session)")
+    p.add_argument("--id", required=True, help="robot index 0..N-1, or several: 5,6,7 or 5-9")
     p.add_argument("--connect", required=True, help="the run's router endpoint, e.g. tcp/127.0.0.1:7447")
     p.add_argument("--model", required=True)
     p.add_argument("--backend", default="native", choices=BACKENDS)
@@ -245,6 +293,13 @@ def add_parsers(sub) -> None:
     p.add_argument("--max-s", type=float, default=None, help="leave after this many seconds")
 
 
+    p = sub.add_parser("router", help="a Zenoh router for boards on this machine, joined to a run's router")
+    p.add_argument("--listen", required=True, help="where this machine's boards connect, e.g. tcp/0.0.0.0:7448")
+    p.add_argument("--connect", action="append", default=[],
+                   help="the run's router (repeatable), e.g. tcp/192.168.1.5:7447")
+    p.add_argument("--max-s", type=float, default=None, help="leave after this many seconds")
+
+
 def dispatch(args) -> int:
-    return {"run": cmd_run, "board": cmd_board}[args.command](args)
+    return {"run": cmd_run, "board": cmd_board, "router": cmd_router}[args.command](args)
 

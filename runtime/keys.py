@@ -2,8 +2,9 @@
 
 Every key starts with `swarmform/<run>/`, so several runs can share one router.  `<i>` is the
 board's robot index 0..N-1 (its name on Zenoh; on the wire, inside frames, robots are named by
-slot).  Payloads are wire frames of firmware/PROTOCOL.md (COBS + 0x00), except `ctl`, `slot`
-(JSON) and the handshake's `flood` payloads (runtime/slots.py).
+slot).  `<host>` names a Zenoh session that serves boards (its zid): a tick's frames travel per
+host, batched (runtime/hostlink.py).  `ctl` and `status` are JSON; `flood` payloads are the
+handshake's (runtime/slots.py).
 """
 
 from __future__ import annotations
@@ -19,47 +20,38 @@ class Keys:
             raise ValueError(f"run name {run!r}: use letters, digits, '-' or '_'")
         self.base = f"{ROOT}/{run}"
 
-    # world -> board i
+    # world -> board i (rare: episode control and the slot handshake)
     def ctl(self, i: int) -> str:  # JSON: episode start / end / stop
         return f"{self.base}/world/{i}/ctl"
-
-    def sense(self, i: int) -> str:  # SENSE frames
-        return f"{self.base}/world/{i}/sense"
-
-    def rx(self, i: int) -> str:  # NEIGHBOUR_MSG frames the radio delivers to i; "close" attachment
-        return f"{self.base}/radio/{i}/rx"
 
     def flood_rx(self, i: int) -> str:  # handshake broadcasts delivered to i
         return f"{self.base}/radio/{i}/flood_rx"
 
     # board i -> world
-    def tx(self, i: int) -> str:  # i's NEIGHBOUR_MSG broadcasts, to the radio
-        return f"{self.base}/radio/{i}/tx"
-
     def flood_tx(self, i: int) -> str:
         return f"{self.base}/radio/{i}/flood_tx"
 
-    def out(self, i: int) -> str:  # ACTION, ERROR and HELLO frames
-        return f"{self.base}/board/{i}/out"
-
-    def status(self, i: int) -> str:  # JSON: ready (with HELLO fields), slot claim
+    def status(self, i: int) -> str:  # JSON: ready (with HELLO fields and the board's host), slot claim
         return f"{self.base}/board/{i}/status"
 
     def alive(self, i: int) -> str:  # liveliness token
         return f"{self.base}/board/{i}/alive"
 
+    # every tick's frames, one key each way per host (a Zenoh session serving boards; hostlink.py)
+    def down(self, host: str) -> str:  # world -> host: SENSE, the radio's deliveries, lockstep closes
+        return f"{self.base}/host/{host}/down"
+
+    def up(self, host: str) -> str:  # host -> world: NEIGHBOUR_MSG broadcasts, ACTION, ERROR
+        return f"{self.base}/host/{host}/up"
+
     # the world's wildcards
     @property
-    def all_tx(self) -> str:
-        return f"{self.base}/radio/*/tx"
+    def all_up(self) -> str:
+        return f"{self.base}/host/*/up"
 
     @property
     def all_flood_tx(self) -> str:
         return f"{self.base}/radio/*/flood_tx"
-
-    @property
-    def all_out(self) -> str:
-        return f"{self.base}/board/*/out"
 
     @property
     def all_status(self) -> str:
@@ -70,9 +62,13 @@ class Keys:
         return f"{self.base}/board/*/alive"
 
     def index_of(self, key) -> int:
-        """The <i> of a concrete key."""
-        parts = str(key).split("/")
-        return int(parts[3])
+        """The <i> of a concrete per-board key."""
+        return int(str(key).split("/")[3])
+
+    @staticmethod
+    def host_of(key) -> str:
+        """The <host> of a concrete host key."""
+        return str(key).split("/")[3]
 
 
 def config(mode: str, listen: list[str] | None = None, connect: list[str] | None = None) -> zenoh.Config:

@@ -60,15 +60,17 @@ def run_local(server: EpisodeServer, engines: list, handshake: bool = True,
 
     while not server.done:
         tick = server.tick
-        for j, w in router.begin(tick):
-            engines[j].feed(w, clock[j])  # a late message, before the SENSE: cached, used while <= A_MAX old
+        for js, w in router.begin(tick):
+            for j in js.tolist():  # a late message, before the SENSE: cached, used while <= A_MAX old
+                engines[j].feed(w, clock[j])
         for i, s in enumerate(server.sense_all()):
             take(i, engines[i].feed(sense_frame(tick, s, slot_of), clock[i]))
         while True:
             while work:
                 i, w = work.popleft()
-                for j, wj in router.broadcast(i, w):
-                    take(j, engines[j].feed(wj, clock[j]))
+                layer = router.broadcast(i, w)
+                for j in (router.receivers(layer, i).tolist() if layer >= 0 else ()):
+                    take(j, engines[j].feed(w, clock[j]))
             done = router.newly_complete()
             if not done:
                 break

@@ -20,8 +20,8 @@ tick than the world's (a realtime board past its tick) is not relayed (`stale`).
 
 Timing.  lockstep: the world waits for every live board (or `deadline_s`); when every live board
 has broadcast its layer-L message of the tick, no further one can come, so the radio sends each
-board a "close" for (tick, L) on its rx key, after the deliveries: a board still waiting for a lost
-message goes on without it at once instead of at its own deadline.  With no loss a lockstep
+board a CLOSE for (tick, L), after the deliveries: a board still waiting for a lost message goes on
+without it at once instead of at its own deadline.  With no loss a lockstep
 episode is deterministic: it equals LocalTeam's in-process run (runtime/local.py) exactly.
 realtime: ticks on the wall clock at `rate` Hz; no close, boards use their own layer deadlines; an
 ACTION not in by the end of the tick is a miss and the robot keeps its last action.
@@ -32,6 +32,11 @@ own tick counter.  The world steps physics on its own wall clock at `rate` Hz, a
 the last ACTION its board sent (zero before the first), and after each step publishes every robot's
 sensing.  The radio (`FreeRouter`) relays every broadcast whatever its tick, loss drawn per message,
 latency and jitter in ticks turned into wall time at the nominal period; no close, no deadline.
+
+Transport.  A tick's frames travel per host (a Zenoh session serving boards: a worker process, a
+`swarmform board`, a bridge), batched (runtime/hostlink.py): the world adds each record for board i
+to the batch of i's host (named in i's `ready`) and flushes one put per host at each step of the
+tick (SENSE out; each batch of events routed); a host sends its boards' frames the same way.
 
 Faults.  Liveliness tokens tell the world which boards exist: a board that dies mid-episode stops
 its robot (action 0) and is no longer waited for; a board that (re)appears joins at the next
@@ -53,13 +58,10 @@ import zenoh
 
 from swarmform.hil_sim.server import EpisodeResult, EpisodeServer, Sensed
 
+from . import hostlink as H
 from . import protocol as P
 from . import slots as S
 from .keys import Keys
-
-CLOSE = b"close"  # attachment of a lockstep layer barrier on a board's rx key
-_CLOSE_BODY = struct.Struct("<IB")  # tick, layer
-
 
 _SENSE_FIXED = P.fixed_struct("SENSE")  # tick, vel_body, n_nbr
 _SENSE_REC = P.record_dtype("SENSE")  # id, rel_pos, rel_heading: packed, 13 bytes
@@ -87,14 +89,6 @@ def restamp_sense(wire: bytes, tick: int) -> bytes:
     return P.cobs_encode(body + struct.pack("<H", P.crc16_ccitt_false(body))) + b"\x00"
 
 
-def close_body(tick: int, layer: int) -> bytes:
-    return _CLOSE_BODY.pack(tick, layer)
-
-
-def parse_close(body: bytes) -> tuple[int, int]:
-    return _CLOSE_BODY.unpack(body)
-
-
 _T_MSG = P.BY_NAME["NEIGHBOUR_MSG"].code
 _MSG_HEAD = P.fixed_struct("NEIGHBOUR_MSG")  # tick, layer, sender, payload_len
 
@@ -115,61 +109,129 @@ def message_head(wire: bytes) -> tuple[int, int, int]:
     return tick, layer, sender
 
 
-def hear(radio, sender: int, layer: int, tick: int, alive: set[int]):
-    """One broadcast through the radio: (receivers now, [(receiver, delay in ticks)] later, receivers
-    in range the loss draw dropped), live receivers only; the draws are those of `tick`."""
-    heard = radio.route(sender, layer, tick=tick)
-    lost = int(radio.in_range[sender].sum()) - len(heard)
-    now = [j for j, d in heard if d == 0 and j in alive]
-    later = [(j, d) for j, d in heard if d > 0 and j in alive]
-    return now, later, lost
+def hear(radio, sender: int, layer: int, tick: int, alive: np.ndarray):
+    """One broadcast through the radio: (receivers now, (receivers, delays in ticks) later, receivers
+    in range the loss draw dropped), live receivers (`alive`, a bool per robot) only, receivers
+    ascending; the draws are those of `tick`."""
+    js, delays = radio.route_arrays(sender, layer, tick=tick)
+    lost = int(np.count_nonzero(radio.in_range[sender])) - len(js)
+    live = alive[js]
+    js, delays = js[live], delays[live]
+    now = delays == 0
+    return js[now], (js[~now], delays[~now]), lost
+
+
+def _mask(n: int, members: set[int]) -> np.ndarray:
+    m = np.zeros(n, dtype=bool)
+    m[list(members)] = True
+    return m
 
 
 @dataclass
 class TickRouter:
     """One tick's radio bookkeeping, shared by the Zenoh world and LocalTeam: who hears a broadcast,
-    what waits for a later tick, and when a layer is complete (every live board has sent it)."""
+    what waits for a later tick, and when a layer is complete (every live board has sent it).
+
+    The radio's draws cover the whole (layer, sender, receiver) table of a tick, so the router reads
+    the table once per tick (`_table`) and a broadcast only looks up its row: `receivers`, or with
+    `groups` (a group index per robot: the Zenoh world's hosts) `by_group`, the row split by group
+    as ready-packed receiver lists.  Deliveries put off by latency or jitter are (receivers, wire)."""
 
     server: EpisodeServer
     alive: set[int]
+    groups: np.ndarray | None = None  # (N,) group of each robot, -1 for none; with n_groups
+    n_groups: int = 0
     tick: int = 0
     sent: dict[int, set[int]] = field(default_factory=lambda: {0: set(), 1: set()})
     closed: set[int] = field(default_factory=set)
-    pending: dict[int, list[tuple[int, bytes]]] = field(default_factory=lambda: defaultdict(list))
+    pending: dict[int, list[tuple[np.ndarray, bytes]]] = field(default_factory=lambda: defaultdict(list))
     stale: int = 0  # broadcasts of an earlier tick (a late board): not relayed
     delivered: int = 0  # (receiver, message) deliveries in the tick they were sent
     late: int = 0  # deliveries the radio's latency or jitter put off to a later tick (then used)
     lost: int = 0  # receivers in range that the radio's loss draw dropped
 
+    def __post_init__(self):
+        self.alive = set(self.alive)
+        self.live = _mask(self.server.n, self.alive)
+        self._tab: dict | None = None
+
+    def drop(self, i: int) -> None:
+        """Board i is gone: no delivery to it, no layer waits for it."""
+        self.alive.discard(i)
+        self.live[i] = False
+        self._tab = None
+
     def counts(self) -> dict[str, int]:
         """The radio's message counts of the episode so far (a run's summary reports them)."""
         return {"delivered": self.delivered, "late": self.late, "lost": self.lost, "stale": self.stale}
 
-    def begin(self, tick: int) -> list[tuple[int, bytes]]:
+    def begin(self, tick: int) -> list[tuple[np.ndarray, bytes]]:
         """Start a tick; returns the delayed deliveries now due."""
-        self.tick, self.sent, self.closed = tick, {0: set(), 1: set()}, set()
-        return [(j, w) for j, w in self.pending.pop(tick, []) if j in self.alive]
+        self.tick, self.sent, self.closed, self._tab = tick, {0: set(), 1: set()}, set(), None
+        due = [(js[self.live[js]], w) for js, w in self.pending.pop(tick, [])]
+        return [(js, w) for js, w in due if js.size]
 
-    def broadcast(self, sender: int, wire: bytes) -> list[tuple[int, bytes]]:
-        """A board's NEIGHBOUR_MSG: the (receiver, wire) deliveries due now."""
+    def _table(self) -> dict:
+        """This tick's routing, every (layer, sender) at once: live receivers now, later, lost."""
+        if self._tab is None:
+            radio = self.server.radio
+            heard, delay = radio.tick_table(self.tick)
+            n_lost = radio.in_range.sum(1)[None] - heard.sum(2)  # in range, dropped by the loss draw
+            heard = heard & self.live[None, None, :]
+            now = heard & (delay == 0)
+            t = {"now": now, "delay": delay, "late": heard & (delay > 0), "n_now": now.sum(2),
+                 "n_lost": n_lost}
+            t["any_late"] = bool(t["late"].any())
+            self._tab = t
+        return self._tab
+
+    def broadcast(self, sender: int, wire: bytes) -> int:
+        """A board's NEIGHBOUR_MSG: its layer (look its receivers up with `receivers` or `by_group`),
+        or -1 for a stale one (not relayed)."""
         tick, layer, _ = message_head(wire)
         if tick != self.tick:
             self.stale += 1
-            return []
+            return -1
         self.sent[layer].add(sender)
-        now, later, lost = hear(self.server.radio, sender, layer, tick, self.alive)
-        self.lost += lost
-        for j, delay in later:  # delivered at the start of tick + delay; used while <= A_MAX old
-            self.pending[tick + delay].append((j, wire))
-        self.late += len(later)
-        self.delivered += len(now)
-        return [(j, wire) for j in now]
+        t = self._table()
+        self.lost += int(t["n_lost"][layer, sender])
+        self.delivered += int(t["n_now"][layer, sender])
+        if t["any_late"] and t["late"][layer, sender].any():
+            later = np.flatnonzero(t["late"][layer, sender])
+            delays = t["delay"][layer, sender, later]
+            for d in np.unique(delays).tolist():  # due at the start of tick + d; used while <= A_MAX old
+                self.pending[tick + d].append((later[delays == d], wire))
+            self.late += len(later)
+        return layer
+
+    def receivers(self, layer: int, sender: int) -> np.ndarray:
+        """The live robots that get `sender`'s broadcast of `layer` now (ascending)."""
+        return np.flatnonzero(self._table()["now"][layer, sender])
+
+    def by_group(self, layer: int, sender: int) -> list[tuple[int, int, bytes]]:
+        """`receivers` split by group: (group, count, receivers as u16 little-endian), groups ascending."""
+        t = self._table()
+        if "starts" not in t:
+            order = np.argsort(self.groups, kind="stable")  # receivers of a row come out by group
+            l_, s_, c_ = np.nonzero(t["now"][:, :, order])
+            r = order[c_]
+            key = (l_ * self.server.n + s_) * self.n_groups + self.groups[r]
+            t["starts"] = np.concatenate([[0], np.cumsum(np.bincount(key, minlength=2 * self.server.n
+                                                                     * self.n_groups))]).tolist()
+            t["buf"] = r.astype("<u2").tobytes()
+        base = (layer * self.server.n + sender) * self.n_groups
+        st, buf = t["starts"], t["buf"]
+        return [(g, st[base + g + 1] - st[base + g], buf[2 * st[base + g]:2 * st[base + g + 1]])
+                for g in range(self.n_groups) if st[base + g + 1] > st[base + g]]
 
     def newly_complete(self) -> list[int]:
         """Layers every live board has now sent and that were not closed yet."""
         out = [layer for layer in (0, 1) if layer not in self.closed and self.alive <= self.sent[layer]]
         self.closed.update(out)
         return out
+
+
+_NONE = np.zeros(0, dtype=np.int64)
 
 
 @dataclass
@@ -186,34 +248,43 @@ class FreeRouter:
     delivered: int = 0  # (receiver, message) deliveries at once
     late: int = 0  # deliveries the radio's latency or jitter put off (by delay x period_s)
     lost: int = 0  # receivers in range that the radio's loss draw dropped
-    due_heap: list = field(default_factory=list)  # (due time, sequence, receiver, wire)
+    due_heap: list = field(default_factory=list)  # (due time, sequence, receivers, wire)
     _seq: int = 0
+
+    def __post_init__(self):
+        self.alive = set(self.alive)
+        self.live = _mask(self.server.n, self.alive)
+
+    def drop(self, i: int) -> None:
+        self.alive.discard(i)
+        self.live[i] = False
 
     def counts(self) -> dict[str, int]:
         return {"delivered": self.delivered, "late": self.late, "lost": self.lost, "stale": 0}
 
-    def broadcast(self, sender: int, wire: bytes, now: float) -> list[tuple[int, bytes]]:
-        """A board's NEIGHBOUR_MSG at wall time `now`: the (receiver, wire) deliveries due now."""
+    def broadcast(self, sender: int, wire: bytes, now: float) -> np.ndarray:
+        """A board's NEIGHBOUR_MSG at wall time `now`: the receivers that get it now."""
         tick, layer, _ = message_head(wire)
-        at_once, later, lost = hear(self.server.radio, sender, layer, tick, self.alive)
+        at_once, (later, delays), lost = hear(self.server.radio, sender, layer, tick, self.live)
         self.lost += lost
-        for j, delay in later:
+        for d in np.unique(delays).tolist():
             self._seq += 1
-            heapq.heappush(self.due_heap, (now + delay * self.period_s, self._seq, j, wire))
+            heapq.heappush(self.due_heap, (now + d * self.period_s, self._seq, later[delays == d], wire))
         self.late += len(later)
         self.delivered += len(at_once)
-        return [(j, wire) for j in at_once]
+        return at_once
 
     def next_due(self) -> float | None:
         return self.due_heap[0][0] if self.due_heap else None
 
-    def due(self, now: float) -> list[tuple[int, bytes]]:
+    def due(self, now: float) -> list[tuple[np.ndarray, bytes]]:
         """Delayed deliveries whose time has come (to receivers still alive)."""
         out = []
         while self.due_heap and self.due_heap[0][0] <= now:
-            _, _, j, w = heapq.heappop(self.due_heap)
-            if j in self.alive:
-                out.append((j, w))
+            _, _, js, w = heapq.heappop(self.due_heap)
+            js = js[self.live[js]]
+            if js.size:
+                out.append((js, w))
         return out
 
 
@@ -236,14 +307,18 @@ class WorldPeer:
         self.errors: dict[int, int] = defaultdict(int)
         self.board_counts: dict[int, dict] = {}  # each board's `counts` answer to the last `end`
         self._pub = {}
+        self._down: dict[str, H.Batch] = defaultdict(H.Batch)  # per host, until the next flush
+        self._hosts: list[str] = []  # this episode's hosts, and each board's index into them
+        self._hix = np.full(n, -1, dtype=np.int64)
         self._abort: Exception | None = None
 
         def queue_as(kind):
             return lambda s: self.q.put((kind, keys.index_of(s.key_expr), s.payload.to_bytes()))
 
         self._subs = [session.declare_subscriber(key, queue_as(kind)) for kind, key in
-                      (("tx", keys.all_tx), ("flood", keys.all_flood_tx), ("out", keys.all_out),
-                       ("status", keys.all_status))]
+                      (("flood", keys.all_flood_tx), ("status", keys.all_status))]
+        self._subs.append(session.declare_subscriber(
+            keys.all_up, lambda s: self.q.put(("up", keys.host_of(s.key_expr), s.payload.to_bytes()))))
         self._subs.append(session.liveliness().declare_subscriber(keys.all_alive, self._on_alive,
                                                                   history=True))
 
@@ -257,17 +332,60 @@ class WorldPeer:
         i = self.k.index_of(sample.key_expr)
         self.q.put(("alive" if sample.kind == zenoh.SampleKind.PUT else "dead", i, b""))
 
-    def _put(self, key: str, payload: bytes, attachment: bytes | None = None) -> None:
+    def _put(self, key: str, payload: bytes) -> None:
         if key not in self._pub:
             self._pub[key] = self.s.declare_publisher(key, reliability=zenoh.Reliability.RELIABLE,
                                                       congestion_control=zenoh.CongestionControl.BLOCK)
-        if attachment is None:
-            self._pub[key].put(payload)
-        else:
-            self._pub[key].put(payload, attachment=attachment)
+        self._pub[key].put(payload)
 
     def _ctl(self, i: int, msg: dict) -> None:
         self._put(self.k.ctl(i), json.dumps(msg).encode())
+
+    def _send(self, i: int, kind: int, payload: bytes) -> None:
+        """A record for board i, to its host's next batch (`_flush`)."""
+        self._down[self.hello[i]["host"]].add(kind, i, payload)
+
+    def _deliver(self, receivers: np.ndarray, wire: bytes) -> None:
+        """A broadcast to the boards `receivers` (ascending): one RX record per host they are on."""
+        if not receivers.size:
+            return
+        hosts = self._hix[receivers]
+        if hosts[0] == hosts[-1] and (hosts == hosts[0]).all():
+            self._down[self._hosts[hosts[0]]].add(H.RX, *H.rx_body(receivers, wire))
+            return
+        order = np.argsort(hosts, kind="stable")
+        js, hs = receivers[order], hosts[order]
+        for part in np.split(np.arange(len(js)), np.flatnonzero(np.diff(hs)) + 1):
+            self._down[self._hosts[hs[part[0]]]].add(H.RX, *H.rx_body(js[part], wire))
+
+    def _index_hosts(self, team: set[int]) -> None:
+        """Each board's host as an index (for `_deliver`), from the boards' `ready`."""
+        self._hosts = sorted({self.hello[i]["host"] for i in team})
+        ix = {h: k for k, h in enumerate(self._hosts)}
+        self._hix = np.full(self.n, -1, dtype=np.int64)
+        for i in team:
+            self._hix[i] = ix[self.hello[i]["host"]]
+
+    def _flush(self) -> None:
+        """One put per host with records waiting."""
+        for host, batch in self._down.items():
+            if batch:
+                self._put(self.k.down(host), batch.take())
+
+    def _events(self, batch: list, stats: dict | None = None):
+        """The events of a batch taken from the queue, each host's `up` batch opened into its
+        records ("tx" or "out", board index, frame); a batch that does not parse is counted as an
+        error (its records before the fault are kept)."""
+        for kind, i, payload in batch:
+            if kind != "up":
+                yield kind, i, payload
+                continue
+            try:
+                for k, board, frame in H.records(payload, H.UP):
+                    yield H.KINDS[k], board, frame
+            except H.BatchError:
+                if stats is not None:
+                    stats["errors"] += 1
 
     # ---- events -----------------------------------------------------------------------------
     def _membership(self, kind: str, i: int, payload: bytes) -> dict | None:
@@ -285,7 +403,7 @@ class WorldPeer:
             self.hello.pop(i, None)  # a board that comes back announces itself again
         elif kind == "status":
             st = json.loads(payload)
-            if st.get("type") == "ready":
+            if st.get("type") == "ready" and isinstance(st.get("host"), str):  # (hostlink.py's boards)
                 self.hello[i] = st
             return st
         return None
@@ -325,6 +443,7 @@ class WorldPeer:
                  "slots_ok": None, "flood_s": 0.0}
         truth = server.slots
         points = server.shape_points().tolist()
+        self._index_hosts(team)
         for i in sorted(team):
             msg = {"type": "start", "episode": server.episode, "n": self.n, "z": server.latent(i),
                    "points": points, "neighbours": server.start_neighbours(i), "mode": self.mode}
@@ -338,7 +457,7 @@ class WorldPeer:
             return self._free_episode(server, team, slot_of, stats)
         log = []
         actions = np.zeros((self.n, 2))
-        router = TickRouter(server, set(team))
+        router = TickRouter(server, set(team), groups=self._hix, n_groups=len(self._hosts))
         period = 1.0 / self.rate
         t_next = time.monotonic()
         # realtime: the world's own work between one tick's deadline and the next tick's SENSE
@@ -347,14 +466,12 @@ class WorldPeer:
         work, t_after = 0.005, None
         while not server.done:
             tick = server.tick
-            due: dict[int, list[bytes]] = defaultdict(list)
-            for j, w in router.begin(tick):
-                due[j].append(w)
-            for j, frames in due.items():
-                self._put(self.k.rx(j), b"".join(frames))
+            for js, w in router.begin(tick):
+                self._deliver(js, w)
             senses = server.sense_all()
             for i in sorted(router.alive):
-                self._put(self.k.sense(i), sense_frame(tick, senses[i], slot_of))
+                self._send(i, H.SENSE, sense_frame(tick, senses[i], slot_of))
+            self._flush()
             if t_after is not None:
                 work = 0.8 * work + 0.2 * (time.monotonic() - t_after)
             if self.mode == "realtime":
@@ -393,18 +510,19 @@ class WorldPeer:
         end = time.monotonic() + timeout_s
         while not team <= set(ignored) and (left := end - time.monotonic()) > 0:
             try:
-                kind, i, payload = self.q.get(timeout=min(left, 0.2))
+                got = [self.q.get(timeout=min(left, 0.2))]
             except queue.Empty:
                 continue
-            if kind == "out":
-                self._board_frame(i, payload, stats)
-                continue
-            st = self._membership(kind, i, payload)
-            if kind == "dead":
-                team = team - {i}
-            elif st is not None and st.get("type") == "counts" and st.get("episode") == episode:
-                ignored[i] = st.get("ignored")
-                self.board_counts[i] = st
+            for kind, i, payload in self._events(got, stats):
+                if kind == "out":
+                    self._board_frame(i, payload, stats)
+                    continue
+                st = self._membership(kind, i, payload)
+                if kind == "dead":
+                    team = team - {i}
+                elif st is not None and st.get("type") == "counts" and st.get("episode") == episode:
+                    ignored[i] = st.get("ignored")
+                    self.board_counts[i] = st
         known = team <= set(ignored) and all(isinstance(k, int) for k in ignored.values())
         return sum(ignored.values()) if known else None
 
@@ -457,22 +575,24 @@ class WorldPeer:
         free-running board relabels it with its own tick when it senses)."""
         senses = server.sense_all()
         for i in sorted(alive):
-            self._put(self.k.sense(i), sense_frame(server.tick, senses[i], slot_of))
+            self._send(i, H.SENSE, sense_frame(server.tick, senses[i], slot_of))
+        self._flush()
 
     def _free_collect(self, router: FreeRouter, actions: np.ndarray, fresh: set[int], stats: dict,
                       until: float) -> None:
         """Route broadcasts, deliver what the radio delayed, take ACTIONs, until `until`."""
         while True:
             now = time.monotonic()
-            outbox: dict[int, list[bytes]] = defaultdict(list)
-            for j, w in router.due(now):
-                outbox[j].append(w)
-            if now >= until and not outbox:
+            due = router.due(now)
+            for js, w in due:
+                self._deliver(js, w)
+            if now >= until and not due:
+                self._flush()
                 return
             nxt = router.next_due()
             wait = max(0.0, min(until, nxt if nxt is not None else until) - now)
             batch = []
-            if not outbox:
+            if not due:
                 try:
                     batch.append(self.q.get(timeout=wait))
                 except queue.Empty:
@@ -483,11 +603,10 @@ class WorldPeer:
                 except queue.Empty:
                     break
             now = time.monotonic()
-            for kind, i, payload in batch:
+            for kind, i, payload in self._events(batch, stats):
                 if kind == "tx" and i in router.alive:
                     try:
-                        for j, w in router.broadcast(i, payload, now):
-                            outbox[j].append(w)
+                        self._deliver(router.broadcast(i, payload, now), payload)
                     except P.ProtocolError:
                         stats["errors"] += 1
                 elif kind == "out":
@@ -499,10 +618,9 @@ class WorldPeer:
                 else:
                     self._membership(kind, i, payload)
                     if kind == "dead" and i in router.alive:
-                        router.alive.discard(i)
+                        router.drop(i)
                         stats["died"].append([router.server.tick, i])
-            for j, frames in outbox.items():
-                self._put(self.k.rx(j), b"".join(frames))
+            self._flush()
 
     def _handshake(self, server: EpisodeServer, team: set[int], truth: np.ndarray, stats: dict) -> np.ndarray:
         """Relay the flood until every board of the team has claimed a slot (or the timeout)."""
@@ -546,8 +664,8 @@ class WorldPeer:
                  deadline: float) -> set[int]:
         """Route broadcasts and gather ACTIONs of `tick` until every live board answered or the
         deadline.  Events are taken in batches (all that are waiting), and a batch's deliveries go
-        out as one put per receiver: its frames back to back, each ending in its 0x00 delimiter,
-        so the radio costs one put per receiver per batch, not one per message."""
+        out as one put per host (hostlink.py), so the radio costs a put per host per batch, not one
+        per message."""
         got: set[int] = set()
         while not router.alive <= got:
             left = deadline - time.monotonic()
@@ -562,24 +680,24 @@ class WorldPeer:
                     batch.append(self.q.get_nowait())
                 except queue.Empty:
                     break
-            outbox: dict[int, list[bytes]] = defaultdict(list)
-            for kind, i, payload in batch:
-                self._event(router, tick, actions, stats, got, outbox, kind, i, payload)
-            for j, frames in outbox.items():
-                self._put(self.k.rx(j), b"".join(frames))
-            if self.mode == "lockstep":
+            for kind, i, payload in self._events(batch, stats):
+                self._event(router, tick, actions, stats, got, kind, i, payload)
+            if self.mode == "lockstep":  # after the deliveries, in the same put: they come first
                 for layer in router.newly_complete():
                     for j in sorted(router.alive):
-                        self._put(self.k.rx(j), close_body(tick, layer), attachment=CLOSE)
+                        self._send(j, H.CLOSE, H.close_body(tick, layer))
+            self._flush()
         return got
 
-    def _event(self, router, tick, actions, stats, got, outbox, kind, i, payload) -> None:
+    def _event(self, router, tick, actions, stats, got, kind, i, payload) -> None:
         if kind == "tx" and i in router.alive:
             try:
-                for j, w in router.broadcast(i, payload):
-                    outbox[j].append(w)
+                layer = router.broadcast(i, payload)
             except P.ProtocolError:
                 stats["errors"] += 1
+                return
+            for g, k, receivers in (router.by_group(layer, i) if layer >= 0 else ()):
+                self._down[self._hosts[g]].add(H.RX, k, receivers + payload)  # hostlink's RX record
         elif kind == "out":
             frame = self._board_frame(i, payload, stats)
             if frame is not None and frame[0] == "ACTION" and frame[1]["tick"] == tick and i in router.alive:
@@ -588,7 +706,7 @@ class WorldPeer:
         else:
             self._membership(kind, i, payload)
             if kind == "dead" and i in router.alive:  # its robot stops; no layer waits for it
-                router.alive.discard(i)
+                router.drop(i)
                 stats["died"].append([tick, i])
 
     def _board_frame(self, i: int, payload: bytes, stats: dict) -> tuple[str, dict] | None:

@@ -30,7 +30,8 @@ EXAMPLES = {
     "flash": "swarmform flash --board rp2040 --image fw_pico/swarmform_pico.uf2 --port /media/$USER/RPI-RP2",
     "bridge": "swarmform bridge --port /dev/ttyUSB0 --id 3 --connect tcp/10.0.0.2:7447",
     "run": "swarmform run --boards 10 --model n10_int8 --shape circular --loss 0.1",
-    "board": "swarmform board --id 3 --connect tcp/127.0.0.1:7447 --model n10_int8",
+    "board": "swarmform board --id 5-9 --connect tcp/127.0.0.1:7447 --model n10_int8",
+    "router": "swarmform router --listen tcp/0.0.0.0:7448 --connect tcp/192.168.1.5:7447",
     "demo": "swarmform demo --out demo_out",
     "replay": "swarmform replay demo_out/demo_log.jsonl --shape circular --out circular.gif",
 }
@@ -343,7 +344,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "replay":
             from swarmform.hil_sim.replay import cmd_replay
             return cmd_replay(args)
-        if args.command in ("run", "board"):
+        if args.command in ("run", "board", "router"):
             from swarmform.runtime.commands import dispatch
             return dispatch(args)
         if args.command == "flash":

@@ -20,10 +20,12 @@ def test_quick_run_prints_every_table(n10_export):
     r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=HANG_GUARD_S)
     assert r.returncode == 0, r.stdout + r.stderr
     out = r.stdout
-    # lockstep: N, Zenoh ticks/s, local ticks/s, ratio, join s, handshake s, deliveries/tick
-    assert re.search(r"^\| 4 \|" + rf" {NUM} \|" * 6 + "$", out, re.M), out
-    # realtime: N, misses, miss rate %, ticks/s, world CPU, workers CPU, deliveries/tick
-    assert re.search(rf"^\| 4 \| [0-9]+ \| {NUM} % \|" + rf" {NUM} \|" * 4 + "$", out, re.M), out
+    # lockstep: N, Zenoh ticks/s, local ticks/s, ratio, deliveries/tick, world puts/tick, world and
+    # workers CPU ms/tick, CPU us/delivery, join s, handshake s
+    assert re.search(r"^\| 4 \|" + rf" {NUM} \|" * 10 + "$", out, re.M), out
+    # realtime: N, misses, miss rate %, ticks/s, deliveries/tick, world puts/tick, world and workers
+    # CPU ms/tick, world and workers CPU us/delivery
+    assert re.search(rf"^\| 4 \| [0-9]+ \| {NUM} % \|" + rf" {NUM} \|" * 7 + "$", out, re.M), out
     assert re.search(r"^largest N under 1 % misses at 10 Hz: [0-9]+", out, re.M), out
     # latency: N, mode, deliveries, p50, p99, max
     m = re.search(rf"^\| 4 \| lockstep \| ([0-9]+) \| ({NUM}) \| ({NUM}) \| {NUM} \|$", out, re.M)

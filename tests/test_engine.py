@@ -387,3 +387,32 @@ def test_a_team_beyond_the_role_code_runs_alike(exports, gcc):
         got[backend] = P.decode_message(0, bytes(P.decode(out[0])[1]["payload"]))
     np.testing.assert_allclose(got["onnx"].pop("m"), got["native"].pop("m"), atol=1e-5)
     assert got["onnx"] == got["native"]
+
+
+@pytest.mark.parametrize("backend", ["native", "onnx"])
+def test_feed_all_equals_feeding_each_frame_in_turn(exports, gcc, backend):
+    """A host hands a board a radio batch in one call (board_lib_on_frames): the frames it sends
+    back, ERRORs for a bad frame in the middle included, are those of feeding the frames one by one."""
+    w = _world(3)
+    frames = _frames(w, 1)
+    one = [En.open_engine(backend, exports["f32"], 100 + i, TIMEOUT) for i in range(w.n)]
+    many = [En.open_engine(backend, exports["f32"], 100 + i, TIMEOUT) for i in range(w.n)]
+    out: dict[int, list[bytes]] = {}
+    for i, (ep, se, _) in enumerate(frames):
+        for e in (one[i], many[i]):
+            assert e.feed(ep, 0) == []
+        out[i] = one[i].feed(se, 0)
+        assert many[i].feed(se, 0) == out[i]
+    bad = _body(P.BY_NAME["NEIGHBOUR_MSG"].code, b"\x01\x00\x00\x00", crc_xor=1)
+    for _layer in range(2):
+        sent = {i: [f for f in out[i] if P.decode(f)[0] == "NEIGHBOUR_MSG"] for i in range(w.n)}
+        out = {}
+        for r, (_, _, ids) in enumerate(frames):
+            stream = [f for j in ids for f in sent[j]]
+            stream[1:1] = [bad]  # an ERROR in the middle, and the frames after it still taken
+            got = [f for wire in stream for f in one[r].feed(wire, 0)]
+            assert many[r].feed_all(b"".join(stream), 0) == got
+            out[r] = got
+    assert all(P.decode(f)[0] in ("ACTION", "ERROR") for fs in out.values() for f in fs)
+    assert sum(P.decode(f)[0] == "ACTION" for fs in out.values() for f in fs) == w.n
+    assert [e.errors for e in many] == [e.errors for e in one] and min(e.errors for e in one) == 2

@@ -162,12 +162,13 @@ def test_torch_boards_reproduce_the_batched_world(n10_export):
 
 
 def test_a_listening_board_never_hears_a_robot_out_of_range(f32, tmp_path):
-    """Listen on every board's rx key as a board would, then check each delivery against the
-    positions the world routed at (its log)."""
+    """Listen on every host's down key as its boards do, then check each delivery the radio made to
+    a board against the positions the world routed at (its log)."""
     import json
 
     import zenoh
 
+    from swarmform.runtime import hostlink as H
     from swarmform.runtime import protocol as P
     from swarmform.runtime.keys import Keys, config
 
@@ -187,12 +188,13 @@ def test_a_listening_board_never_hears_a_robot_out_of_range(f32, tmp_path):
     assert s is not None
     keys = Keys()
 
-    def on(sample):
-        if sample.attachment is None:
-            for f in sample.payload.to_bytes().split(b"\x00")[:-1]:  # the radio batches frames
-                heard.append((keys.index_of(sample.key_expr), f + b"\x00"))
+    def on(sample):  # a host's batch: each RX record's frame is fed to the boards it lists
+        for kind, arg, body in H.records(sample.payload.to_bytes(), H.DOWN):
+            if kind == H.RX:
+                receivers, wire = H.rx_parts(arg, body)
+                heard.extend((j, wire) for j in receivers)
 
-    sub = s.declare_subscriber(f"{keys.base}/radio/*/rx", on)
+    sub = s.declare_subscriber(keys.down("*"), on)
     t.join(timeout=HANG_GUARD_S)  # hang guard
     sub.undeclare()
     s.close()

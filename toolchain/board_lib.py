@@ -39,6 +39,7 @@ def _bind(lib: ctypes.CDLL) -> ctypes.CDLL:
            "board_lib_fw_version": (u32, []),
            "board_lib_init": (None, [vp, u32, u32]), "board_lib_hello": (sz, [vp, vp, sz]),
            "board_lib_on_frame": (sz, [vp, u8p, sz, u32, vp, sz]),
+           "board_lib_on_frames": (sz, [vp, u8p, sz, u32, vp, sz, ctypes.POINTER(sz)]),
            "board_lib_poll": (sz, [vp, u32, vp, sz]), "board_lib_errors": (u32, [vp]),
            "board_lib_ignored": (u32, [vp]), "board_lib_phase": (ctypes.c_int, [vp])}
     for name, (res, args) in sig.items():
@@ -184,6 +185,8 @@ class Board:
         self._cap = lib.board_lib_out_max()
         self._out = ctypes.create_string_buffer(self._cap)
         self._o = ctypes.addressof(self._out)
+        self._all = ctypes.create_string_buffer(4 * self._cap)  # feed_all's: a few answers per call
+        self._a = ctypes.addressof(self._all)
         lib.board_lib_init(self._p, board_id & 0xFFFFFFFF, layer_timeout_ms & 0xFFFFFFFF)
 
     @property
@@ -216,6 +219,20 @@ class Board:
         return self._frames(self.lib.board_lib_on_frame(self._p, bytes(wire), len(wire),
                                                         now_ms & 0xFFFFFFFF, self._o, self._cap))
 
+    def feed_all(self, stream: bytes, now_ms: int) -> list[bytes]:
+        """Frames back to back (each ending in its 0x00) fed in order, in as few C calls as the out
+        buffer allows -> every frame the board sends; what feed() of each in turn gives."""
+        stream, out, done = bytes(stream), [], ctypes.c_size_t(0)
+        off = 0
+        while off < len(stream):
+            part = stream[off:] if off else stream
+            n = self.lib.board_lib_on_frames(self._p, part, len(part), now_ms & 0xFFFFFFFF, self._a,
+                                             len(self._all), ctypes.byref(done))
+            if n:
+                out += split_frames(ctypes.string_at(self._a, n))
+            off += done.value
+        return out
+
     def poll(self, now_ms: int) -> list[bytes]:
         """Past a layer deadline: go on without the missing neighbours."""
         return self._frames(self.lib.board_lib_poll(self._p, now_ms & 0xFFFFFFFF, self._o, self._cap))
@@ -228,21 +245,24 @@ class CallbackBoard(Board):
         super().__init__(lib, board_id, layer_timeout_ms)
         self.stages, self.backend = stages, stages.backend
 
-    def _enter(self, call, *args) -> list[bytes]:
+    def _enter(self, fn, *args) -> list[bytes]:
+        """fn(*args) with this board's stages the callbacks' (an exception they raised re-raised)."""
         outer = _CURRENT.board
         _CURRENT.board, _CURRENT.exc = self, None
         try:
-            n = call(*args)
+            out = fn(*args)
         finally:
             _CURRENT.board = outer
         if _CURRENT.exc is not None:
             exc, _CURRENT.exc = _CURRENT.exc, None
             raise exc
-        return self._frames(n)
+        return out
 
     def feed(self, wire: bytes, now_ms: int) -> list[bytes]:
-        return self._enter(self.lib.board_lib_on_frame, self._p, bytes(wire), len(wire),
-                           now_ms & 0xFFFFFFFF, self._o, self._cap)
+        return self._enter(super().feed, wire, now_ms)
+
+    def feed_all(self, stream: bytes, now_ms: int) -> list[bytes]:
+        return self._enter(super().feed_all, stream, now_ms)
 
     def poll(self, now_ms: int) -> list[bytes]:
-        return self._enter(self.lib.board_lib_poll, self._p, now_ms & 0xFFFFFFFF, self._o, self._cap)
+        return self._enter(super().poll, now_ms)

@@ -24,6 +24,28 @@ size_t board_lib_on_frame(board_t *b, const uint8_t *wire, size_t len, uint32_t 
     return board_on_frame(b, wire, len, now_ms, out, cap);
 }
 
+/* Frames back to back, each ending in its 0x00 (a radio batch), fed in order: one call instead of
+ * one per frame.  Stops early when less than BOARD_OUT_MAX of `out` is left, so no answer is cut;
+ * *consumed says how far it got (the caller feeds the rest with a fresh buffer). */
+size_t board_lib_on_frames(board_t *b, const uint8_t *wire, size_t len, uint32_t now_ms, uint8_t *out,
+                           size_t cap, size_t *consumed)
+{
+    size_t used = 0, start = 0;
+    while (start < len && cap - used >= BOARD_OUT_MAX) {
+        size_t end = start;
+        while (end < len && wire[end] != 0) {
+            end++;
+        }
+        if (end < len) {
+            end++; /* the delimiter belongs to the frame */
+        }
+        used += board_on_frame(b, wire + start, end - start, now_ms, out + used, cap - used);
+        start = end;
+    }
+    *consumed = start;
+    return used;
+}
+
 size_t board_lib_poll(board_t *b, uint32_t now_ms, uint8_t *out, size_t cap)
 {
     return board_poll(b, now_ms, out, cap);
