@@ -358,7 +358,7 @@ def main(argv=None) -> int:
     ap.add_argument("--ticks", type=int, default=100, help="lockstep ticks per run")
     ap.add_argument("--realtime", default="60,100,140,180,200,220,254",
                     help="team sizes of the realtime sweep, in order; it stops after the first over 1 %%")
-    ap.add_argument("--rt-ticks", type=int, default=60)
+    ap.add_argument("--rt-ticks", type=int, default=150, help="realtime ticks per run (15 s at 10 Hz)")
     ap.add_argument("--rate", type=float, default=10.0)
     ap.add_argument("--latency", default="10,28", help="team sizes of the lockstep latency runs")
     ap.add_argument("--profile", action="store_true", help="world-thread sections in the realtime runs")

@@ -7,7 +7,9 @@ A model's own sizes (K_MAX) are the contract's, not these.
 """
 
 LATENT_DIM = 4  # numbers in a robot's latent code z_i (world, contract, EPISODE and layer-0 message)
-TEAM_MAX = 128  # largest team on the wire: an EPISODE's team_size (ids, slots and counts are u8)
+# largest team on the wire: an EPISODE's team_size (ids, slots and counts are u8, and a slot is
+# never 0xFF, the layer-0 message's "no proposal")
+TEAM_MAX = 254
 SENSE_MAX = 32  # neighbours one SENSE frame lists, the nearest first; a board keeps the nearest K_MAX
 # the export's quantization schemes -> the POLICY_SCHEME code policy_contract.h gives the C
 # (f32 float; w8a32 int8 weights, float activations; int8 integer only, for cores without an FPU)

@@ -27,6 +27,7 @@ wakes too late for (a loaded machine) is skipped, counted, and its number not re
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import queue
@@ -350,6 +351,7 @@ def serve(endpoint: str, run: str, boards: list[tuple[int, object]], layer_timeo
                                      clock_seed=clock_seed, max_drift=max_drift)
         if hasattr(engine, "attach"):  # a serial engine pushes the board's answers into the queue
             engine.attach(lambda w, p=p: events.put((p, "frames", w)))
+    gc.freeze()  # engines, sessions, modules live as long as the host: no collection walks them
     t_end = None if max_s is None else time.monotonic() + max_s
     t_timers = 0.0
     try:
@@ -415,6 +417,10 @@ def _down(peers: dict[int, BoardPeer], payload: bytes) -> None:
                 for j in receivers:
                     if j in peers:
                         rx.setdefault(j, []).append(wire)
+            elif kind == H.CLOSE and arg == H.ALL:
+                for index, peer in peers.items():
+                    feed_rx(index)
+                    peer.handle("close", body)
             elif arg in peers:
                 feed_rx(arg)
                 peers[arg].handle(H.KINDS[kind], body)

@@ -294,7 +294,8 @@ def add_parsers(sub) -> None:
 
 
     p = sub.add_parser("router", help="a Zenoh router for boards on this machine, joined to a run's router")
-    p.add_argument("--listen", required=True, help="where this machine's boards connect, e.g. tcp/0.0.0.0:7448")
+    p.add_argument("--listen", required=True,
+                   help="where this machine's boards connect, e.g. tcp/0.0.0.0:7448")
     p.add_argument("--connect", action="append", default=[],
                    help="the run's router (repeatable), e.g. tcp/192.168.1.5:7447")
     p.add_argument("--max-s", type=float, default=None, help="leave after this many seconds")

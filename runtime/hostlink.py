@@ -10,7 +10,8 @@ of the world's CPU and 41 us of a worker's per message at N = 100).
 
 A record is (kind u8, arg u16, length u16, payload), little-endian, back to back.  For SENSE,
 CLOSE, TX and OUT, arg is the board's index (the robot index of keys.py) and the payload one wire
-frame of firmware/PROTOCOL.md, unchanged (CLOSE: tick u32, layer u8).  An RX record is one
+frame of firmware/PROTOCOL.md, unchanged; CLOSE's payload is (tick u32, layer u8), and its arg
+ALL (0xFFFF) closes the layer for every board of the host.  An RX record is one
 broadcast as the radio delivers it to this host: arg is the number k of receivers, the payload
 their k indices (u16 each) and then the sender's wire frame, unchanged.  The radio does the range
 filtering and the loss draws, so the host hands each listed board the frame and no other board
@@ -31,6 +32,7 @@ DOWN, UP = (SENSE, RX, CLOSE), (TX, OUT)
 _REC = struct.Struct("<BHH")
 _CLOSE = struct.Struct("<IB")
 PAYLOAD_MAX = 0xFFFF
+ALL = 0xFFFF  # a CLOSE record's arg: every board of the host (a board index is below TEAM_MAX)
 
 
 class BatchError(ValueError):

@@ -376,6 +376,28 @@ def record_dtype(name: str):
                      for f in BY_NAME[name].record])
 
 
+_ACTION = BY_NAME["ACTION"]
+_ACTION_BODY = struct.Struct("<BB" + fields_struct(_ACTION.fields).format.lstrip("<") + "H")
+
+
+def decode_action(wire: bytes) -> tuple[int, float, float]:
+    """(tick, u, w) of an ACTION frame: decode()'s checks and values, without its general table walk
+    (the world takes one per board per tick).  Anything else raises ProtocolError, as decode() would
+    for a bad frame, and a well-formed frame of another type raises TYPE."""
+    body = cobs_decode(wire[:-1] if wire.endswith(b"\x00") else wire, "ACTION")
+    if len(body) != _ACTION_BODY.size or body[0] != VERSION or body[1] != _ACTION.code:
+        return _not_an_action(body)
+    version, code, tick, u, w, crc = _ACTION_BODY.unpack(body)
+    if crc != crc16_ccitt_false(body[:-CRC_LEN]):
+        return _not_an_action(body)
+    return tick, u, w
+
+
+def _not_an_action(body: bytes):
+    name, _ = decode_body(body)  # raises what is wrong with it, if anything is
+    raise ProtocolError("TYPE", name, "type", "not an ACTION frame")
+
+
 # ---- NEIGHBOUR_MSG payloads -----------------------------------------------------------------------
 def encode_message(layer: int, m, *, frac: int | None = None, z=None, v_body=None, slot=None, q=(0.0, 0.0),
                    frame=(0.0, 0.0, 1.0, 0.0), prop=NO_PROPOSAL) -> bytes:

@@ -45,6 +45,7 @@ episode.  Every wait has a timeout.  The world's log has one row per tick (free:
 
 from __future__ import annotations
 
+import gc
 import heapq
 import json
 import queue
@@ -436,6 +437,9 @@ class WorldPeer:
 
     # ---- an episode -------------------------------------------------------------------------
     def run_episode(self, server: EpisodeServer) -> tuple[EpisodeResult, dict]:
+        # What exists now (modules, the world, torch) lives the whole run: out of the cyclic
+        # collector's sight, a full collection during a tick walks only what the episode made.
+        gc.freeze()
         self._drain()
         team = {i for i in self.alive if i in self.hello and i < self.n}
         stats = {"episode": server.episode, "shape": server.template.name, "boards": len(team),
@@ -610,9 +614,13 @@ class WorldPeer:
                     except P.ProtocolError:
                         stats["errors"] += 1
                 elif kind == "out":
-                    frame = self._board_frame(i, payload, stats)
-                    if frame is not None and frame[0] == "ACTION" and i in router.alive:
-                        actions[i] = [frame[1]["u"], frame[1]["w"]]  # whatever its tick: the latest
+                    try:
+                        _, u, w = P.decode_action(payload)
+                    except P.ProtocolError:  # an ERROR frame, or a bad frame
+                        self._board_frame(i, payload, stats)
+                        continue
+                    if i in router.alive:
+                        actions[i] = (u, w)  # whatever its tick: the latest
                         fresh.add(i)
                         stats["actions"][i] = stats["actions"].get(i, 0) + 1
                 else:
@@ -684,8 +692,8 @@ class WorldPeer:
                 self._event(router, tick, actions, stats, got, kind, i, payload)
             if self.mode == "lockstep":  # after the deliveries, in the same put: they come first
                 for layer in router.newly_complete():
-                    for j in sorted(router.alive):
-                        self._send(j, H.CLOSE, H.close_body(tick, layer))
+                    for host in self._hosts:
+                        self._down[host].add(H.CLOSE, H.ALL, H.close_body(tick, layer))
             self._flush()
         return got
 
@@ -699,9 +707,13 @@ class WorldPeer:
             for g, k, receivers in (router.by_group(layer, i) if layer >= 0 else ()):
                 self._down[self._hosts[g]].add(H.RX, k, receivers + payload)  # hostlink's RX record
         elif kind == "out":
-            frame = self._board_frame(i, payload, stats)
-            if frame is not None and frame[0] == "ACTION" and frame[1]["tick"] == tick and i in router.alive:
-                actions[i] = [frame[1]["u"], frame[1]["w"]]
+            try:
+                t, u, w = P.decode_action(payload)
+            except P.ProtocolError:  # an ERROR frame (the board rejected one), or a bad frame
+                self._board_frame(i, payload, stats)
+                return
+            if t == tick and i in router.alive:
+                actions[i] = (u, w)
                 got.add(i)
         else:
             self._membership(kind, i, payload)

@@ -42,10 +42,14 @@ def _cli(*args: str, timeout: float = HANG_GUARD_S) -> subprocess.CompletedProce
 
 # ---- 1. limits before anything starts; a dead worker ends the run ---------------------------------
 def test_a_team_larger_than_the_wire_allows_is_refused_at_once(f32):
-    """--boards 200 printed a worker's `RANGE ... team_size: 200 > 128` and never exited."""
-    r = _cli("run", "--boards", "200", "--model", str(f32), *SMALL)
+    """--boards 200 (then above TEAM_MAX 128) printed a worker's `RANGE ... team_size: 200 > 128`
+    and never exited."""
+    from swarmform.hil_sim.limits import TEAM_MAX
+
+    big = TEAM_MAX + 1
+    r = _cli("run", "--boards", str(big), "--model", str(f32), *SMALL)
     assert r.returncode == 2, r.stderr
-    assert r.stderr.strip() == ("swarmform run: error: --boards 200: a team has 3 to 128 robots "
+    assert r.stderr.strip() == (f"swarmform run: error: --boards {big}: a team has 3 to {TEAM_MAX} robots "
                                 "(TEAM_MAX: an EPISODE frame's team_size is bounded by it)")
 
 

@@ -13,6 +13,7 @@ import torch
 
 from swarmform.export.quantize import EDGE_BITS
 from swarmform.export.verify import to_fixed
+from swarmform.hil_sim.limits import TEAM_MAX
 from swarmform.trainer import contract
 
 HERE = Path(__file__).resolve().parent
@@ -96,7 +97,7 @@ def robot(rng, n: int, team_size: int):
 def test_matches_the_contract_on_random_robots(clib, seed):
     rng = np.random.default_rng(seed)
     for _ in range(60):
-        team = int(rng.integers(1, 129))
+        team = int(rng.integers(1, TEAM_MAX + 1))
         n = int(rng.integers(0, min(team + 4, 40)))
         r = robot(rng, n, team)
         keep, node, edge, mask = c_observe(clib, r)

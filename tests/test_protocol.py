@@ -305,7 +305,7 @@ CASES = {
                               "OVERSIZE", "ACTION", "length"),
     "oversize on the wire": (b"\x05" * (P.WIRE_MAX + 1), "OVERSIZE", "?", "length"),
     "zero inside cobs": (b"\x05\x01\x00\x03", "COBS", "?", "framing"),
-    "count past its maximum": (_set(EPISODE_BODY, 2, 0x81), "RANGE", "EPISODE", "team_size"),
+    "count past its maximum": (_set(EPISODE_BODY, 2, P.TEAM_MAX + 1), "RANGE", "EPISODE", "team_size"),
     "no team": (_set(EPISODE_BODY, 2, 0x00), "RANGE", "EPISODE", "team_size"),
     "slot outside the team": (_set(EPISODE_BODY, 3, 0x03), "RANGE", "EPISODE", "slot"),
 }
@@ -387,3 +387,25 @@ def test_runtime_never_imports_trainer():
 def _is_trainer(module: str) -> bool:
     """trainer, trainer.x or swarmform.trainer.x (a relative `..trainer` reads as trainer)."""
     return "trainer" in module.split(".")[:2]
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.floats(-1, 1, width=32), st.floats(-1, 1, width=32),
+       st.integers(0, 40), st.integers(0, 255))
+def test_decode_action_agrees_with_decode(tick, u, w, at, flip):
+    """The world's fast ACTION path gives decode()'s values, and refuses whatever decode() refuses
+    (a flipped byte anywhere) or a frame of another type."""
+    wire = P.encode("ACTION", {"tick": tick, "u": u, "w": w})
+    _, v = P.decode(wire)
+    assert P.decode_action(wire) == (v["tick"], v["u"], v["w"])
+    bad = bytearray(wire)
+    bad[at % (len(wire) - 1)] ^= flip or 1
+    try:
+        name, v = P.decode(bytes(bad))
+    except P.ProtocolError:
+        with pytest.raises(P.ProtocolError):
+            P.decode_action(bytes(bad))
+    else:  # (a flip the CRC cannot see: then both read the same frame)
+        assert name != "ACTION" or P.decode_action(bytes(bad)) == (v["tick"], v["u"], v["w"])
+    with pytest.raises(P.ProtocolError, match="not an ACTION"):
+        P.decode_action(P.encode("ERROR", {"code": 1, "about": 5, "detail": 0, "count": 3}))

@@ -12,7 +12,7 @@
 #define PROTO_VERSION 2  /* protocol version: a frame of another version is rejected (VERSION) */
 #define PROTO_BODY_MAX 433  /* largest body in bytes: version, type, the largest payload, CRC */
 #define PROTO_WIRE_MAX 436  /* largest frame on the wire, COBS overhead and delimiter included */
-#define PROTO_TEAM_MAX 128  /* largest team: an EPISODE's team_size (ids and slots are u8) */
+#define PROTO_TEAM_MAX 254  /* largest team: an EPISODE's team_size (ids and slots are u8) */
 #define PROTO_SENSE_MAX_NBR 32  /* neighbours one SENSE lists, the nearest first */
 #define PROTO_LATENT_DIM 4  /* numbers in a latent code z (EPISODE, layer-0 message) */
 #define PROTO_ESPNOW_MAX 250  /* bytes of one ESP-NOW frame: the largest NEIGHBOUR_MSG payload */
@@ -29,7 +29,7 @@
 #define PROTO_E_VERSION 5  /* a protocol version this codec does not speak (not 2) */
 #define PROTO_E_TYPE 6  /* unknown frame type */
 #define PROTO_E_LENGTH 7  /* the payload length is not fixed part + count x record (field: the count) */
-#define PROTO_E_RANGE 8  /* a count above its maximum; EPISODE team_size 0 or above 128, slot >= team_size; NEIGHBOUR_MSG layer > 1; ERROR code unknown */
+#define PROTO_E_RANGE 8  /* a count above its maximum; EPISODE team_size 0 or above 254, slot >= team_size; NEIGHBOUR_MSG layer > 1; ERROR code unknown */
 #define PROTO_E_NOSPACE 9  /* (encoder only) the output buffer is too small */
 #define PROTO_E_ORDER 10  /* (board) a valid frame out of order: nothing but EPISODE (or HELLO) before an episode, SENSE while a tick runs, a frame only a board sends; a late, early, repeated or out-of-order NEIGHBOUR_MSG is not one (the board caches it) */
 #define PROTO_E_MODEL 11  /* (board) a neighbour message whose encoding, fraction bits or length is not this model's */
@@ -60,7 +60,7 @@
 /* EPISODE: host -> board at episode start */
 #define PROTO_EPISODE_FIXED_LEN 26
 #define PROTO_EPISODE_MAX_LEN 26
-#define PROTO_EPISODE_TEAM_SIZE_OFF 0  /* Bx1: N, robots in the team (1..128) */
+#define PROTO_EPISODE_TEAM_SIZE_OFF 0  /* Bx1: N, robots in the team (1..254) */
 #define PROTO_EPISODE_TEAM_SIZE_F 0
 #define PROTO_EPISODE_SLOT_OFF 1  /* Bx1: own robot id, and the slot rho_i it starts with (< team_size) */
 #define PROTO_EPISODE_SLOT_F 1
