@@ -46,10 +46,7 @@ def spec_from_args(args):
         radio = RadioConfig(args.loss, args.latency, args.jitter)
     except ValueError as exc:
         raise InputError(str(exc)) from None
-    try:
-        external = tuple(int(x) for x in args.external.split(",")) if args.external else ()
-    except ValueError:
-        raise InputError(f"--external {args.external}: expected comma-separated board indices") from None
+    external = tuple(board_ids(args.external, "--external")) if args.external else ()
     mode = _mode(args)
     # RunSpec checks every limit (runtime/run.py check_limits) before anything starts
     return RunSpec(n=args.boards, templates=templates, model=_model_for(args.backend, args.model),
@@ -175,8 +172,8 @@ def cmd_run(args) -> int:
     return 0
 
 
-def board_ids(text: str) -> list[int]:
-    """`--id` as written: an index, a list (5,6,7), a range (5-9), or a mix (0-2,7)."""
+def board_ids(text: str, flag: str = "--id") -> list[int]:
+    """Board indices as written: one (3), a list (5,6,7), a range (5-9), or a mix (0-2,7)."""
     from .run import RunSpecError
 
     out: list[int] = []
@@ -185,10 +182,10 @@ def board_ids(text: str) -> list[int]:
         try:
             span = range(int(lo), int(hi) + 1) if sep else [int(lo)]
         except ValueError:
-            raise RunSpecError(f"--id {text!r}: board indices like 3, 0,4,5 or 5-9") from None
+            raise RunSpecError(f"{flag} {text}: expected board indices like 3, 0,4,5 or 5-9") from None
         out += span
     if not out or min(out) < 0 or len(set(out)) != len(out):
-        raise RunSpecError(f"--id {text!r}: distinct board indices 0..N-1")
+        raise RunSpecError(f"{flag} {text}: expected distinct board indices 0..N-1")
     return out
 
 
@@ -264,7 +261,7 @@ def add_parsers(sub) -> None:
     p.add_argument("--horizon", type=int, default=None, help="ticks (default: BENCHMARK's)")
     p.add_argument("--connect", default=None, help="use this router (e.g. tcp/192.168.1.5:7447)")
     p.add_argument("--listen", default=None, help="endpoint of the in-process router (default: a free port)")
-    p.add_argument("--external", default=None, help="comma-separated board indices started elsewhere")
+    p.add_argument("--external", default=None, help="board indices started elsewhere: 3, 0,4,5 or 5-9")
     p.add_argument("--emulate", default=None, metavar="rp2040[-usb]:I,J",
                    help="boards run here on emulated RP2040s: the Pico SDK image of the (int8) export "
                         "in rp2040js; rp2040: over UART0 at 921600 baud in emulated time, rp2040-usb: "

@@ -79,3 +79,13 @@ def test_ten_boards_over_two_routers_equal_the_single_router_run(f32, tmp_path):
     assert ep["lost"] > 0  # the radio dropped messages: equality below is not a loss-free accident
     assert np.array_equal(rr.results[0].finals[0], ref.results[0].finals[0])
     assert _positions(tmp_path / "two.jsonl") == _positions(tmp_path / "one.jsonl")
+
+
+def test_board_ids_as_a_second_machine_names_them():
+    from swarmform.runtime.commands import board_ids
+    from swarmform.runtime.run import RunSpecError
+
+    assert board_ids("3") == [3] and board_ids("5-9") == [5, 6, 7, 8, 9] and board_ids("0-2,7") == [0, 1, 2, 7]
+    for bad in ("", "x", "3,3", "1-0", "-1", "2-"):
+        with pytest.raises(RunSpecError, match="--id"):
+            board_ids(bad)
