@@ -85,7 +85,8 @@ def test_board_ids_as_a_second_machine_names_them():
     from swarmform.runtime.commands import board_ids
     from swarmform.runtime.run import RunSpecError
 
-    assert board_ids("3") == [3] and board_ids("5-9") == [5, 6, 7, 8, 9] and board_ids("0-2,7") == [0, 1, 2, 7]
+    assert board_ids("3") == [3] and board_ids("5-9") == [5, 6, 7, 8, 9]
+    assert board_ids("0-2,7") == [0, 1, 2, 7]
     for bad in ("", "x", "3,3", "1-0", "-1", "2-"):
         with pytest.raises(RunSpecError, match="--id"):
             board_ids(bad)
