@@ -47,12 +47,14 @@ def test_n10_model_still_forms_every_shape(path):
 @pytest.mark.slow
 def test_one_model_file_serves_every_team_size():
     """Contract v3 sizes nothing by the team: the shipped N = 10 file runs at N = 10, 21, 28 and 100
-    (the wire's limit is 128) and brings every team nearer its shape than it started."""
+    (the wire's limit is TEAM_MAX, 254) and brings every team nearer its shape than it started."""
     from swarmform.hil_sim.benchmark import run_shape
     from swarmform.hil_sim.templates import builtin
 
     actor, meta = load_model(Path(__file__).resolve().parents[1] / "models" / "n10.pt")
-    assert meta["n_max"] == 128
+    from swarmform.hil_sim.limits import TEAM_MAX
+
+    assert meta["n_max"] == TEAM_MAX
     for n in (10, 21, 28, 100):
         shape = builtin("rectangular", n)
         start, end = (run_shape(ActorPolicy(actor), shape, EvalSpec(n, seeds=1, episodes=2, horizon=h),
