@@ -45,9 +45,12 @@ class Policy(Protocol):
     def act(self, world: World) -> torch.Tensor: ...
 
 
+_THESIS_METRICS = ("succ@0.4d", "succ@0.25d", "agent_match", "match_d", "coll_per_n")  # it has no worst robot
+
+
 def thesis_row(n: int, shape: str) -> dict[str, float] | None:
     ref = THESIS.get((n, shape))
-    return None if ref is None else dict(zip(METRICS, ref, strict=True))
+    return None if ref is None else dict(zip(_THESIS_METRICS, ref, strict=True))
 
 
 @dataclass
@@ -104,13 +107,14 @@ def run_protocol(policy: Policy, templates: list[Template], proto: EvalSpec,
 
 
 # ---- reporting ----------------------------------------------------------------------------------
-_HEAD = ("succ@0.4d", "succ@0.25d", "agent match", "match_d", "coll/N")
+_HEAD = ("succ@0.4d", "succ@0.25d", "worst robot", "agent match", "match_d", "coll/N")
 
 
 def _fmt(row: dict[str, float] | None) -> str:
-    if row is None:
-        return "".join(f"{'-':>12}" for _ in METRICS)
-    return "".join(f"{row[m]:>12.3f}" for m in METRICS)
+    """A row's metrics in the table's columns; one it lacks or did not measure prints as -."""
+    row = row or {}
+    return "".join(f"{row[m]:>12.3f}" if row.get(m) is not None and row[m] == row[m] else f"{'-':>12}"
+                   for m in METRICS)
 
 
 def in_mean(results: list[ShapeResult]) -> list[bool]:

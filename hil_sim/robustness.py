@@ -34,7 +34,8 @@ CASES: tuple[Case, ...] = (
 )
 BY_NAME = {c.name: c for c in CASES}
 
-_COLS = (("succ@0.25d", "succ@0.25d"), ("match_d", "match_d"), ("coll_per_n", "coll/N"))
+_COLS = (("succ@0.25d", "succ@0.25d"), ("worst_robot", "worst robot"), ("match_d", "match_d"),
+         ("coll_per_n", "coll/N"))
 
 
 def format_rows(rows: dict[str, dict[str, dict[str, float]]], n: int, note: str) -> str:
@@ -46,7 +47,8 @@ def format_rows(rows: dict[str, dict[str, dict[str, float]]], n: int, note: str)
     lines = [f"N = {n}: {note}", head, sub]
     clean = rows.get("clean")
     for name, per in rows.items():
-        cells = "".join(f"{per[p][k]:>{w}.3f}" for p in policies for k, _ in _COLS)
+        cells = "".join(f"{per[p][k]:>{w}.3f}" if per[p].get(k) is not None else f"{'-':>{w}}"
+                        for p in policies for k, _ in _COLS)
         lines.append(f"{name:<26}{cells}")
     if clean is not None:
         for p in policies:

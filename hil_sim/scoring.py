@@ -13,13 +13,15 @@ ROTATIONS = np.deg2rad(np.arange(360))
 _ROT = np.stack([np.stack([np.cos(ROTATIONS), -np.sin(ROTATIONS)], -1),
                  np.stack([np.sin(ROTATIONS), np.cos(ROTATIONS)], -1)], -2)  # (360, 2, 2)
 
-METRICS = ("succ@0.4d", "succ@0.25d", "agent_match", "match_d", "coll_per_n")
+METRICS = ("succ@0.4d", "succ@0.25d", "worst_robot", "agent_match", "match_d", "coll_per_n")
+SUCCESS_D = 0.25  # the strict success: match_d below it (succ@0.25d), every robot below it (worst robot)
 
 
 @dataclass(frozen=True)
 class EpisodeScore:
     match_d: float  # mean matched distance / d at the best rotation
     agent_match: float  # fraction of robots matched closer than 0.25 d
+    worst_d: float  # largest matched distance / d at the best rotation (the robot farthest off)
     rotation_deg: int  # best rotation of the template
     assignment: np.ndarray  # (N,) template point matched to each robot
     aligned: np.ndarray  # (N, 2) template points rotated and moved onto the robots' centroid
@@ -43,8 +45,8 @@ def score_episode(final: np.ndarray, template: np.ndarray, d: float = DEFAULT.d)
             best = (mean, k, cols)
     mean, k, cols = best
     matched = cost[k, np.arange(len(p)), cols]
-    return EpisodeScore(float(mean / d), float((matched < 0.25 * d).mean()), int(k), cols,
-                        rq[k] + centroid)
+    return EpisodeScore(float(mean / d), float((matched < SUCCESS_D * d).mean()), float(matched.max() / d),
+                        int(k), cols, rq[k] + centroid)
 
 
 def is_achiral(template: np.ndarray, d: float = DEFAULT.d) -> bool:
@@ -61,7 +63,9 @@ def summarize(scores: list[EpisodeScore], collisions: np.ndarray, n: int) -> dic
     md = np.array([s.match_d for s in scores])
     return {
         "succ@0.4d": float((md < 0.4).mean()),
-        "succ@0.25d": float((md < 0.25).mean()),
+        "succ@0.25d": float((md < SUCCESS_D).mean()),
+        # every robot in place, not only on average: the mean hides one robot far off
+        "worst_robot": float(np.mean([s.worst_d < SUCCESS_D for s in scores])),
         "agent_match": float(np.mean([s.agent_match for s in scores])),
         "match_d": float(md.mean()),
         "coll_per_n": float(np.asarray(collisions, dtype=np.float64).mean() / n),
@@ -69,4 +73,5 @@ def summarize(scores: list[EpisodeScore], collisions: np.ndarray, n: int) -> dic
 
 
 def mean_row(rows: list[dict[str, float]]) -> dict[str, float]:
-    return {m: float(np.mean([r[m] for r in rows])) for m in METRICS}
+    """Per-metric means; a metric a row lacks (the thesis reports no worst robot) is NaN."""
+    return {m: float(np.mean([r.get(m, np.nan) for r in rows])) for m in METRICS}

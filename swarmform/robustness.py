@@ -43,7 +43,8 @@ def cmd_robustness(args) -> int:
             rows[case.name][name] = mean_row([r.metrics for r in res])
             doc["rows"].setdefault(case.name, {})[name] = {
                 "mean": rows[case.name][name], "shapes": {r.template.label: r.metrics for r in res}}
-        got = ", ".join(f"{k} succ@0.25d {v['succ@0.25d']:.3f} coll/N {v['coll_per_n']:.3f}"
+        got = ", ".join(f"{k} succ@0.25d {v['succ@0.25d']:.3f} worst robot {v['worst_robot']:.3f} "
+                        f"coll/N {v['coll_per_n']:.3f}"
                         for k, v in rows[case.name].items())
         print(f"{case.name}: {got}", file=sys.stderr, flush=True)
     if rows:
@@ -78,7 +79,8 @@ def _runtime_rows(args, cases, templates, n: int, doc: dict) -> str:
         rows[case.name] = {"boards": mean}
         doc.setdefault("runtime", {})[case.name] = {"mode": spec.mode, "mean": mean, "ticks": rr.ticks,
                                                     "wall_s": rr.wall_s}
-        print(f"{case.name} (swarmform run, {spec.mode}): succ@0.25d {mean['succ@0.25d']:.3f} coll/N "
+        print(f"{case.name} (swarmform run, {spec.mode}): succ@0.25d {mean['succ@0.25d']:.3f} worst robot "
+              f"{mean['worst_robot']:.3f} coll/N "
               f"{mean['coll_per_n']:.3f}, {rr.wall_s:.0f} s", file=sys.stderr, flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(doc, indent=2) + "\n")

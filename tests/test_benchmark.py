@@ -11,6 +11,7 @@ import torch
 
 from swarmform.hil_sim.benchmark import (
     EvalSpec,
+    ShapeResult,
     format_table,
     run_protocol,
     run_shape,
@@ -49,10 +50,24 @@ def test_protocol_sizes():
 
 def test_thesis_rows():
     row = thesis_row(21, "circular")
-    assert list(row) == list(METRICS)
+    assert list(row) == [m for m in METRICS if m != "worst_robot"]  # the thesis has no worst robot
     assert row["match_d"] == 1.628 and row["succ@0.4d"] == 0.037
     assert thesis_row(10, "hexagonal")["coll_per_n"] == 1.816
     assert thesis_row(12, "hexagonal") is None
+
+
+def test_a_table_prints_the_worst_robot_beside_succ_and_a_dash_for_the_thesis():
+    from swarmform.hil_sim.templates import builtin
+
+    r = ShapeResult(builtin("triangular", 10), {**dict.fromkeys(METRICS, 0.5), "worst_robot": 0.25},
+                    np.zeros((1, 10, 2)), [])
+    text = format_table(10, [r], EvalSpec(10, seeds=1, episodes=1), "model")
+    head = next(x for x in text.splitlines() if x.startswith("shape"))
+    assert head.split()[3:6] == ["succ@0.25d", "worst", "robot"]
+    model = next(x for x in text.splitlines() if x.startswith("triangular"))
+    thesis = next(x for x in text.splitlines() if "thesis" in x)
+    assert model.split()[2:5] == ["0.500", "0.500", "0.250"]
+    assert thesis.split()[1:4] == ["0.997", "0.997", "-"]
 
 
 class StandStill:

@@ -116,16 +116,17 @@ def test_mismatched_sizes_raise():
         score_episode(np.zeros((10, 2)), np.zeros((9, 2)))
 
 
-def _score(md: float, am: float) -> EpisodeScore:
-    return EpisodeScore(md, am, 0, np.arange(3), np.zeros((3, 2)))
+def _score(md: float, am: float, worst: float) -> EpisodeScore:
+    return EpisodeScore(md, am, worst, 0, np.arange(3), np.zeros((3, 2)))
 
 
 def test_summarize_hand_made():
-    scores = [_score(0.1, 1.0), _score(0.25, 0.5), _score(0.4, 0.0), _score(0.7, 0.75)]
+    scores = [_score(0.1, 1.0, 0.2), _score(0.25, 0.5, 0.5), _score(0.4, 0.0, 0.9), _score(0.7, 0.75, 1.5)]
     m = summarize(scores, np.array([2, 4, 6, 0]), n=4)
     assert set(m) == set(METRICS)
     assert m["succ@0.4d"] == pytest.approx(0.5)  # 0.1 and 0.25; 0.4 is not < 0.4
     assert m["succ@0.25d"] == pytest.approx(0.25)  # only 0.1
+    assert m["worst_robot"] == pytest.approx(0.25)  # only the first has every robot within 0.25 d
     assert m["agent_match"] == pytest.approx(0.5625)
     assert m["match_d"] == pytest.approx(0.3625)
     assert m["coll_per_n"] == pytest.approx(3.0 / 4)
@@ -137,3 +138,18 @@ def test_mean_row():
     out = mean_row(rows)
     assert out["succ@0.4d"] == pytest.approx(0.5)
     assert out["match_d"] == pytest.approx(1.0)
+
+
+def test_worst_robot_sees_the_one_robot_the_mean_hides():
+    """Nine robots in place and one 1 d off: the mean passes (under 0.25 d), the worst robot fails."""
+    from swarmform.hil_sim.templates import builtin
+
+    q = builtin("circular", 10).points
+    p = q.copy()
+    p[0] += (q[0] - q.mean(0)) / np.linalg.norm(q[0] - q.mean(0)) * D  # straight out, 1 d
+    s = score_episode(p, q)
+    assert s.match_d < 0.25 and s.worst_d > 0.5
+    m = summarize([s], np.zeros(1), 10)
+    assert m["succ@0.25d"] == 1.0 and m["worst_robot"] == 0.0
+    exact = score_episode(q, q)
+    assert exact.worst_d < 1e-9 and summarize([exact], np.zeros(1), 10)["worst_robot"] == 1.0
