@@ -351,6 +351,7 @@ def serve(endpoint: str, run: str, boards: list[tuple[int, object]], layer_timeo
                                      clock_seed=clock_seed, max_drift=max_drift)
         if hasattr(engine, "attach"):  # a serial engine pushes the board's answers into the queue
             engine.attach(lambda w, p=p: events.put((p, "frames", w)))
+    gc.collect()
     gc.freeze()  # engines, sessions, modules live as long as the host: no collection walks them
     t_end = None if max_s is None else time.monotonic() + max_s
     t_timers = 0.0

@@ -437,8 +437,10 @@ class WorldPeer:
 
     # ---- an episode -------------------------------------------------------------------------
     def run_episode(self, server: EpisodeServer) -> tuple[EpisodeResult, dict]:
-        # What exists now (modules, the world, torch) lives the whole run: out of the cyclic
-        # collector's sight, a full collection during a tick walks only what the episode made.
+        # What exists now (modules, the world, torch) lives the whole run: collected once, then out
+        # of the cyclic collector's sight, so a full collection during a tick walks only what the
+        # episode made (lockstep N = 100 went from about 49 to 52 ticks/s with it).
+        gc.collect()
         gc.freeze()
         self._drain()
         team = {i for i in self.alive if i in self.hello and i < self.n}
