@@ -99,14 +99,12 @@ class Host:
     def __init__(self, session: zenoh.Session, keys: Keys):
         self.name = str(session.zid())
         self.batch = H.Batch()
-        self.puts = 0
         self._up = session.declare_publisher(keys.up(self.name), reliability=zenoh.Reliability.RELIABLE,
                                              congestion_control=zenoh.CongestionControl.BLOCK)
 
     def flush(self) -> None:
         if self.batch:
             self._up.put(self.batch.take())
-            self.puts += 1
 
     def close(self) -> None:
         self._up.undeclare()
