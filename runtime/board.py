@@ -238,8 +238,6 @@ class BoardPeer:
             else:
                 self.flood = S.SlotFlood(self.i, msg["z"][0], msg["n"], msg["neighbours"])
                 self._flood_send()
-        elif t == "slot" and self.episode is not None and msg.get("episode") == self.episode["episode"]:
-            self._begin(int(msg["slot"]), rounds=-1, claim=False)  # the world overrode a wrong claim
         elif t == "end":
             self.episode, self.flood, self.waiting = None, None, None
             counts = {"type": "counts", "episode": msg.get("episode"),
@@ -263,16 +261,17 @@ class BoardPeer:
         n = self._ignored()
         return None if n is None else n - self.ignored_before
 
-    def _begin(self, slot: int, rounds: int, claim: bool = True) -> None:
+    def _begin(self, slot: int, rounds: int) -> None:
+        """The slot this board starts with (its id in every frame): EPISODE to the engine, and the
+        claim to the world, which records it and names the robot by it (no one corrects it)."""
         e = self.episode
         q = [float(x) for x in np.asarray(e["points"], dtype=np.float64)[slot]]
         frame = P.encode("EPISODE", {"team_size": e["n"], "slot": slot, "z": e["z"], "q": q})
         self.dispatch(self.engine.feed(frame, self.now()))
         if self.clock is not None and self.clock.start is None:  # free-running: the crystal starts
             self.clock.begin(time.monotonic(), self.rate)
-        if claim:
-            self._status.put(json.dumps({"type": "slot", "episode": e["episode"], "slot": slot,
-                                         "rounds": rounds}).encode())
+        self._status.put(json.dumps({"type": "slot", "episode": e["episode"], "slot": slot,
+                                     "rounds": rounds}).encode())
 
     # ---- the slot handshake ---------------------------------------------------------------------
     def _flood_send(self) -> None:

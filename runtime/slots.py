@@ -13,8 +13,11 @@ Information travels one hop a round, so on a connected start graph (BENCHMARK re
 until it is) a board of eccentricity e knows everything after round e - 1 and is done at round e:
 the flood ends within the graph's diameter + 1 rounds, and without loss no round waits for its
 timeout.  A done board answers every later message from a board that is not done with its table
-again, so a lost final broadcast is repaired rather than waited on forever.  The world checks the
-claimed slots against the rank it computes itself (hil_sim.server.EpisodeServer.slots).
+again, so a lost final broadcast is repaired rather than waited on forever.  The world records
+the claimed slots against the rank it computes itself (hil_sim.server.EpisodeServer.slots) and
+corrects nothing: a robot is named by its claim from then on.  A board that reaches max_rounds
+without every code claims its rank among those it knows, which can be wrong (`run_lossy` and
+`bench/slots.py` measure how often).
 
 Payload (little-endian): round u16, sender u16, done u8, count u16, then count x (index u16,
 z0 f64).  z0 travels as float64 so every board ranks exactly the same numbers as the world.
@@ -97,6 +100,32 @@ class SlotFlood:
         """Rank of own z0 among the codes known (ties by index, as hil_sim.start.slots_from_latents)."""
         me = (self.known[self.index], self.index)
         return sum(1 for i, z in self.known.items() if (z, i) < me)
+
+
+def run_lossy(z0: list[float], neighbours: list[list[int]], hears, max_rounds: int | None = None
+              ) -> tuple[list[int], int]:
+    """The flood with a lossy radio, every board's round ending together (as if each round waited for
+    its timeout): `hears(sender, k)` gives the robots that receive sender's k-th transmission, a
+    finished board's answers included (each transmission draws its own losses, as on the air).
+    Returns (slots, rounds until every board finished)."""
+    n = len(z0)
+    boards = [SlotFlood(i, z0[i], n, neighbours[i], max_rounds) for i in range(n)]
+    sent = [0] * n
+    rounds = 0
+    while not all(b.finished for b in boards):
+        air = [(i, b.outgoing()) for i, b in enumerate(boards) if not b.finished]
+        while air:
+            i, msg = air.pop(0)
+            k, sent[i] = sent[i], sent[i] + 1
+            for j in hears(i, k):
+                reply = boards[j].receive(msg)
+                if reply is not None:
+                    air.append((j, reply))
+        for b in boards:
+            if not b.finished:
+                b.advance()
+        rounds += 1
+    return [b.slot for b in boards], rounds
 
 
 def run_in_process(z0: list[float], neighbours: list[list[int]]) -> tuple[list[int], int]:

@@ -4,8 +4,9 @@ Per episode (hil_sim.server.EpisodeServer holds the world, the radio model and t
   1. `ctl` start to every live board: team size, own latent z_i, the shape's distance matrix, the
      robots it senses at its start position, the mode, and (only with slots="world") its slot.
   2. The slot handshake (runtime/slots.py): boards flood their codes over `flood_tx`; the radio
-     delivers each broadcast to the boards inside r_comm.  Every board then claims a slot on
-     `status`; the world checks the claims against the rank of the latents.
+     delivers each transmission to the boards inside r_comm, losses drawn per transmission.  Every
+     board then claims a slot on `status`; the world records the claims against the rank of the
+     latents and corrects none: a robot is named by its claim in every SENSE.
   3. Each tick: a SENSE frame to every live board (neighbours named by slot), then every
      NEIGHBOUR_MSG a board broadcasts goes, through the radio (range, loss, latency, jitter), to the
      boards that can hear it; ACTION frames come back and the world steps.
@@ -635,6 +636,7 @@ class WorldPeer:
     def _handshake(self, server: EpisodeServer, team: set[int], truth: np.ndarray, stats: dict) -> np.ndarray:
         """Relay the flood until every board of the team has claimed a slot (or the timeout)."""
         claims: dict[int, int] = {}
+        sent: dict[int, int] = defaultdict(int)  # each board's flood transmissions so far
         t0 = time.monotonic()
         end = t0 + self.flood_timeout_s
         rounds = 0
@@ -649,11 +651,14 @@ class WorldPeer:
                 rounds = max(rounds, int(st.get("rounds", 0)))
             elif kind == "flood":
                 try:
-                    r = S.decode(payload)[0]
+                    S.decode(payload)
                 except S.SlotError:
                     stats["errors"] += 1
                     continue
-                for j, _ in server.radio.route(i, 2, tick=-1 - r):
+                # Each transmission draws its own losses (the k-th of board i draws as tick -1 - k): a
+                # finished board's repeated answer is a new transmission, not the lost one again.
+                k, sent[i] = sent[i], sent[i] + 1
+                for j, _ in server.radio.route(i, 2, tick=-1 - k):
                     if j in team:
                         self._put(self.k.flood_rx(j), payload)
         stats["flood_s"] = time.monotonic() - t0
@@ -662,13 +667,17 @@ class WorldPeer:
         stats["slots_ok"] = ok
         if self.slots_mode == "world":
             stats["slots_ok"] = None  # nothing to check: the world assigned them
-        elif not ok:
-            # Fall back to the world's assignment (recorded): boards re-read EPISODE with it.
+            return truth
+        if not ok:  # recorded, not corrected: a real swarm has no one to correct it
             stats["slot_mismatch"] = {i: [claims.get(i), int(truth[i])] for i in sorted(team)
                                       if claims.get(i) != int(truth[i])}
-            for i in sorted(team & self.alive):
-                self._ctl(i, {"type": "slot", "episode": server.episode, "slot": int(truth[i])})
-        return truth
+        # A robot is named by the id it claimed (what its own messages carry and a neighbour's
+        # sensor reads); one that claimed nothing keeps the world's rank as a placeholder.
+        named = truth.copy()
+        for i, c in claims.items():
+            named[i] = c
+        stats["slot_duplicates"] = len(claims) - len(set(claims.values()))
+        return named
 
     def _collect(self, router: TickRouter, tick: int, actions: np.ndarray, stats: dict,
                  deadline: float) -> set[int]:

@@ -293,3 +293,29 @@ def test_run_command_writes_eval_formats(f32, tmp_path):
     assert out["png"].stat().st_size > 1000
     rows = [json.loads(x) for x in out["log"].read_text().splitlines()]
     assert [r["tick"] for r in rows if "tick" in r] == list(range(20))
+
+
+def test_the_flood_is_right_under_half_loss_and_its_losses_are_drawn_per_transmission():
+    """bench/slots.py's flood on the world's radio: every claim right at loss 0.5 (20 episodes), and
+    a lost answer is not lost again by construction (the k-th transmission draws as tick -1 - k)."""
+    from swarmform.runtime.slots import run_lossy
+
+    for e in range(20):
+        srv = EpisodeServer(builtin("hexagonal", N), 0, e, 1, radio=RadioConfig(loss=0.5))
+        nbrs = [srv.start_neighbours(i) for i in range(N)]
+        slots, rounds = run_lossy([srv.latent(i)[0] for i in range(N)], nbrs,
+                                  lambda i, k: [j for j, _ in srv.radio.route(i, 2, tick=-1 - k)])
+        assert slots == srv.slots.tolist() and rounds <= 2 * N + 2
+    srv = EpisodeServer(builtin("hexagonal", N), 0, 0, 1, radio=RadioConfig(loss=0.5))
+    assert len({tuple(j for j, _ in srv.radio.route(0, 2, tick=-1 - k)) for k in range(12)}) > 1
+
+
+def test_a_wrong_claim_is_kept_not_corrected(f32):
+    """With every handshake message lost, each board knows only its own code and claims slot 0: the
+    world records the mismatch and the duplicates, corrects nothing, and runs the episode."""
+    spec = RunSpec(n=3, templates=[builtin("triangular", 3)], model=f32, status=False, horizon=5,
+                   radio=RadioConfig(loss=1.0), join_timeout_s=HANG_GUARD_S)
+    rr = run(spec)
+    ep = rr.episodes[0]
+    assert ep["slots_ok"] is False and ep["slot_duplicates"] == 2 and rr.ticks == 5
+    assert sorted(ep["slot_mismatch"].values()) == [[0, 1], [0, 2]]  # [claimed, the world's rank]
