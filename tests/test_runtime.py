@@ -304,7 +304,7 @@ def test_the_flood_is_right_under_half_loss_and_its_losses_are_drawn_per_transmi
         srv = EpisodeServer(builtin("hexagonal", N), 0, e, 1, radio=RadioConfig(loss=0.5))
         nbrs = [srv.start_neighbours(i) for i in range(N)]
         slots, rounds = run_lossy([srv.latent(i)[0] for i in range(N)], nbrs,
-                                  lambda i, k: [j for j, _ in srv.radio.route(i, 2, tick=-1 - k)])
+                                  lambda i, k, srv=srv: [j for j, _ in srv.radio.route(i, 2, tick=-1 - k)])
         assert slots == srv.slots.tolist() and rounds <= 2 * N + 2
     srv = EpisodeServer(builtin("hexagonal", N), 0, 0, 1, radio=RadioConfig(loss=0.5))
     assert len({tuple(j for j, _ in srv.radio.route(0, 2, tick=-1 - k)) for k in range(12)}) > 1
