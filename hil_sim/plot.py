@@ -20,13 +20,13 @@ from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Circle  # noqa: E402
 
 from .config import DEFAULT  # noqa: E402
+from .scoring import SUCCESS_D  # noqa: E402
 
 ROBOT = dict(facecolor="tab:blue", edgecolor="navy", alpha=0.55, lw=0.8)
 TARGET = dict(marker="+", color="black", ms=7, mew=1.3, ls="none")
 RING = dict(fill=False, ls="-", lw=0.7, color="tab:green")
 CENTRE = dict(marker=".", color="navy", ms=3, ls="none")
 LINK = dict(color="0.6", lw=0.5, alpha=0.6)
-SUCCESS = 0.25  # succ@0.25d: match_d below this counts as a strict success
 
 
 def radio_links(pos: np.ndarray, r_comm: float = DEFAULT.r_comm) -> np.ndarray:
@@ -119,7 +119,7 @@ def finals_figure(results, per_shape: int = 4, title: str = "", episode_labels=N
             mid = (np.concatenate([p, s.aligned]).max(0) + np.concatenate([p, s.aligned]).min(0)) / 2
             ax.set_xlim(mid[0] - half, mid[0] + half)
             ax.set_ylim(mid[1] - half, mid[1] + half)
-            ok = s.match_d < SUCCESS
+            ok = s.match_d < SUCCESS_D
             ax.set_title(f"match_d {s.match_d:.3f} d: {'success' if ok else 'miss'}\n"
                          f"agent match {s.agent_match:.2f}", fontsize=7.5,
                          color="black" if ok else "tab:red")
@@ -130,7 +130,7 @@ def finals_figure(results, per_shape: int = 4, title: str = "", episode_labels=N
                bbox_to_anchor=(0.5, 0.4 / height))
     fig.text(0.5, 0.005,
              f"d = {cfg.d * 1000:.0f} mm, the template spacing.  match_d: mean robot-to-target distance / d "
-             f"after the best rotation;\nsuccess (succ@0.25d) when match_d < {SUCCESS} d.  "
+             f"after the best rotation;\nsuccess (succ@0.25d) when match_d < {SUCCESS_D} d.  "
              "All panels share one scale.",
              ha="center", va="bottom", fontsize=6.5, color="0.25")
     bottom = foot / height

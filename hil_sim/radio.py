@@ -88,7 +88,8 @@ def phase_delay(cfg: RadioConfig, n: int, seed: int, episode: int, tick: int) ->
 
 def draws(cfg: RadioConfig, n: int, seed: int, episode: int, tick: int) -> tuple[np.ndarray, np.ndarray]:
     """(lost, delay) of every (layer, sender, receiver) broadcast of `tick`, from
-    SeedSequence([seed, episode, tick + 2**20]) (a handshake round r draws as tick -1 - r)."""
+    SeedSequence([seed, episode, tick + 2**20]) (a board's k-th handshake transmission draws as tick
+    -1 - k)."""
     rng = np.random.default_rng([seed, episode, tick + (1 << 20)])
     shape = (LAYERS, n, n)
     lost = rng.random(shape) < cfg.loss if cfg.loss > 0 else np.zeros(shape, bool)
@@ -125,7 +126,8 @@ class Radio:
 
     def route(self, sender: int, layer: int, tick: int | None = None) -> list[tuple[int, int]]:
         """(receiver index, delay in ticks) for every robot that hears `sender`'s broadcast of
-        `layer` (2: the handshake, whose round r draws as tick -1 - r) sent at `tick`."""
+        `layer` (2: the handshake, whose k-th transmission of a board draws as tick -1 - k) sent at
+        `tick`."""
         js, delays = self.route_arrays(sender, layer, tick)
         return list(zip(js.tolist(), delays.tolist(), strict=True))
 

@@ -41,7 +41,7 @@ from . import hostlink as H
 from . import protocol as P
 from . import slots as S
 from .keys import Keys, config
-from .world import restamp_sense
+from .world import restamp_sense, waiting_events
 
 _T_MSG, _T_ACTION = (P.BY_NAME[n].code for n in ("NEIGHBOUR_MSG", "ACTION"))
 
@@ -358,7 +358,7 @@ def serve(endpoint: str, run: str, boards: list[tuple[int, object]], layer_timeo
                 break
             if parent is not None and os.getppid() != parent:
                 break
-            for peer, kind, payload in _waiting(events, 0.002):
+            for peer, kind, payload in waiting_events(events, 0.002, most=256):
                 if peer is None:
                     _down(peers, payload)
                 else:
@@ -379,21 +379,6 @@ def serve(endpoint: str, run: str, boards: list[tuple[int, object]], layer_timeo
         for _, engine in boards:
             if hasattr(engine, "close"):
                 engine.close()
-
-
-def _waiting(events: queue.Queue, timeout: float, most: int = 256) -> list:
-    """The next event (waiting up to `timeout`) and every one already behind it: what the boards
-    answer to all of them shares one put."""
-    try:
-        out = [events.get(timeout=timeout)]
-    except queue.Empty:
-        return []
-    while len(out) < most:
-        try:
-            out.append(events.get_nowait())
-        except queue.Empty:
-            break
-    return out
 
 
 def _down(peers: dict[int, BoardPeer], payload: bytes) -> None:

@@ -131,16 +131,4 @@ def run_lossy(z0: list[float], neighbours: list[list[int]], hears, max_rounds: i
 def run_in_process(z0: list[float], neighbours: list[list[int]]) -> tuple[list[int], int]:
     """The flood on a fixed graph with no loss, every board in lockstep: (slots, rounds).  For
     tests and for the world's report of how many rounds the radio needed."""
-    n = len(z0)
-    boards = [SlotFlood(i, z0[i], n, neighbours[i]) for i in range(n)]
-    rounds = 0
-    while not all(b.finished for b in boards):
-        out = [(i, b.outgoing()) for i, b in enumerate(boards) if not b.finished]
-        for i, msg in out:
-            for j in neighbours[i]:
-                boards[j].receive(msg)
-        for b in boards:
-            if not b.finished:
-                b.advance()
-        rounds += 1
-    return [b.slot for b in boards], rounds
+    return run_lossy(z0, neighbours, lambda i, k: neighbours[i])

@@ -111,6 +111,21 @@ def message_head(wire: bytes) -> tuple[int, int, int]:
     return tick, layer, sender
 
 
+def waiting_events(q: queue.Queue, timeout: float, most: int = 4096) -> list:
+    """The next event (waiting up to `timeout`) and every one already behind it, up to `most`: one
+    batch to handle, and what it produces goes out in one put per host."""
+    try:
+        out = [q.get(timeout=timeout)]
+    except queue.Empty:
+        return []
+    while len(out) < most:
+        try:
+            out.append(q.get_nowait())
+        except queue.Empty:
+            break
+    return out
+
+
 def hear(radio, sender: int, layer: int, tick: int, alive: np.ndarray):
     """One broadcast through the radio: (receivers now, (receivers, delays in ticks) later, receivers
     in range the loss draw dropped), live receivers (`alive`, a bool per robot) only, receivers
@@ -233,9 +248,6 @@ class TickRouter:
         return out
 
 
-_NONE = np.zeros(0, dtype=np.int64)
-
-
 @dataclass
 class FreeRouter:
     """The radio of a free-running episode (mode "free"): every broadcast is routed whatever its
@@ -349,16 +361,9 @@ class WorldPeer:
 
     def _deliver(self, receivers: np.ndarray, wire: bytes) -> None:
         """A broadcast to the boards `receivers` (ascending): one RX record per host they are on."""
-        if not receivers.size:
-            return
         hosts = self._hix[receivers]
-        if hosts[0] == hosts[-1] and (hosts == hosts[0]).all():
-            self._down[self._hosts[hosts[0]]].add(H.RX, *H.rx_body(receivers, wire))
-            return
-        order = np.argsort(hosts, kind="stable")
-        js, hs = receivers[order], hosts[order]
-        for part in np.split(np.arange(len(js)), np.flatnonzero(np.diff(hs)) + 1):
-            self._down[self._hosts[hs[part[0]]]].add(H.RX, *H.rx_body(js[part], wire))
+        for g in np.unique(hosts).tolist():
+            self._down[self._hosts[g]].add(H.RX, *H.rx_body(receivers[hosts == g], wire))
 
     def _index_hosts(self, team: set[int]) -> None:
         """Each board's host as an index (for `_deliver`), from the boards' `ready`."""
@@ -598,17 +603,7 @@ class WorldPeer:
                 return
             nxt = router.next_due()
             wait = max(0.0, min(until, nxt if nxt is not None else until) - now)
-            batch = []
-            if not due:
-                try:
-                    batch.append(self.q.get(timeout=wait))
-                except queue.Empty:
-                    pass
-            while len(batch) < 4096:
-                try:
-                    batch.append(self.q.get_nowait())
-                except queue.Empty:
-                    break
+            batch = waiting_events(self.q, 0.0 if due else wait)
             now = time.monotonic()
             for kind, i, payload in self._events(batch, stats):
                 if kind == "tx" and i in router.alive:
@@ -690,15 +685,9 @@ class WorldPeer:
             left = deadline - time.monotonic()
             if left <= 0:
                 break
-            try:
-                batch = [self.q.get(timeout=left)]
-            except queue.Empty:
+            batch = waiting_events(self.q, left)
+            if not batch:
                 break
-            while len(batch) < 4096:
-                try:
-                    batch.append(self.q.get_nowait())
-                except queue.Empty:
-                    break
             for kind, i, payload in self._events(batch, stats):
                 self._event(router, tick, actions, stats, got, kind, i, payload)
             if self.mode == "lockstep":  # after the deliveries, in the same put: they come first

@@ -45,6 +45,19 @@ def _positions(log_path) -> list:
     return [json.loads(x)["pos"] for x in open(log_path) if '"tick"' in x]
 
 
+def _until_listening(port: int) -> None:
+    """Return once something accepts TCP connections on 127.0.0.1:port (hang guard: HANG_GUARD_S)."""
+    import socket
+
+    end = time.monotonic() + HANG_GUARD_S
+    while time.monotonic() < end:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.05)
+    raise AssertionError(f"nothing listens on port {port}")
+
+
 def test_ten_boards_over_two_routers_equal_the_single_router_run(f32, tmp_path):
     ref = run(_spec(f32), log_path=str(tmp_path / "one.jsonl"))
 
@@ -53,7 +66,7 @@ def test_ten_boards_over_two_routers_equal_the_single_router_run(f32, tmp_path):
     box: dict = {}
     world = threading.Thread(target=lambda: box.update(rr=run(spec, log_path=str(tmp_path / "two.jsonl"))))
     world.start()
-    time.sleep(0.5)  # router A is up inside the run by now; router B retries its connect anyway
+    _until_listening(a)  # router A (inside the run) accepts connections before router B dials it
     cli = [sys.executable, "-m", "swarmform.cli"]
     router = subprocess.Popen([*cli, "router", "--listen", f"tcp/127.0.0.1:{b}", "--connect",
                                f"tcp/127.0.0.1:{a}", "--max-s", str(HANG_GUARD_S)],
