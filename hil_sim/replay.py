@@ -44,6 +44,7 @@ class Episode:
     pos: np.ndarray  # (T, N, 2) before each tick's step
     heading: np.ndarray | None  # (T, N) when the log has it
     summary: dict | None
+    targets: list[str] | None = None  # (T,) the shape scored at each tick (a run with --switch)
 
 
 def read_log(path: str | Path) -> list[Episode]:
@@ -78,8 +79,9 @@ def read_log(path: str | Path) -> list[Episode]:
         pos = np.asarray([r["pos"] for r in rs], dtype=float)
         heading = (np.asarray([r["heading"] for r in rs], dtype=float)
                    if all("heading" in r for r in rs) else None)
+        targets = [r["target"] for r in rs] if all("target" in r for r in rs) else None
         out.append(Episode(shape, ep, np.asarray([r["tick"] for r in rs]), pos, heading,
-                           summaries.get((shape, ep))))
+                           summaries.get((shape, ep)), targets))
     return out
 
 
@@ -109,14 +111,28 @@ def estimate_heading(pos: np.ndarray, start: np.ndarray | None = None,
     return h
 
 
-def _template(ep: Episode, n: int, shape_file: str | None):
+def _template(ep: Episode, n: int, shape_file: str | None, name: str | None = None):
     from .templates import BUILTIN, builtin, resolve
 
-    if shape_file:
+    name = ep.shape if name is None else name
+    if shape_file and (name == ep.shape or Path(shape_file).stem == name):
         return resolve(shape_file, n)[0]
-    if ep.shape in BUILTIN:
-        return builtin(ep.shape, n)
-    raise ReplayError(f"episode {ep.episode} is of user shape {ep.shape!r}: pass its file with --shape-file")
+    if name in BUILTIN:
+        return builtin(name, n)
+    raise ReplayError(f"episode {ep.episode} is of user shape {name!r}: pass its file with --shape-file")
+
+
+def _segments(ep: Episode) -> list[tuple[int, int, str]]:
+    """(first, last) frame index and shape of each stretch of ticks scored on one shape (one stretch
+    without --switch)."""
+    if not ep.targets:
+        return [(0, len(ep.ticks) - 1, ep.shape)]
+    out, start = [], 0
+    for k in range(1, len(ep.targets) + 1):
+        if k == len(ep.targets) or ep.targets[k] != ep.targets[start]:
+            out.append((start, k - 1, ep.targets[start]))
+            start = k
+    return out
 
 
 def _start_heading(ep: Episode, n: int, seed: int | None) -> np.ndarray | None:
@@ -168,8 +184,10 @@ def write_replay(log_path: str | Path, out_path: str | Path, shape: str | None =
     ep = pick[0]
     n = ep.pos.shape[1]
     cfg = DEFAULT
-    tpl = _template(ep, n, shape_file)
-    score = score_episode(ep.pos[-1], tpl.points, cfg.d)
+    # each shape of the episode (several after formation switches), scored where its stretch ends
+    segs = [(a, b, _template(ep, n, shape_file, name)) for a, b, name in _segments(ep)]
+    seg_scores = [score_episode(ep.pos[b], t.points, cfg.d) for a, b, t in segs]
+    score = seg_scores[-1]
     if ep.heading is not None:
         heading, how = ep.heading, "logged"
     else:
@@ -177,7 +195,7 @@ def write_replay(log_path: str | Path, out_path: str | Path, shape: str | None =
     idx = frame_ticks(len(ep.ticks), max_frames)
 
     colours = plt.get_cmap("tab10" if n <= 10 else "turbo")(np.linspace(0, 1, n) if n > 10 else np.arange(n))
-    pts = np.concatenate([ep.pos.reshape(-1, 2), score.aligned])
+    pts = np.concatenate([ep.pos.reshape(-1, 2), *[s.aligned for s in seg_scores]])
     lo, hi = pts.min(0) - 0.03, pts.max(0) + 0.03
     half, mid = float((hi - lo).max()) / 2, (lo + hi) / 2
 
@@ -193,10 +211,13 @@ def write_replay(log_path: str | Path, out_path: str | Path, shape: str | None =
     ax.set_ylim(mid[1] - half, mid[1] + half)
     scale_bar(ax)
     # targets: where the scorer matches them at the end, in the colour of the robot matched to each
-    owner = np.empty(n, dtype=int)
-    owner[score.assignment] = np.arange(n)
-    ax.scatter(score.aligned[:, 0], score.aligned[:, 1], marker="+", s=60, c=colours[owner], lw=1.6,
-               zorder=4)
+    def owners(sc):
+        owner = np.empty(n, dtype=int)
+        owner[sc.assignment] = np.arange(n)
+        return colours[owner]
+
+    marks = ax.scatter(score.aligned[:, 0], score.aligned[:, 1], marker="+", s=60, c=owners(score), lw=1.6,
+                       zorder=4)
     links = LineCollection([], **LINK, zorder=1)
     ax.add_collection(links)
     bodies = [ax.add_patch(Circle((0, 0), cfg.robot_radius, facecolor=colours[i], edgecolor="black",
@@ -229,7 +250,12 @@ def write_replay(log_path: str | Path, out_path: str | Path, shape: str | None =
         tip = p + stick * np.stack([np.cos(h), np.sin(h)], 1)
         sticks.set_segments(np.stack([p, tip], 1))
         links.set_segments(radio_links(p, cfg.r_comm))
-        title.set_text(f"{tpl.label}, N = {n}, episode {ep.episode}: tick {int(ep.ticks[k])} / {last} "
+        seg = next(j for j, (a, b, _) in enumerate(segs) if a <= k <= b)
+        if len(segs) > 1:  # the targets of the shape the swarm is on at this frame
+            marks.set_offsets(seg_scores[seg].aligned)
+            marks.set_color(owners(seg_scores[seg]))
+        title.set_text(f"{segs[seg][2].label}, N = {n}, episode {ep.episode}: "
+                       f"tick {int(ep.ticks[k])} / {last} "
                        f"({int(ep.ticks[k]) * cfg.dt:.1f} s)")
 
     out_path = Path(out_path)

@@ -83,6 +83,14 @@ class EpisodeServer:
         """Indices robot i senses at its start position (the handshake's first audience)."""
         return [int(j) for j in np.flatnonzero(self.radio.in_range[i])]
 
+    def switch_shape(self, template: Template) -> None:
+        """From this tick on the episode scores `template` (a formation switch).  The boards learn
+        of it only from the SHAPE frames of the command (runtime/switching.py), never from here."""
+        if template.n != self.n:
+            raise ValueError(f"shape {template.name!r} has {template.n} points but the team has N={self.n}")
+        self.template = template
+        self.world.switch_shape(template)
+
     # ---- one tick -------------------------------------------------------------------------------
     @property
     def tick(self) -> int:

@@ -56,18 +56,15 @@ class World:
             templates = [templates] * e
         if len(templates) != e:
             raise ValueError(f"{len(templates)} templates for {e} episodes")
-        for t in templates:
-            if t.n != self.n:
-                raise ValueError(f"shape {t.name!r} has {t.n} points but the team has N={self.n}")
         self.episodes = e
-        self.templates = list(templates)
         t = lambda a: torch.as_tensor(np.asarray(a), dtype=self.dtype, device=self.device)  # noqa: E731
         self.pos = t(start.pos)
         self.heading = t(start.heading)
         self.z = t(start.z)
         self.slot = torch.as_tensor(np.asarray(start.slot), dtype=torch.long, device=self.device)
-        #: (E, N, N) template distances indexed by slot: the shape as the robots know it
-        self.d_slot = torch.stack([t(tp.distances) for tp in templates])
+        self._set_shape(templates)
+        #: how many shape switches this episode has had (switch_shape); the boards' frames follow it
+        self.shape_epoch = 0
         self.set_slots(self.slot)
         self.vel = torch.zeros_like(self.pos)  # world-frame displacement of the last step / dt
         self.last_action = torch.zeros_like(self.pos)
@@ -83,6 +80,28 @@ class World:
         #: what the robots' own programs keep between ticks (trainer.frame's estimates and
         #: handshakes), by name; emptied at every episode start.  The world never reads it.
         self.robot_state: dict = {}
+
+    def _set_shape(self, templates: Sequence[Template]) -> None:
+        for tp in templates:
+            if tp.n != self.n:
+                raise ValueError(f"shape {tp.name!r} has {tp.n} points but the team has N={self.n}")
+        self.templates = list(templates)
+        #: (E, N, N) template distances indexed by slot: the shape as the robots know it
+        self.d_slot = torch.stack([torch.as_tensor(tp.distances, dtype=self.dtype, device=self.device)
+                                   for tp in templates])
+
+    def switch_shape(self, templates: Template | Sequence[Template]) -> None:
+        """A formation switch at this tick: every board takes the new shape before it next acts (the
+        scorer scores it from now on).  The boards' own SHAPE flood (firmware/core/shape.c) decides
+        that tick on a real swarm; here every board has heard the command by the stated tick, which
+        the runtime's boards measure rather than assume."""
+        if isinstance(templates, Template):
+            templates = [templates] * self.episodes
+        if len(templates) != self.episodes:
+            raise ValueError(f"{len(templates)} templates for {self.episodes} episodes")
+        self._set_shape(templates)
+        self.shape_epoch += 1
+        self.set_slots(self.slot)
 
     def set_slots(self, slot: torch.Tensor) -> None:
         """The slots the robots hold now (they may trade them: trainer.frame), and d_pair with them."""

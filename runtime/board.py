@@ -173,7 +173,7 @@ class BoardPeer:
             self.frames_out += 1
             t, tick, layer = P.frame_head(w)
             self._note(t, tick, layer)
-            self.host.batch.add(H.TX if t == _T_MSG else H.OUT, self.i, w)
+            self.host.batch.add(H.TX if t in P.RADIO_TYPES else H.OUT, self.i, w)
 
     # ---- events ---------------------------------------------------------------------------------
     def handle(self, kind: str, payload: bytes) -> None:

@@ -41,7 +41,17 @@ def spec_from_args(args):
 
     from .run import RunSpec
 
-    templates = resolve(args.shape, args.boards)
+    switches = []
+    if getattr(args, "switch", None):
+        from .switching import parse_switch
+
+        if args.shape != "all":
+            raise InputError(f"--shape {args.shape} --switch {args.switch}: --switch names the starting "
+                             "shape itself (its first item, @0); drop --shape")
+        start, switches = parse_switch(args.switch, args.boards)
+        templates = [start]
+    else:
+        templates = resolve(args.shape, args.boards)
     try:
         radio = RadioConfig(args.loss, args.latency, args.jitter)
     except ValueError as exc:
@@ -55,7 +65,8 @@ def spec_from_args(args):
                    episodes=args.episodes, seed=args.seed, horizon=args.horizon, connect=args.connect,
                    listen=args.listen, external=external, workers=args.workers, slots=args.slots,
                    emulate=_emulate(getattr(args, "emulate", None)),
-                   deadline_s=args.deadline, run=args.run, join_timeout_s=args.join_timeout)
+                   deadline_s=args.deadline, run=args.run, join_timeout_s=args.join_timeout,
+                   switches=switches)
 
 
 def _mode(args) -> str:
@@ -151,6 +162,11 @@ def report(spec, rr, args) -> None:
     from .run import table, team_label
 
     print(table(spec, rr))
+    if spec.switches:
+        from .switching import describe
+
+        for e in rr.episodes:
+            print(f"episode {e['episode']}:\n" + describe(e.get("switches") or []))
     print(summary(spec, rr))
     if args.json:
         write_json(args.json, spec.n, rr.results)
@@ -241,6 +257,10 @@ def add_parsers(sub) -> None:
     p = sub.add_parser("run", help="a Zenoh router, the world and N boards here; episodes scored")
     p.add_argument("--boards", type=int, required=True, help="team size N")
     p.add_argument("--shape", default="all", help="a builtin shape, 'all', or a JSON shape file")
+    p.add_argument("--switch", default=None, metavar="SHAPE@0,SHAPE@TICK,...",
+                   help="formation switching: start on the first shape, then tell the swarm to switch at "
+                        "each TICK (e.g. triangular@0,circular@200,my_shape.json@400); the SHAPE command "
+                        "enters at board 0 20 ticks ahead and spreads by the radio (runtime/switching.py)")
     p.add_argument("--model", required=True, help="a `swarmform export` folder (torch: a model file too)")
     p.add_argument("--backend", default="native", choices=BACKENDS)
     p.add_argument("--mode", default=None, choices=["lockstep", "realtime"],

@@ -17,14 +17,16 @@ from swarmform.hil_sim.server import EpisodeResult, EpisodeServer
 
 from . import protocol as P
 from .slots import run_in_process
+from .switching import Switcher
 from .world import TickRouter, sense_frame
 
 _T_MSG, _T_ACTION = P.BY_NAME["NEIGHBOUR_MSG"].code, P.BY_NAME["ACTION"].code
 
 
 def run_local(server: EpisodeServer, engines: list, handshake: bool = True,
-              layer_timeout_ms: int = 5000) -> tuple[EpisodeResult, dict]:
-    """One lockstep episode; engines[i] drives robot i (its layer timeout: layer_timeout_ms)."""
+              layer_timeout_ms: int = 5000, switches: list | None = None) -> tuple[EpisodeResult, dict]:
+    """One lockstep episode; engines[i] drives robot i (its layer timeout: layer_timeout_ms);
+    `switches` (runtime/switching.py) go into robot 0 as the Zenoh world hands them in."""
     n = server.n
     if handshake:
         nbrs = [server.start_neighbours(i) for i in range(n)]
@@ -36,6 +38,7 @@ def run_local(server: EpisodeServer, engines: list, handshake: bool = True,
         eng.feed(P.encode("EPISODE", {"team_size": n, "slot": slots[i], "z": server.latent(i),
                                       "q": [float(x) for x in points[slots[i]]]}), 0)
     slot_of = np.asarray(slots)
+    sw = Switcher(server, list(switches or []), entry=0)
     router = TickRouter(server, set(range(n)))
     actions = np.zeros((n, 2))
     log = []
@@ -50,8 +53,9 @@ def run_local(server: EpisodeServer, engines: list, handshake: bool = True,
     def take(i: int, frames: list[bytes]) -> None:
         for w in frames:
             t, _, layer = P.frame_head(w)
-            if t == _T_MSG:
-                waiting[i] = layer
+            if t in P.RADIO_TYPES:
+                if t == _T_MSG:
+                    waiting[i] = layer
                 work.append((i, w))
             elif t == _T_ACTION:
                 waiting[i] = None
@@ -63,12 +67,17 @@ def run_local(server: EpisodeServer, engines: list, handshake: bool = True,
         for js, w in router.begin(tick):
             for j in js.tolist():  # a late message, before the SENSE: cached, used while <= A_MAX old
                 engines[j].feed(w, clock[j])
+        sw.begin(tick)
+        for w in sw.commands(tick):
+            take(sw.entry, engines[sw.entry].feed(w, clock[sw.entry]))
         for i, s in enumerate(server.sense_all()):
             take(i, engines[i].feed(sense_frame(tick, s, slot_of), clock[i]))
         while True:
             while work:
                 i, w = work.popleft()
                 layer = router.broadcast(i, w)
+                if layer == 0 and sw.active and sw.watching(tick):
+                    sw.heard(i, tick, w)
                 for j in (router.receivers(layer, i).tolist() if layer >= 0 else ()):
                     take(j, engines[j].feed(w, clock[j]))
             done = router.newly_complete()
@@ -81,9 +90,11 @@ def run_local(server: EpisodeServer, engines: list, handshake: bool = True,
                         take(i, engines[i].poll(clock[i]))
         pos = server.positions().tolist()  # where the radio routed this tick
         onsets = server.step(actions)
+        sw.after_step(tick)
         log.append({"tick": tick, "pos": pos, "alive": n, "misses": 0, "onsets": onsets,
                     "stale": router.stale, "delivered": router.delivered})
     errors = sum(getattr(e, "errors", 0) for e in engines)
     ignored = sum(getattr(e, "ignored", 0) for e in engines)
     return server.result(0, log), {"slots_ok": slots == server.slots.tolist(), "flood_rounds": rounds,
-                                   "errors": errors, "ignored": ignored, **router.counts()}
+                                   "errors": errors, "ignored": ignored, "switches": sw.finish(n),
+                                   **router.counts()}

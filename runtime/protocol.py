@@ -21,10 +21,14 @@ from swarmform.hil_sim.limits import LATENT_DIM, SENSE_MAX, TEAM_MAX
 
 # 2: EPISODE carries the starting slot's point instead of a distance row; a layer-0 message carries
 # the slot held now, its point, the sender's frame estimate and its swap proposal (trainer/frame.py)
-VERSION = 2
+# 3: SHAPE (formation switching, firmware/core/shape.h); a layer-0 message carries the shape epoch
+VERSION = 3
 ESPNOW_MAX = 250  # one ESP-NOW frame
 MSG_MAX_ELEMS = 44  # message vector length limit: keeps a whole layer-0 frame under ESPNOW_MAX
 MODEL_HASH_BYTES = 8  # the first 16 hex digits of the model hash
+SHAPE_CHUNK = 24  # points of a shape per SHAPE frame: a frame stays under ESPNOW_MAX
+SHAPE_LAYER = 2  # the radio layer a SHAPE broadcast draws its losses from (hil_sim/radio.py)
+CONSOLE = 0xFF  # SHAPE sender: a host or a serial console, not a robot
 
 
 class ProtocolError(ValueError):
@@ -112,6 +116,17 @@ FRAMES: tuple[Frame, ...] = (
         Field("detail", "H", doc="offending field's index (fixed, then record fields); 0xFFFF: none"),
         Field("count", "I", doc="errors this board has counted since start"),
     ), "either way: a frame was rejected, never acted on"),
+    Frame("SHAPE", 0x07, (
+        Field("tick", "I", doc="the sender's tick label when it sent this copy (0 from a console)"),
+        Field("sender", "B", doc=f"robot id of the board that sent it; {CONSOLE} (0xFF): a host or console"),
+        Field("epoch", "B", doc="the shape's number (0: the EPISODE's, +1 per switch, mod 256); newer wins"),
+        Field("at", "I", doc="tick label from which every board holds this shape"),
+        Field("team_size", "B", doc="N: the shape has a point per slot"),
+        Field("first", "B", doc=f"slot of the first point here, a multiple of {SHAPE_CHUNK}"),
+        Field("n_pts", "B", doc=f"points here: {SHAPE_CHUNK}, or what is left of team_size"),
+    ), "host/console/radio -> board, board -> radio: one chunk of the next shape (formation switch)",
+        (Field("q", "f", 2, "point of slot first + k, metres (the shape's own frame)"),), "pt", "n_pts",
+        SHAPE_CHUNK),
 )
 BY_NAME = {f.name: f for f in FRAMES}
 BY_CODE = {f.code: f for f in FRAMES}
@@ -131,6 +146,7 @@ MSG0_EXTRA: tuple[Field, ...] = (  # after the vector, layer 0 only
     Field("frame", "f", 4, "sender's estimate of the shape's frame in its body frame: origin x, y, "
           "then x-axis cos, sin"),
     Field("prop", "B", doc=f"robot id the sender proposes a slot swap to; {0xFF} (0xFF): none"),
+    Field("shape", "B", doc="epoch of the shape the sender holds (SHAPE): no swap across a switch"),
 )
 NO_PROPOSAL = 0xFF
 MSG_HEAD_LEN = sum(f.size for f in MSG_HEAD)
@@ -253,6 +269,16 @@ def _ranges(fr: Frame, v: dict):
             raise ProtocolError("RANGE", fr.name, "slot", f"{v['slot']} >= team_size {v['team_size']}")
     if fr.name == "NEIGHBOUR_MSG" and v["layer"] > 1:
         raise ProtocolError("RANGE", fr.name, "layer", f"{v['layer']} is not 0 or 1")
+    if fr.name == "SHAPE":
+        if not 1 <= v["team_size"] <= TEAM_MAX:
+            raise ProtocolError("RANGE", fr.name, "team_size", f"{v['team_size']} not in 1..{TEAM_MAX}")
+        left = v["team_size"] - v["first"]
+        if v["first"] % SHAPE_CHUNK or left <= 0:
+            raise ProtocolError("RANGE", fr.name, "first", f"{v['first']}: not a multiple of {SHAPE_CHUNK} "
+                                f"below team_size {v['team_size']}")
+        if v["n_pts"] != min(SHAPE_CHUNK, left):
+            raise ProtocolError("RANGE", fr.name, "n_pts", f"{v['n_pts']}: the chunk at {v['first']} of "
+                                f"{v['team_size']} points has {min(SHAPE_CHUNK, left)}")
     if fr.name == "ERROR" and v["code"] >= len(ERRORS):
         raise ProtocolError("RANGE", fr.name, "code", f"{v['code']} is not an error code")
 
@@ -338,13 +364,18 @@ def split_frames(stream: bytes) -> list[bytes]:
 assert all(BY_NAME[n].fields[0].name == "tick" and BY_NAME[n].fields[0].fmt == "I"
            for n in ("SENSE", "NEIGHBOUR_MSG", "ACTION"))
 assert BY_NAME["NEIGHBOUR_MSG"].fields[1].name == "layer"
+assert BY_NAME["SHAPE"].fields[0].name == "tick" and BY_NAME["SHAPE"].fields[1].name == "sender"
+T_SHAPE = BY_NAME["SHAPE"].code
+#: the frames a board broadcasts over the radio (the rest go to its host)
+RADIO_TYPES = frozenset({BY_NAME["NEIGHBOUR_MSG"].code, T_SHAPE})
 _TICK_LAYER = struct.Struct("<IB")
 
 
 def frame_head(wire: bytes) -> tuple[int, int, int]:
     """(type, tick, layer) of a frame from its first body bytes, COBS-decoded only that far and not
     checked (no CRC): for relays handling frames that a codec checks at the end.  tick is -1 for a
-    frame too short to have one, layer -1 for a frame that is not a NEIGHBOUR_MSG."""
+    frame too short to have one; layer is the radio layer of a broadcast (a NEIGHBOUR_MSG's, or
+    SHAPE_LAYER for a SHAPE), -1 for a frame that is not one."""
     try:
         b = cobs_decode(wire[:-1] if wire.endswith(b"\x00") else wire, limit=HEADER_LEN + 5)
     except ProtocolError:
@@ -352,7 +383,8 @@ def frame_head(wire: bytes) -> tuple[int, int, int]:
     if len(b) < HEADER_LEN + 4:
         return (b[1] if len(b) > 1 else -1), -1, -1
     tick, layer = _TICK_LAYER.unpack_from(b + b"\x00", HEADER_LEN)
-    return b[1], tick, (layer if b[1] == BY_NAME["NEIGHBOUR_MSG"].code else -1)
+    layer = layer if b[1] == BY_NAME["NEIGHBOUR_MSG"].code else SHAPE_LAYER if b[1] == T_SHAPE else -1
+    return b[1], tick, layer
 
 
 # ---- the layouts as struct / numpy types (for code that packs frames itself, for speed) -----------
@@ -400,7 +432,7 @@ def _not_an_action(body: bytes):
 
 # ---- NEIGHBOUR_MSG payloads -----------------------------------------------------------------------
 def encode_message(layer: int, m, *, frac: int | None = None, z=None, v_body=None, slot=None, q=(0.0, 0.0),
-                   frame=(0.0, 0.0, 1.0, 0.0), prop=NO_PROPOSAL) -> bytes:
+                   frame=(0.0, 0.0, 1.0, 0.0), prop=NO_PROPOSAL, shape=0) -> bytes:
     """Payload bytes of one layer message: m as float32, or as int16 Q`frac` when frac is given."""
     m = list(m)
     name = f"MSG{layer}"
@@ -418,7 +450,7 @@ def encode_message(layer: int, m, *, frac: int | None = None, z=None, v_body=Non
         out += struct.pack(f"<{len(m)}f", *m)
     if layer == 0:
         out += _pack(name, MSG0_EXTRA, {"z": z, "v_body": v_body, "slot": slot, "q": q, "frame": frame,
-                                         "prop": prop})
+                                         "prop": prop, "shape": shape})
     return out
 
 

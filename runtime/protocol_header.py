@@ -32,6 +32,8 @@ LIMITS: tuple[tuple[str, int, str], ...] = (
     ("PROTO_ESPNOW_MAX", P.ESPNOW_MAX, "bytes of one ESP-NOW frame: the largest NEIGHBOUR_MSG payload"),
     ("PROTO_MSG_MAX_ELEMS", P.MSG_MAX_ELEMS, "longest message vector m (a model's hidden size)"),
     ("PROTO_MODEL_HASH_BYTES", P.MODEL_HASH_BYTES, "bytes of the model hash a HELLO carries"),
+    ("PROTO_SHAPE_CHUNK", P.SHAPE_CHUNK, "points per SHAPE frame (the last of a shape may hold fewer)"),
+    ("PROTO_CONSOLE", P.CONSOLE, "SHAPE sender id of a host or serial console (no robot has it)"),
 )
 
 

@@ -93,10 +93,19 @@ class RunSpec:
     status: bool = True
     on_tick: object = None  # called as on_tick(server, row) after every tick (tests, tools)
     drift: float = DRIFT  # free: each board's crystal is off its nominal rate by up to this (board-side)
+    #: formation switches of every episode (runtime/switching.py); templates is then the starting shape
+    switches: list = field(default_factory=list)
 
     def __post_init__(self):
         check_limits(self)
-        self.horizon = horizon_for(self.n) if self.horizon is None else self.horizon
+        if self.horizon is None:  # with switches: the benchmark's horizon after the last one
+            self.horizon = horizon_for(self.n) + (self.switches[-1].at if self.switches else 0)
+        if self.switches and self.horizon <= self.switches[-1].at:
+            raise RunSpecError(f"--horizon {self.horizon}: the last switch is at tick "
+                               f"{self.switches[-1].at}; "
+                               "an episode must run past it")
+        if self.switches and len(self.templates) != 1:
+            raise RunSpecError("--switch names the starting shape itself: one shape, not --shape all")
         if self.layer_timeout_ms is None:
             # lockstep: the radio's close ends a layer; the board's own deadline only guards a
             # stalled world.  realtime: two layers must fit a tick with room for the ACTION.
@@ -329,7 +338,7 @@ def run(spec: RunSpec, log_path: str | None = None) -> RunResult:
     keys = Keys(spec.run)
     status = StatusLine(spec.status, spec.on_tick)
     world = WorldPeer(session, keys, spec.n, spec.mode, spec.rate, spec.deadline_s, slots=spec.slots,
-                      on_tick=status)
+                      on_tick=status, switches=spec.switches)
     workers: Workers | None = None
     emulated = None
     log = open(log_path, "w") if log_path else None
@@ -365,7 +374,8 @@ def run(spec: RunSpec, log_path: str | None = None) -> RunResult:
                     log.write(json.dumps({"episode_summary": stats}) + "\n")
                     log.flush()
             metrics = summarize(scores, np.asarray(coll), spec.n)
-            results.append(ShapeResult(template, metrics, np.stack(finals), scores))
+            scored = spec.switches[-1].template if spec.switches else template  # what the end is scored on
+            results.append(ShapeResult(scored, metrics, np.stack(finals), scores))
         workers.check()
         return RunResult(results, episodes, time.monotonic() - t0, ticks)
     finally:

@@ -64,6 +64,7 @@ from . import hostlink as H
 from . import protocol as P
 from . import slots as S
 from .keys import Keys
+from .switching import Switcher
 
 _SENSE_FIXED = P.fixed_struct("SENSE")  # tick, vel_body, n_nbr
 _SENSE_REC = P.record_dtype("SENSE")  # id, rel_pos, rel_heading: packed, 13 bytes
@@ -93,18 +94,24 @@ def restamp_sense(wire: bytes, tick: int) -> bytes:
 
 _T_MSG = P.BY_NAME["NEIGHBOUR_MSG"].code
 _MSG_HEAD = P.fixed_struct("NEIGHBOUR_MSG")  # tick, layer, sender, payload_len
+_SHAPE_HEAD = struct.Struct("<IB")  # a SHAPE's tick and sender
 
 
 def message_head(wire: bytes) -> tuple[int, int, int]:
-    """(tick, layer, sender slot) of a NEIGHBOUR_MSG wire frame, checking framing, CRC, version and
-    type (the radio relays the frame's bytes unchanged; the receiving board checks the rest)."""
+    """(tick, layer, sender slot) of a broadcast's wire frame, a NEIGHBOUR_MSG or a SHAPE (layer
+    P.SHAPE_LAYER), checking framing, CRC, version and type (the radio relays the frame's bytes
+    unchanged; the receiving board checks the rest)."""
     body = P.cobs_decode(wire[:-1] if wire.endswith(b"\x00") else wire, "NEIGHBOUR_MSG")
     if len(body) < P.HEADER_LEN + _MSG_HEAD.size + P.CRC_LEN:
         raise P.ProtocolError("SHORT", "NEIGHBOUR_MSG", "length", f"{len(body)} bytes")
     if P.crc16_ccitt_false(body[:-P.CRC_LEN]) != struct.unpack_from("<H", body, len(body) - P.CRC_LEN)[0]:
         raise P.ProtocolError("CRC", "NEIGHBOUR_MSG", "crc", "CRC mismatch")
+    if body[0] == P.VERSION and body[1] == P.T_SHAPE:
+        tick, sender = _SHAPE_HEAD.unpack_from(body, P.HEADER_LEN)
+        return tick, P.SHAPE_LAYER, sender
     if body[0] != P.VERSION or body[1] != _T_MSG:
-        raise P.ProtocolError("TYPE", f"type 0x{body[1]:02x}", "type", "the radio carries NEIGHBOUR_MSG only")
+        raise P.ProtocolError("TYPE", f"type 0x{body[1]:02x}", "type",
+                              "the radio carries NEIGHBOUR_MSG and SHAPE only")
     tick, layer, sender, _ = _MSG_HEAD.unpack_from(body, P.HEADER_LEN)
     if layer > 1:
         raise P.ProtocolError("RANGE", "NEIGHBOUR_MSG", "layer", f"{layer} is not 0 or 1")
@@ -171,6 +178,7 @@ class TickRouter:
         self.alive = set(self.alive)
         self.live = _mask(self.server.n, self.alive)
         self._tab: dict | None = None
+        self._shape_now: dict[int, np.ndarray] = {}
 
     def drop(self, i: int) -> None:
         """Board i is gone: no delivery to it, no layer waits for it."""
@@ -185,6 +193,7 @@ class TickRouter:
     def begin(self, tick: int) -> list[tuple[np.ndarray, bytes]]:
         """Start a tick; returns the delayed deliveries now due."""
         self.tick, self.sent, self.closed, self._tab = tick, {0: set(), 1: set()}, set(), None
+        self._shape_now: dict[int, np.ndarray] = {}
         due = [(js[self.live[js]], w) for js, w in self.pending.pop(tick, [])]
         return [(js, w) for js, w in due if js.size]
 
@@ -209,6 +218,8 @@ class TickRouter:
         if tick != self.tick:
             self.stale += 1
             return -1
+        if layer == P.SHAPE_LAYER:
+            return self._shape(sender, wire)
         self.sent[layer].add(sender)
         t = self._table()
         self.lost += int(t["n_lost"][layer, sender])
@@ -221,12 +232,31 @@ class TickRouter:
             self.late += len(later)
         return layer
 
+    def _shape(self, sender: int, wire: bytes) -> int:
+        """A SHAPE relay (a few per tick, around a switch only): routed on its own from the radio's
+        layer-2 draws of this tick, outside the per-tick table of the policy's two layers."""
+        if sender not in self._shape_now:
+            now, (later, delays), lost = hear(self.server.radio, sender, P.SHAPE_LAYER, self.tick, self.live)
+            self._shape_now[sender] = now
+            self.lost += lost
+            self.delivered += len(now)
+            for d in np.unique(delays).tolist():
+                self.pending[self.tick + d].append((later[delays == d], wire))
+            self.late += len(later)
+        return P.SHAPE_LAYER
+
     def receivers(self, layer: int, sender: int) -> np.ndarray:
         """The live robots that get `sender`'s broadcast of `layer` now (ascending)."""
+        if layer == P.SHAPE_LAYER:
+            return self._shape_now.get(sender, np.zeros(0, dtype=np.int64))
         return np.flatnonzero(self._table()["now"][layer, sender])
 
     def by_group(self, layer: int, sender: int) -> list[tuple[int, int, bytes]]:
         """`receivers` split by group: (group, count, receivers as u16 little-endian), groups ascending."""
+        if layer == P.SHAPE_LAYER:
+            js = self.receivers(layer, sender)
+            g = self.groups[js]
+            return [(int(k), int((g == k).sum()), js[g == k].astype("<u2").tobytes()) for k in np.unique(g)]
         t = self._table()
         if "starts" not in t:
             order = np.argsort(self.groups, kind="stable")  # receivers of a row come out by group
@@ -307,7 +337,7 @@ class WorldPeer:
 
     def __init__(self, session: zenoh.Session, keys: Keys, n: int, mode: str = "lockstep",
                  rate: float = 10.0, deadline_s: float = 10.0, flood_timeout_s: float = 10.0,
-                 slots: str = "handshake", on_tick=None):
+                 slots: str = "handshake", on_tick=None, switches: list | None = None):
         if mode not in ("lockstep", "realtime", "free"):
             raise ValueError(f"mode {mode!r}: lockstep, realtime or free")
         if slots not in ("handshake", "world"):
@@ -315,6 +345,8 @@ class WorldPeer:
         self.s, self.k, self.n, self.mode, self.rate = session, keys, n, mode, rate
         self.deadline_s, self.flood_timeout_s, self.slots_mode = deadline_s, flood_timeout_s, slots
         self.on_tick = on_tick
+        self.switches = list(switches or [])  # runtime/switching.py: every episode's formation switches
+        self._sw: Switcher | None = None
         self.q: queue.Queue = queue.Queue()
         self.alive: set[int] = set()
         self.hello: dict[int, dict] = {}
@@ -465,6 +497,7 @@ class WorldPeer:
                 msg["slot"] = int(truth[i])
             self._ctl(i, msg)
         slot_of = self._handshake(server, team, truth, stats)
+        self._sw = Switcher(server, self.switches, entry=min(team) if team else 0)
         if self.mode == "free":
             return self._free_episode(server, team, slot_of, stats)
         log = []
@@ -480,6 +513,7 @@ class WorldPeer:
             tick = server.tick
             for js, w in router.begin(tick):
                 self._deliver(js, w)
+            self._switch_tick(tick, router.alive)
             senses = server.sense_all()
             for i in sorted(router.alive):
                 self._send(i, H.SENSE, sense_frame(tick, senses[i], slot_of))
@@ -500,18 +534,33 @@ class WorldPeer:
             pos = server.positions().tolist()  # where the radio routed this tick
             heading = server.headings().tolist()
             onsets = server.step(actions)
+            self._sw.after_step(tick)
             row = {"tick": tick, "pos": pos, "heading": heading, "alive": len(router.alive), "misses": misses,
                    "onsets": onsets, "stale": router.stale, "delivered": router.delivered}
+            if self._sw.active:
+                row["target"] = server.template.name  # the shape this tick is scored on
             log.append(row)
             if self.on_tick is not None:
                 self.on_tick(server, row)
             t_next += period
         stats.update(router.counts())
+        stats["switches"] = self._sw.finish(len(team))
         for i in sorted(self.alive & team):
             self._ctl(i, {"type": "end", "episode": server.episode})
         stats["ignored"] = self._board_counts(server.episode, team & self.alive, stats)
         stats["rejected"] = dict(sorted(stats["rejected"].items()))
         return server.result(stats["misses"], log), stats
+
+    def _switch_tick(self, tick: int, alive: set[int]) -> None:
+        """A formation switch's world side at the start of `tick`: the command into the entry board
+        (as from its console; runtime/switching.py), and from the switch's tick the scored shape."""
+        sw = self._sw
+        if not sw.active:
+            return
+        sw.begin(tick)
+        if sw.entry in alive:
+            for w in sw.commands(tick):
+                self._deliver(np.array([sw.entry]), w)
 
     def _board_counts(self, episode: int, team: set[int], stats: dict, timeout_s: float = 2.0) -> int | None:
         """The messages the boards ignored this episode (not kept, repeated), as each board answers
@@ -549,6 +598,7 @@ class WorldPeer:
         fresh: set[int] = set()  # boards whose ACTION came since the last step
         stats.update(actions={i: 0 for i in sorted(team)}, overruns=0)
         log = []
+        self._switch_tick(server.tick, router.alive)
         self._publish_sensing(server, router.alive, slot_of)
         t_next = time.monotonic() + period
         while not server.done:
@@ -562,10 +612,15 @@ class WorldPeer:
             heading = server.headings().tolist()
             step = server.tick
             onsets = server.step(actions)
+            self._sw.after_step(step)
+            if not server.done:
+                self._switch_tick(server.tick, router.alive)
             self._publish_sensing(server, router.alive, slot_of)
             row = {"tick": step, "pos": pos, "heading": heading, "alive": len(router.alive), "misses": misses,
                    "onsets": onsets, "stale": 0, "delivered": router.delivered, "late": router.late,
                    "lost": router.lost}
+            if self._sw.active:
+                row["target"] = server.template.name
             log.append(row)
             if self.on_tick is not None:
                 self.on_tick(server, row)
@@ -574,6 +629,7 @@ class WorldPeer:
                 stats["overruns"] += 1  # the next step comes at once, not a burst of them
                 t_next = time.monotonic()
         stats.update(router.counts())
+        stats["switches"] = self._sw.finish(len(team))
         for i in sorted(self.alive & team):
             self._ctl(i, {"type": "end", "episode": server.episode})
         stats["ignored"] = self._board_counts(server.episode, team & self.alive, stats)
@@ -611,6 +667,9 @@ class WorldPeer:
                         self._deliver(router.broadcast(i, payload, now), payload)
                     except P.ProtocolError:
                         stats["errors"] += 1
+                        continue
+                    if self._sw.active and self._sw.watching(router.server.tick):
+                        self._sw.heard(i, router.server.tick, payload)  # a board's epoch, at world time
                 elif kind == "out":
                     try:
                         _, u, w = P.decode_action(payload)
@@ -704,6 +763,8 @@ class WorldPeer:
             except P.ProtocolError:
                 stats["errors"] += 1
                 return
+            if layer == 0 and self._sw.active and self._sw.watching(tick):
+                self._sw.heard(i, tick, payload)
             for g, k, receivers in (router.by_group(layer, i) if layer >= 0 else ()):
                 self._down[self._hosts[g]].add(H.RX, k, receivers + payload)  # hostlink's RX record
         elif kind == "out":

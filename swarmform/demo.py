@@ -18,6 +18,12 @@ def add_parser(sub) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--horizon", type=int, default=None)
     p.add_argument("--calib", type=int, default=8, help="int8 calibration episodes")
+    p.add_argument("--switch", default=SWITCH,
+                   help="the formation switching episode of step 4 (as `swarmform run --switch`); "
+                        "'' skips it")
+
+
+SWITCH = "triangular@0,circular@150,hexagonal@300,rectangular@450"
 
 
 def cmd_demo(args) -> int:
@@ -34,12 +40,14 @@ def cmd_demo(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
     exp = out / "n10-int8"
-    print(f"[1/3] export {args.model} -> {exp} (int8, RP2040 budget)", flush=True)
+    steps = 4 if args.switch else 3
+    print(f"[1/{steps}] export {args.model} -> {exp} (int8, RP2040 budget)", flush=True)
     export(args.model, "int8", exp, target="rp2040", calib=args.calib, force=True)
-    print("[2/3] build the host firmware (firmware/core + ports/host)", flush=True)
+    print(f"[2/{steps}] build the host firmware (firmware/core + ports/host)", flush=True)
     prog = build_host_port(exp)
     print(f"      {prog} ({os.path.getsize(prog):,} bytes)", flush=True)
-    print(f"[3/3] 10 native boards over Zenoh, lockstep, {args.episodes} episode(s) per shape", flush=True)
+    print(f"[3/{steps}] 10 native boards over Zenoh, lockstep, {args.episodes} episode(s) per shape",
+          flush=True)
     spec = RunSpec(n=10, templates=resolve("all", 10), model=exp, backend="native", mode="lockstep",
                    episodes=args.episodes, seed=args.seed, horizon=args.horizon)
     rr = run(spec, log_path=str(out / "demo_log.jsonl"))
@@ -49,10 +57,36 @@ def cmd_demo(args) -> int:
 
     gif = out / "demo_episode.gif"  # the first episode (triangular), 60 frames of its 300 ticks
     write_replay(out / "demo_log.jsonl", gif, shape="triangular", episode=0, seed=args.seed, max_frames=60)
-    print(f"wrote {args.plot}, {gif}, {args.json}, {out / 'demo_log.jsonl'}; "
-          f"demo took {time.monotonic() - t0:.0f} s")
+    wrote = [args.plot, gif, args.json, out / "demo_log.jsonl"]
+    if args.switch:
+        wrote.append(switching(args, exp, out))
+    print(f"wrote {', '.join(map(str, wrote))}; demo took {time.monotonic() - t0:.0f} s")
     print(next_steps(args.model, exp), flush=True)
     return 0
+
+
+def switching(args, exp: Path, out: Path) -> Path:
+    """Step 4: one episode that changes formation mid-run; the SHAPE command goes into board 0 and
+    the boards' own radio flood carries it (runtime/switching.py).  Returns the GIF it writes."""
+    from swarmform.hil_sim.replay import write_replay
+    from swarmform.runtime.run import RunSpec, run
+    from swarmform.runtime.switching import describe, parse_switch
+
+    start, switches = parse_switch(args.switch, 10)
+    print(f"[4/4] formation switching: {args.switch} (command into board 0, spread by the boards' radio)",
+          flush=True)
+    spec = RunSpec(n=10, templates=[start], model=exp, backend="native", mode="lockstep", episodes=1,
+                   seed=args.seed, switches=switches)
+    log = out / "demo_switch_log.jsonl"
+    rr = run(spec, log_path=str(log))
+    print(describe(rr.episodes[0]["switches"]))
+    res = rr.results[0]
+    print(f"end of the episode (tick {spec.horizon}) on {res.template.name}: "
+          f"match_d {res.metrics['match_d']:.3f} d, "
+          f"contacts {rr.episodes[0]['collisions']}")
+    gif = out / "demo_switch.gif"
+    write_replay(log, gif, episode=0, seed=args.seed, max_frames=90)
+    return gif
 
 
 def next_steps(model: str, exp: Path) -> str:
@@ -62,7 +96,7 @@ def next_steps(model: str, exp: Path) -> str:
         "next, try:",
         f"  swarmform eval --model {model} --shape all            # the full BENCHMARK protocol",
         f"  swarmform export --model {model} --quant f32 --out {f32} && swarmform verify {f32}",
-        f"  swarmform run --boards 10 --model {exp} --loss 0.2      # a lossy radio",
+        f"  swarmform run --boards 10 --model {exp} --switch {SWITCH} --loss 0.2   # switching, lossy radio",
         f"  swarmform replay {exp.with_name('demo_log.jsonl')} --shape circular --out circular.gif",
         f"  swarmform firmware build --target rp2040 --policy {exp} --out {exp.with_name('fw-rp2040')}",
     ])

@@ -321,6 +321,7 @@ def test_the_demo_ends_with_the_next_commands(monkeypatch, tmp_path, capsys):
     import swarmform.runtime.commands as rc
     import swarmform.runtime.run as rr
     import swarmform.toolchain.host as th
+    from swarmform import demo
 
     prog = tmp_path / "prog"
     prog.write_bytes(b"\0" * 10)
@@ -329,6 +330,7 @@ def test_the_demo_ends_with_the_next_commands(monkeypatch, tmp_path, capsys):
     monkeypatch.setattr(rr, "run", lambda *a, **k: None)
     monkeypatch.setattr(rc, "report", lambda *a, **k: None)
     monkeypatch.setattr(rp, "write_replay", lambda *a, **k: {})
+    monkeypatch.setattr(demo, "switching", lambda *a, **k: tmp_path / "d" / "demo_switch.gif")
     assert main(["demo", "--out", str(tmp_path / "d")]) == 0
     lines = capsys.readouterr().out.rstrip().splitlines()
     tail = lines[lines.index("next, try:") + 1:]

@@ -73,6 +73,19 @@ def _episode(n):
                                   "q": st.lists(F32, min_size=2, max_size=2)})
 
 
+def _shape(n):
+    """A well-formed SHAPE chunk of a team of n: its first slot a multiple of the chunk size."""
+    return st.integers(0, (n - 1) // P.SHAPE_CHUNK).flatmap(lambda c: st.fixed_dictionaries({
+        "tick": U32, "sender": U8, "epoch": U8, "at": U32, "team_size": st.just(n),
+        "first": st.just(c * P.SHAPE_CHUNK),
+        "pt": st.lists(st.lists(F32, min_size=2, max_size=2), min_size=_chunk_len(n, c),
+                       max_size=_chunk_len(n, c))}))
+
+
+def _chunk_len(n: int, c: int) -> int:
+    return min(P.SHAPE_CHUNK, n - c * P.SHAPE_CHUNK)
+
+
 NBR = st.fixed_dictionaries({"id": U8, "rel_pos": st.lists(F32, min_size=2, max_size=2), "rel_heading": F32})
 FRAMES = st.one_of(
     st.tuples(st.just("HELLO"), st.fixed_dictionaries({
@@ -88,6 +101,7 @@ FRAMES = st.one_of(
     st.tuples(st.just("ACTION"), st.fixed_dictionaries({"tick": U32, "u": F32, "w": F32})),
     st.tuples(st.just("ERROR"), st.fixed_dictionaries({
         "code": st.integers(0, len(P.ERRORS) - 1), "about": U8, "detail": U16, "count": U32})),
+    st.tuples(st.just("SHAPE"), st.integers(1, P.TEAM_MAX).flatmap(_shape)),
 )
 
 
@@ -152,7 +166,11 @@ def test_limits_fit_the_contract_and_one_espnow_frame():
     # the whole serial frame of a hidden-32 layer-0 message fits one ESP-NOW frame too
     m0 = P.encode_message(0, [1.5] * 32, z=[0.0] * 4, v_body=[0.0] * 2, slot=3)
     wire = P.encode("NEIGHBOUR_MSG", {"tick": 1, "layer": 0, "sender": 3, "payload": m0})
-    assert len(m0) == 3 + 32 * 4 + 50 and len(wire) <= P.ESPNOW_MAX
+    assert len(m0) == 3 + 32 * 4 + 51 and len(wire) <= P.ESPNOW_MAX
+    # a full SHAPE chunk too (formation switching relays it over the radio)
+    shape = P.encode("SHAPE", {"tick": 1, "sender": 3, "epoch": 1, "at": 9, "team_size": P.TEAM_MAX,
+                               "first": 0, "pt": [[1.5, -1.5]] * P.SHAPE_CHUNK})
+    assert len(shape) <= P.ESPNOW_MAX
 
 
 def test_crc_and_cobs_known_answers(clib):
@@ -288,6 +306,9 @@ def _recrc(body: bytes) -> bytes:
 ACTION = {"tick": 7, "u": 0.5, "w": -0.25}
 EPISODE = {"team_size": 3, "slot": 1, "z": [0.0] * 4, "q": [0.5, -0.25]}
 EPISODE_BODY = P.encode_body("EPISODE", EPISODE)
+SHAPE = {"tick": 1, "sender": 2, "epoch": 1, "at": 9, "team_size": 40, "first": 0,
+         "pt": [[0.01 * k, 0.0] for k in range(P.SHAPE_CHUNK)]}
+SHAPE_BODY = P.encode_body("SHAPE", SHAPE)
 
 
 def _set(body: bytes, at: int, value: int) -> bytes:
@@ -300,7 +321,8 @@ CASES = {
     "truncated": (_wire(_recrc(_body("ACTION", ACTION)[:-3] + b"\x00\x00")), "SHORT", "ACTION", "length"),
     "too short for a header": (_wire(bytes([P.VERSION]) + b"\x05\x00"), "SHORT", "?", "length"),
     "unknown type": (_wire(_recrc(bytes([P.VERSION]) + b"\x7f\x00\x00")), "TYPE", "type 0x7f", "type"),
-    "wrong version": (_wire(_recrc(b"\x03" + _body("ACTION", ACTION)[1:])), "VERSION", "ACTION", "version"),
+    "wrong version": (_wire(_recrc(bytes([P.VERSION - 1]) + _body("ACTION", ACTION)[1:])), "VERSION",
+                      "ACTION", "version"),
     "oversize for its type": (_wire(_recrc(_body("ACTION", ACTION)[:-2] + b"\x01\x02\x00\x00")),
                               "OVERSIZE", "ACTION", "length"),
     "oversize on the wire": (b"\x05" * (P.WIRE_MAX + 1), "OVERSIZE", "?", "length"),
@@ -308,6 +330,11 @@ CASES = {
     "count past its maximum": (_set(EPISODE_BODY, 2, P.TEAM_MAX + 1), "RANGE", "EPISODE", "team_size"),
     "no team": (_set(EPISODE_BODY, 2, 0x00), "RANGE", "EPISODE", "team_size"),
     "slot outside the team": (_set(EPISODE_BODY, 3, 0x03), "RANGE", "EPISODE", "slot"),
+    # SHAPE body: version, type, tick u32, sender, epoch, at u32, team_size (byte 12), first, n_pts
+    "a shape chunk off the chunk grid": (_set(SHAPE_BODY, 13, 3), "RANGE", "SHAPE", "first"),
+    "a shape chunk past the team": (_set(SHAPE_BODY, 13, 2 * P.SHAPE_CHUNK), "RANGE", "SHAPE", "first"),
+    "a shape chunk longer than its team": (_set(SHAPE_BODY, 12, 10), "RANGE", "SHAPE", "n_pts"),
+    "a shape of no team": (_set(SHAPE_BODY, 12, 0), "RANGE", "SHAPE", "team_size"),
 }
 
 
@@ -334,7 +361,9 @@ def test_encoder_refuses_out_of_range_fields():
            ("NEIGHBOUR_MSG", {"tick": 0, "layer": 2, "sender": 0, "payload": []}, "layer"),
            ("NEIGHBOUR_MSG", {"tick": 0, "layer": 0, "sender": 0, "payload": [0] * 251}, "payload_len"),
            ("ACTION", {"tick": -1, "u": 0.0, "w": 0.0}, "tick"), ("ACTION", {"tick": 0, "u": 0.0}, "w"),
-           ("SENSE", {"tick": 0, "vel_body": [0.0], "nbr": []}, "vel_body")]
+           ("SENSE", {"tick": 0, "vel_body": [0.0], "nbr": []}, "vel_body"),
+           ("SHAPE", {**SHAPE, "first": 1}, "first"), ("SHAPE", {**SHAPE, "pt": SHAPE["pt"][:3]}, "n_pts"),
+           ("SHAPE", {**SHAPE, "team_size": P.TEAM_MAX + 1}, "team_size")]
     for name, values, field in bad:
         with pytest.raises(P.ProtocolError) as e:
             P.encode(name, values)

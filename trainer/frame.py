@@ -90,9 +90,14 @@ class SwarmFrame:
         self.o = torch.zeros(e, n, 2, dtype=dt)
         self.o[..., 0] = 1.0  # ... and its x-axis: at first along the robot's heading
         self.slot = world.slot.clone()
+        # formation switches (World.switch_shape): a copy sent before the last one carries the old
+        # shape's point, so no swap is judged on it (the boards compare the shape epoch they send)
+        self.epoch = world.shape_epoch
+        self.switch_t = -(1 << 30)
         # what every robot sent 0..A_MAX + 1 ticks ago (index 0: this tick, filled by tick())
         self.sent_co = torch.zeros(_L, e, n, 4, dtype=dt)
         self.sent_slot = self.slot.expand(_L, -1, -1).clone()
+        self.sent_q = self.own_q().expand(_L, -1, -1, -1).clone()  # the point of that slot, then
         self.sent_prop = torch.full((_L, e, n), -1, dtype=torch.long)
         # what every robot sensed 0..A_MAX + 1 ticks ago (rel_pos, rel_heading, 1 where kept),
         # and its own motion since: x_now = R(odo_turn[a]) x_then + odo_shift[a]
@@ -121,9 +126,13 @@ class SwarmFrame:
             self._odometry(world)
             self.sent_co = self.sent_co.roll(1, 0)
             self.sent_slot = self.sent_slot.roll(1, 0)
+            self.sent_q = self.sent_q.roll(1, 0)
             self.sent_prop = self.sent_prop.roll(1, 0)
             self.seen = self.seen.roll(1, 0)
         self.t, self.started = world.t, True
+        if world.shape_epoch != self.epoch:  # a switch: every slot's point is the new shape's from now
+            self.q = torch.stack([torch.as_tensor(t.points, dtype=self.q.dtype) for t in world.templates])
+            self.epoch, self.switch_t = world.shape_epoch, world.t
         kept = keep_nearest(sensed.mask, sensed.range, K_MAX)
         self.seen[0] = torch.cat([sensed.rel_pos, sensed.rel_heading[..., None],
                                   kept[..., None].to(self.seen.dtype)], -1)
@@ -143,24 +152,32 @@ class SwarmFrame:
         co_j = self.sent_co[age, ei, jj]  # (E, N, N, 4) in j's frame
         slot_j = self.sent_slot[age, ei, jj]
         prop_j = self.sent_prop[age, ei, jj]
+        q_j = self.sent_q[age, ei, jj]  # (E, N, N, 2)
         self._consensus(usable, age, co_j)
         if self.swaps_on:
             # the handshake reads every robot in range whose copy it holds, not only the K_MAX
-            # nearest the policy processes: a board keeps its partner's handshake fields apart
+            # nearest the policy processes: a board keeps its partner's handshake fields apart;
+            # a trade is judged only on copies of the shape it holds (sent since the last switch)
+            same = (self.t - age) >= self.switch_t
             self._settle(heard, age, slot_j)
-            self._commit(heard, age, slot_j, prop_j)
-            self._propose(sensed, usable, slot_j)
+            self._commit(heard & same, age, slot_j, prop_j)
+            self._propose(sensed, usable & same, slot_j, q_j)
         else:
             self.prop.fill_(-1)
         self.sent_co[0] = torch.cat([self.c, self.o], -1)
         self.sent_slot[0] = self.slot
+        self.sent_q[0] = self.own_q()
         self.sent_prop[0] = torch.where(self.pend >= 0, torch.full_like(self.prop, -1), self.prop)
         self.in_range_last = sensed.mask
         world.set_slots(self.slot)
         return self.targets()
 
+    def own_q(self) -> torch.Tensor:
+        """(E, N, 2) the point of the slot each robot holds, in the shape it holds."""
+        return torch.gather(self.q, 1, self.slot[..., None].expand(-1, -1, 2))
+
     def targets(self) -> torch.Tensor:
-        return self.c + rotate(self.o, torch.gather(self.q, 1, self.slot[..., None].expand(-1, -1, 2)))
+        return self.c + rotate(self.o, self.own_q())
 
     # ---- the parts --------------------------------------------------------------------------------
     def _odometry(self, world) -> None:
@@ -242,11 +259,10 @@ class SwarmFrame:
         self.slot = torch.where(go, new, self.slot)
         self.swaps += int(go.sum())
 
-    def _propose(self, sensed, usable, slot_j) -> None:
-        """The neighbour whose slot would bring both nearest their points, if by the margin."""
-        q_own = torch.gather(self.q, 1, self.slot[..., None].expand(-1, -1, 2))  # (E, N, 2)
-        e = torch.arange(self.q.shape[0])[:, None, None]
-        q_j = self.q[e, slot_j]  # (E, N, N, 2) the point of j's slot, from j's copy
+    def _propose(self, sensed, usable, slot_j, q_j) -> None:
+        """The neighbour whose slot would bring both nearest their points, if by the margin
+        (q_j: the point of j's slot, from j's copy)."""
+        q_own = self.own_q()
         diff = rotate(self.o[:, :, None, :], q_own[:, :, None, :] - q_j)
         gain = 2.0 * (sensed.rel_pos * diff).sum(-1)
         gain = torch.where(usable & (slot_j != self.slot[..., None]), gain, torch.full_like(gain, -1.0))

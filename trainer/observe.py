@@ -33,14 +33,16 @@ def body_velocity(world: World) -> torch.Tensor:
 
 
 def copy_distances(world: World, age0: torch.Tensor) -> torch.Tensor:
-    """(E, N, N) desired distance from i's slot now to the slot j held when it sent the copy i uses
-    (age0 ticks old): a copy carries its sender's slot of that tick, and slots are traded."""
-    sent = world.robot_state["frame"].sent_slot  # (A_MAX + 2, E, N): slots 0.. ticks ago
+    """(E, N, N) desired distance from the point of i's slot now to the point j's copy carries (age0
+    ticks old): a copy carries its sender's slot and point of that tick, slots are traded, and a
+    copy sent before a formation switch carries the old shape's point."""
+    frame = world.robot_state["frame"]
+    sent = frame.sent_q  # (A_MAX + 2, E, N, 2): points 0.. ticks ago
     e, n = world.episodes, world.n
-    slot_j = sent[age0.clamp(max=sent.shape[0] - 1), torch.arange(e)[:, None, None],
-                  torch.arange(n)[None, None, :]]
-    rows = torch.gather(world.d_slot, 1, world.slot[:, :, None].expand(-1, -1, n))  # D[rho_i, :]
-    return torch.gather(rows, 2, slot_j)
+    q_j = sent[age0.clamp(max=sent.shape[0] - 1), torch.arange(e)[:, None, None],
+               torch.arange(n)[None, None, :]]
+    diff = q_j - frame.own_q()[:, :, None, :]
+    return torch.sqrt((diff * diff).sum(-1))
 
 
 def observe(world: World, k_max: int = K_MAX, dtype: torch.dtype = torch.float32,

@@ -16,6 +16,12 @@
 /* One gather buffer serves both layers' messages, and every kept neighbour can have an entry. */
 typedef char board_require_sizes[POLICY_MSG0_LEN == H && POLICY_MSG1_LEN == H && BOARD_CACHE > K ? 1 : -1];
 
+/* The wire bytes of a frame of `payload` bytes at most (COBS adds one per 254, then the 0x00). */
+#define WIRE_OF(payload) ((PROTO_HEADER_LEN + (payload) + PROTO_CRC_LEN) * 255 / 254 + 2)
+/* on_sense's most: a SHAPE relay, m0, m1 and the ACTION (a board alone finishes its tick at once) */
+typedef char board_out_fits[WIRE_OF(PROTO_SHAPE_MAX_LEN) + 2 * WIRE_OF(PROTO_NEIGHBOUR_MSG_MAX_LEN) +
+                                        WIRE_OF(PROTO_ACTION_FIXED_LEN) <= BOARD_OUT_MAX ? 1 : -1];
+
 void board_init(board_t *b, uint32_t board_id, uint32_t layer_timeout_ms)
 {
     memset(b, 0, sizeof *b);
@@ -78,6 +84,7 @@ static size_t send_msg(board_t *b, int layer, const policy_msg_t *m, uint8_t *ou
     memcpy(msg.z, b->episode.z, sizeof msg.z);
     memcpy(msg.v_body, b->vel_body, sizeof msg.v_body);
     msg.slot = b->frame.slot;
+    msg.shape = b->frame.epoch;
     memcpy(msg.q, b->frame.q, sizeof msg.q);
     frame_message(&b->frame, msg.frame, &msg.prop);
     f.type = PROTO_T_NEIGHBOUR_MSG;
@@ -182,6 +189,7 @@ static void store(board_t *b, board_entry_t *e, const proto_nbr_msg_t *m, const 
         e->fc[0].id = m->sender;
         e->fc[0].slot = msg->slot;
         e->fc[0].prop = msg->prop;
+        e->fc[0].shape = msg->shape;
         memcpy(e->fc[0].q, msg->q, sizeof e->fc[0].q);
         memcpy(e->fc[0].frame, msg->frame, sizeof e->fc[0].frame);
     }
@@ -304,6 +312,7 @@ static size_t on_episode(board_t *b, const proto_episode_t *e, uint8_t *out, siz
     }
     b->episode = *e;
     frame_init(&b->frame, e->slot, e->q);
+    shape_init(&b->shape, e->team_size);
     memset(b->h, 0, sizeof b->h);
     memset(b->prev_action, 0, sizeof b->prev_action);
     memset(b->cache, 0, sizeof b->cache); /* another episode: other slots, other clocks */
@@ -342,6 +351,17 @@ static int frame_copies(const board_t *b, uint32_t t, frame_copy_t *copies)
     return n;
 }
 
+/* The chunk of an incoming shape this board relays this tick (shape.h), before its layer-0 message. */
+static size_t relay_shape(board_t *b, uint8_t *out, size_t cap)
+{
+    proto_frame_t f;
+    f.type = PROTO_T_SHAPE;
+    if (!shape_relay(&b->shape, b->tick, b->episode.slot, &f.u.shape)) {
+        return 0;
+    }
+    return emit(&f, out, cap);
+}
+
 static size_t on_sense(board_t *b, const proto_sense_t *s, uint32_t now_ms, uint8_t *out, size_t cap)
 {
     float node[POLICY_NODE_DIM], target[2];
@@ -359,6 +379,10 @@ static size_t on_sense(board_t *b, const proto_sense_t *s, uint32_t now_ms, uint
         b->nbr[i].rel_heading = s->nbr[i].rel_heading;
     }
     b->k = obs_keep_nearest(b->nbr, s->n_nbr, b->keep);
+    if (shape_due(&b->shape, b->tick)) { /* a formation switch: this tick's target is the new shape's */
+        frame_switch(&b->frame, b->shape.incoming, (const float(*)[2])b->shape.pt);
+        shape_switched(&b->shape, b->tick);
+    }
     frame_tick(&b->frame, b->tick, b->vel_body, b->prev_action, b->nbr, s->n_nbr, b->keep, b->k, copies,
                frame_copies(b, b->tick, copies), target);
     obs_node(b->vel_body, b->prev_action, b->episode.z, target, b->nbr, b->keep, b->k, node);
@@ -366,11 +390,22 @@ static size_t on_sense(board_t *b, const proto_sense_t *s, uint32_t now_ms, uint
     policy_stage_a(b->node, b->m0_own, &b->work);
     b->phase = BOARD_WAIT_M0;
     b->deadline_ms = now_ms + b->layer_timeout_ms;
-    i = (int)send_msg(b, 0, b->m0_own, out, cap);
+    i = (int)relay_shape(b, out, cap);
+    i += (int)send_msg(b, 0, b->m0_own, out + i, cap - (size_t)i);
     if (layer_in(b, 0)) { /* alone, or every m0 arrived before this SENSE */
         return (size_t)i + finish_m0(b, now_ms, out + i, cap - (size_t)i);
     }
     return (size_t)i;
+}
+
+/* A SHAPE chunk, from a neighbour's relay, a host or a console, in any phase of an episode: held for
+ * the switch; one of another team size is answered ERROR (RANGE, team_size). */
+static size_t on_shape(board_t *b, const proto_shape_t *m, uint8_t *out, size_t cap)
+{
+    switch (shape_take(&b->shape, m)) {
+    case SHAPE_BAD_TEAM: return error(b, PROTO_E_RANGE, PROTO_T_SHAPE, PROTO_SHAPE_TEAM_SIZE_F, out, cap);
+    default: return 0; /* taken, or a repeat or an older shape: nothing to answer */
+    }
 }
 
 /* A neighbour's message, in any phase of an episode: cached, and the waiting layer goes on if it
@@ -423,6 +458,7 @@ size_t board_on_frame(board_t *b, const uint8_t *wire, size_t len, uint32_t now_
     switch (f.type) {
     case PROTO_T_SENSE: return on_sense(b, &f.u.sense, now_ms, out, cap);
     case PROTO_T_NEIGHBOUR_MSG: return on_message(b, &f.u.nbr_msg, now_ms, out, cap);
+    case PROTO_T_SHAPE: return on_shape(b, &f.u.shape, out, cap);
     default: return error(b, PROTO_E_ORDER, f.type, PROTO_NO_FIELD, out, cap); /* a board's own frames */
     }
 }

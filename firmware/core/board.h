@@ -48,10 +48,11 @@
  *
  * RAM, measured for the RP2040 (n10 int8 export, K_MAX 16, hidden 32; arm-none-eabi-gcc
  * -mcpu=cortex-m0plus -mthumb -O2, a probe file of `char x[sizeof(board_t)]` arrays read with
- * arm-none-eabi-nm -S; firmware/README.md has the command): sizeof(board_t) = 10,828 B under
- * contract v3, of which the cache is 4,800 B (BOARD_CACHE 20 x 240 B an entry, the frame's copies
- * of the last two layer-0 messages included) and the frame 1,192 B (frame.h); contract v2's was
- * 11,080 B (its 45 node features, no frame).
+ * arm-none-eabi-nm -S; firmware/README.md has the command): sizeof(board_t) = 12,884 B under
+ * contract v3 and protocol v3, of which the cache is 4,800 B (BOARD_CACHE 20 x 240 B an entry, the
+ * frame's copies of the last two layer-0 messages included), the frame 1,192 B (frame.h) and the
+ * incoming shape 2,056 B (shape.h; 11,876 B in all with -DSHAPE_MAX=128); before formation
+ * switching it was 10,828 B, and contract v2's 11,080 B (its 45 node features, no frame).
  */
 #ifndef BOARD_H
 #define BOARD_H
@@ -63,9 +64,11 @@
 #include "obs.h"
 #include "policy.h"
 #include "protocol.h"
+#include "shape.h"
 
 #define BOARD_FW_VERSION 0x000100UL /* 0.1.0: major << 16 | minor << 8 | patch */
-/* the most wire bytes one call can emit: m0, m1, ACTION (no neighbours), or one ERROR */
+/* the most wire bytes one call can emit: a SHAPE relay, m0, m1 and ACTION (no neighbours; board.c
+ * checks the four fit), or one ERROR */
 #define BOARD_OUT_MAX (3 * PROTO_WIRE_MAX)
 
 /* Cache entries: one per sender heard recently.  K_MAX + 4: the K_MAX kept neighbours are never
@@ -105,6 +108,7 @@ typedef struct {
     uint8_t ticked;     /* a SENSE ran this episode: the label moves on from tick */
     proto_episode_t episode;
     frame_t frame; /* the shape's frame and the slot held (frame.h) */
+    shape_t shape; /* the next shape, on its way (shape.h) */
     float vel_body[2];
     float prev_action[2];
     obs_nbr_t nbr[PROTO_SENSE_MAX_COUNT];

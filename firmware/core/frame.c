@@ -160,7 +160,7 @@ static void commit(frame_t *f, const frame_copy_t *copies, const uint8_t *heard,
     for (m = 0; m < n_copies; ++m) {
         const frame_copy_t *cp = &copies[m];
         const frame_past_t *then;
-        if (!heard[m] || cp->prop != f->id || (then = past_at(f, cp->tick)) == NULL) {
+        if (!heard[m] || cp->prop != f->id || cp->shape != f->epoch || (then = past_at(f, cp->tick)) == NULL) {
             continue;
         }
         /* both proposed each other in the same tick, and this board still holds the slot it had then */
@@ -197,7 +197,7 @@ static void propose(frame_t *f, const obs_nbr_t *nbr, const uint8_t *keep, const
         const int m = order[row], r = keep[row];
         const frame_copy_t *cp = m >= 0 ? &copies[m] : NULL;
         float dq[2], d[2], gain;
-        if (!cp || !usable[m] || cp->slot == f->slot) {
+        if (!cp || !usable[m] || cp->slot == f->slot || cp->shape != f->epoch) {
             continue;
         }
         dq[0] = f->q[0] - cp->q[0];
@@ -269,6 +269,17 @@ void frame_tick(frame_t *f, uint32_t t, const float vel_body[2], const float pre
     rot(f->o, f->q, target);
     target[0] += f->c[0];
     target[1] += f->c[1];
+}
+
+void frame_switch(frame_t *f, uint8_t epoch, const float (*pt)[2])
+{
+    f->epoch = epoch;
+    f->q[0] = pt[f->slot][0];
+    f->q[1] = pt[f->slot][1];
+    if (f->pend != FRAME_NONE) {
+        f->pend_q[0] = pt[f->pend_old][0];
+        f->pend_q[1] = pt[f->pend_old][1];
+    }
 }
 
 void frame_message(const frame_t *f, float frame[4], uint8_t *prop)

@@ -14,6 +14,8 @@
  *      proposed in the same tick, and propose the neighbour whose slot would bring both nearest
  *      their points (gain 2 p_j . R(o)(q_i - q_j) > POLICY_SWAP_MARGIN);
  *   4. target = c + R(o) q: own slot's point in the body frame, the policy's target feature.
+ * Trades (commit, propose) read only copies of the shape this board holds (their `shape` epoch is
+ * its own): across a formation switch a copy's point is the old shape's.
  * Only own odometry, sensing and what neighbours sent are used.  Copies count from 1 to
  * POLICY_A_MAX + 1 ticks old (the newest held before this tick's exchange); a board keeps its own
  * past FRAME_HIST ticks (the kept neighbours' poses, its motion since, what it sent) to pair them:
@@ -59,6 +61,7 @@ typedef struct {
     uint8_t pend_old; /* the slot held before it */
     uint8_t confirmed;
     uint8_t started;
+    uint8_t epoch;    /* the shape held (shape.h): 0 the EPISODE's, one more per switch */
     frame_past_t past[FRAME_HIST]; /* [0]: this tick */
 } frame_t;
 
@@ -68,6 +71,7 @@ typedef struct {
     float q[2];
     float frame[4]; /* c x, y, o cos, sin in the sender's body frame */
     uint8_t id, slot, prop;
+    uint8_t shape; /* the epoch of the shape the sender held */
 } frame_copy_t;
 
 void frame_init(frame_t *f, uint8_t id, const float q[2]);
@@ -77,6 +81,12 @@ void frame_init(frame_t *f, uint8_t id, const float q[2]);
 void frame_tick(frame_t *f, uint32_t t, const float vel_body[2], const float prev_action[2],
                 const obs_nbr_t *nbr, int n, const uint8_t *keep, int k, const frame_copy_t *copies,
                 int n_copies, float target[2]);
+
+/* A formation switch (shape.h), before this tick's frame_tick: the shape `epoch` with points pt[slot]
+ * (SHAPE_MAX rows): own point from it, and a pending swap's old slot's.  From now on a swap is
+ * judged only on copies of this shape (their point is this shape's); settling a pending swap reads
+ * slots only, so it goes on across the switch. */
+void frame_switch(frame_t *f, uint8_t epoch, const float (*pt)[2]);
 
 /* What this tick's layer-0 message carries: the frame estimate and the proposal (FRAME_NONE while
  * a swap is pending). */

@@ -70,6 +70,7 @@ const char *proto_frame_name(int type)
     case PROTO_T_NEIGHBOUR_MSG: return "NEIGHBOUR_MSG";
     case PROTO_T_ACTION: return "ACTION";
     case PROTO_T_ERROR: return "ERROR";
+    case PROTO_T_SHAPE: return "SHAPE";
     default: return "?";
     }
 }
@@ -89,6 +90,7 @@ const char *proto_field_name(int type, int field)
     case PROTO_T_NEIGHBOUR_MSG: PICK(PROTO_NEIGHBOUR_MSG_FIELD_NAMES);
     case PROTO_T_ACTION: PICK(PROTO_ACTION_FIELD_NAMES);
     case PROTO_T_ERROR: PICK(PROTO_ERROR_FIELD_NAMES);
+    case PROTO_T_SHAPE: PICK(PROTO_SHAPE_FIELD_NAMES);
     default: return "-";
     }
 }
@@ -126,6 +128,21 @@ static int check_ranges(const proto_frame_t *f, proto_status_t *st)
             return fail(st, PROTO_E_RANGE, f->type, PROTO_ERROR_CODE_F);
         }
         break;
+    case PROTO_T_SHAPE: {
+        const proto_shape_t *sh = &f->u.shape;
+        const unsigned left = (unsigned)sh->team_size - sh->first;
+        const unsigned chunk = left < PROTO_SHAPE_CHUNK ? left : PROTO_SHAPE_CHUNK;
+        if (sh->team_size < 1 || sh->team_size > PROTO_TEAM_MAX) {
+            return fail(st, PROTO_E_RANGE, f->type, PROTO_SHAPE_TEAM_SIZE_F);
+        }
+        if (sh->first % PROTO_SHAPE_CHUNK != 0 || sh->first >= sh->team_size) {
+            return fail(st, PROTO_E_RANGE, f->type, PROTO_SHAPE_FIRST_F);
+        }
+        if (sh->n_pts != chunk) {
+            return fail(st, PROTO_E_RANGE, f->type, PROTO_SHAPE_N_PTS_F);
+        }
+        break;
+    }
     default:
         break;
     }
@@ -192,6 +209,22 @@ static size_t put_payload(const proto_frame_t *f, uint8_t *p)
         put_u16(p + PROTO_ERROR_DETAIL_OFF, f->u.error.detail);
         put_u32(p + PROTO_ERROR_COUNT_OFF, f->u.error.count);
         return PROTO_ERROR_FIXED_LEN;
+    case PROTO_T_SHAPE: {
+        const proto_shape_t *sh = &f->u.shape;
+        put_u32(p + PROTO_SHAPE_TICK_OFF, sh->tick);
+        p[PROTO_SHAPE_SENDER_OFF] = sh->sender;
+        p[PROTO_SHAPE_EPOCH_OFF] = sh->epoch;
+        put_u32(p + PROTO_SHAPE_AT_OFF, sh->at);
+        p[PROTO_SHAPE_TEAM_SIZE_OFF] = sh->team_size;
+        p[PROTO_SHAPE_FIRST_OFF] = sh->first;
+        p[PROTO_SHAPE_N_PTS_OFF] = sh->n_pts;
+        for (k = 0; k < sh->n_pts; ++k) {
+            uint8_t *r = p + PROTO_SHAPE_FIXED_LEN + PROTO_SHAPE_REC_LEN * k;
+            put_f32(r + PROTO_SHAPE_R_Q_OFF, sh->pt[k][0]);
+            put_f32(r + PROTO_SHAPE_R_Q_OFF + 4, sh->pt[k][1]);
+        }
+        return PROTO_SHAPE_FIXED_LEN + PROTO_SHAPE_REC_LEN * (size_t)sh->n_pts;
+    }
     default:
         break;
     }
@@ -251,6 +284,19 @@ static void get_payload(proto_frame_t *f, const uint8_t *p)
         f->u.error.detail = get_u16(p + PROTO_ERROR_DETAIL_OFF);
         f->u.error.count = get_u32(p + PROTO_ERROR_COUNT_OFF);
         break;
+    case PROTO_T_SHAPE: {
+        proto_shape_t *sh = &f->u.shape;
+        sh->tick = get_u32(p + PROTO_SHAPE_TICK_OFF);
+        sh->sender = p[PROTO_SHAPE_SENDER_OFF];
+        sh->epoch = p[PROTO_SHAPE_EPOCH_OFF];
+        sh->at = get_u32(p + PROTO_SHAPE_AT_OFF);
+        for (k = 0; k < sh->n_pts; ++k) {
+            const uint8_t *r = p + PROTO_SHAPE_FIXED_LEN + PROTO_SHAPE_REC_LEN * k;
+            sh->pt[k][0] = get_f32(r + PROTO_SHAPE_R_Q_OFF);
+            sh->pt[k][1] = get_f32(r + PROTO_SHAPE_R_Q_OFF + 4);
+        }
+        break;
+    }
     default:
         break;
     }
@@ -285,6 +331,13 @@ static int layout_of(int type, layout_t *l)
         l->count_off = PROTO_NEIGHBOUR_MSG_PAYLOAD_LEN_OFF;
         l->count_field = PROTO_NEIGHBOUR_MSG_PAYLOAD_LEN_F;
         l->max_count = PROTO_NEIGHBOUR_MSG_MAX_COUNT;
+        return 1;
+    case PROTO_T_SHAPE:
+        l->fixed = PROTO_SHAPE_FIXED_LEN;
+        l->rec = PROTO_SHAPE_REC_LEN;
+        l->count_off = PROTO_SHAPE_N_PTS_OFF;
+        l->count_field = PROTO_SHAPE_N_PTS_F;
+        l->max_count = PROTO_SHAPE_MAX_COUNT;
         return 1;
     default: return 0;
     }
@@ -379,6 +432,11 @@ int proto_decode(const uint8_t *wire, size_t len, proto_frame_t *f, proto_status
         f->u.nbr_msg.layer = p[PROTO_NEIGHBOUR_MSG_LAYER_OFF];
         break;
     case PROTO_T_ERROR: f->u.error.code = p[PROTO_ERROR_CODE_OFF]; break;
+    case PROTO_T_SHAPE:
+        f->u.shape.n_pts = (uint8_t)count;
+        f->u.shape.team_size = p[PROTO_SHAPE_TEAM_SIZE_OFF];
+        f->u.shape.first = p[PROTO_SHAPE_FIRST_OFF];
+        break;
     default: break;
     }
     if (check_ranges(f, st) != PROTO_E_OK) {
@@ -470,6 +528,7 @@ size_t proto_msg_encode(int layer, const proto_msg_t *msg, uint8_t *out, size_t 
             put_f32(x + PROTO_MSG0_FRAME_OFF + 4 * k, msg->frame[k]);
         }
         x[PROTO_MSG0_PROP_OFF] = msg->prop;
+        x[PROTO_MSG0_SHAPE_OFF] = msg->shape;
     }
     fail(st, PROTO_E_OK, MSG_FRAME, PROTO_NO_FIELD);
     return need;
@@ -520,6 +579,7 @@ int proto_msg_decode(int layer, const uint8_t *payload, size_t len, proto_msg_t 
             msg->frame[k] = get_f32(x + PROTO_MSG0_FRAME_OFF + 4 * k);
         }
         msg->prop = x[PROTO_MSG0_PROP_OFF];
+        msg->shape = x[PROTO_MSG0_SHAPE_OFF];
     }
     return fail(st, PROTO_E_OK, MSG_FRAME, PROTO_NO_FIELD);
 }

@@ -61,6 +61,18 @@ typedef struct {
     uint32_t count;
 } proto_error_frame_t;
 
+/* One chunk of a shape on its way to every board (formation switching, shape.h). */
+typedef struct {
+    uint32_t tick;   /* the sender's tick label (0 from a console) */
+    uint8_t sender;  /* robot id, PROTO_CONSOLE: a host or a serial console */
+    uint8_t epoch;   /* the shape's number: 0 the EPISODE's, +1 per switch (mod 256) */
+    uint32_t at;     /* the tick label from which every board holds it */
+    uint8_t team_size;
+    uint8_t first;   /* slot of pt[0]: a multiple of PROTO_SHAPE_CHUNK */
+    uint8_t n_pts;
+    float pt[PROTO_SHAPE_MAX_COUNT][2];
+} proto_shape_t;
+
 typedef struct {
     uint8_t type; /* PROTO_T_* */
     union {
@@ -70,6 +82,7 @@ typedef struct {
         proto_nbr_msg_t nbr_msg;
         proto_action_t action;
         proto_error_frame_t error;
+        proto_shape_t shape;
     } u;
 } proto_frame_t;
 
@@ -109,7 +122,7 @@ const char *proto_frame_name(int type);
 const char *proto_field_name(int type, int field);
 
 /* A NEIGHBOUR_MSG payload.  m holds floats (PROTO_MSG_ENC_F32) or int16 (PROTO_MSG_ENC_Q16, x =
- * q / 2^frac); z, v_body, slot, q, frame and prop only on layer 0. */
+ * q / 2^frac); z, v_body, slot, q, frame, prop and shape only on layer 0. */
 typedef struct {
     uint8_t encoding;
     uint8_t frac;
@@ -124,6 +137,7 @@ typedef struct {
     float q[2];       /* that slot's point, metres */
     float frame[4];   /* the sender's frame estimate: origin x, y, x-axis cos, sin (its body frame) */
     uint8_t prop;     /* robot id it proposes a swap to, PROTO_NO_PROPOSAL: none */
+    uint8_t shape;    /* epoch of the shape the sender holds: no swap is judged across a switch */
 } proto_msg_t;
 #define PROTO_NO_PROPOSAL 0xFFu
 

@@ -9,7 +9,7 @@
 
 #define PROTO_HEADER_LEN 2
 #define PROTO_CRC_LEN 2
-#define PROTO_VERSION 2  /* protocol version: a frame of another version is rejected (VERSION) */
+#define PROTO_VERSION 3  /* protocol version: a frame of another version is rejected (VERSION) */
 #define PROTO_BODY_MAX 433  /* largest body in bytes: version, type, the largest payload, CRC */
 #define PROTO_WIRE_MAX 436  /* largest frame on the wire, COBS overhead and delimiter included */
 #define PROTO_TEAM_MAX 254  /* largest team: an EPISODE's team_size (ids and slots are u8) */
@@ -18,6 +18,8 @@
 #define PROTO_ESPNOW_MAX 250  /* bytes of one ESP-NOW frame: the largest NEIGHBOUR_MSG payload */
 #define PROTO_MSG_MAX_ELEMS 44  /* longest message vector m (a model's hidden size) */
 #define PROTO_MODEL_HASH_BYTES 8  /* bytes of the model hash a HELLO carries */
+#define PROTO_SHAPE_CHUNK 24  /* points per SHAPE frame (the last of a shape may hold fewer) */
+#define PROTO_CONSOLE 255  /* SHAPE sender id of a host or serial console (no robot has it) */
 #define PROTO_NO_FIELD 0xFFFFu
 
 /* error codes (also the ERROR frame's code) */
@@ -26,7 +28,7 @@
 #define PROTO_E_OVERSIZE 2  /* more than PROTO_WIRE_MAX wire bytes, or a payload longer than its type's largest */
 #define PROTO_E_SHORT 3  /* a body shorter than version + type + CRC, or a payload shorter than its fixed part */
 #define PROTO_E_CRC 4  /* CRC mismatch (checked before version and type, so noise never reads as a bad type) */
-#define PROTO_E_VERSION 5  /* a protocol version this codec does not speak (not 2) */
+#define PROTO_E_VERSION 5  /* a protocol version this codec does not speak (not 3) */
 #define PROTO_E_TYPE 6  /* unknown frame type */
 #define PROTO_E_LENGTH 7  /* the payload length is not fixed part + count x record (field: the count) */
 #define PROTO_E_RANGE 8  /* a count above its maximum; EPISODE team_size 0 or above 254, slot >= team_size; NEIGHBOUR_MSG layer > 1; ERROR code unknown */
@@ -43,6 +45,7 @@
 #define PROTO_T_NEIGHBOUR_MSG 0x04
 #define PROTO_T_ACTION 0x05
 #define PROTO_T_ERROR 0x06
+#define PROTO_T_SHAPE 0x07
 
 /* HELLO: board -> host at start-up and on request */
 #define PROTO_HELLO_FIXED_LEN 18
@@ -132,6 +135,30 @@
 #define PROTO_ERROR_COUNT_F 3
 #define PROTO_ERROR_FIELD_NAMES "code", "about", "detail", "count"
 
+/* SHAPE: host/console/radio -> board, board -> radio: one chunk of the next shape (formation switch) */
+#define PROTO_SHAPE_FIXED_LEN 13
+#define PROTO_SHAPE_MAX_LEN 205
+#define PROTO_SHAPE_TICK_OFF 0  /* Ix1: the sender's tick label when it sent this copy (0 from a console) */
+#define PROTO_SHAPE_TICK_F 0
+#define PROTO_SHAPE_SENDER_OFF 4  /* Bx1: robot id of the board that sent it; 255 (0xFF): a host or console */
+#define PROTO_SHAPE_SENDER_F 1
+#define PROTO_SHAPE_EPOCH_OFF 5  /* Bx1: the shape's number (0: the EPISODE's, +1 per switch, mod 256); newer wins */
+#define PROTO_SHAPE_EPOCH_F 2
+#define PROTO_SHAPE_AT_OFF 6  /* Ix1: tick label from which every board holds this shape */
+#define PROTO_SHAPE_AT_F 3
+#define PROTO_SHAPE_TEAM_SIZE_OFF 10  /* Bx1: N: the shape has a point per slot */
+#define PROTO_SHAPE_TEAM_SIZE_F 4
+#define PROTO_SHAPE_FIRST_OFF 11  /* Bx1: slot of the first point here, a multiple of 24 */
+#define PROTO_SHAPE_FIRST_F 5
+#define PROTO_SHAPE_N_PTS_OFF 12  /* Bx1: points here: 24, or what is left of team_size */
+#define PROTO_SHAPE_N_PTS_F 6
+/* then n_pts records 'pt' */
+#define PROTO_SHAPE_REC_LEN 8
+#define PROTO_SHAPE_MAX_COUNT 24
+#define PROTO_SHAPE_R_Q_OFF 0  /* fx2: point of slot first + k, metres (the shape's own frame) */
+#define PROTO_SHAPE_R_Q_F 7
+#define PROTO_SHAPE_FIELD_NAMES "tick", "sender", "epoch", "at", "team_size", "first", "n_pts", "pt.q"
+
 /* NEIGHBOUR_MSG payload: head, count elements (f32 or int16), then (layer 0) the extra */
 #define PROTO_MSG_ENC_F32 1
 #define PROTO_MSG_ENC_Q16 2
@@ -142,7 +169,7 @@
 #define PROTO_MSG_FRAC_F 1
 #define PROTO_MSG_COUNT_OFF 2  /* Bx1: message length (hidden size), <= 44 */
 #define PROTO_MSG_COUNT_F 2
-#define PROTO_MSG0_EXTRA_LEN 50
+#define PROTO_MSG0_EXTRA_LEN 51
 #define PROTO_MSG0_Z_OFF 0  /* fx4: sender's latent code */
 #define PROTO_MSG0_Z_F 0
 #define PROTO_MSG0_V_BODY_OFF 16  /* fx2: sender's velocity in its body frame, m/s */
@@ -155,5 +182,7 @@
 #define PROTO_MSG0_FRAME_F 4
 #define PROTO_MSG0_PROP_OFF 49  /* Bx1: robot id the sender proposes a slot swap to; 255 (0xFF): none */
 #define PROTO_MSG0_PROP_F 5
+#define PROTO_MSG0_SHAPE_OFF 50  /* Bx1: epoch of the shape the sender holds (SHAPE): no swap across a switch */
+#define PROTO_MSG0_SHAPE_F 6
 
 #endif /* PROTOCOL_DEFS_H */

@@ -1,0 +1,212 @@
+"""Formation switching on a board (firmware/core/shape.c inside board.c) and in the worlds.
+
+A board takes a SHAPE command's chunks, relays one a tick, switches at the stated tick label only
+once it holds every chunk, ignores older epochs and repeats, lets a newer epoch replace an
+incomplete one, refuses another team size, and stops relaying after the switch; its layer-0
+message carries the shape epoch and, from the switch on, its slot's point of the new shape.  The
+batched world's switch (World.switch_shape, trainer/frame.py) and a team of C boards switched by
+the SHAPE flood (runtime/local.py) agree, and no trade is judged across a switch."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from test_board_cache import TIMEOUT, Record
+
+from swarmform.hil_sim.templates import builtin
+from swarmform.hil_sim.world import World
+from swarmform.runtime import protocol as P
+from swarmform.runtime.switching import Switch, SwitchSpecError, parse_switch, shape_frames
+from swarmform.trainer import contract, contract_c
+from swarmform.trainer.frame import SwarmFrame
+from swarmform.trainer.teacher import frame_action
+
+RELAY_TICKS = 30  # shape.h's SHAPE_RELAY_TICKS
+
+
+@pytest.fixture(scope="module")
+def lib():
+    from tools import require
+
+    require("gcc")
+    from swarmform.toolchain.board_lib import callback_lib
+
+    return callback_lib(contract_c.header(), 8, "ab" * 8, contract.K_MAX, contract.NODE_DIM,
+                        contract.EDGE_DIM)
+
+
+class Alone:
+    """One board, slot `slot` of a team of n, with no neighbour: every SENSE runs a whole tick."""
+
+    def __init__(self, lib, n: int = 10, slot: int = 3, q=(0.01, 0.02)):
+        from swarmform.toolchain.board_lib import CallbackBoard
+
+        self.board = CallbackBoard(lib, Record(), 7, TIMEOUT)
+        self.n, self.slot = n, slot
+        episode = {"team_size": n, "slot": slot, "z": [0.0] * 4, "q": list(q)}
+        assert self.feed(P.encode("EPISODE", episode)) == []
+
+    def feed(self, wire: bytes) -> list[tuple[str, dict]]:
+        return [P.decode(f) for f in self.board.feed(wire, 0)]
+
+    def tick(self, t: int) -> tuple[list[dict], dict]:
+        """SENSE at tick t: (SHAPE relays sent, the layer-0 message's payload decoded)."""
+        out = self.feed(P.encode("SENSE", {"tick": t, "vel_body": [0.0, 0.0], "nbr": []}))
+        assert [n for n, _ in out][-1] == "ACTION", out
+        shapes = [v for n, v in out if n == "SHAPE"]
+        m0 = [v for n, v in out if n == "NEIGHBOUR_MSG" and v["layer"] == 0]
+        assert len(m0) == 1 and all(n != "ERROR" for n, _ in out)
+        return shapes, P.decode_message(0, bytes(m0[0]["payload"]))
+
+
+def _points(n: int, scale: float = 1.0) -> np.ndarray:
+    return np.stack([0.03 * np.arange(n), -0.02 * np.arange(n) ** 0.5], 1).astype(np.float32) * scale
+
+
+def _template(pts):
+    from swarmform.hil_sim.templates import Template
+
+    return Template("test", np.asarray(pts, dtype=np.float64))
+
+
+def test_a_board_switches_at_the_stated_tick_and_relays_until_after_it(lib):
+    b = Alone(lib)
+    pts = _points(10)
+    (chunk,) = shape_frames(_template(pts), epoch=1, at=5, tick=0)
+    assert b.feed(chunk) == []
+    for t in range(5):
+        relays, m0 = b.tick(t)
+        assert m0["shape"] == 0 and m0["q"] == pytest.approx([0.01, 0.02])  # the EPISODE's point until then
+        (r,) = relays  # one chunk a tick, relayed as its own: sender, tick label
+        assert (r["sender"], r["tick"], r["epoch"], r["at"], r["first"]) == (3, t, 1, 5, 0)
+        np.testing.assert_array_equal(np.float32(r["pt"]), pts)
+    relays, m0 = b.tick(5)
+    assert m0["shape"] == 1 and m0["q"] == pytest.approx(pts[3].tolist())  # its slot's point, new shape
+    assert len(relays) == 1
+    for t in range(6, 5 + RELAY_TICKS):
+        assert len(b.tick(t)[0]) == 1
+    assert b.tick(5 + RELAY_TICKS)[0] == []  # relayed long enough after the switch
+    assert b.feed(chunk) == [] and b.tick(6 + RELAY_TICKS)[0] == []  # the shape in use: not again
+
+
+def test_an_incomplete_shape_waits_and_a_late_chunk_switches_at_once(lib):
+    n = 30  # two chunks: slots 0..23 and 24..29
+    b = Alone(lib, n=n, slot=25)
+    pts = _points(n)
+    first, second = shape_frames(_template(pts), epoch=1, at=2, tick=0)
+    b.feed(first)
+    for t in range(4):
+        relays, m0 = b.tick(t)
+        assert m0["shape"] == 0 and [r["first"] for r in relays] == [0]  # only what it holds
+    b.feed(second)
+    relays, m0 = b.tick(4)  # past `at`: complete now, so it switches at this tick
+    assert m0["shape"] == 1 and m0["q"] == pytest.approx(pts[25].tolist())
+    seen = {r["first"] for t in range(5, 9) for r in b.tick(t)[0]}
+    assert seen == {0, P.SHAPE_CHUNK}  # round robin over the held chunks
+
+
+def test_epochs_older_repeated_newer_and_another_team(lib):
+    n = 30
+    b = Alone(lib, n=n, slot=1)
+    a_pts, b_pts = _points(n), _points(n, scale=2.0)
+    a1, _ = shape_frames(_template(a_pts), epoch=2, at=3, tick=0)
+    b1, b2 = shape_frames(_template(b_pts), epoch=3, at=6, tick=0)
+    old, _ = shape_frames(_template(b_pts), epoch=1, at=1, tick=0)
+    b.feed(a1)
+    b.feed(a1)  # a repeat changes nothing
+    b.feed(old)  # an older epoch than the newest heard: ignored
+    relays, _ = b.tick(0)
+    assert [(r["epoch"], r["at"]) for r in relays] == [(2, 3)]
+    b.feed(b1)  # a newer epoch replaces the incomplete one
+    b.feed(b2)
+    relays, m0 = b.tick(1)
+    assert [(r["epoch"], r["at"]) for r in relays] == [(3, 6)]
+    for t in range(2, 6):
+        assert b.tick(t)[1]["shape"] == 0  # epoch 2 never completed; epoch 3 is due at 6
+    m0 = b.tick(6)[1]
+    assert m0["shape"] == 3 and m0["q"] == pytest.approx(b_pts[1].tolist())
+    # another team size: refused with the field named, nothing taken
+    other = P.encode("SHAPE", {"tick": 0, "sender": P.CONSOLE, "epoch": 9, "at": 0, "team_size": 12,
+                               "first": 0, "pt": [[0.0, 0.0]] * 12})
+    ((name, err),) = b.feed(other)
+    assert name == "ERROR" and P.ERRORS[err["code"]][0] == "RANGE" and err["about"] == P.T_SHAPE
+    assert [f.name for f in P.BY_NAME["SHAPE"].fields][err["detail"]] == "team_size"
+    assert b.tick(7)[1]["shape"] == 3
+
+
+def test_a_shape_before_an_episode_is_out_of_order(lib):
+    from swarmform.toolchain.board_lib import CallbackBoard
+
+    board = CallbackBoard(lib, Record(), 7, TIMEOUT)
+    (chunk,) = shape_frames(builtin("circular", 10), epoch=1, at=5, tick=0)
+    ((name, err),) = [P.decode(f) for f in board.feed(chunk, 0)]
+    assert name == "ERROR" and P.ERRORS[err["code"]][0] == "ORDER"
+
+
+def test_switch_specs_parse_and_bad_ones_name_the_item(tmp_path):
+    start, sw = parse_switch("triangular@0, circular@200,hexagonal@400", 10)
+    assert start.name == "triangular" and [(s.at, s.template.name) for s in sw] == [(200, "circular"),
+                                                                                     (400, "hexagonal")]
+    f = tmp_path / "mine.json"
+    f.write_text('{"points": [[0, 0], [0.05, 0], [0, 0.05]]}')
+    assert parse_switch(f"circular@0,{f}@50", 3)[1][0].template.name == "mine"
+    for spec, what in [("circular@5,triangular@100", "@0"), ("circular@0,triangular@10", "at least"),
+                       ("circular@0,blob@100", "unknown shape"), ("circular@0,triangular@x", "whole number"),
+                       ("circular", "SHAPE@TICK"), ("all@0", "one shape")]:
+        with pytest.raises(SwitchSpecError, match=what):
+            parse_switch(spec, 10)
+
+
+def test_the_batched_frame_switches_every_board_and_judges_no_trade_across_it():
+    """World.switch_shape: from that tick every target is the new shape's point of the slot held;
+    copies sent before it (the old shape's points) start no trade."""
+    world = World(10)
+    world.reset(builtin("hexagonal", 10), seed=2, episodes=4)
+    frame = SwarmFrame(world)
+    world.robot_state["frame"] = frame
+    for _ in range(60):
+        world.step(frame_action(frame.tick(world), world.sense(), world.cfg))
+    new = builtin("circular", 10)
+    world.switch_shape(new)
+    proposals_before = frame.prop.clone()
+    targets = frame.tick(world)
+    q = torch.as_tensor(new.points)[frame.slot]
+    assert torch.allclose(frame.own_q(), q)
+    assert torch.allclose(targets, frame.c + torch.stack([
+        frame.o[..., 0] * q[..., 0] - frame.o[..., 1] * q[..., 1],
+        frame.o[..., 1] * q[..., 0] + frame.o[..., 0] * q[..., 1]], -1))
+    assert bool((frame.prop < 0).all()), proposals_before  # this tick's copies are all the old shape's
+    assert world.templates[0] is new and torch.allclose(world.d_slot[0], torch.as_tensor(new.distances))
+
+
+def test_c_boards_switched_by_the_flood_follow_the_batched_world(n10_export):
+    """Ten torch boards (board.c) switched by the SHAPE command into board 0, against the batched
+    actor whose world switches every robot at the same tick: every board switches at the stated tick,
+    and positions stay within float rounding amplified by the new shape's larger spring terms
+    (measured 3.1e-5 m over the 8 ticks after it)."""
+    from swarmform.hil_sim.server import EpisodeServer
+    from swarmform.runtime.engine import open_engine
+    from swarmform.runtime.local import run_local
+    from swarmform.trainer.checkpoint import load_model
+    from swarmform.trainer.policy import ActorPolicy
+
+    n, at, ticks = 10, 60, 70
+    a, b = builtin("circular", n), builtin("triangular", n)
+    model = n10_export("f32") / "model.pt"
+    engines = [open_engine("torch", model, i, 5000) for i in range(n)]
+    res, st = run_local(EpisodeServer(a, 0, 0, ticks), engines, switches=[Switch(at, b)])
+    (rep,) = st["switches"]
+    assert rep["boards_switched"] == n and set(rep["switched"].values()) == {at}
+    actor, _ = load_model(model)
+    w = World(n)
+    w.reset(a, seed=0, episodes=1)
+    pol = ActorPolicy(actor)
+    pol.reset(w)
+    with torch.no_grad():
+        for t in range(ticks):
+            if t == at:
+                w.switch_shape(b)
+            w.step(pol.act(w))
+            got = np.asarray(res.log[t + 1]["pos"]) if t + 1 < ticks else res.final
+            assert np.abs(got - w.positions()[0]).max() < (1e-6 if t < at else 2e-4), t
