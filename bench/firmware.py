@@ -76,11 +76,13 @@ def build_tick(target: str, policy: Path) -> Path:
     if shutil.which(t.cc) is None:
         raise InputError(f"{t.cc} not found on PATH: the {target} tick needs it")
     policy = Path(policy)
-    src = [HARNESS, CORE / "policy.c", *nn_sources(), policy / "policy_model.c"]
+    src = [HARNESS, CORE / "policy.c", CORE / "safety.c", CORE / "obs.c", *nn_sources(),
+           policy / "policy_model.c"]
     flags = [*STRICT, *t.flags, "-ffunction-sections", "-fdata-sections"]
     specs = ("--specs=nano.specs",) if t.cc.startswith("arm-") else ()
     link = (*specs, "-nostartfiles", f"-T{LD}", "-Wl,--gc-sections", "-Wl,-e,bench_stage_a",
-            "-Wl,-u,bench_stage_b", "-Wl,-u,bench_stage_c", "-lm", "-lc", "-lgcc")
+            "-Wl,-u,bench_stage_b", "-Wl,-u,bench_stage_c", "-Wl,-u,bench_safety", "-lm", "-lc",
+            "-lgcc")
     return compile_cached(t.cc, flags, src, [CORE, policy], f"tick-{target}.elf", link, (LD,))
 
 
@@ -233,6 +235,31 @@ def run_tick(target: str, policy: Path, k: int, seed: int = 0, profile: bool = F
             "macs": macs_per_tick(int(defs["POLICY_HIDDEN"]), k), "flash": emu.flash,
             "static_ram": emu.ram, "inputs": inputs, "outputs": outputs,
             **({"functions": emu.per_function()} if profile else {})}
+
+
+def safety_scenes() -> dict[str, tuple[np.ndarray, list[float]]]:
+    """SENSE lists for the safety layer (firmware/core/safety.c): (rel_pos of the neighbours, the
+    command).  "clear": 16 neighbours out of reach, the command kept after one distance check each;
+    "boxed": 6 neighbours at 33 mm all round (inside R) and a full-speed command, so every candidate
+    with a lower cost than the best so far is checked against all 6 (the worst case)."""
+    ring = lambda k, r, off: np.stack([r * np.cos(2 * np.pi * np.arange(k) / k + off),  # noqa: E731
+                                       r * np.sin(2 * np.pi * np.arange(k) / k + off)], 1)
+    return {"clear": (ring(16, 0.1, 0.1), [1.0, 0.2]), "boxed": (ring(6, 0.033, 0.05), [1.0, 0.3])}
+
+
+def run_safety(target: str, policy: Path) -> dict[str, int]:
+    """Instructions of one safety_filter call per scene of safety_scenes()."""
+    emu = Emulated(build_tick(target, policy), target)
+    out = {}
+    nbr = np.dtype([("id", "u1"), ("rel_pos", "<f4", (2,)), ("rel_heading", "<f4")], align=True)  # obs_nbr_t
+    for name, (rel, cmd) in safety_scenes().items():
+        rec = np.zeros(emu.syms["bench_nbr"][1] // nbr.itemsize, dtype=nbr)
+        rec["rel_pos"][:len(rel)] = rel
+        emu.write("bench_nbr", rec)
+        emu.write("bench_n_nbr", np.array([len(rel)], np.int32))
+        emu.write("bench_cmd", np.array(cmd, np.float32))
+        out[name] = emu.call("bench_safety")
+    return out
 
 
 # ---- rp2040js: cycles of the SDK image (issue 12) -------------------------------------------------
@@ -411,7 +438,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     from swarmform.export.commands import export
 
-    rows = []
+    rows, safety = [], {}
     with tempfile.TemporaryDirectory() as tmp:
         exported: dict[tuple[str, str], Path] = {}
         for target, scheme in RUNS:
@@ -424,6 +451,8 @@ def main(argv=None) -> int:
                 r = run_tick(target, exported[key], k, profile=args.profile)
                 r.pop("inputs"), r.pop("outputs")
                 rows.append(r)
+            if target not in safety:
+                safety[target] = (scheme, run_safety(target, exported[key]))
         keep = Path(tempfile.mkdtemp(prefix="swarmform-bench-"))  # the SDK image's export outlives tmp
         rp2040_policy = Path(shutil.copytree(exported[("rp2040", "int8")], keep / "rp2040-int8"))
     print("one control tick (policy stages a+b+c), unicorn instruction counts; ms assumes ~1 "
@@ -443,6 +472,12 @@ def main(argv=None) -> int:
             for name, n in r["functions"].items():
                 if n * 200 >= r["instructions"]:  # >= 0.5 % of the tick
                     print(f"  {n:>9} {100 * n / r['instructions']:5.1f}%  {name}")
+    print("\nthe safety layer (firmware/core/safety.c), one call a tick, unicorn instruction counts of "
+          "the same images: 'clear' 16 neighbours out of reach (the command kept), 'boxed' 6 at 33 mm all "
+          "round (the worst case: every candidate checked)")
+    for target, (scheme, counts) in safety.items():
+        print(f"{target:<8} {scheme:<6} " + "  ".join(
+            f"{k} {v:>7} instructions ({v / (CLOCK_MHZ[target] * 1e3):.3f} ms)" for k, v in counts.items()))
     chk = next(r for r in rows if r["target"] == "rp2040" and r["neighbours"] == K_CHECK)
     cyc, why = ([], "--no-rp2040js") if args.no_rp2040js else rp2040js_section(rp2040_policy)
     if cyc:

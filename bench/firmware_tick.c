@@ -6,6 +6,7 @@
  * argument-less call, the emulator's unit of counting.
  */
 #include "policy.h"
+#include "safety.h"
 
 policy_feat_t bench_node[POLICY_NODE_DIM];
 policy_edge_t bench_edge[POLICY_K_MAX * POLICY_EDGE_DIM];
@@ -17,6 +18,14 @@ policy_msg_t bench_m1_nbr[POLICY_K_MAX * POLICY_MSG1_LEN];
 policy_state_t bench_h[POLICY_HIDDEN];
 policy_act_t bench_action[POLICY_ACT_DIM];
 static policy_work_t bench_work;
+
+/* the safety layer (firmware/core/safety.h) on a SENSE list: bench_cmd in, filtered in place */
+obs_nbr_t bench_nbr[PROTO_SENSE_MAX_NBR];
+int32_t bench_n_nbr;
+float bench_cmd[2];
+
+void bench_safety(void);
+void bench_safety(void) { (void)safety_filter(bench_nbr, (int)bench_n_nbr, bench_cmd); }
 
 void bench_stage_a(void);
 void bench_stage_b(void);

@@ -128,24 +128,26 @@ def format_table(n: int, results: list[ShapeResult], proto: EvalSpec,
     """One row per shape (plus any `extra` rows, e.g. the teacher beside a model), the thesis row
     beside each, then the mean over the achiral templates (a chiral one is marked with *)."""
     radio = "" if proto.radio is None else f"; radio: {proto.radio.label()}"
-    lines = [f"N = {n}: {proto.seeds} seeds x {proto.episodes} episodes, horizon {proto.horizon}{radio}",
-             f"{'shape':<16}{'policy':<18}" + "".join(f"{h:>12}" for h in _HEAD)]
     extra = extra or {}
+    w = max(18, 2 + max(len(x) for x in (label, "thesis", *extra)))  # the policy column
+    lines = [f"N = {n}: {proto.seeds} seeds x {proto.episodes} episodes, horizon {proto.horizon}{radio}",
+             f"{'shape':<16}{'policy':<{w}}" + "".join(f"{h:>12}" for h in _HEAD)]
     keep = in_mean(results)
     for k, r in enumerate(results):
         lab = r.template.label + ("" if keep[k] else " *")
-        lines.append(f"{lab:<16}{label:<18}" + _fmt(r.metrics))
+        lines.append(f"{lab:<16}{label:<{w}}" + _fmt(r.metrics))
         for name, rows in extra.items():
-            lines.append(f"{'':<16}{name:<18}" + _fmt(rows[k]))
-        lines.append(f"{'':<16}{'thesis':<18}" + _fmt(thesis_row(n, r.template.name)))
+            lines.append(f"{'':<16}{name:<{w}}" + _fmt(rows[k]))
+        if thesis_row(n, r.template.name) is not None:  # a shape of the thesis' tables
+            lines.append(f"{'':<16}{'thesis':<{w}}" + _fmt(thesis_row(n, r.template.name)))
     counted = [r.metrics for r, k in zip(results, keep, strict=True) if k]
-    lines.append(f"{'mean':<16}{label:<18}" + _fmt(mean_row(counted)))
+    lines.append(f"{'mean':<16}{label:<{w}}" + _fmt(mean_row(counted)))
     for name, rows in extra.items():
         rows_in = [x for x, k in zip(rows, keep, strict=True) if k]
-        lines.append(f"{'':<16}{name:<18}" + _fmt(mean_row(rows_in)))
+        lines.append(f"{'':<16}{name:<{w}}" + _fmt(mean_row(rows_in)))
     refs = [thesis_row(n, r.template.name) for r in results]
     if all(refs):
-        lines.append(f"{'':<16}{'thesis':<18}" + _fmt(mean_row(refs)))
+        lines.append(f"{'':<16}{'thesis':<{w}}" + _fmt(mean_row(refs)))
     if not all(keep):
         lines.append("* not its own mirror image: reported, left out of the mean (BENCHMARK.md)")
     return "\n".join(lines)

@@ -121,6 +121,40 @@ _BUILDERS = {"triangular": triangular, "hexagonal": hexagonal, "circular": circu
              "rectangular": rectangular}
 
 
+# the six neighbours of a triangular-lattice site in axial coordinates (i, j): x = (i + j / 2) d,
+# y = j sqrt(3) / 2 d, so neighbours are d apart and the lattice is its own mirror image in x = 0
+_HEX_STEPS = ((1, 0), (-1, 0), (0, 1), (0, -1), (1, -1), (-1, 1))
+
+
+def random_achiral(n: int, rng: np.random.Generator, d: float = DEFAULT.d) -> np.ndarray:
+    """N points of the triangular lattice of spacing d, connected, and their own mirror image in the
+    y axis (so achiral: BENCHMARK.md scores no reflection): a lattice animal grown from the origin
+    one site (on the axis) or one mirror pair at a time, each at a random free site next to it.
+
+    Random shapes of this kind are what `swarmform train --random-shapes` adds to the templates."""
+    mirror = lambda s: (-s[0] - s[1], s[1])  # noqa: E731  (i, j) -> the site at -x
+    for _ in range(100):  # a rare dead end (one point left, no free site on the axis): start again
+        have = {(0, 0)}
+        while len(have) < n:
+            free = sorted({(i + a, j + b) for i, j in have for a, b in _HEX_STEPS} - have)
+            if n - len(have) == 1:
+                free = [f for f in free if mirror(f) == f]
+            if not free:
+                break
+            f = free[int(rng.integers(len(free)))]
+            have |= {f, mirror(f)}
+        if len(have) == n:
+            pts = [((i + j / 2) * d, j * math.sqrt(3) / 2 * d) for i, j in sorted(have)]
+            return _centre(pts)
+    raise RuntimeError(f"no achiral lattice shape of {n} points found")  # pragma: no cover
+
+
+def random_shapes(n: int, count: int, seed: int, d: float = DEFAULT.d) -> list[Template]:
+    """`count` random achiral shapes of N points (random_achiral), reproducible from `seed`."""
+    rng = np.random.default_rng([seed, n, 0x5A])
+    return [Template(f"random-{seed}-{k}", random_achiral(n, rng, d)) for k in range(count)]
+
+
 def builtin(name: str, n: int) -> Template:
     if n < 3:
         raise ShapeError(f"team size N={n}: the world needs N >= 3")

@@ -241,7 +241,8 @@ class BoardPeer:
         elif t == "end":
             self.episode, self.flood, self.waiting = None, None, None
             counts = {"type": "counts", "episode": msg.get("episode"),
-                      "ignored": self._ignored_this_episode()}
+                      "ignored": self._ignored_this_episode(),
+                      "filtered": getattr(self.engine, "filtered", None)}  # the safety layer's, this episode
             if self.clock is not None:  # free-running: the ticks this board ran, and its crystal
                 counts.update(ticks=self.clock.run, clock=self.clock.summary())
                 self.clock = None
@@ -266,7 +267,8 @@ class BoardPeer:
         claim to the world, which records it and names the robot by it (no one corrects it)."""
         e = self.episode
         q = [float(x) for x in np.asarray(e["points"], dtype=np.float64)[slot]]
-        frame = P.encode("EPISODE", {"team_size": e["n"], "slot": slot, "z": e["z"], "q": q})
+        flags = P.EPISODE_SAFETY if e.get("safety") else 0
+        frame = P.encode("EPISODE", {"team_size": e["n"], "slot": slot, "z": e["z"], "q": q, "flags": flags})
         self.dispatch(self.engine.feed(frame, self.now()))
         if self.clock is not None and self.clock.start is None:  # free-running: the crystal starts
             self.clock.begin(time.monotonic(), self.rate)

@@ -66,7 +66,7 @@ def spec_from_args(args):
                    listen=args.listen, external=external, workers=args.workers, slots=args.slots,
                    emulate=_emulate(getattr(args, "emulate", None)),
                    deadline_s=args.deadline, run=args.run, join_timeout_s=args.join_timeout,
-                   switches=switches)
+                   switches=switches, safety=getattr(args, "safety", "on") == "on")
 
 
 def _mode(args) -> str:
@@ -109,6 +109,7 @@ def summary(spec, rr) -> str:
                f"{noise.heading_std} rad" if noise is not None and noise.enabled else "sensing noise off")
     from .run import team_label
 
+    sensing += _safety(spec, eps)
     if spec.mode == "free":
         return _free_summary(spec, rr, n_rejected, by_code, ignored, sensing, slots, died)
     return (f"{spec.mode}, {team_label(spec)}: {rr.ticks} ticks in {rr.wall_s:.1f} s "
@@ -118,6 +119,14 @@ def summary(spec, rr) -> str:
             f"rejected by boards {n_rejected}{by_code}; ignored by boards "
             f"{'?' if ignored is None else ignored}; "
             + _faults(spec, sensing, slots, died))
+
+
+def _safety(spec, episodes: list[dict]) -> str:
+    """The boards' safety layer: on or off, and how many ACTIONs it changed."""
+    if not spec.safety:
+        return "; safety layer off"
+    n = _total(episodes, "filtered")
+    return f"; safety layer on ({'?' if n is None else n} ACTIONs filtered)"
 
 
 def _faults(spec, sensing: str, slots: list, died: list) -> str:
@@ -288,6 +297,9 @@ def add_parsers(sub) -> None:
                         "over USB CDC, full-speed packet timing (runtime/emulated.py)")
     p.add_argument("--workers", type=int, default=None, help="board worker processes (default: cores)")
     p.add_argument("--slots", default="handshake", choices=["handshake", "world"])
+    p.add_argument("--safety", default="on", choices=["on", "off"],
+                   help="the boards' safety layer (firmware/core/safety.h): every ACTION filtered so a robot "
+                        "does not drive into a neighbour it senses; off: the policy's raw command")
     p.add_argument("--deadline", type=float, default=10.0, help="lockstep: seconds a tick may wait")
     p.add_argument("--join-timeout", type=float, default=60.0, help="seconds to wait for every board")
     p.add_argument("--run", default="default", help="run name (key prefix swarmform/<run>)")

@@ -24,9 +24,11 @@ _T_MSG, _T_ACTION = P.BY_NAME["NEIGHBOUR_MSG"].code, P.BY_NAME["ACTION"].code
 
 
 def run_local(server: EpisodeServer, engines: list, handshake: bool = True,
-              layer_timeout_ms: int = 5000, switches: list | None = None) -> tuple[EpisodeResult, dict]:
+              layer_timeout_ms: int = 5000, switches: list | None = None,
+              safety: bool = True) -> tuple[EpisodeResult, dict]:
     """One lockstep episode; engines[i] drives robot i (its layer timeout: layer_timeout_ms);
-    `switches` (runtime/switching.py) go into robot 0 as the Zenoh world hands them in."""
+    `switches` (runtime/switching.py) go into robot 0 as the Zenoh world hands them in; `safety`:
+    the boards' safety layer (EPISODE flags), on as in `swarmform run`."""
     n = server.n
     if handshake:
         nbrs = [server.start_neighbours(i) for i in range(n)]
@@ -36,7 +38,8 @@ def run_local(server: EpisodeServer, engines: list, handshake: bool = True,
     points = server.shape_points()
     for i, eng in enumerate(engines):
         eng.feed(P.encode("EPISODE", {"team_size": n, "slot": slots[i], "z": server.latent(i),
-                                      "q": [float(x) for x in points[slots[i]]]}), 0)
+                                      "q": [float(x) for x in points[slots[i]]],
+                                      "flags": P.EPISODE_SAFETY if safety else 0}), 0)
     slot_of = np.asarray(slots)
     sw = Switcher(server, list(switches or []), entry=0)
     router = TickRouter(server, set(range(n)))
@@ -95,6 +98,8 @@ def run_local(server: EpisodeServer, engines: list, handshake: bool = True,
                     "stale": router.stale, "delivered": router.delivered})
     errors = sum(getattr(e, "errors", 0) for e in engines)
     ignored = sum(getattr(e, "ignored", 0) for e in engines)
+    filtered = sum(getattr(e, "filtered", 0) for e in engines)
     return server.result(0, log), {"slots_ok": slots == server.slots.tolist(), "flood_rounds": rounds,
-                                   "errors": errors, "ignored": ignored, "switches": sw.finish(n),
+                                   "errors": errors, "ignored": ignored, "filtered": filtered,
+                                   "switches": sw.finish(n),
                                    **router.counts()}

@@ -26,6 +26,7 @@ VERSION = 3
 ESPNOW_MAX = 250  # one ESP-NOW frame
 MSG_MAX_ELEMS = 44  # message vector length limit: keeps a whole layer-0 frame under ESPNOW_MAX
 MODEL_HASH_BYTES = 8  # the first 16 hex digits of the model hash
+EPISODE_SAFETY = 0x01  # EPISODE flags bit: the board's safety layer is on
 SHAPE_CHUNK = 24  # points of a shape per SHAPE frame: a frame stays under ESPNOW_MAX
 SHAPE_LAYER = 2  # the radio layer a SHAPE broadcast draws its losses from (hil_sim/radio.py)
 CONSOLE = 0xFF  # SHAPE sender: a host or a serial console, not a robot
@@ -45,6 +46,7 @@ class Field:
     fmt: str  # struct code: B (u8), H (u16), I (u32), f (f32)
     count: int = 1
     doc: str = ""
+    default: int | None = None  # what an encoder writes when the value is not given (None: required)
 
     @property
     def size(self) -> int:
@@ -89,6 +91,8 @@ FRAMES: tuple[Frame, ...] = (
         Field("slot", "B", doc="own robot id, and the slot rho_i it starts with (< team_size)"),
         Field("z", "f", LATENT_DIM, "own latent code z_i"),
         Field("q", "f", 2, "the starting slot's point of the shape, metres (the shape's own frame)"),
+        Field("flags", "B", doc=f"bit 0 ({EPISODE_SAFETY}): the safety layer filters every ACTION "
+              "(firmware/core/safety.h); other bits 0", default=0),
     ), "host -> board at episode start"),
     Frame("SENSE", 0x03, (
         Field("tick", "I", doc="control tick"),
@@ -164,7 +168,8 @@ ERRORS: tuple[tuple[str, str], ...] = (
     ("VERSION", f"a protocol version this codec does not speak (not {VERSION})"),
     ("TYPE", "unknown frame type"),
     ("LENGTH", "the payload length is not fixed part + count x record (field: the count)"),
-    ("RANGE", f"a count above its maximum; EPISODE team_size 0 or above {TEAM_MAX}, slot >= team_size; "
+    ("RANGE", f"a count above its maximum; EPISODE team_size 0 or above {TEAM_MAX}, slot >= team_size, "
+              "an undefined flag; SHAPE off its chunk grid or of another length; "
               "NEIGHBOUR_MSG layer > 1; ERROR code unknown"),
     ("NOSPACE", "(encoder only) the output buffer is too small"),
     ("ORDER", "(board) a valid frame out of order: nothing but EPISODE (or HELLO) before an episode, "
@@ -242,9 +247,9 @@ def _check(frame: str, f: Field, v):
 def _pack(frame: str, fields, values: dict) -> bytes:
     out = bytearray()
     for f in fields:
-        if f.name not in values:
+        if f.name not in values and f.default is None:
             raise ProtocolError("LENGTH", frame, f.name, "missing")
-        out += struct.pack(f"<{f.count}{f.fmt}", *_check(frame, f, values[f.name]))
+        out += struct.pack(f"<{f.count}{f.fmt}", *_check(frame, f, values.get(f.name, f.default)))
     return bytes(out)
 
 
@@ -267,6 +272,9 @@ def _ranges(fr: Frame, v: dict):
             raise ProtocolError("RANGE", fr.name, "team_size", f"{v['team_size']} not in 1..{TEAM_MAX}")
         if v["slot"] >= v["team_size"]:
             raise ProtocolError("RANGE", fr.name, "slot", f"{v['slot']} >= team_size {v['team_size']}")
+        if v.get("flags", 0) & ~EPISODE_SAFETY:
+            raise ProtocolError("RANGE", fr.name, "flags",
+                                f"0x{v['flags']:02x}: only bit 0 (safety) is defined")
     if fr.name == "NEIGHBOUR_MSG" and v["layer"] > 1:
         raise ProtocolError("RANGE", fr.name, "layer", f"{v['layer']} is not 0 or 1")
     if fr.name == "SHAPE":

@@ -34,6 +34,8 @@ LIMITS: tuple[tuple[str, int, str], ...] = (
     ("PROTO_MODEL_HASH_BYTES", P.MODEL_HASH_BYTES, "bytes of the model hash a HELLO carries"),
     ("PROTO_SHAPE_CHUNK", P.SHAPE_CHUNK, "points per SHAPE frame (the last of a shape may hold fewer)"),
     ("PROTO_CONSOLE", P.CONSOLE, "SHAPE sender id of a host or serial console (no robot has it)"),
+    ("PROTO_EPISODE_SAFETY", P.EPISODE_SAFETY,
+     "EPISODE flags bit: the board's safety layer filters its ACTIONs"),
 )
 
 

@@ -95,6 +95,7 @@ class RunSpec:
     drift: float = DRIFT  # free: each board's crystal is off its nominal rate by up to this (board-side)
     #: formation switches of every episode (runtime/switching.py); templates is then the starting shape
     switches: list = field(default_factory=list)
+    safety: bool = True  # the boards' safety layer (firmware/core/safety.h); off: the policy's raw command
 
     def __post_init__(self):
         check_limits(self)
@@ -338,7 +339,7 @@ def run(spec: RunSpec, log_path: str | None = None) -> RunResult:
     keys = Keys(spec.run)
     status = StatusLine(spec.status, spec.on_tick)
     world = WorldPeer(session, keys, spec.n, spec.mode, spec.rate, spec.deadline_s, slots=spec.slots,
-                      on_tick=status, switches=spec.switches)
+                      on_tick=status, switches=spec.switches, safety=spec.safety)
     workers: Workers | None = None
     emulated = None
     log = open(log_path, "w") if log_path else None

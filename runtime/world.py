@@ -337,7 +337,7 @@ class WorldPeer:
 
     def __init__(self, session: zenoh.Session, keys: Keys, n: int, mode: str = "lockstep",
                  rate: float = 10.0, deadline_s: float = 10.0, flood_timeout_s: float = 10.0,
-                 slots: str = "handshake", on_tick=None, switches: list | None = None):
+                 slots: str = "handshake", on_tick=None, switches: list | None = None, safety: bool = True):
         if mode not in ("lockstep", "realtime", "free"):
             raise ValueError(f"mode {mode!r}: lockstep, realtime or free")
         if slots not in ("handshake", "world"):
@@ -346,6 +346,7 @@ class WorldPeer:
         self.deadline_s, self.flood_timeout_s, self.slots_mode = deadline_s, flood_timeout_s, slots
         self.on_tick = on_tick
         self.switches = list(switches or [])  # runtime/switching.py: every episode's formation switches
+        self.safety = safety  # the boards' safety layer (EPISODE flags; firmware/core/safety.h)
         self._sw: Switcher | None = None
         self.q: queue.Queue = queue.Queue()
         self.alive: set[int] = set()
@@ -490,7 +491,8 @@ class WorldPeer:
         self._index_hosts(team)
         for i in sorted(team):
             msg = {"type": "start", "episode": server.episode, "n": self.n, "z": server.latent(i),
-                   "points": points, "neighbours": server.start_neighbours(i), "mode": self.mode}
+                   "points": points, "neighbours": server.start_neighbours(i), "mode": self.mode,
+                   "safety": self.safety}
             if self.mode == "free":
                 msg["rate"] = self.rate  # the boards' nominal tick rate (each board's crystal is its own)
             if self.slots_mode == "world":
@@ -548,8 +550,15 @@ class WorldPeer:
         for i in sorted(self.alive & team):
             self._ctl(i, {"type": "end", "episode": server.episode})
         stats["ignored"] = self._board_counts(server.episode, team & self.alive, stats)
+        stats["filtered"] = self._filtered()
         stats["rejected"] = dict(sorted(stats["rejected"].items()))
         return server.result(stats["misses"], log), stats
+
+    def _filtered(self) -> int | None:
+        """ACTIONs the boards' safety layers changed this episode (their `end` counts); None if a
+        board does not count them (a board on a serial line)."""
+        got = [c.get("filtered") for c in self.board_counts.values()]
+        return sum(got) if got and all(isinstance(k, int) for k in got) else None
 
     def _switch_tick(self, tick: int, alive: set[int]) -> None:
         """A formation switch's world side at the start of `tick`: the command into the entry board
@@ -633,6 +642,7 @@ class WorldPeer:
         for i in sorted(self.alive & team):
             self._ctl(i, {"type": "end", "episode": server.episode})
         stats["ignored"] = self._board_counts(server.episode, team & self.alive, stats)
+        stats["filtered"] = self._filtered()
         stats["rejected"] = dict(sorted(stats["rejected"].items()))
         stats["board_ticks"] = {i: c.get("ticks") for i, c in sorted(self.board_counts.items())}
         stats["clocks"] = {i: c.get("clock") for i, c in sorted(self.board_counts.items())}

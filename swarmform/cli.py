@@ -158,6 +158,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="BC rollouts: every message fresh (off, default), or each episode its own radio "
                         "(loss, latency, jitter, clock phases) and every other rollout noisy sensing")
     p.add_argument("--init", default=None, help="BC starts from this model file (fine-tuning)")
+    p.add_argument("--random-shapes", type=float, default=None, metavar="FRACTION",
+                   help="BC: this fraction of each rollout's episodes on fresh random achiral shapes "
+                        "(hil_sim/templates.py random_achiral), the rest on --shapes")
+    p.add_argument("--switch", action="store_true",
+                   help="BC: every episode is told another shape halfway through (formation switching)")
+    p.add_argument("--safety", default=None, choices=["on", "off"],
+                   help="BC: the world executes the safety layer's filtered actions (trainer/safety.py); "
+                        "validation too")
     p.add_argument("--lr", type=float, default=None, help="BC learning rate (default 1e-3)")
     p.add_argument("--beta-warmup", type=int, default=None,
                    help="BC iterations over which the teacher's share goes 1 -> 0 (0: the actor drives)")
@@ -166,6 +174,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", required=True)
     _add_eval_args(p, n_default=None)
     p.add_argument("--card", default=None, help="write a Markdown model card with the measured table")
+    p.add_argument("--safety", default="off", choices=["on", "off"],
+                   help="on: the boards' safety layer filters every action of the model and of the "
+                        "teacher (trainer/safety.py, the batched form of firmware/core/safety.c; `swarmform "
+                        "run` has it on by default); off (the benchmark's default): the policy as trained")
     _add_radio_args(p)
 
     p = sub.add_parser("robustness", help="the BENCHMARK protocol under radio and sensing faults")

@@ -70,7 +70,8 @@ U8, U16, U32 = (st.integers(0, 2**b - 1) for b in (8, 16, 32))
 def _episode(n):
     return st.fixed_dictionaries({"team_size": st.just(n), "slot": st.integers(0, n - 1),
                                   "z": st.lists(F32, min_size=4, max_size=4),
-                                  "q": st.lists(F32, min_size=2, max_size=2)})
+                                  "q": st.lists(F32, min_size=2, max_size=2),
+                                  "flags": st.sampled_from([0, P.EPISODE_SAFETY])})
 
 
 def _shape(n):
@@ -330,6 +331,7 @@ CASES = {
     "count past its maximum": (_set(EPISODE_BODY, 2, P.TEAM_MAX + 1), "RANGE", "EPISODE", "team_size"),
     "no team": (_set(EPISODE_BODY, 2, 0x00), "RANGE", "EPISODE", "team_size"),
     "slot outside the team": (_set(EPISODE_BODY, 3, 0x03), "RANGE", "EPISODE", "slot"),
+    "an undefined episode flag": (_set(EPISODE_BODY, 28, 0x02), "RANGE", "EPISODE", "flags"),
     # SHAPE body: version, type, tick u32, sender, epoch, at u32, team_size (byte 12), first, n_pts
     "a shape chunk off the chunk grid": (_set(SHAPE_BODY, 13, 3), "RANGE", "SHAPE", "first"),
     "a shape chunk past the team": (_set(SHAPE_BODY, 13, 2 * P.SHAPE_CHUNK), "RANGE", "SHAPE", "first"),

@@ -52,7 +52,7 @@ def test_boards_on_the_runtime_radio_equal_the_batched_radio(n10_export, cfg):
     shape = builtin("hexagonal", N)
     engines = [open_engine("torch", model, i, 5000) for i in range(N)]
     try:
-        result, stats = run_local(EpisodeServer(shape, 0, 0, TICKS, radio=cfg), engines)
+        result, stats = run_local(EpisodeServer(shape, 0, 0, TICKS, radio=cfg), engines, safety=False)
     finally:
         for eng in engines:
             if hasattr(eng, "close"):

@@ -149,7 +149,7 @@ def test_torch_boards_reproduce_the_batched_world(n10_export):
     from swarmform.trainer.policy import ActorPolicy
 
     model = n10_export("f32") / "model.pt"
-    rr = run(_spec(model, backend="torch", horizon=100))
+    rr = run(_spec(model, backend="torch", horizon=100, safety=False))  # the policy raw, as batched
     actor, _ = load_model(model)
     w = World(N)
     w.reset(SHAPE, seed=0, episodes=1)

@@ -195,7 +195,7 @@ def test_c_boards_switched_by_the_flood_follow_the_batched_world(n10_export):
     a, b = builtin("circular", n), builtin("triangular", n)
     model = n10_export("f32") / "model.pt"
     engines = [open_engine("torch", model, i, 5000) for i in range(n)]
-    res, st = run_local(EpisodeServer(a, 0, 0, ticks), engines, switches=[Switch(at, b)])
+    res, st = run_local(EpisodeServer(a, 0, 0, ticks), engines, switches=[Switch(at, b)], safety=False)
     (rep,) = st["switches"]
     assert rep["boards_switched"] == n and set(rep["switched"].values()) == {at}
     actor, _ = load_model(model)

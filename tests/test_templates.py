@@ -264,3 +264,26 @@ def test_missing_shape_file(tmp_path):
 def test_points_exactly_at_robot_diameter_are_allowed(tmp_path):
     path = _write(tmp_path, {"points": [[0.0, 0.0], [0.03, 0.0], [0.0, 0.04]]})
     assert load_shape_file(path).n == 3
+
+
+@pytest.mark.parametrize("n", [3, 4, 7, 10, 21, 28])
+def test_random_achiral_shapes_are_lattice_animals_at_spacing_d(n):
+    """random_achiral: N points d apart at least, each d from another (connected), their own mirror
+    image (achiral, as BENCHMARK.md scores), and the same shapes for the same seed."""
+    from swarmform.hil_sim.scoring import is_achiral
+    from swarmform.hil_sim.templates import random_shapes
+
+    shapes = random_shapes(n, 6, seed=11)
+    assert [s.points.tolist() for s in shapes] == [s.points.tolist() for s in random_shapes(n, 6, seed=11)]
+    assert len({tuple(np.round(s.points, 6).ravel()) for s in shapes}) > 1 or n <= 4
+    for s in shapes:
+        dist = s.distances + np.eye(n)
+        assert s.n == n and dist.min() > DEFAULT.d - 1e-9 and is_achiral(s.points)
+        near = np.isclose(s.distances, DEFAULT.d)
+        seen, todo = {0}, [0]
+        while todo:  # one connected piece over the d-apart pairs
+            for j in np.flatnonzero(near[todo.pop()]):
+                if int(j) not in seen:
+                    seen.add(int(j))
+                    todo.append(int(j))
+        assert len(seen) == n

@@ -288,3 +288,35 @@ def test_cli_eval_missing_model(capsys):
 def test_cli_plot_missing_history(tmp_path, capsys):
     assert main(["plot", str(tmp_path)]) == 2
     assert "history.jsonl" in capsys.readouterr().err
+
+
+def test_a_rollout_switches_shapes_halfway_and_executes_filtered_actions(monkeypatch):
+    """BCConfig(random_shapes, switch, safety): the last half of the episodes on random achiral
+    shapes, every episode told another shape at half the horizon, and what the world executes is the
+    safety layer's filtered action (the labels stay the teacher's)."""
+    from swarmform.hil_sim.world import World
+    from swarmform.trainer import dagger
+    from swarmform.trainer.actor import Actor
+
+    cfg = BCConfig(envs=4, horizon=10, random_shapes=0.5, switch=True, safety=True)
+    world = World(N)
+    switched, filtered = [], []
+    real_switch, real_filter = World.switch_shape, dagger.filter_action
+
+    def spy_switch(self, templates):
+        switched.append((self.t, [t.name for t in templates]))
+        return real_switch(self, templates)
+
+    def spy_filter(action, sensed, wcfg):
+        filtered.append(action.shape)
+        return real_filter(action, sensed, wcfg)
+
+    monkeypatch.setattr(World, "switch_shape", spy_switch)
+    monkeypatch.setattr(dagger, "filter_action", spy_filter)
+    roll = dagger.collect(Actor(), world, _templates(), cfg, it=0, beta=1.0)
+    assert roll["target"].shape[:2] == (10, 4) and len(filtered) == 10
+    ((t, names),) = switched
+    assert t == 5 and names[:2] == ["circular", "triangular"]  # the templates, shifted by one
+    assert all(name.startswith("random-") for name in names[2:])
+    start = dagger.episode_shapes(_templates(), N, 4, 0.5, dagger.TRAIN_SEED_BASE)
+    assert [s.name for s in start[:2]] == ["triangular", "circular"] and start[2].name != names[2]

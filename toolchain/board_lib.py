@@ -41,7 +41,8 @@ def _bind(lib: ctypes.CDLL) -> ctypes.CDLL:
            "board_lib_on_frame": (sz, [vp, u8p, sz, u32, vp, sz]),
            "board_lib_on_frames": (sz, [vp, u8p, sz, u32, vp, sz, ctypes.POINTER(sz)]),
            "board_lib_poll": (sz, [vp, u32, vp, sz]), "board_lib_errors": (u32, [vp]),
-           "board_lib_ignored": (u32, [vp]), "board_lib_phase": (ctypes.c_int, [vp])}
+           "board_lib_ignored": (u32, [vp]), "board_lib_filtered": (u32, [vp]),
+           "board_lib_phase": (ctypes.c_int, [vp])}
     for name, (res, args) in sig.items():
         fn = getattr(lib, name)
         fn.restype, fn.argtypes = res, args
@@ -198,6 +199,11 @@ class Board:
     def ignored(self) -> int:
         """Messages from robots not kept this tick, or repeated."""
         return self.lib.board_lib_ignored(self._p)
+
+    @property
+    def filtered(self) -> int:
+        """ACTIONs the safety layer changed since the last EPISODE (firmware/core/safety.h)."""
+        return self.lib.board_lib_filtered(self._p)
 
     @property
     def phase(self) -> int:

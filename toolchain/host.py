@@ -342,8 +342,8 @@ class NNLib:
 
 
 # ---- the ports (firmware/ports/): whole programs over the board core ---------------------------
-BOARD_CORE = ("board.c", "obs.c", "frame.c", "shape.c", "protocol.c", "cobs.c", "crc16.c", "policy_io.c",
-              "policy.c")
+BOARD_CORE = ("board.c", "obs.c", "frame.c", "shape.c", "safety.c", "protocol.c", "cobs.c", "crc16.c",
+              "policy_io.c", "policy.c")
 
 
 def board_sources(export_dir: Path) -> list[Path]:

@@ -40,10 +40,12 @@ def train_command(args) -> str:
     parts = ["swarmform train", f"--n {args.n}", f"--shapes {args.shapes}", f"--out {args.out}",
              f"--stage {args.stage}"]
     for flag in ("bc_iterations", "ppo_iterations", "envs", "horizon", "eval_episodes", "threads", "radio",
-                 "init", "lr", "beta_warmup"):
+                 "init", "lr", "beta_warmup", "random_shapes", "safety"):
         value = getattr(args, flag)
         if value is not None:
             parts.append(f"--{flag.replace('_', '-')} {value}")
+    if getattr(args, "switch", False):
+        parts.append("--switch")
     if args.resume:
         parts.append("--resume")
     return " ".join(parts)
@@ -64,7 +66,9 @@ def cmd_train(args) -> int:
         for field, value in (("iterations", args.bc_iterations), ("envs", args.envs),
                              ("horizon", args.horizon), ("eval_episodes", args.eval_episodes),
                              ("radio", args.radio), ("init", args.init), ("lr", args.lr),
-                             ("beta_warmup", args.beta_warmup)):
+                             ("beta_warmup", args.beta_warmup), ("random_shapes", args.random_shapes),
+                             ("switch", args.switch or None),
+                             ("safety", None if args.safety is None else args.safety == "on")):
             if value is not None:
                 setattr(cfg, field, value)
         run_bc(out, args.n, templates, cfg, resume=args.resume, meta={"command": command})
@@ -101,13 +105,18 @@ def cmd_eval(args) -> int:
     args.n = n
     templates = resolve(args.shape, n)
     spec = spec_from_args(args)
-    model = run_protocol(ActorPolicy(actor), templates, spec, label="model")
-    teacher = SpringTeacher(meta.get("teacher", "thesis"))
+    policy, teacher = ActorPolicy(actor), SpringTeacher(meta.get("teacher", "thesis"))
+    label = "model"
+    if getattr(args, "safety", "off") == "on":  # the boards' safety layer after both (trainer/safety.py)
+        from .safety import SafePolicy
+
+        policy, teacher, label = SafePolicy(policy), SafePolicy(teacher), "model+safety"
+    model = run_protocol(policy, templates, spec, label=label)
     ref = run_protocol(teacher, templates, spec, label=teacher.name)
     extra = {teacher.name: [r.metrics for r in ref]}
-    report(args, model, spec, "model", extra=extra)
+    report(args, model, spec, label, extra=extra)
     if args.card:
-        write_card(args.card, args.model, meta, format_table(n, model, spec, "model", extra))
+        write_card(args.card, args.model, meta, format_table(n, model, spec, label, extra))
     return 0
 
 

@@ -33,11 +33,23 @@ def selection_score(metrics: dict[str, float]) -> float:
             - 0.01 * metrics["coll_per_n"])
 
 
+VALID_RANDOM_SHAPES = 4  # random achiral shapes validation adds when a run trains on random shapes
+
+
 def validate(actor: Actor, templates: list[Template], n: int, episodes: int,
-             horizon: int | None = None, robust: bool = False) -> tuple[dict[str, float], str]:
+             horizon: int | None = None, robust: bool = False, safety: bool = False,
+             random_shapes: float = 0.0) -> tuple[dict[str, float], str]:
     """Mean metrics over every shape on the validation seeds; `robust`: the mean of the clean row and
-    the robustness table's combined row (radio loss + latency + sensing noise)."""
+    the robustness table's combined row (radio loss + latency + sensing noise); `safety`: the
+    policy's actions through the safety layer; `random_shapes` > 0: VALID_RANDOM_SHAPES random
+    achiral shapes of the validation seed join the templates."""
     from swarmform.hil_sim.robustness import BY_NAME
+    from swarmform.hil_sim.templates import random_shapes as random_set
+
+    from .safety import SafePolicy
+
+    if random_shapes > 0:
+        templates = [*templates, *random_set(n, VALID_RANDOM_SHAPES, VALID_SEED_BASE)]
 
     cases = [BY_NAME["clean"], BY_NAME["loss 0.2 + lat 1 + noise"]] if robust else [None]
     rows, tables = [], []
@@ -45,7 +57,8 @@ def validate(actor: Actor, templates: list[Template], n: int, episodes: int,
     for case in cases:
         spec = EvalSpec(n, seeds=1, episodes=episodes, horizon=horizon, seed_base=VALID_SEED_BASE,
                         noise=case and case.noise, radio=case and case.radio)
-        results = run_protocol(ActorPolicy(actor), templates, spec, progress=False)
+        policy = SafePolicy(ActorPolicy(actor)) if safety else ActorPolicy(actor)
+        results = run_protocol(policy, templates, spec, progress=False)
         rows.append(mean_row([r.metrics for r in results]))
         tables.append((f"[{case.name}]\n" if case else "") + format_table(n, results, spec, "model"))
     actor.train()
@@ -54,13 +67,15 @@ def validate(actor: Actor, templates: list[Template], n: int, episodes: int,
 
 def log_and_keep_best(stage: str, actor: Actor, it: int, iterations: int, eval_every: int,
                       eval_episodes: int, templates: list[Template], n: int, best: float, msg: str,
-                      rec: dict, log: RunLog, wall: float, meta: dict, robust: bool = False) -> float:
+                      rec: dict, log: RunLog, wall: float, meta: dict, robust: bool = False,
+                      safety: bool = False, random_shapes: float = 0.0) -> float:
     """The end of a training iteration, shared by BC and PPO: every `eval_every` iterations (and the
     last) validate deterministically, keep `<stage>_best.pt` when it beats `best`; log either way."""
     from .checkpoint import save_model
 
     if (it + 1) % eval_every == 0 or it + 1 == iterations:
-        metrics, table = validate(actor, templates, n, eval_episodes, robust=robust)
+        metrics, table = validate(actor, templates, n, eval_episodes, robust=robust, safety=safety,
+                                  random_shapes=random_shapes)
         score = selection_score(metrics)
         rec.update(metrics)
         log.text(f"{msg} score {score:.4f}\n{table}")

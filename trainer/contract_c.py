@@ -13,7 +13,7 @@ from __future__ import annotations
 from swarmform.hil_sim.config import DEFAULT
 from swarmform.hil_sim.limits import SCHEMES
 
-from . import contract, frame
+from . import contract, frame, safety
 
 FILE = "policy_contract.h"
 
@@ -78,5 +78,12 @@ def header() -> str:
           define("POLICY_SWAP_MARGIN", frame.SWAP_MARGIN * DEFAULT.d ** 2),
           define("POLICY_SWAP_DECIDED", f"{frame.SWAP_DECIDED}u"),
           define("POLICY_SWAP_PENDING_TICKS", f"{frame.SWAP_PENDING_TICKS}u"), "",
+          "/* the safety layer (trainer/safety.py, firmware/core/safety.c): keep-out radius and check",
+          " * range (m), the weight of a turn change, the candidate grids of u and w */",
+          define("POLICY_SAFETY_RADIUS", safety.safe_radius(DEFAULT)),
+          define("POLICY_SAFETY_CHECK_RANGE", safety.CHECK_RANGE),
+          define("POLICY_SAFETY_TURN_COST", safety.TURN_COST),
+          define("POLICY_SAFETY_U_GRID", ", ".join(c_float(x) for x in safety.U_GRID)),
+          define("POLICY_SAFETY_W_GRID", ", ".join(c_float(x) for x in safety.W_GRID)), "",
           "#endif /* POLICY_CONTRACT_H */", ""]
     return "\n".join(L)

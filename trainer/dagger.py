@@ -26,16 +26,17 @@ import torch
 
 from swarmform.hil_sim.config import horizon_for
 from swarmform.hil_sim.progress import progress
-from swarmform.hil_sim.templates import Template
+from swarmform.hil_sim.templates import Template, random_shapes
 from swarmform.hil_sim.world import World
 
 from .actor import Actor
 from .checkpoint import atomic_save, load_model
-from .common import TRAIN_SEED_BASE, RunLog, log_and_keep_best, mixed_templates
+from .common import TRAIN_SEED_BASE, RunLog, log_and_keep_best
 from .contract import A_MAX
 from .links import Links, MessageHistory
 from .observe import body_velocity, observe
 from .radio_mix import rollout_noise, sample_radios
+from .safety import filter_action
 from .teacher import teacher_action
 
 
@@ -58,26 +59,46 @@ class BCConfig:
     seed: int = 0
     radio: str = "off"  # off: every message fresh; random: each episode its own radio (radio_mix)
     init: str | None = None  # a model file to start from (fine-tuning) instead of random weights
+    random_shapes: float = 0.0  # fraction of each rollout's episodes on fresh random achiral shapes
+    switch: bool = False  # every episode switches to another shape halfway (formation switching)
+    safety: bool = False  # the boards' safety layer filters every action the world executes
 
 
 def beta_at(it: int, cfg: BCConfig) -> float:
     return max(0.0, 1.0 - it / cfg.beta_warmup) if cfg.beta_warmup > 0 else 0.0
 
 
+def episode_shapes(templates: list[Template], n: int, envs: int, random_frac: float, seed: int,
+                   shift: int = 0) -> list[Template]:
+    """A rollout's shape per episode: the templates in turn (shifted by `shift`), the last
+    round(random_frac * envs) of them fresh random achiral shapes of `seed` (hil_sim.templates)."""
+    shapes = [templates[(e + shift) % len(templates)] for e in range(envs)]
+    k = int(round(random_frac * envs))
+    if k:
+        shapes[envs - k:] = random_shapes(n, k, seed)
+    return shapes
+
+
 @torch.no_grad()
 def collect(actor: Actor, world: World, templates: list[Template], cfg: BCConfig, it: int,
             beta: float) -> dict[str, torch.Tensor]:
-    """One rollout of the mixed policy; returns time-major tensors (T, E, N, ...)."""
+    """One rollout of the mixed policy; returns time-major tensors (T, E, N, ...).  With cfg.switch
+    every episode is told another shape halfway through (World.switch_shape); with cfg.safety the
+    world executes the safety layer's filtered actions, while the label stays the teacher's own."""
     horizon = cfg.horizon or horizon_for(world.n)
     seed = TRAIN_SEED_BASE + it
     radios = sample_radios(cfg.envs, seed) if cfg.radio == "random" else None
     world.noise = rollout_noise(it) if cfg.radio == "random" else None
-    world.reset(mixed_templates(templates, cfg.envs), seed=seed, episodes=cfg.envs, radio=radios)
+    world.reset(episode_shapes(templates, world.n, cfg.envs, cfg.random_shapes, seed), seed=seed,
+                episodes=cfg.envs, radio=radios)
     h = actor.initial_state(cfg.envs, world.n)
     hist = MessageHistory(cfg.envs, world.n, actor.hidden) if radios else None
     keys = ("node", "edge", "mask", "h", "target") + (("age0", "age1", "mask1", "m0", "m1") if radios else ())
     rec = {k: [] for k in keys}
-    for _ in range(horizon):
+    for t in range(horizon):
+        if cfg.switch and t == horizon // 2:
+            world.switch_shape(episode_shapes(templates, world.n, cfg.envs, cfg.random_shapes,
+                                              seed + (1 << 20), shift=1))
         obs = observe(world, history=hist)
         target = teacher_action(world, cfg.teacher).float()
         rec["node"].append(obs.node)
@@ -94,7 +115,8 @@ def collect(actor: Actor, world: World, templates: list[Template], cfg: BCConfig
             rec["m0"].append(links.sent[0])
             rec["m1"].append(links.sent[1])
             hist.push(links, body_velocity(world))
-        world.step(beta * target + (1 - beta) * torch.tanh(mu))
+        act = beta * target + (1 - beta) * torch.tanh(mu)
+        world.step(filter_action(act, world.sense(), world.cfg) if cfg.safety else act)
     return {k: torch.stack(v) for k, v in rec.items()}
 
 
@@ -188,7 +210,8 @@ def run_bc(out: Path, n: int, templates: list[Template], cfg: BCConfig, resume: 
         log.text(f"bc: start N={n} shapes={[t.name for t in templates]} config={asdict(cfg)}")
     world = World(n)
     meta = {**(meta or {}), "n_train": n, "shapes": [t.name for t in templates], "teacher": cfg.teacher,
-            "radio": cfg.radio, "init": cfg.init}
+            "radio": cfg.radio, "init": cfg.init, "random_shapes": cfg.random_shapes, "switch": cfg.switch,
+            "safety": cfg.safety}
     for it in progress(range(start, cfg.iterations), desc="train bc", unit="iteration", initial=start,
                        total=cfg.iterations):
         beta = beta_at(it, cfg)
@@ -201,7 +224,8 @@ def run_bc(out: Path, n: int, templates: list[Template], cfg: BCConfig, resume: 
         rec = {"stage": "bc", "iteration": it, "beta": beta, "loss": loss, "time": wall}
         best = log_and_keep_best("bc", actor, it, cfg.iterations, cfg.eval_every, cfg.eval_episodes,
                                  templates, n, best, f"bc iteration {it}: beta {beta:.2f} loss {loss:.4f}",
-                                 rec, log, wall, meta, robust=cfg.radio == "random")
+                                 rec, log, wall, meta, robust=cfg.radio == "random", safety=cfg.safety,
+                                 random_shapes=cfg.random_shapes)
         atomic_save({"actor": actor.state_dict(), "opt": opt.state_dict(), "gen": gen.get_state(),
                      "iteration": it, "best": best, "wall": wall, "config": asdict(cfg)}, last)
     return out / "bc_best.pt"

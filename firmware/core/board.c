@@ -281,6 +281,10 @@ static size_t finish_m1(board_t *b, uint8_t *out, size_t cap)
     gather1(b, mask1);
     policy_stage_c(b->m1_own, b->m_nbr, b->edge, mask1, b->h, act, &b->work);
     policy_action_out(act, b->prev_action);
+    if (b->episode.flags & PROTO_EPISODE_SAFETY) { /* the motors get the filtered command, and so does
+                                                  * next tick's odometry and prev_action feature */
+        b->filtered += (uint32_t)safety_filter(b->nbr, b->n_nbr, b->prev_action);
+    }
     memset(&f, 0, sizeof f);
     f.type = PROTO_T_ACTION;
     f.u.action.tick = b->tick;
@@ -317,6 +321,7 @@ static size_t on_episode(board_t *b, const proto_episode_t *e, uint8_t *out, siz
     memset(b->prev_action, 0, sizeof b->prev_action);
     memset(b->cache, 0, sizeof b->cache); /* another episode: other slots, other clocks */
     b->tick = b->heard_max = 0;
+    b->filtered = 0;
     b->ticked = 0;
     b->phase = BOARD_WAIT_SENSE;
     return 0;
@@ -378,6 +383,7 @@ static size_t on_sense(board_t *b, const proto_sense_t *s, uint32_t now_ms, uint
         memcpy(b->nbr[i].rel_pos, s->nbr[i].rel_pos, sizeof b->nbr[i].rel_pos);
         b->nbr[i].rel_heading = s->nbr[i].rel_heading;
     }
+    b->n_nbr = s->n_nbr;
     b->k = obs_keep_nearest(b->nbr, s->n_nbr, b->keep);
     if (shape_due(&b->shape, b->tick)) { /* a formation switch: this tick's target is the new shape's */
         frame_switch(&b->frame, b->shape.incoming, (const float(*)[2])b->shape.pt);

@@ -11,6 +11,10 @@
  * EPISODE.  In lockstep (the world sends every SENSE tick) it is exactly the SENSE tick.  b->tick
  * is the label; own messages and the ACTION carry it.
  *
+ * After stage c, with the EPISODE's PROTO_EPISODE_SAFETY flag, the safety layer (safety.h) filters
+ * the action against this tick's SENSE before it goes out; the filtered one is the ACTION, and the
+ * prev_action the next tick's features and odometry read.
+ *
  * Before stage a, the frame (frame.h) takes this SENSE and the cached layer-0 copies: it moves the
  * board's estimate of where the shape sits, runs the slot-swap handshake and gives the target the
  * node features take; the layer-0 message carries the slot held, its point, the estimate and the
@@ -64,6 +68,7 @@
 #include "obs.h"
 #include "policy.h"
 #include "protocol.h"
+#include "safety.h"
 #include "shape.h"
 
 #define BOARD_FW_VERSION 0x000100UL /* 0.1.0: major << 16 | minor << 8 | patch */
@@ -105,6 +110,7 @@ typedef struct {
     uint32_t ignored;   /* messages not cached: repeated, older than the cached one, or own */
     uint32_t tick;      /* this tick's label */
     uint32_t heard_max; /* highest sender tick cached since EPISODE */
+    uint32_t filtered;  /* ACTIONs the safety layer changed this episode (safety.h) */
     uint8_t ticked;     /* a SENSE ran this episode: the label moves on from tick */
     proto_episode_t episode;
     frame_t frame; /* the shape's frame and the slot held (frame.h) */
@@ -112,6 +118,7 @@ typedef struct {
     float vel_body[2];
     float prev_action[2];
     obs_nbr_t nbr[PROTO_SENSE_MAX_COUNT];
+    int n_nbr; /* neighbours the last SENSE listed (the safety layer reads them all) */
     uint8_t keep[POLICY_K_MAX];
     int k;
     uint8_t mask[POLICY_K_MAX]; /* stage b: kept, a usable m0 cached, sender in the team */

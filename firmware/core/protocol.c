@@ -109,6 +109,9 @@ static int check_ranges(const proto_frame_t *f, proto_status_t *st)
         if (f->u.episode.slot >= f->u.episode.team_size) {
             return fail(st, PROTO_E_RANGE, f->type, PROTO_EPISODE_SLOT_F);
         }
+        if (f->u.episode.flags & ~PROTO_EPISODE_SAFETY) {
+            return fail(st, PROTO_E_RANGE, f->type, PROTO_EPISODE_FLAGS_F);
+        }
         break;
     case PROTO_T_SENSE:
         if (f->u.sense.n_nbr > PROTO_SENSE_MAX_COUNT) {
@@ -172,6 +175,7 @@ static size_t put_payload(const proto_frame_t *f, uint8_t *p)
         }
         put_f32(p + PROTO_EPISODE_Q_OFF, e->q[0]);
         put_f32(p + PROTO_EPISODE_Q_OFF + 4, e->q[1]);
+        p[PROTO_EPISODE_FLAGS_OFF] = e->flags;
         return PROTO_EPISODE_FIXED_LEN;
     }
     case PROTO_T_SENSE: {
@@ -425,6 +429,7 @@ int proto_decode(const uint8_t *wire, size_t len, proto_frame_t *f, proto_status
     case PROTO_T_EPISODE:
         f->u.episode.team_size = p[PROTO_EPISODE_TEAM_SIZE_OFF];
         f->u.episode.slot = p[PROTO_EPISODE_SLOT_OFF];
+        f->u.episode.flags = p[PROTO_EPISODE_FLAGS_OFF];
         break;
     case PROTO_T_SENSE: f->u.sense.n_nbr = (uint8_t)count; break;
     case PROTO_T_NEIGHBOUR_MSG:

@@ -20,6 +20,7 @@
 #define PROTO_MODEL_HASH_BYTES 8  /* bytes of the model hash a HELLO carries */
 #define PROTO_SHAPE_CHUNK 24  /* points per SHAPE frame (the last of a shape may hold fewer) */
 #define PROTO_CONSOLE 255  /* SHAPE sender id of a host or serial console (no robot has it) */
+#define PROTO_EPISODE_SAFETY 1  /* EPISODE flags bit: the board's safety layer filters its ACTIONs */
 #define PROTO_NO_FIELD 0xFFFFu
 
 /* error codes (also the ERROR frame's code) */
@@ -31,7 +32,7 @@
 #define PROTO_E_VERSION 5  /* a protocol version this codec does not speak (not 3) */
 #define PROTO_E_TYPE 6  /* unknown frame type */
 #define PROTO_E_LENGTH 7  /* the payload length is not fixed part + count x record (field: the count) */
-#define PROTO_E_RANGE 8  /* a count above its maximum; EPISODE team_size 0 or above 254, slot >= team_size; NEIGHBOUR_MSG layer > 1; ERROR code unknown */
+#define PROTO_E_RANGE 8  /* a count above its maximum; EPISODE team_size 0 or above 254, slot >= team_size, an undefined flag; SHAPE off its chunk grid or of another length; NEIGHBOUR_MSG layer > 1; ERROR code unknown */
 #define PROTO_E_NOSPACE 9  /* (encoder only) the output buffer is too small */
 #define PROTO_E_ORDER 10  /* (board) a valid frame out of order: nothing but EPISODE (or HELLO) before an episode, SENSE while a tick runs, a frame only a board sends; a late, early, repeated or out-of-order NEIGHBOUR_MSG is not one (the board caches it) */
 #define PROTO_E_MODEL 11  /* (board) a neighbour message whose encoding, fraction bits or length is not this model's */
@@ -61,8 +62,8 @@
 #define PROTO_HELLO_FIELD_NAMES "board_id", "fw_version", "contract_version", "model_hash"
 
 /* EPISODE: host -> board at episode start */
-#define PROTO_EPISODE_FIXED_LEN 26
-#define PROTO_EPISODE_MAX_LEN 26
+#define PROTO_EPISODE_FIXED_LEN 27
+#define PROTO_EPISODE_MAX_LEN 27
 #define PROTO_EPISODE_TEAM_SIZE_OFF 0  /* Bx1: N, robots in the team (1..254) */
 #define PROTO_EPISODE_TEAM_SIZE_F 0
 #define PROTO_EPISODE_SLOT_OFF 1  /* Bx1: own robot id, and the slot rho_i it starts with (< team_size) */
@@ -71,7 +72,9 @@
 #define PROTO_EPISODE_Z_F 2
 #define PROTO_EPISODE_Q_OFF 18  /* fx2: the starting slot's point of the shape, metres (the shape's own frame) */
 #define PROTO_EPISODE_Q_F 3
-#define PROTO_EPISODE_FIELD_NAMES "team_size", "slot", "z", "q"
+#define PROTO_EPISODE_FLAGS_OFF 26  /* Bx1: bit 0 (1): the safety layer filters every ACTION (firmware/core/safety.h); other bits 0 */
+#define PROTO_EPISODE_FLAGS_F 4
+#define PROTO_EPISODE_FIELD_NAMES "team_size", "slot", "z", "q", "flags"
 
 /* SENSE: host -> board each tick: what the robot's sensors report */
 #define PROTO_SENSE_FIXED_LEN 13

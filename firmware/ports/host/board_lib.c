@@ -53,5 +53,6 @@ size_t board_lib_poll(board_t *b, uint32_t now_ms, uint8_t *out, size_t cap)
 
 uint32_t board_lib_errors(const board_t *b) { return b->errors; }
 uint32_t board_lib_ignored(const board_t *b) { return b->ignored; }
+uint32_t board_lib_filtered(const board_t *b) { return b->filtered; }
 int board_lib_phase(const board_t *b) { return (int)b->phase; }
 uint32_t board_lib_fw_version(void) { return BOARD_FW_VERSION; }

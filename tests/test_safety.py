@@ -1,0 +1,149 @@
+"""The safety layer (firmware/core/safety.c, trainer/safety.py): the C filter picks what the batched
+one picks; a filtered command never takes a robot within R of a sensed neighbour's position (nor one
+step closer to a neighbour already inside R); a board with the EPISODE's safety flag sends the
+filtered ACTION; and a team of boards with the layer on does not touch in a run where it touches
+without it."""
+
+from __future__ import annotations
+
+import ctypes
+
+import numpy as np
+import pytest
+import torch
+
+from swarmform.hil_sim.config import DEFAULT
+from swarmform.hil_sim.sensing import Sensing
+from swarmform.runtime import protocol as P
+from swarmform.trainer import contract, contract_c
+from swarmform.trainer.safety import CHECK_RANGE, filter_action, safe_radius
+
+R, L = safe_radius(), DEFAULT.step_len
+
+
+class Nbr(ctypes.Structure):
+    _fields_ = [("id", ctypes.c_uint8), ("rel_pos", ctypes.c_float * 2), ("rel_heading", ctypes.c_float)]
+
+
+@pytest.fixture(scope="module")
+def lib():
+    from tools import require
+
+    require("gcc")
+    from swarmform.toolchain.board_lib import callback_lib
+
+    lib = callback_lib(contract_c.header(), 8, "ab" * 8, contract.K_MAX, contract.NODE_DIM,
+                       contract.EDGE_DIM)
+    lib.safety_filter.restype = ctypes.c_int
+    return lib
+
+
+def c_filter(lib, rel_pos: np.ndarray, action) -> tuple[np.ndarray, int]:
+    nbr = (Nbr * max(1, len(rel_pos)))()
+    for k, p in enumerate(rel_pos):
+        nbr[k].id, nbr[k].rel_pos[0], nbr[k].rel_pos[1] = k, float(p[0]), float(p[1])
+    a = (ctypes.c_float * 2)(*map(float, action))
+    changed = lib.safety_filter(nbr, len(rel_pos), a)
+    return np.array([a[0], a[1]]), changed
+
+
+def sensing_of(rel_pos: np.ndarray) -> Sensing:
+    """One robot's sensing of neighbours at rel_pos (k, 2), as a (1, 1, k) batch."""
+    p = torch.as_tensor(rel_pos, dtype=torch.float64)[None, None]
+    rng = p.norm(dim=-1)
+    return Sensing(torch.ones_like(rng, dtype=torch.bool), p, torch.zeros_like(rng), rng)
+
+
+def scenes(seed: int, count: int):
+    """Crowded scenes: 1-8 neighbours 25-70 mm away (some inside R), float32 like a SENSE, and a
+    command that mostly drives into them."""
+    rng = np.random.default_rng(seed)
+    for _ in range(count):
+        k = int(rng.integers(1, 9))
+        r = rng.uniform(0.025, 0.070, k)
+        a = rng.uniform(-np.pi, np.pi, k)
+        rel = np.stack([r * np.cos(a), r * np.sin(a)], 1).astype(np.float32)
+        yield rel, rng.uniform(-1, 1, 2).astype(np.float32)
+
+
+def step_of(action) -> np.ndarray:
+    turn = float(action[1]) * DEFAULT.dtheta_max
+    return float(action[0]) * L * np.array([np.cos(turn), np.sin(turn)])
+
+
+def test_the_c_filter_picks_what_the_batched_one_picks(lib):
+    changed = 0
+    for rel, act in scenes(0, 400):
+        got, ch = c_filter(lib, rel, act)
+        want = filter_action(torch.as_tensor(act, dtype=torch.float64)[None, None], sensing_of(rel))[0, 0]
+        np.testing.assert_allclose(got, want.numpy(), atol=1e-6)
+        changed += ch
+    assert 100 < changed < 400  # the scenes exercise both: commands kept and commands replaced
+
+
+def test_a_filtered_step_keeps_clear_of_every_neighbour(lib):
+    for rel, act in scenes(1, 400):
+        got, _ = c_filter(lib, rel, act)
+        s = step_of(got)
+        for p in rel.astype(np.float64):
+            r = np.linalg.norm(p)
+            if r >= CHECK_RANGE:
+                continue
+            if r >= R:
+                assert np.linalg.norm(p - s) >= R - 1e-6
+            else:
+                assert p @ s <= 1e-9  # inside R: not one step closer
+    # a command that is safe already is kept exactly
+    far = np.array([[0.2, 0.0], [0.0, -0.1]], np.float32)
+    assert c_filter(lib, far, [0.7, -0.3]) == (pytest.approx([0.7, -0.3]), 0)
+    # straight at a robot 38 mm ahead: a full step would take it to 33 mm, under R
+    got, ch = c_filter(lib, np.array([[0.038, 0.0]], np.float32), [1.0, 0.0])
+    assert ch == 1 and np.linalg.norm([0.038, 0.0] - step_of(got)) >= R - 1e-6
+
+
+def _board(lib, flags: int):
+    from test_board_cache import TIMEOUT, Record
+
+    from swarmform.toolchain.board_lib import CallbackBoard
+
+    board = CallbackBoard(lib, Record(), 7, TIMEOUT)  # Record's stage c: (0.125, -0.5)
+    board.feed(P.encode("EPISODE", {"team_size": 4, "slot": 0, "z": [0.0] * 4, "q": [0.0, 0.0],
+                                    "flags": flags}), 0)
+    return board
+
+
+def test_a_board_with_the_flag_sends_the_filtered_action(lib):
+    """Record's stages always command (0.125, -0.5); a neighbour 32 mm ahead makes it unsafe."""
+    sense = P.encode("SENSE", {"tick": 0, "vel_body": [0.0, 0.0],
+                               "nbr": [{"id": 1, "rel_pos": [0.032, -0.004], "rel_heading": 0.0}]})
+    msg = P.encode("NEIGHBOUR_MSG", {"tick": 0, "layer": 0, "sender": 1, "payload": P.encode_message(
+        0, [0.0] * 8, z=[0.0] * 4, v_body=[0.0, 0.0], slot=1)})
+    msg1 = P.encode("NEIGHBOUR_MSG", {"tick": 0, "layer": 1, "sender": 1,
+                                      "payload": P.encode_message(1, [0.0] * 8)})
+    want, _ = c_filter(lib, np.array([[0.032, -0.004]], np.float32), [0.125, -0.5])
+    assert not np.allclose(want, [0.125, -0.5])
+    for flags, expect in ((0, [0.125, -0.5]), (P.EPISODE_SAFETY, want)):
+        board = _board(lib, flags)
+        out = [P.decode(w) for w in board.feed(sense, 0) + board.feed(msg, 0) + board.feed(msg1, 0)]
+        (action,) = [v for name, v in out if name == "ACTION"]
+        assert [action["u"], action["w"]] == pytest.approx(list(expect), abs=1e-6)
+        assert board.filtered == (1 if flags else 0)
+
+
+def test_boards_with_the_safety_layer_do_not_touch(n10_export):
+    """Ten native boards, lockstep, one circular episode of 150 ticks: contacts without the layer,
+    none with it, and the team still forms the shape."""
+    from swarmform.hil_sim.server import EpisodeServer
+    from swarmform.hil_sim.templates import builtin
+    from swarmform.runtime.engine import open_engine
+    from swarmform.runtime.local import run_local
+
+    export = n10_export("f32")
+    results = {}
+    for on in (False, True):
+        engines = [open_engine("native", export, i, 5000) for i in range(10)]
+        res, st = run_local(EpisodeServer(builtin("circular", 10), 0, 1, 150), engines, safety=on)
+        results[on] = (res, st)
+    assert results[False][0].collisions > 0 and results[False][1]["filtered"] == 0
+    res, st = results[True]
+    assert res.collisions == 0 and st["filtered"] > 0 and res.score.match_d < 0.25
