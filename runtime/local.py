@@ -25,9 +25,10 @@ _T_MSG, _T_ACTION = P.BY_NAME["NEIGHBOUR_MSG"].code, P.BY_NAME["ACTION"].code
 
 def run_local(server: EpisodeServer, engines: list, handshake: bool = True,
               layer_timeout_ms: int = 5000, switches: list | None = None,
-              safety: bool = True) -> tuple[EpisodeResult, dict]:
+              safety: bool = True, lead: int | None = None) -> tuple[EpisodeResult, dict]:
     """One lockstep episode; engines[i] drives robot i (its layer timeout: layer_timeout_ms);
-    `switches` (runtime/switching.py) go into robot 0 as the Zenoh world hands them in; `safety`:
+    `switches` (runtime/switching.py) go into robot 0 as the Zenoh world hands them in, `lead` ticks
+    ahead (default lead_for(N)); `safety`:
     the boards' safety layer (EPISODE flags), on as in `swarmform run`."""
     n = server.n
     if handshake:
@@ -41,7 +42,7 @@ def run_local(server: EpisodeServer, engines: list, handshake: bool = True,
                                       "q": [float(x) for x in points[slots[i]]],
                                       "flags": P.EPISODE_SAFETY if safety else 0}), 0)
     slot_of = np.asarray(slots)
-    sw = Switcher(server, list(switches or []), entry=0)
+    sw = Switcher(server, list(switches or []), entry=0, lead=lead)
     router = TickRouter(server, set(range(n)))
     actions = np.zeros((n, 2))
     log = []

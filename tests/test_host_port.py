@@ -142,3 +142,37 @@ def test_silent_neighbours_are_dropped_at_the_deadline(built):
         assert name == "ACTION" and v["tick"] == 5 and waited >= 0.045
     finally:
         stop_processes(procs)
+
+
+def test_a_shape_command_over_the_serial_link_is_relayed_and_switches_the_board(built):
+    """The console path of formation switching: a SHAPE frame written to a board's serial link (as
+    `swarmform run` hands it to the entry board) is taken; from the next tick the board relays it
+    before its layer-0 message, and from the stated tick its messages carry the new epoch and its
+    slot's point of the new shape."""
+    from swarmform.hil_sim.templates import builtin
+    from swarmform.runtime.switching import shape_frames
+
+    exe, _ = built
+    procs = [_start(exe)]
+    try:
+        link = process_link(procs[0])
+        assert link.frame()[0] == "HELLO"
+        alone = scene(2, team=1)[0]  # no neighbour in range, in a team of 12
+        n = 12
+        ep = {**episode(alone), "team_size": n}
+        link.send("EPISODE", ep)
+        new = builtin("circular", n)
+        for w in shape_frames(new, epoch=1, at=12, tick=0):
+            link.send(w)
+        for tick, epoch in ((10, 0), (11, 0), (12, 1)):
+            link.send("SENSE", sense(alone, tick))
+            out = [link.frame() for _ in range(4)]
+            assert [name for name, _ in out] == ["SHAPE", "NEIGHBOUR_MSG", "NEIGHBOUR_MSG", "ACTION"]
+            relay = out[0][1]
+            assert (relay["tick"], relay["epoch"], relay["at"], relay["team_size"]) == (tick, 1, 12, n)
+            m0 = P.decode_message(0, bytes(out[1][1]["payload"]))
+            assert m0["shape"] == epoch
+        slot = ep["slot"]
+        assert m0["q"] == pytest.approx(new.points[slot].tolist(), abs=1e-6)
+    finally:
+        stop_processes(procs)

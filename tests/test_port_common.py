@@ -1,7 +1,7 @@
 """firmware/ports/common/frame_route.c, what the esp32 and pico ports route through: a board's
-outgoing NEIGHBOUR_MSG frames go to the radio one whole wire frame each, everything else to serial
-byte for byte, each ACTION's (tick, u, w) to the motors; the radio receive queue is FIFO, bounded
-and counts what it drops; only a valid NEIGHBOUR_MSG is taken from the air.  Frames come from
+outgoing NEIGHBOUR_MSG and SHAPE frames go to the radio one whole wire frame each, everything else to
+serial byte for byte, each ACTION's (tick, u, w) to the motors; the radio receive queue is FIFO,
+bounded and counts what it drops; only a valid NEIGHBOUR_MSG or SHAPE is taken from the air.  Frames come from
 runtime/protocol.py's encoder.  The shared port loop with a radio (port_io_t.frame_in, as the
 esp32 port runs it) on the exported n10 policy: heard messages reach the board, its own m0 and m1
 go by air, forged and corrupt radio frames never reach it, and the tick equals the same frames fed
@@ -53,6 +53,8 @@ def msg(layer: int, tick: int = 7, sender: int = 2, hidden: int = 32, q16: bool 
 HELLO = P.encode("HELLO", dict(board_id=5, fw_version=0x100, contract_version=1, model_hash=list(range(8))))
 ACTION = P.encode("ACTION", dict(tick=7, u=0.25, w=-0.5))
 ERROR = P.encode("ERROR", dict(code=4, about=3, detail=0xFFFF, count=1))
+SHAPE = P.encode("SHAPE", dict(tick=7, sender=2, epoch=1, at=20, team_size=10, first=0,
+                               pt=[[0.01, 0.02]] * 10))
 SENSE = P.encode("SENSE", dict(tick=7, vel_body=[0.0, 0.0],
                                nbr=[dict(id=1, rel_pos=[0.3, 0.1], rel_heading=0.2)]))
 
@@ -69,12 +71,12 @@ def route(lib, wire: bytes, radio: bool = True, action: bool = True):
 
 def test_messages_go_to_the_radio_the_rest_to_serial(lib):
     m0, m1 = msg(0), msg(1, q16=True)
-    wire = HELLO + m0 + m1 + ACTION + ERROR
+    wire = HELLO + SHAPE + m0 + m1 + ACTION + ERROR
     serial, air, (n_serial, n_radio, n_action, sent, dropped, tick) = route(lib, wire)
     assert serial == HELLO + ACTION + ERROR  # order kept, byte for byte
-    assert air == m0 + m1 and n_radio == sent == 2 and dropped == 0
-    assert n_serial == 2  # HELLO before the messages, then ACTION + ERROR as one run
-    assert [P.decode(f)[0] for f in air.split(b"\x00")[:-1]] == ["NEIGHBOUR_MSG"] * 2
+    assert air == SHAPE + m0 + m1 and n_radio == sent == 3 and dropped == 0
+    assert n_serial == 2  # HELLO before the broadcasts, then ACTION + ERROR as one run
+    assert [P.decode(f)[0] for f in air.split(b"\x00")[:-1]] == ["SHAPE"] + ["NEIGHBOUR_MSG"] * 2
     assert len(m0) <= P.ESPNOW_MAX  # a hidden-32 layer-0 frame fits one ESP-NOW frame
     assert n_action == 1 and tick == 7
     uw = (ctypes.c_float * 2)()
@@ -126,6 +128,7 @@ def test_only_a_valid_neighbour_message_is_taken_from_the_air(lib):
         return lib.host_radio_check(w, ctypes.c_size_t(len(w)))
 
     assert ok(msg(0)) == 1 and ok(msg(1, q16=True)) == 1 and ok(msg(1)[:-1]) == 1  # delimiter optional
+    assert ok(SHAPE) == 1  # a formation switch's relay
     for w in (SENSE, P.encode("EPISODE", dict(team_size=2, slot=0, z=[0.0] * 4, q=[0.0, 0.5])),
               ACTION, HELLO, b"", b"\x00"):
         assert ok(w) == 0

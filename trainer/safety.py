@@ -8,10 +8,14 @@ otherwise takes the nearest safe one of a fixed set of candidates:
 
   safe    for every sensed neighbour j:  |p_j - s| >= R             when |p_j| >= R,
                                           p_j . s <= 0                 when |p_j| <  R,
-          R = contact distance + L: a neighbour moves at most L too, so two robots that both
-          keep this never come closer than the contact distance, and two already inside R never
-          close in (the dot products of both sides add up).  Turning on the spot (u = 0) is always
-          safe, so a safe candidate always exists.
+          R = contact distance + STEP_SHARE L.  Two robots already inside R never close in (the dot
+          products of both sides add up).  With STEP_SHARE = 1 two robots that both keep this never
+          touch at all (each keeps R from where the other is, and the other moves at most L); with
+          the default 1/2 they touch only when both drive straight at each other at full speed, and
+          a robot may pass through a gap a contact distance + L wide instead of + 2 L.  Measured
+          (README, "Behaviours on the floor"): at 1 no contact, but N = 21 at 20 % loss lost 0.023 of
+          succ@0.25d; at 1/2 coll/N 0.03-0.06 and at most 0.004 lost.  Turning on the spot (u = 0)
+          is always safe, so a safe candidate always exists.
   nearest the candidate (u_k, w_k) of least (u_k - u)^2 + TURN_COST (w_k - w)^2, the first of a tie
           in candidate order: the command's own turn with u in U_GRID, then every turn of W_GRID
           with every u of U_GRID.
@@ -31,10 +35,12 @@ U_GRID = (1.0, 0.75, 0.5, 0.25, 0.0, -0.25, -0.5)  # forward commands a candidat
 W_GRID = (-1.0, -0.75, -0.5, -0.25, 0.0, 0.25, 0.5, 0.75, 1.0)  # turns
 TURN_COST = 0.05  # weight of a change of turn against a change of speed (turning is cheap)
 CHECK_RANGE = 0.060  # neighbours farther than this cannot be reached in one step (> R + 2 L)
+STEP_SHARE = 0.5  # of a step a neighbour is assumed to close in (1: no contact whatever both do)
 
 
 def safe_radius(cfg: WorldConfig = DEFAULT) -> float:
-    return cfg.contact_dist + cfg.step_len
+    """R: the keep-out radius around every sensed neighbour (metres)."""
+    return cfg.contact_dist + STEP_SHARE * cfg.step_len
 
 
 def candidates(action: torch.Tensor) -> torch.Tensor:

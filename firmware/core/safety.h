@@ -8,9 +8,11 @@
  * candidate list:
  *   safe     for every sensed neighbour j nearer than POLICY_SAFETY_CHECK_RANGE:
  *              |p_j - s| >= R  when |p_j| >= R,   p_j . s <= 0  when |p_j| < R,
- *            R = POLICY_SAFETY_RADIUS = contact distance + L.  A neighbour moves at most L as well,
- *            so two boards that both keep this never come closer than the contact distance, and
- *            two already inside R never close in.  Turning on the spot (u = 0) is always safe.
+ *            R = POLICY_SAFETY_RADIUS = contact distance + L / 2 (trainer/safety.py STEP_SHARE).  Two
+ *            boards already inside R never close in; two that both keep this touch only when both
+ *            drive straight at each other at full speed (with R = contact + L they never would, but
+ *            a gap between two robots must then be a contact distance + 2 L wide to pass, and the
+ *            team forms less often).  Turning on the spot (u = 0) is always safe.
  *   nearest  least (u_k - u)^2 + POLICY_SAFETY_TURN_COST (w_k - w)^2, the first of a tie, over the
  *            candidates in order: the command's own turn with every u of the U grid, then every turn
  *            of the W grid with every u of the U grid.
