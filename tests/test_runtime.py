@@ -319,3 +319,25 @@ def test_a_wrong_claim_is_kept_not_corrected(f32):
     ep = rr.episodes[0]
     assert ep["slots_ok"] is False and ep["slot_duplicates"] == 2 and rr.ticks == 5
     assert sorted(ep["slot_mismatch"].values()) == [[0, 1], [0, 2]]  # [claimed, the world's rank]
+
+
+@pytest.mark.parametrize("loss", [0.0, 0.3])
+def test_a_switch_over_zenoh_equals_the_in_process_team(f32, loss):
+    """`swarmform run --switch`: the SHAPE command into board 0, the relays through the world's
+    radio (their own loss draws), and every board switching at the stated tick, the same over Zenoh
+    as in one process (positions bit for bit), and reported alike."""
+    from swarmform.runtime.switching import parse_switch
+
+    start, switches = parse_switch("circular@0,triangular@40", N)
+    spec = RunSpec(n=N, templates=[start], model=f32, status=False, join_timeout_s=HANG_GUARD_S,
+                   switches=switches, horizon=70, radio=RadioConfig(loss=loss))
+    rr = run(spec)
+    ep = rr.episodes[0]
+    (rep,) = ep["switches"]
+    assert rep["boards_switched"] == N and rep["late_max"] == 0 and rep["command_tick"] == 20
+    assert rr.results[0].template.name == "triangular"  # scored on the shape it ended on
+    engines = [open_engine("native", f32, i, spec.layer_timeout_ms) for i in range(N)]
+    ref, st = run_local(EpisodeServer(start, 0, 0, 70, radio=RadioConfig(loss=loss)), engines,
+                        switches=switches)
+    assert np.array_equal(rr.results[0].finals[0], ref.final)
+    assert st["switches"][0]["switched"] == rep["switched"]
