@@ -150,6 +150,8 @@ MSG0_EXTRA: tuple[Field, ...] = (  # after the vector, layer 0 only
     Field("frame", "f", 4, "sender's estimate of the shape's frame in its body frame: origin x, y, "
           "then x-axis cos, sin"),
     Field("prop", "B", doc=f"robot id the sender proposes a slot swap to; {0xFF} (0xFF): none"),
+    Field("blocked", "B", doc="1: the sender's safety layer keeps it from its point (trainer/frame.py): "
+          "a swap with it needs less gain; else 0"),
     Field("shape", "B", doc="epoch of the shape the sender holds (SHAPE): no swap across a switch"),
 )
 NO_PROPOSAL = 0xFF
@@ -440,7 +442,7 @@ def _not_an_action(body: bytes):
 
 # ---- NEIGHBOUR_MSG payloads -----------------------------------------------------------------------
 def encode_message(layer: int, m, *, frac: int | None = None, z=None, v_body=None, slot=None, q=(0.0, 0.0),
-                   frame=(0.0, 0.0, 1.0, 0.0), prop=NO_PROPOSAL, shape=0) -> bytes:
+                   frame=(0.0, 0.0, 1.0, 0.0), prop=NO_PROPOSAL, blocked=0, shape=0) -> bytes:
     """Payload bytes of one layer message: m as float32, or as int16 Q`frac` when frac is given."""
     m = list(m)
     name = f"MSG{layer}"
@@ -458,7 +460,7 @@ def encode_message(layer: int, m, *, frac: int | None = None, z=None, v_body=Non
         out += struct.pack(f"<{len(m)}f", *m)
     if layer == 0:
         out += _pack(name, MSG0_EXTRA, {"z": z, "v_body": v_body, "slot": slot, "q": q, "frame": frame,
-                                         "prop": prop, "shape": shape})
+                                         "prop": prop, "blocked": blocked, "shape": shape})
     return out
 
 

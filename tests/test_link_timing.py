@@ -47,7 +47,7 @@ def test_a_message_takes_the_wire_bytes_the_timing_assumes(layer, elem):
     assert len(payload) == L.message_payload_bytes(layer, h, elem)
     wire = P.encode("NEIGHBOUR_MSG", {"tick": 7, "layer": layer, "sender": 2, "payload": list(payload)})
     assert len(wire) == L.message_wire_bytes(layer, h, elem)  # under 254 bytes COBS adds one byte
-    assert (L.message_wire_bytes(0, 32, 2), L.message_wire_bytes(1, 32, 2)) == (131, 80)
+    assert (L.message_wire_bytes(0, 32, 2), L.message_wire_bytes(1, 32, 2)) == (132, 80)
 
 
 def test_sense_and_action_take_at_most_the_bytes_the_timing_assumes():
@@ -60,14 +60,14 @@ def test_sense_and_action_take_at_most_the_bytes_the_timing_assumes():
 # ---- the links ----------------------------------------------------------------------------------------
 def test_uart0_at_921600_carries_a_layer_of_k_max_messages_in_the_tick():
     """Contract v3's layer-0 message carries the frame (25 bytes more) and protocol v3's the shape
-    epoch (1 more): at 16 neighbours the layer timeout covers layer 0 with 1.41x instead of 1.5x;
-    the tick still fits its 100 ms."""
+    epoch and the blocked flag (2 more): at 16 neighbours the layer timeout covers layer 0 with 1.40x
+    instead of 1.5x; the tick still fits its 100 ms."""
     t = L.timing(L.UART0, 2)
     assert t.k == K_MAX == 16
     wire_ms = K_MAX * L.message_wire_bytes(0) * L.UART_BITS_PER_BYTE / L.UART0_BAUD * 1000
     assert t.layer_ms[0] == pytest.approx(L.UART0.latency_ms + wire_ms)
-    assert 22.7 < wire_ms < 22.8  # 16 x 131 bytes x 10 bits at 921600
-    assert t.timeout_ms >= 1.4 * max(t.layer_ms) and t.margin >= 1.4
+    assert 22.9 < wire_ms < 23.0  # 16 x 132 bytes x 10 bits at 921600
+    assert t.timeout_ms >= 1.39 * max(t.layer_ms) and t.margin >= 1.39
     assert t.sense_ms + 2 * t.timeout_ms + t.compute_ms + t.action_ms == pytest.approx(t.tick_ms)
     assert t.tick_ms <= L.TICK_MS
     # the old 115200: one layer alone takes longer than the tick

@@ -167,7 +167,7 @@ def test_limits_fit_the_contract_and_one_espnow_frame():
     # the whole serial frame of a hidden-32 layer-0 message fits one ESP-NOW frame too
     m0 = P.encode_message(0, [1.5] * 32, z=[0.0] * 4, v_body=[0.0] * 2, slot=3)
     wire = P.encode("NEIGHBOUR_MSG", {"tick": 1, "layer": 0, "sender": 3, "payload": m0})
-    assert len(m0) == 3 + 32 * 4 + 51 and len(wire) <= P.ESPNOW_MAX
+    assert len(m0) == 3 + 32 * 4 + 52 and len(wire) <= P.ESPNOW_MAX
     # a full SHAPE chunk too (formation switching relays it over the radio)
     shape = P.encode("SHAPE", {"tick": 1, "sender": 3, "epoch": 1, "at": 9, "team_size": P.TEAM_MAX,
                                "first": 0, "pt": [[1.5, -1.5]] * P.SHAPE_CHUNK})

@@ -149,3 +149,55 @@ def test_boards_with_the_safety_layer_touch_less_and_still_form(n10_export):
             touched[on] += res.collisions
             assert (st["filtered"] > 0) == on and res.score.match_d < 0.25
     assert touched[True] < touched[False] / 3, touched
+
+
+def test_a_blocked_board_proposes_a_swap_a_free_one_would_not():
+    """trainer/frame.py's blocked rule: a swap that costs a little summed squared distance (gain
+    -0.1 d^2: the neighbour beside the point takes it) is proposed only when the pair involves a
+    blocked board."""
+    from swarmform.hil_sim.templates import builtin
+    from swarmform.hil_sim.world import World
+    from swarmform.trainer.frame import BLOCKED_MARGIN, SWAP_MARGIN, SwarmFrame
+
+    world = World(3)
+    world.reset(builtin("triangular", 3), seed=0, episodes=1)
+    frame = SwarmFrame(world)
+    d = DEFAULT.d
+    # i = 0 sees j = 1 33 mm ahead; i's point is 50 mm away, 40 mm to the left of j; j's where j stands
+    sensed = sensing_of(np.array([[0.0, 0.0], [0.033, 0.0], [0.0, 0.3]]))
+    frame.q[0, frame.slot[0, 0]] = torch.tensor([0.030, 0.040], dtype=torch.float64)
+    q_j = torch.zeros(1, 3, 3, 2, dtype=torch.float64)
+    q_j[0, 0, 1] = torch.tensor([0.033, 0.0])
+    slot_j = frame.slot[:, None, :].expand(1, 3, 3).clone()
+    usable = torch.zeros(1, 3, 3, dtype=torch.bool)
+    usable[0, 0, 1] = True
+    gain = 2 * 0.033 * (0.030 - 0.033)
+    assert BLOCKED_MARGIN * d * d < gain < 0 < SWAP_MARGIN * d * d  # a loss, and a small one
+    for relaxed, want in ((False, -1), (True, 1)):
+        flags = torch.zeros(1, 3, 3, dtype=torch.bool)
+        flags[0, 0, 1] = relaxed
+        frame._propose(sensed, usable, slot_j, q_j, flags)
+        assert int(frame.prop[0, 0]) == want
+
+
+def test_a_board_boxed_in_says_it_is_blocked(lib):
+    """board.c: a board whose safety layer changes its command 5 ticks running, far from its point,
+    sends blocked = 1 in its layer-0 message from the next tick on; without the flag it never does."""
+    from test_board_cache import TIMEOUT, Record
+
+    from swarmform.toolchain.board_lib import CallbackBoard
+
+    ring = [{"id": k + 1, "rel_pos": [0.031 * np.cos(a), 0.031 * np.sin(a)], "rel_heading": 0.0}
+            for k, a in enumerate(np.linspace(0, 2 * np.pi, 6, endpoint=False))]
+    for flags in (0, P.EPISODE_SAFETY):
+        board = CallbackBoard(lib, Record(), 7, TIMEOUT)  # Record's stage c drives on: (0.125, -0.5)
+        board.feed(P.encode("EPISODE", {"team_size": 8, "slot": 0, "z": [0.0] * 4, "q": [0.3, 0.0],
+                                        "flags": flags}), 0)
+        sent = []
+        for t in range(8):
+            out = [P.decode(w) for w in board.feed(P.encode("SENSE", {"tick": t, "vel_body": [0.0, 0.0],
+                                                                      "nbr": ring}), 0)]
+            out += [P.decode(w) for w in board.poll(TIMEOUT) + board.poll(2 * TIMEOUT)]
+            (m0,) = [v for name, v in out if name == "NEIGHBOUR_MSG" and v["layer"] == 0]
+            sent.append(P.decode_message(0, bytes(m0["payload"]))["blocked"])
+        assert sent == ([0] * 5 + [1] * 3 if flags else [0] * 8), sent  # ticks 0-4 changed, so from 5

@@ -301,18 +301,18 @@ def test_a_rollout_switches_shapes_halfway_and_executes_filtered_actions(monkeyp
     cfg = BCConfig(envs=4, horizon=10, random_shapes=0.5, switch=True, safety=True)
     world = World(N)
     switched, filtered = [], []
-    real_switch, real_filter = World.switch_shape, dagger.filter_action
+    real_switch, real_apply = World.switch_shape, dagger.safety.apply
 
     def spy_switch(self, templates):
         switched.append((self.t, [t.name for t in templates]))
         return real_switch(self, templates)
 
-    def spy_filter(action, sensed, wcfg):
+    def spy_apply(w, action):
         filtered.append(action.shape)
-        return real_filter(action, sensed, wcfg)
+        return real_apply(w, action)
 
     monkeypatch.setattr(World, "switch_shape", spy_switch)
-    monkeypatch.setattr(dagger, "filter_action", spy_filter)
+    monkeypatch.setattr(dagger.safety, "apply", spy_apply)
     roll = dagger.collect(Actor(), world, _templates(), cfg, it=0, beta=1.0)
     assert roll["target"].shape[:2] == (10, 4) and len(filtered) == 10
     ((t, names),) = switched

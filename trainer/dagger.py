@@ -29,6 +29,7 @@ from swarmform.hil_sim.progress import progress
 from swarmform.hil_sim.templates import Template, random_shapes
 from swarmform.hil_sim.world import World
 
+from . import safety
 from .actor import Actor
 from .checkpoint import atomic_save, load_model
 from .common import TRAIN_SEED_BASE, RunLog, log_and_keep_best
@@ -36,7 +37,6 @@ from .contract import A_MAX
 from .links import Links, MessageHistory
 from .observe import body_velocity, observe
 from .radio_mix import rollout_noise, sample_radios
-from .safety import filter_action
 from .teacher import teacher_action
 
 
@@ -116,7 +116,7 @@ def collect(actor: Actor, world: World, templates: list[Template], cfg: BCConfig
             rec["m1"].append(links.sent[1])
             hist.push(links, body_velocity(world))
         act = beta * target + (1 - beta) * torch.tanh(mu)
-        world.step(filter_action(act, world.sense(), world.cfg) if cfg.safety else act)
+        world.step(safety.apply(world, act) if cfg.safety else act)
     return {k: torch.stack(v) for k, v in rec.items()}
 
 

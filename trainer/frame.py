@@ -53,6 +53,14 @@ from .contract import A_MAX, K_MAX, keep_nearest
 SWAP_MARGIN = 0.05  # gain (in d^2) a swap must bring: no swapping back and forth over noise
 SWAP_DECIDED = A_MAX + 2  # ticks after the proposals by which the partner has had every usable copy
 SWAP_PENDING_TICKS = 16  # then ticks a swap stays open to a revert (50 % loss misses 16 copies: 2e-5)
+# A board whose safety layer (trainer/safety.py) has changed its command BLOCKED_TICKS ticks running,
+# BLOCKED_FAR or more from its point, is blocked: its point lies behind robots it may not pass.  A swap
+# that involves a blocked board (its own flag, or the flag in its partner's copy) needs only a gain
+# above BLOCKED_MARGIN (in d^2, below zero): handing the point to the neighbour in front of it, which
+# can step in, costs a little in summed squared distance and frees the team.
+BLOCKED_TICKS = 5
+BLOCKED_FAR = 0.5  # in d
+BLOCKED_MARGIN = -0.5  # in d^2
 _L = A_MAX + 2  # sent-message history: ages 0..A_MAX + 1 relative to the current tick
 
 
@@ -99,6 +107,10 @@ class SwarmFrame:
         self.sent_slot = self.slot.expand(_L, -1, -1).clone()
         self.sent_q = self.own_q().expand(_L, -1, -1, -1).clone()  # the point of that slot, then
         self.sent_prop = torch.full((_L, e, n), -1, dtype=torch.long)
+        self.sent_blocked = torch.zeros((_L, e, n), dtype=torch.bool)  # the blocked flag of each message
+        self.far = torch.zeros((e, n), dtype=torch.bool)  # the last tick's target >= BLOCKED_FAR away
+        self.blocked_margin = BLOCKED_MARGIN * world.cfg.d ** 2
+        self.blocked_far = BLOCKED_FAR * world.cfg.d
         # what every robot sensed 0..A_MAX + 1 ticks ago (rel_pos, rel_heading, 1 where kept),
         # and its own motion since: x_now = R(odo_turn[a]) x_then + odo_shift[a]
         self.seen = torch.zeros(_L, e, n, n, 4, dtype=dt)
@@ -128,6 +140,7 @@ class SwarmFrame:
             self.sent_slot = self.sent_slot.roll(1, 0)
             self.sent_q = self.sent_q.roll(1, 0)
             self.sent_prop = self.sent_prop.roll(1, 0)
+            self.sent_blocked = self.sent_blocked.roll(1, 0)
             self.seen = self.seen.roll(1, 0)
         self.t, self.started = world.t, True
         if world.shape_epoch != self.epoch:  # a switch: every slot's point is the new shape's from now
@@ -153,6 +166,11 @@ class SwarmFrame:
         slot_j = self.sent_slot[age, ei, jj]
         prop_j = self.sent_prop[age, ei, jj]
         q_j = self.sent_q[age, ei, jj]  # (E, N, N, 2)
+        # blocked: the safety layer's count of changed commands, kept with the robots' own state
+        # (SafePolicy writes it; none without the layer), and the last tick's distance to the point
+        count = world.robot_state.get("safety_changed")
+        self.blocked = torch.zeros_like(self.far) if count is None else self.far & (count >= BLOCKED_TICKS)
+        relaxed = self.blocked[..., None] | self.sent_blocked[age, ei, jj]
         self._consensus(usable, age, co_j)
         if self.swaps_on:
             # the handshake reads every robot in range whose copy it holds, not only the K_MAX
@@ -161,16 +179,19 @@ class SwarmFrame:
             same = (self.t - age) >= self.switch_t
             self._settle(heard, age, slot_j)
             self._commit(heard & same, age, slot_j, prop_j)
-            self._propose(sensed, usable & same, slot_j, q_j)
+            self._propose(sensed, usable & same, slot_j, q_j, relaxed)
         else:
             self.prop.fill_(-1)
         self.sent_co[0] = torch.cat([self.c, self.o], -1)
         self.sent_slot[0] = self.slot
         self.sent_q[0] = self.own_q()
         self.sent_prop[0] = torch.where(self.pend >= 0, torch.full_like(self.prop, -1), self.prop)
+        self.sent_blocked[0] = self.blocked
         self.in_range_last = sensed.mask
         world.set_slots(self.slot)
-        return self.targets()
+        out = self.targets()
+        self.far = out.norm(dim=-1) >= self.blocked_far
+        return out
 
     def own_q(self) -> torch.Tensor:
         """(E, N, 2) the point of the slot each robot holds, in the shape it holds."""
@@ -259,13 +280,16 @@ class SwarmFrame:
         self.slot = torch.where(go, new, self.slot)
         self.swaps += int(go.sum())
 
-    def _propose(self, sensed, usable, slot_j, q_j) -> None:
-        """The neighbour whose slot would bring both nearest their points, if by the margin
-        (q_j: the point of j's slot, from j's copy)."""
+    def _propose(self, sensed, usable, slot_j, q_j, relaxed) -> None:
+        """The neighbour whose slot would bring both nearest their points, by the most above the
+        margin (q_j: the point of j's slot, from j's copy; relaxed: the pair involves a blocked
+        board, whose margin is BLOCKED_MARGIN)."""
         q_own = self.own_q()
         diff = rotate(self.o[:, :, None, :], q_own[:, :, None, :] - q_j)
         gain = 2.0 * (sensed.rel_pos * diff).sum(-1)
-        gain = torch.where(usable & (slot_j != self.slot[..., None]), gain, torch.full_like(gain, -1.0))
-        best_gain, best = gain.max(-1)
-        ok = (best_gain > self.margin) & (self.pend < 0)
+        margin = torch.where(relaxed, self.blocked_margin, self.margin)
+        above = torch.where(usable & (slot_j != self.slot[..., None]), gain - margin,
+                            torch.full_like(gain, -1.0))
+        best_above, best = above.max(-1)
+        ok = (best_above > 0) & (self.pend < 0)
         self.prop = torch.where(ok, best, torch.full_like(best, -1))

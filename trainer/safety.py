@@ -96,6 +96,17 @@ def filter_action(action: torch.Tensor, sensed: Sensing, cfg: WorldConfig = DEFA
     return out
 
 
+def apply(world, action: torch.Tensor) -> torch.Tensor:
+    """The world's robots' safety layers on (E, N, 2) commands: the filtered ones, and
+    world.robot_state["safety_changed"] counting, per robot, the ticks running its command was
+    changed (what trainer/frame.py's blocked flag reads, as board.c's frame reads its board's)."""
+    out = filter_action(action, world.sense(), world.cfg)
+    changed = (out != action.clamp(-1.0, 1.0)).any(-1)
+    count = world.robot_state.get("safety_changed", torch.zeros(changed.shape, dtype=torch.long))
+    world.robot_state["safety_changed"] = torch.where(changed, count + 1, torch.zeros_like(count))
+    return out
+
+
 class SafePolicy:
     """A policy of the benchmark protocol with the safety layer after it."""
 
@@ -107,4 +118,4 @@ class SafePolicy:
         self.policy.reset(world)
 
     def act(self, world) -> torch.Tensor:
-        return filter_action(self.policy.act(world), world.sense(), world.cfg)
+        return apply(world, self.policy.act(world))

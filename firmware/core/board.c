@@ -85,6 +85,7 @@ static size_t send_msg(board_t *b, int layer, const policy_msg_t *m, uint8_t *ou
     memcpy(msg.v_body, b->vel_body, sizeof msg.v_body);
     msg.slot = b->frame.slot;
     msg.shape = b->frame.epoch;
+    msg.blocked = b->frame.blocked;
     memcpy(msg.q, b->frame.q, sizeof msg.q);
     frame_message(&b->frame, msg.frame, &msg.prop);
     f.type = PROTO_T_NEIGHBOUR_MSG;
@@ -190,6 +191,7 @@ static void store(board_t *b, board_entry_t *e, const proto_nbr_msg_t *m, const 
         e->fc[0].slot = msg->slot;
         e->fc[0].prop = msg->prop;
         e->fc[0].shape = msg->shape;
+        e->fc[0].blocked = msg->blocked;
         memcpy(e->fc[0].q, msg->q, sizeof e->fc[0].q);
         memcpy(e->fc[0].frame, msg->frame, sizeof e->fc[0].frame);
     }
@@ -283,7 +285,9 @@ static size_t finish_m1(board_t *b, uint8_t *out, size_t cap)
     policy_action_out(act, b->prev_action);
     if (b->episode.flags & PROTO_EPISODE_SAFETY) { /* the motors get the filtered command, and so does
                                                   * next tick's odometry and prev_action feature */
-        b->filtered += (uint32_t)safety_filter(b->nbr, b->n_nbr, b->prev_action);
+        const int changed = safety_filter(b->nbr, b->n_nbr, b->prev_action);
+        b->filtered += (uint32_t)changed;
+        b->frame.changed = (uint8_t)(changed ? (b->frame.changed < 255u ? b->frame.changed + 1u : 255u) : 0u);
     }
     memset(&f, 0, sizeof f);
     f.type = PROTO_T_ACTION;

@@ -186,7 +186,7 @@ static void commit(frame_t *f, const frame_copy_t *copies, const uint8_t *heard,
 static void propose(frame_t *f, const obs_nbr_t *nbr, const uint8_t *keep, const frame_copy_t *copies,
                     const uint8_t *usable, const int *order, int k)
 {
-    float best = -1.0f;
+    float best = -1.0f; /* the largest gain above its pair's margin */
     uint8_t who = FRAME_NONE;
     int row;
     f->prop = FRAME_NONE;
@@ -204,12 +204,13 @@ static void propose(frame_t *f, const obs_nbr_t *nbr, const uint8_t *keep, const
         dq[1] = f->q[1] - cp->q[1];
         rot(f->o, dq, d);
         gain = 2.0f * (nbr[r].rel_pos[0] * d[0] + nbr[r].rel_pos[1] * d[1]);
+        gain -= (f->blocked || cp->blocked) ? POLICY_SWAP_BLOCKED_MARGIN : POLICY_SWAP_MARGIN;
         if (gain > best) {
             best = gain;
             who = cp->id;
         }
     }
-    if (best > POLICY_SWAP_MARGIN) {
+    if (best > 0.0f) {
         f->prop = who;
     }
 }
@@ -260,6 +261,7 @@ void frame_tick(frame_t *f, uint32_t t, const float vel_body[2], const float pre
             }
         }
     }
+    f->blocked = (uint8_t)(f->far && f->changed >= POLICY_SWAP_BLOCKED_TICKS);
     consensus(f, copies, usable, order, k);
     settle(f, t, copies, heard, n_copies);
     commit(f, copies, heard, n_copies);
@@ -269,6 +271,8 @@ void frame_tick(frame_t *f, uint32_t t, const float vel_body[2], const float pre
     rot(f->o, f->q, target);
     target[0] += f->c[0];
     target[1] += f->c[1];
+    f->far = (uint8_t)(target[0] * target[0] + target[1] * target[1] >=
+                       POLICY_SWAP_BLOCKED_FAR * POLICY_SWAP_BLOCKED_FAR);
 }
 
 void frame_switch(frame_t *f, uint8_t epoch, const float (*pt)[2])

@@ -15,7 +15,11 @@
  *      their points (gain 2 p_j . R(o)(q_i - q_j) > POLICY_SWAP_MARGIN);
  *   4. target = c + R(o) q: own slot's point in the body frame, the policy's target feature.
  * Trades (commit, propose) read only copies of the shape this board holds (their `shape` epoch is
- * its own): across a formation switch a copy's point is the old shape's.
+ * its own): across a formation switch a copy's point is the old shape's.  A blocked board (its
+ * safety layer changed its command POLICY_SWAP_BLOCKED_TICKS ticks running while its point is
+ * POLICY_SWAP_BLOCKED_FAR or farther: robots it may not pass stand between) says so in its message,
+ * and a proposal to or from it needs only a gain above POLICY_SWAP_BLOCKED_MARGIN (below zero): the
+ * neighbour in front takes the point, the blocked board the neighbour's.
  * Only own odometry, sensing and what neighbours sent are used.  Copies count from 1 to
  * POLICY_A_MAX + 1 ticks old (the newest held before this tick's exchange); a board keeps its own
  * past FRAME_HIST ticks (the kept neighbours' poses, its motion since, what it sent) to pair them:
@@ -62,6 +66,9 @@ typedef struct {
     uint8_t confirmed;
     uint8_t started;
     uint8_t epoch;    /* the shape held (shape.h): 0 the EPISODE's, one more per switch */
+    uint8_t changed;  /* in: ticks running the safety layer changed this board's command (board.c) */
+    uint8_t far;      /* the last tick's target was POLICY_SWAP_BLOCKED_FAR or farther */
+    uint8_t blocked;  /* this tick: changed >= POLICY_SWAP_BLOCKED_TICKS and far (sent in layer 0) */
     frame_past_t past[FRAME_HIST]; /* [0]: this tick */
 } frame_t;
 
@@ -71,7 +78,8 @@ typedef struct {
     float q[2];
     float frame[4]; /* c x, y, o cos, sin in the sender's body frame */
     uint8_t id, slot, prop;
-    uint8_t shape; /* the epoch of the shape the sender held */
+    uint8_t shape;   /* the epoch of the shape the sender held */
+    uint8_t blocked; /* the sender was blocked when it sent it */
 } frame_copy_t;
 
 void frame_init(frame_t *f, uint8_t id, const float q[2]);

@@ -533,6 +533,7 @@ size_t proto_msg_encode(int layer, const proto_msg_t *msg, uint8_t *out, size_t 
             put_f32(x + PROTO_MSG0_FRAME_OFF + 4 * k, msg->frame[k]);
         }
         x[PROTO_MSG0_PROP_OFF] = msg->prop;
+        x[PROTO_MSG0_BLOCKED_OFF] = msg->blocked;
         x[PROTO_MSG0_SHAPE_OFF] = msg->shape;
     }
     fail(st, PROTO_E_OK, MSG_FRAME, PROTO_NO_FIELD);
@@ -584,6 +585,7 @@ int proto_msg_decode(int layer, const uint8_t *payload, size_t len, proto_msg_t 
             msg->frame[k] = get_f32(x + PROTO_MSG0_FRAME_OFF + 4 * k);
         }
         msg->prop = x[PROTO_MSG0_PROP_OFF];
+        msg->blocked = x[PROTO_MSG0_BLOCKED_OFF];
         msg->shape = x[PROTO_MSG0_SHAPE_OFF];
     }
     return fail(st, PROTO_E_OK, MSG_FRAME, PROTO_NO_FIELD);

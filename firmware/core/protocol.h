@@ -123,7 +123,7 @@ const char *proto_frame_name(int type);
 const char *proto_field_name(int type, int field);
 
 /* A NEIGHBOUR_MSG payload.  m holds floats (PROTO_MSG_ENC_F32) or int16 (PROTO_MSG_ENC_Q16, x =
- * q / 2^frac); z, v_body, slot, q, frame, prop and shape only on layer 0. */
+ * q / 2^frac); z, v_body, slot, q, frame, prop, blocked and shape only on layer 0. */
 typedef struct {
     uint8_t encoding;
     uint8_t frac;
@@ -138,6 +138,7 @@ typedef struct {
     float q[2];       /* that slot's point, metres */
     float frame[4];   /* the sender's frame estimate: origin x, y, x-axis cos, sin (its body frame) */
     uint8_t prop;     /* robot id it proposes a swap to, PROTO_NO_PROPOSAL: none */
+    uint8_t blocked;  /* 1: the sender's safety layer keeps it from its point (frame.h) */
     uint8_t shape;    /* epoch of the shape the sender holds: no swap is judged across a switch */
 } proto_msg_t;
 #define PROTO_NO_PROPOSAL 0xFFu

@@ -172,7 +172,7 @@
 #define PROTO_MSG_FRAC_F 1
 #define PROTO_MSG_COUNT_OFF 2  /* Bx1: message length (hidden size), <= 44 */
 #define PROTO_MSG_COUNT_F 2
-#define PROTO_MSG0_EXTRA_LEN 51
+#define PROTO_MSG0_EXTRA_LEN 52
 #define PROTO_MSG0_Z_OFF 0  /* fx4: sender's latent code */
 #define PROTO_MSG0_Z_F 0
 #define PROTO_MSG0_V_BODY_OFF 16  /* fx2: sender's velocity in its body frame, m/s */
@@ -185,7 +185,9 @@
 #define PROTO_MSG0_FRAME_F 4
 #define PROTO_MSG0_PROP_OFF 49  /* Bx1: robot id the sender proposes a slot swap to; 255 (0xFF): none */
 #define PROTO_MSG0_PROP_F 5
-#define PROTO_MSG0_SHAPE_OFF 50  /* Bx1: epoch of the shape the sender holds (SHAPE): no swap across a switch */
-#define PROTO_MSG0_SHAPE_F 6
+#define PROTO_MSG0_BLOCKED_OFF 50  /* Bx1: 1: the sender's safety layer keeps it from its point (trainer/frame.py): a swap with it needs less gain; else 0 */
+#define PROTO_MSG0_BLOCKED_F 6
+#define PROTO_MSG0_SHAPE_OFF 51  /* Bx1: epoch of the shape the sender holds (SHAPE): no swap across a switch */
+#define PROTO_MSG0_SHAPE_F 7
 
 #endif /* PROTOCOL_DEFS_H */

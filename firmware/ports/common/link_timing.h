@@ -17,28 +17,28 @@
 #define LINK_RX_BUFFER_BYTES_E2 4096u /* a tick's host-link input at most (Q16 messages), a power of two */
 #define LINK_RX_BUFFER_BYTES_E4 8192u /* a tick's host-link input at most (f32 messages), a power of two */
 
-/* UART0, 921600 8N1, Q16 messages: layer 0 27.74 ms, layer 1 18.89 ms; tick 98.0 ms; margin 1.41 */
-#define LINK_UART0_LAYER_US_E2 27743u /* layer 0 on the link */
+/* UART0, 921600 8N1, Q16 messages: layer 0 27.92 ms, layer 1 18.89 ms; tick 98.0 ms; margin 1.40 */
+#define LINK_UART0_LAYER_US_E2 27917u /* layer 0 on the link */
 #define LINK_UART0_LAYER_TIMEOUT_MS_E2 39u
 #define LINK_UART0_TICK_FITS_E2 0 /* does not fit at the margin: the timeout is cut to what fits */
-/* UART0, 921600 8N1, f32 messages: layer 0 38.85 ms, layer 1 30.00 ms; tick 98.0 ms; margin 1.00 */
-#define LINK_UART0_LAYER_US_E4 38854u /* layer 0 on the link */
+/* UART0, 921600 8N1, f32 messages: layer 0 39.03 ms, layer 1 30.00 ms; tick 98.0 ms; margin 1.00 */
+#define LINK_UART0_LAYER_US_E4 39028u /* layer 0 on the link */
 #define LINK_UART0_LAYER_TIMEOUT_MS_E4 39u
 #define LINK_UART0_TICK_FITS_E4 0 /* does not fit at the margin: the timeout is cut to what fits */
-/* USB CDC, full speed, Q16 messages: layer 0 9.09 ms, layer 1 7.50 ms; tick 44.0 ms; margin 1.54 */
-#define LINK_USB_CDC_LAYER_US_E2 9094u /* layer 0 on the link */
+/* USB CDC, full speed, Q16 messages: layer 0 9.12 ms, layer 1 7.50 ms; tick 44.0 ms; margin 1.53 */
+#define LINK_USB_CDC_LAYER_US_E2 9125u /* layer 0 on the link */
 #define LINK_USB_CDC_LAYER_TIMEOUT_MS_E2 14u
 #define LINK_USB_CDC_TICK_FITS_E2 1 /* two layers at the margin + compute fit the tick */
-/* USB CDC, full speed, f32 messages: layer 0 11.09 ms, layer 1 9.50 ms; tick 50.0 ms; margin 1.53 */
-#define LINK_USB_CDC_LAYER_US_E4 11094u /* layer 0 on the link */
+/* USB CDC, full speed, f32 messages: layer 0 11.12 ms, layer 1 9.50 ms; tick 50.0 ms; margin 1.53 */
+#define LINK_USB_CDC_LAYER_US_E4 11125u /* layer 0 on the link */
 #define LINK_USB_CDC_LAYER_TIMEOUT_MS_E4 17u
 #define LINK_USB_CDC_TICK_FITS_E4 1 /* two layers at the margin + compute fit the tick */
-/* ESP-NOW broadcast, 1 Mbit/s, Q16 messages: layer 0 34.05 ms, layer 1 27.11 ms; tick 98.0 ms; margin 1.15 */
-#define LINK_ESPNOW_LAYER_US_E2 34048u /* layer 0 on the link */
+/* ESP-NOW broadcast, 1 Mbit/s, Q16 messages: layer 0 34.18 ms, layer 1 27.11 ms; tick 98.0 ms; margin 1.14 */
+#define LINK_ESPNOW_LAYER_US_E2 34184u /* layer 0 on the link */
 #define LINK_ESPNOW_LAYER_TIMEOUT_MS_E2 39u
 #define LINK_ESPNOW_TICK_FITS_E2 0 /* does not fit at the margin: the timeout is cut to what fits */
-/* ESP-NOW broadcast, 1 Mbit/s, f32 messages: layer 0 42.75 ms, layer 1 35.82 ms; tick 98.0 ms; margin 0.91 */
-#define LINK_ESPNOW_LAYER_US_E4 42752u /* layer 0 on the link */
+/* ESP-NOW broadcast, 1 Mbit/s, f32 messages: layer 0 42.89 ms, layer 1 35.82 ms; tick 98.0 ms; margin 0.91 */
+#define LINK_ESPNOW_LAYER_US_E4 42888u /* layer 0 on the link */
 #define LINK_ESPNOW_LAYER_TIMEOUT_MS_E4 39u
 #define LINK_ESPNOW_TICK_FITS_E4 0 /* does not fit at the margin: the timeout is cut to what fits */
 
