@@ -10,6 +10,6 @@ __flash = 0x20400000;
 __flash_size = 0x00C00000; /* to the end of the HiFive1's 16 MB part */
 __ram = 0x80000000;
 __ram_size = 0x4000;
-__stack_size = DEFINED(__stack_size) ? __stack_size : 0x15C0; /* 5.4 KB: the int8 board measured 5,032 B deep (tests/test_rv32_port.py, protocol v3), leaving the rest of the 16 KB to .bss */
+__stack_size = DEFINED(__stack_size) ? __stack_size : 0x15C0; /* 5.4 KB: the int8 board measured 5,096 B deep (tests/test_rv32_port.py, protocol v3), leaving the rest of the 16 KB to .bss */
 
 INCLUDE picolibc.ld
