@@ -3,7 +3,7 @@ form the first for the benchmark horizon, switch every board to the second, and 
 from the command to succ@0.25d on it.
 
     python bench/switch.py --model models/n10.pt [--n 10] [--shapes all] [--seeds 1] [--episodes 64]
-        [--after 300] [--threads 1]
+        [--after 300] [--threads 1] [--safety off|on]
 
 Prints one row per pair and the pairs' minimum of "within" (the issue's bar: >= 0.95 in 300 steps).
 """
@@ -22,6 +22,7 @@ from swarmform.hil_sim.switching import format_switches, run_switch
 from swarmform.hil_sim.templates import resolve
 from swarmform.trainer.checkpoint import load_model
 from swarmform.trainer.policy import ActorPolicy
+from swarmform.trainer.safety import SafePolicy
 
 
 def main(argv=None) -> int:
@@ -33,6 +34,8 @@ def main(argv=None) -> int:
     ap.add_argument("--episodes", type=int, default=64, help="episodes per seed")
     ap.add_argument("--after", type=int, default=300, help="steps run after the command")
     ap.add_argument("--threads", type=int, default=1, help="torch threads")
+    ap.add_argument("--safety", default="off", choices=["on", "off"],
+                    help="on: the boards' safety layer after the policy (trainer/safety.py)")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     actor, meta = load_model(args.model)
@@ -42,7 +45,8 @@ def main(argv=None) -> int:
     t0, cpu0 = time.perf_counter(), time.process_time()
     results = []
     for a, b in itertools.permutations(shapes, 2):
-        results.append(run_switch(ActorPolicy(actor), a, b, spec, after=args.after))
+        policy = SafePolicy(ActorPolicy(actor)) if args.safety == "on" else ActorPolicy(actor)
+        results.append(run_switch(policy, a, b, spec, after=args.after))
         print(f"  {a.label} -> {b.label}: within {results[-1].within:.3f}", file=sys.stderr, flush=True)
     print(format_switches(n, results, spec, args.after))
     print(f"min within over pairs: {min(r.within for r in results):.3f}; "
