@@ -28,8 +28,8 @@ def run_local(server: EpisodeServer, engines: list, handshake: bool = True,
               safety: bool = True, lead: int | None = None) -> tuple[EpisodeResult, dict]:
     """One lockstep episode; engines[i] drives robot i (its layer timeout: layer_timeout_ms);
     `switches` (runtime/switching.py) go into robot 0 as the Zenoh world hands them in, `lead` ticks
-    ahead (default lead_for(N)); `safety`:
-    the boards' safety layer (EPISODE flags), on as in `swarmform run`."""
+    ahead (default lead_for(N)); `safety`: the boards' safety layer (EPISODE flags), on as in
+    `swarmform run`."""
     n = server.n
     if handshake:
         nbrs = [server.start_neighbours(i) for i in range(n)]
@@ -80,7 +80,7 @@ def run_local(server: EpisodeServer, engines: list, handshake: bool = True,
             while work:
                 i, w = work.popleft()
                 layer = router.broadcast(i, w)
-                if layer == 0 and sw.active and sw.watching(tick):
+                if layer == 0 and sw.watching(tick):
                     sw.heard(i, tick, w)
                 for j in (router.receivers(layer, i).tolist() if layer >= 0 else ()):
                     take(j, engines[j].feed(w, clock[j]))

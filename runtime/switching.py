@@ -92,15 +92,15 @@ def shape_frames(template: Template, epoch: int, at: int, tick: int) -> list[byt
 
 
 def message_epoch(wire: bytes) -> int | None:
-    """The shape epoch a layer-0 NEIGHBOUR_MSG carries (its payload's last byte), None for another
-    frame or one that does not decode."""
+    """The shape epoch a layer-0 NEIGHBOUR_MSG carries (its `shape` field), None for another frame
+    or one that does not decode."""
     try:
         name, v = P.decode(wire)
+        if name != "NEIGHBOUR_MSG" or v["layer"] != 0:
+            return None
+        return P.decode_message(0, bytes(v["payload"]))["shape"]
     except P.ProtocolError:
         return None
-    if name != "NEIGHBOUR_MSG" or v["layer"] != 0 or not v["payload"]:
-        return None
-    return v["payload"][-1]
 
 
 @dataclass
@@ -141,7 +141,7 @@ class Switcher:
 
     def watching(self, tick: int) -> bool:
         """Whether the world reads the boards' epochs at `tick` (around a switch only: it costs a decode
-        per layer-0 message)."""
+        per layer-0 message); never in an episode without switches."""
         return any(r["command_tick"] <= tick <= r["at"] + WATCH_TICKS for r in self.reports)
 
     def heard(self, i: int, tick: int, wire: bytes) -> None:

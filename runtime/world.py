@@ -226,11 +226,14 @@ class TickRouter:
         self.delivered += int(t["n_now"][layer, sender])
         if t["any_late"] and t["late"][layer, sender].any():
             later = np.flatnonzero(t["late"][layer, sender])
-            delays = t["delay"][layer, sender, later]
-            for d in np.unique(delays).tolist():  # due at the start of tick + d; used while <= A_MAX old
-                self.pending[tick + d].append((later[delays == d], wire))
-            self.late += len(later)
+            self._later(later, t["delay"][layer, sender, later], wire)
         return layer
+
+    def _later(self, later: np.ndarray, delays: np.ndarray, wire: bytes) -> None:
+        """Receivers the radio delays: each due at the start of tick + delay (used while <= A_MAX old)."""
+        for d in np.unique(delays).tolist():
+            self.pending[self.tick + d].append((later[delays == d], wire))
+        self.late += len(later)
 
     def _shape(self, sender: int, wire: bytes) -> int:
         """A SHAPE relay (a few per tick, around a switch only): routed on its own from the radio's
@@ -240,9 +243,7 @@ class TickRouter:
             self._shape_now[sender] = now
             self.lost += lost
             self.delivered += len(now)
-            for d in np.unique(delays).tolist():
-                self.pending[self.tick + d].append((later[delays == d], wire))
-            self.late += len(later)
+            self._later(later, delays, wire)
         return P.SHAPE_LAYER
 
     def receivers(self, layer: int, sender: int) -> np.ndarray:
@@ -252,11 +253,8 @@ class TickRouter:
         return np.flatnonzero(self._table()["now"][layer, sender])
 
     def by_group(self, layer: int, sender: int) -> list[tuple[int, int, bytes]]:
-        """`receivers` split by group: (group, count, receivers as u16 little-endian), groups ascending."""
-        if layer == P.SHAPE_LAYER:
-            js = self.receivers(layer, sender)
-            g = self.groups[js]
-            return [(int(k), int((g == k).sum()), js[g == k].astype("<u2").tobytes()) for k in np.unique(g)]
+        """`receivers` of layer 0 or 1 split by group: (group, count, receivers as u16 little-endian),
+        groups ascending."""
         t = self._table()
         if "starts" not in t:
             order = np.argsort(self.groups, kind="stable")  # receivers of a row come out by group
@@ -678,7 +676,7 @@ class WorldPeer:
                     except P.ProtocolError:
                         stats["errors"] += 1
                         continue
-                    if self._sw.active and self._sw.watching(router.server.tick):
+                    if self._sw.watching(router.server.tick):
                         self._sw.heard(i, router.server.tick, payload)  # a board's epoch, at world time
                 elif kind == "out":
                     try:
@@ -773,8 +771,11 @@ class WorldPeer:
             except P.ProtocolError:
                 stats["errors"] += 1
                 return
-            if layer == 0 and self._sw.active and self._sw.watching(tick):
+            if layer == 0 and self._sw.watching(tick):
                 self._sw.heard(i, tick, payload)
+            if layer == P.SHAPE_LAYER:  # a few a tick, around a switch: no per-tick table of their own
+                self._deliver(router.receivers(layer, i), payload)
+                return
             for g, k, receivers in (router.by_group(layer, i) if layer >= 0 else ()):
                 self._down[self._hosts[g]].add(H.RX, k, receivers + payload)  # hostlink's RX record
         elif kind == "out":

@@ -133,7 +133,7 @@ def test_a_board_with_the_flag_sends_the_filtered_action(lib):
 
 def test_boards_with_the_safety_layer_touch_less_and_still_form(n10_export):
     """Ten native boards, lockstep, circular episodes of 150 ticks: the layer filters, the team
-    touches less than without it (the full benchmark: README, "Behaviours on the floor"), and it
+    touches less than without it (the full benchmark: README, "On the floor"), and it
     still forms the shape."""
     from swarmform.hil_sim.server import EpisodeServer
     from swarmform.hil_sim.templates import builtin

@@ -21,7 +21,7 @@ SIFIVE = PORTS / "sifive"
 # the FE310's 16 KB DTIM holds a message cache of K_MAX + 1 senders, not the default K_MAX + 4 (a real
 # ESP32-C3 has 400 KB and the default); teams up to 18 still never evict (firmware/core/board.h).
 # Likewise it holds an incoming shape of 8 points (64 B; firmware/core/shape.h), not 254: formation
-# switching on this image takes teams of up to 8 (the DTIM is full to the last 100 bytes).
+# switching on this image takes teams of up to 8 (the DTIM is full: 24 B to spare).
 SIFIVE_FLAGS = [*TARGETS["esp32c3"].flags, "-ffunction-sections", "-fdata-sections", *STRICT,
                 "-DBOARD_CACHE=17", "-DSHAPE_MAX=8"]
 SIFIVE_LINK = ("--crt0=minimal", f"-T{SIFIVE / 'sifive_e.ld'}", "-Wl,--gc-sections", "-lm")

@@ -13,7 +13,7 @@ otherwise takes the nearest safe one of a fixed set of candidates:
           touch at all (each keeps R from where the other is, and the other moves at most L); with
           the default 1/2 they touch only when both drive straight at each other at full speed, and
           a robot may pass through a gap a contact distance + L wide instead of + 2 L.  Measured
-          (README, "Behaviours on the floor"): at 1 no contact, but N = 21 at 20 % loss lost 0.023 of
+          (README, "On the floor"): at 1 no contact, but N = 21 at 20 % loss lost 0.023 of
           succ@0.25d; at 1/2 coll/N 0.03-0.06 and at most 0.004 lost.  Turning on the spot (u = 0)
           is always safe, so a safe candidate always exists.
   nearest the candidate (u_k, w_k) of least (u_k - u)^2 + TURN_COST (w_k - w)^2, the first of a tie
@@ -29,6 +29,7 @@ from __future__ import annotations
 import torch
 
 from swarmform.hil_sim.config import DEFAULT, WorldConfig
+from swarmform.hil_sim.physics import unicycle
 from swarmform.hil_sim.sensing import Sensing
 
 U_GRID = (1.0, 0.75, 0.5, 0.25, 0.0, -0.25, -0.5)  # forward commands a candidate may take
@@ -44,13 +45,14 @@ def safe_radius(cfg: WorldConfig = DEFAULT) -> float:
 
 
 def candidates(action: torch.Tensor) -> torch.Tensor:
-    """(..., C, 2) the candidates for each (..., 2) command: the command itself first."""
-    u, w = action[..., 0:1], action[..., 1:2]
+    """(..., C, 2) the candidates for each (..., 2) command, in order: its own turn at every u of
+    U_GRID, then every turn of W_GRID at every u."""
+    w = action[..., 1:2]
     ug = torch.tensor(U_GRID, dtype=action.dtype)
     wg = torch.tensor(W_GRID, dtype=action.dtype)
-    own_w = torch.stack([ug.expand(*u.shape[:-1], -1), w.expand(*w.shape[:-1], len(U_GRID))], -1)
+    own_w = torch.stack([ug.expand(*w.shape[:-1], -1), w.expand(*w.shape[:-1], len(U_GRID))], -1)
     grid = torch.stack(torch.meshgrid(wg, ug, indexing="ij"), -1).reshape(-1, 2).flip(-1)  # (u, w) rows
-    return torch.cat([action[..., None, :], own_w, grid.expand(*action.shape[:-1], -1, -1)], -2)
+    return torch.cat([own_w, grid.expand(*action.shape[:-1], -1, -1)], -2)
 
 
 NEAR_MAX = 12  # neighbours that fit inside CHECK_RANGE of a robot without touching (two hex rings)
@@ -67,9 +69,8 @@ def _safe(s: torch.Tensor, p: torch.Tensor, valid: torch.Tensor, r: float) -> to
 
 
 def _displacement(a: torch.Tensor, cfg: WorldConfig) -> torch.Tensor:
-    turn = a[..., 1] * cfg.dtheta_max
-    step = a[..., 0] * cfg.step_len
-    return torch.stack([step * torch.cos(turn), step * torch.sin(turn)], -1)
+    """The body-frame step of commands a: the world's unicycle from the origin, heading 0."""
+    return unicycle(torch.zeros_like(a), torch.zeros_like(a[..., 0]), a, cfg)[0]
 
 
 def filter_action(action: torch.Tensor, sensed: Sensing, cfg: WorldConfig = DEFAULT) -> torch.Tensor:

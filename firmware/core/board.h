@@ -52,10 +52,10 @@
  *
  * RAM, measured for the RP2040 (n10 int8 export, K_MAX 16, hidden 32; arm-none-eabi-gcc
  * -mcpu=cortex-m0plus -mthumb -O2, a probe file of `char x[sizeof(board_t)]` arrays read with
- * arm-none-eabi-nm -S; firmware/README.md has the command): sizeof(board_t) = 13,060 B under
+ * arm-none-eabi-nm -S; firmware/README.md has the command): sizeof(board_t) = 13,056 B under
  * contract v3 and protocol v3, of which the cache is 4,960 B (BOARD_CACHE 20 x 248 B an entry, the
  * frame's copies of the last two layer-0 messages included), the frame 1,196 B (frame.h) and the
- * incoming shape 2,056 B (shape.h; 12,052 B in all with -DSHAPE_MAX=128); before formation
+ * incoming shape 2,052 B (shape.h; 12,048 B in all with -DSHAPE_MAX=128); before formation
  * switching and the safety layer it was 10,828 B, and contract v2's 11,080 B (45 node features).
  */
 #ifndef BOARD_H

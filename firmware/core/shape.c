@@ -52,7 +52,6 @@ int shape_due(const shape_t *s, uint32_t t)
 void shape_switched(shape_t *s, uint32_t t)
 {
     s->epoch = s->incoming;
-    s->switched_at = t;
     s->relay_until = t + SHAPE_RELAY_TICKS;
 }
 

@@ -19,7 +19,7 @@
  *
  * What a board holds: the incoming shape's points, 8 B each, never the N x N distance matrix
  * (64 KB of float at N = 128).  sizeof(shape_t) on the RP2040 (arm-none-eabi-gcc -mcpu=cortex-m0plus
- * -O2, the probe of board.h): 2,056 B at the default SHAPE_MAX = PROTO_TEAM_MAX (254), 1,048 B
+ * -O2, the probe of board.h): 2,052 B at the default SHAPE_MAX = PROTO_TEAM_MAX (254), 1,044 B
  * with -DSHAPE_MAX=128; the FE310 image (16 KB of RAM, full) builds -DSHAPE_MAX=8.  At the switch, the frame (frame.h) takes the point of the slot it
  * holds (and of the one a pending swap would revert to); afterwards it learns the points of slots it
  * trades into from the partner's message, as before.
@@ -42,7 +42,6 @@ typedef struct {
     uint32_t at;            /* its switch label */
     uint32_t relay_until;   /* relaying ends at this label (after the switch) */
     uint32_t have;          /* its chunks held: bit c = slots c * PROTO_SHAPE_CHUNK.. */
-    uint32_t switched_at;   /* the label this board switched at (the last switch) */
     uint8_t n;              /* team size */
     uint8_t epoch;          /* the shape in use */
     uint8_t incoming;       /* the newest epoch heard (== epoch: none incoming) */
