@@ -124,6 +124,7 @@ class BoardPeer:
         self.waiting: tuple[int, int] | None = None  # (tick, layer) the engine waits for
         self.episode: dict | None = None
         self.flood: S.SlotFlood | None = None
+        self.claim: tuple[int, bool] | None = None  # (slot, final) last announced this episode
         self.flood_t = 0.0
         self.mode = "lockstep"
         self.frames_in = self.frames_out = self.abandoned = 0
@@ -178,6 +179,8 @@ class BoardPeer:
     # ---- events ---------------------------------------------------------------------------------
     def handle(self, kind: str, payload: bytes) -> None:
         self.frames_in += 1
+        if kind == "sense":
+            self.flood = None  # the episode runs: the claim stands as it is (its robot is named by it)
         if kind == "sense" and self.mode == "free":
             self.sensed = payload  # read at this board's next tick
         elif kind == "sense":
@@ -236,7 +239,7 @@ class BoardPeer:
             if "slot" in msg:  # the world's direct assignment
                 self._begin(int(msg["slot"]), rounds=0)
             else:
-                self.flood = S.SlotFlood(self.i, msg["z"][0], msg["n"], msg["neighbours"])
+                self.flood, self.claim = S.SlotFlood(self.i, msg["z"][0], msg["n"], msg["neighbours"]), None
                 self._flood_send()
         elif t == "end":
             self.episode, self.flood, self.waiting = None, None, None
@@ -262,9 +265,11 @@ class BoardPeer:
         n = self._ignored()
         return None if n is None else n - self.ignored_before
 
-    def _begin(self, slot: int, rounds: int) -> None:
+    def _begin(self, slot: int, rounds: int, final: bool = True) -> None:
         """The slot this board starts with (its id in every frame): EPISODE to the engine, and the
-        claim to the world, which records it and names the robot by it (no one corrects it)."""
+        claim to the world, which records it and names the robot by it (no one corrects it).  A
+        provisional claim (the flood still short of codes) is announced the same way, and again
+        with a new EPISODE each time it is revised, until the first SENSE."""
         e = self.episode
         q = [float(x) for x in np.asarray(e["points"], dtype=np.float64)[slot]]
         flags = P.EPISODE_SAFETY if e.get("safety") else 0
@@ -273,15 +278,23 @@ class BoardPeer:
         if self.clock is not None and self.clock.start is None:  # free-running: the crystal starts
             self.clock.begin(time.monotonic(), self.rate)
         self._status.put(json.dumps({"type": "slot", "episode": e["episode"], "slot": slot,
-                                     "rounds": rounds}).encode())
+                                     "rounds": rounds, "final": final}).encode())
 
     # ---- the slot handshake ---------------------------------------------------------------------
     def _flood_send(self) -> None:
         f = self.flood
         self._flood_tx.put(f.outgoing())
         self.flood_t = time.monotonic()
-        if f.finished:
-            self._begin(f.slot, rounds=f.round + 1)
+        self._claim_news()
+
+    def _claim_news(self) -> None:
+        """Announce a claim the flood made or changed: the first (final or provisional), a revision
+        of a provisional one, and its turning final."""
+        f = self.flood
+        news = f.claimed and (self.claim is None or f.take_revision() or (f.finished and not self.claim[1]))
+        if news:
+            self.claim = (f.slot, f.finished)
+            self._begin(f.slot, rounds=f.round + 1, final=f.finished)
 
     def _on_flood(self, payload: bytes) -> None:
         f = self.flood
@@ -293,22 +306,31 @@ class BoardPeer:
             return
         if reply is not None:
             self._flood_tx.put(reply)
+        elif f.provisional and f.complete:  # the codes it lacked came: its claim is final now
+            self._flood_send()
+        elif f.provisional:
+            self._claim_news()  # a conflict repaired by the codes that came, or a better guess
         elif not f.finished and f.round_complete():
             f.advance()
             self._flood_send()
 
     def timers(self) -> None:
         """Deadlines that pass without a frame: realtime and free-running layer deadlines, flood
-        round timeouts, and a free-running board's own ticks."""
+        round timeouts (past max_rounds the only way a round ends), a finished board's repeats, and
+        a free-running board's own ticks."""
         timed = self.mode in ("realtime", "free")
         if self.waiting is not None and timed and time.monotonic() >= self.poll_at:
             self.dispatch(self.engine.poll(self.now()))
         if self.clock is not None and self.episode is not None:
             self._free_tick()
         f = self.flood
-        if f is not None and not f.finished and time.monotonic() - self.flood_t > self.flood_round_s:
-            f.advance()
-            self._flood_send()
+        if f is not None and time.monotonic() - self.flood_t > self.flood_round_s:
+            if not f.finished:
+                f.advance()
+                self._flood_send()
+            elif (again := f.repeat()) is not None:
+                self._flood_tx.put(again)
+                self.flood_t = time.monotonic()
 
     def _free_tick(self) -> None:
         """A tick of this board's own clock, if one is due: the latest sensing, labelled with the

@@ -118,7 +118,7 @@ def summary(spec, rr) -> str:
             f"lost {_total(eps, 'lost')}, stale {_total(eps, 'stale')}; "
             f"rejected by boards {n_rejected}{by_code}; ignored by boards "
             f"{'?' if ignored is None else ignored}; "
-            + _faults(spec, sensing, slots, died))
+            + _faults(spec, sensing, slots, died, rr.episodes))
 
 
 def _safety(spec, episodes: list[dict]) -> str:
@@ -129,11 +129,14 @@ def _safety(spec, episodes: list[dict]) -> str:
     return f"; safety layer on ({'?' if n is None else n} ACTIONs filtered)"
 
 
-def _faults(spec, sensing: str, slots: list, died: list) -> str:
+def _faults(spec, sensing: str, slots: list, died: list, eps: list) -> str:
     """Both summaries' end: the fault settings, the slot handshake, the boards lost."""
+    revised, provisional = (sum(e.get(k, 0) for e in eps) for k in ("slot_revisions", "slots_provisional"))
+    repaired = (f" ({revised} claims revised by the flood, {provisional} left provisional)"
+                if revised or provisional else "")
     return (f"radio loss {spec.radio.loss}, latency {spec.radio.latency}, jitter {spec.radio.jitter}; "
             f"{sensing}; "
-            + (f"slot handshake correct in {sum(slots)}/{len(slots)} episodes" if slots
+            + (f"slot handshake correct in {sum(slots)}/{len(slots)} episodes{repaired}" if slots
                else "slots by the world")
             + (f"; boards lost mid-episode {died}" if died else ""))
 
@@ -162,7 +165,7 @@ def _free_summary(spec, rr, n_rejected, by_code, ignored, sensing, slots, died) 
             f"lost {_total(eps, 'lost')}; rejected by boards {n_rejected}{by_code}; "
             f"ignored by boards {'?' if ignored is None else ignored}; "
             f"layer timeout {spec.layer_timeout_ms} ms; "
-            + _faults(spec, sensing, slots, died))
+            + _faults(spec, sensing, slots, died, rr.episodes))
 
 
 def report(spec, rr, args) -> None:

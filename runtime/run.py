@@ -87,6 +87,9 @@ class RunSpec:
     layer_timeout_ms: int | None = None
     slots: str = "handshake"
     deadline_s: float = 10.0
+    #: how long the world relays the slot flood for final claims (0.5 s a round on the boards; at 90 %
+    #: loss a team of 10 needed up to 42 rounds, bench/slots.py)
+    flood_timeout_s: float = 30.0
     join_timeout_s: float = 60.0
     rejoin_s: float = 15.0  # before each later episode, how long to wait for a missing board
     run: str = "default"
@@ -338,8 +341,8 @@ def run(spec: RunSpec, log_path: str | None = None) -> RunResult:
         session = zenoh.open(config("router", listen=[endpoint]))
     keys = Keys(spec.run)
     status = StatusLine(spec.status, spec.on_tick)
-    world = WorldPeer(session, keys, spec.n, spec.mode, spec.rate, spec.deadline_s, slots=spec.slots,
-                      on_tick=status, switches=spec.switches, safety=spec.safety)
+    world = WorldPeer(session, keys, spec.n, spec.mode, spec.rate, spec.deadline_s, spec.flood_timeout_s,
+                      slots=spec.slots, on_tick=status, switches=spec.switches, safety=spec.safety)
     workers: Workers | None = None
     emulated = None
     log = open(log_path, "w") if log_path else None

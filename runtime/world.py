@@ -5,8 +5,10 @@ Per episode (hil_sim.server.EpisodeServer holds the world, the radio model and t
      robots it senses at its start position, the mode, and (only with slots="world") its slot.
   2. The slot handshake (runtime/slots.py): boards flood their codes over `flood_tx`; the radio
      delivers each transmission to the boards inside r_comm, losses drawn per transmission.  Every
-     board then claims a slot on `status`; the world records the claims against the rank of the
-     latents and corrects none: a robot is named by its claim in every SENSE.
+     board claims a slot on `status` (provisional when it passed the flood's last round short of
+     codes, and claimed again each time the codes that come revise it); the world waits for every
+     claim to be final or its flood timeout, records the claims against the rank of the latents
+     and corrects none: a robot is named by its last claim in every SENSE.
   3. Each tick: a SENSE frame to every live board (neighbours named by slot), then every
      NEIGHBOUR_MSG a board broadcasts goes, through the radio (range, loss, latency, jitter), to the
      boards that can hear it; ACTION frames come back and the world steps.
@@ -696,20 +698,28 @@ class WorldPeer:
             self._flush()
 
     def _handshake(self, server: EpisodeServer, team: set[int], truth: np.ndarray, stats: dict) -> np.ndarray:
-        """Relay the flood until every board of the team has claimed a slot (or the timeout)."""
+        """Relay the flood until every board of the team has a final claim (or the timeout: then
+        a board's last claim, provisional or not, stands; one that claimed nothing keeps the world's
+        rank as a placeholder)."""
         claims: dict[int, int] = {}
+        final: set[int] = set()
+        revised = 0  # claims announced again with another slot (a provisional one repaired)
         sent: dict[int, int] = defaultdict(int)  # each board's flood transmissions so far
         t0 = time.monotonic()
         end = t0 + self.flood_timeout_s
         rounds = 0
-        while not team <= (set(claims) | (team - self.alive)) and time.monotonic() < end:
+        while not team <= (final | (team - self.alive)) and time.monotonic() < end:
             try:
                 kind, i, payload = self.q.get(timeout=max(0.0, min(0.2, end - time.monotonic())))
             except queue.Empty:
                 continue
             st = self._membership(kind, i, payload)
             if st is not None and st.get("type") == "slot" and st.get("episode") == server.episode:
-                claims[i] = int(st["slot"])
+                slot = int(st["slot"])
+                revised += i in claims and claims[i] != slot
+                claims[i] = slot
+                if st.get("final", True):
+                    final.add(i)
                 rounds = max(rounds, int(st.get("rounds", 0)))
             elif kind == "flood":
                 try:
@@ -725,6 +735,8 @@ class WorldPeer:
                         self._put(self.k.flood_rx(j), payload)
         stats["flood_s"] = time.monotonic() - t0
         stats["flood_rounds"] = rounds
+        stats["slot_revisions"] = revised
+        stats["slots_provisional"] = len((set(claims) - final) & team)  # claims the timeout left provisional
         ok = all(claims.get(i) == int(truth[i]) for i in team) and len(team) == self.n
         stats["slots_ok"] = ok
         if self.slots_mode == "world":

@@ -4,6 +4,7 @@ test process on a free port) and every wait is bounded."""
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import threading
@@ -19,6 +20,7 @@ from swarmform.hil_sim.config import DEFAULT
 from swarmform.hil_sim.server import EpisodeServer, Radio, RadioConfig
 from swarmform.hil_sim.start import sample_episode, slots_from_latents
 from swarmform.hil_sim.templates import builtin
+from swarmform.runtime import protocol as P
 from swarmform.runtime import slots as S
 from swarmform.runtime.engine import open_engine
 from swarmform.runtime.local import run_local
@@ -65,6 +67,103 @@ def test_flood_repairs_a_lost_final_broadcast():
     assert reply is not None
     b[2].receive(reply)
     assert len(b[2].known) == 3 and b[2].slot == 2
+
+
+def test_a_provisional_claim_detects_its_conflict_and_repairs_it():
+    """Every message lost until the boards pass max_rounds: each knows only its own code and claims
+    slot 0, provisionally.  Then the radio comes back: each hears its own claim from a neighbour (a
+    conflict detected), merges the codes that came with it, re-ranks, and ends final and right."""
+    z = [0.3, -1.0, 2.0, 0.9, -0.2]
+    nbrs = [[1], [0, 2], [1, 3], [2, 4], [3]]  # a path: the codes need 4 hops
+    boards = [S.SlotFlood(i, z[i], 5, nb, max_rounds=2) for i, nb in enumerate(nbrs)]
+    for _ in range(3):  # rounds 0..2 lost: at round 2 every board claims its rank among itself
+        for b in boards:
+            b.outgoing()
+            b.advance()
+    assert all(b.provisional and b.slot == 0 for b in boards)
+    for _ in range(10):  # the radio is back
+        air = [(i, b.outgoing() if not b.finished else b.repeat()) for i, b in enumerate(boards)]
+        for i, m in air:
+            for j in nbrs[i] if m is not None else ():
+                reply = boards[j].receive(m)
+                if reply is not None:
+                    for k in nbrs[j]:
+                        boards[k].receive(reply)
+        for b in boards:
+            b.advance()
+        if all(b.finished for b in boards):
+            break
+    assert all(b.finished for b in boards)
+    assert [b.slot for b in boards] == [2, 0, 4, 3, 1]  # the ranks of z
+    assert sum(b.conflicts for b in boards) >= 4 and sum(b.revisions for b in boards) >= 4
+    assert [b.take_revision() for b in boards] == [True, False, True, True, True]
+
+
+def test_a_team_short_of_a_robot_still_claims_distinct_slots():
+    """Robot 3 of 5 never comes: no table ever completes, every board claims provisionally at
+    max_rounds, and as the codes of the four present spread they rank the same four, so the claims
+    are distinct (0..3) though none is final."""
+    z = [0.3, -1.0, 2.0, 0.9, -0.2]
+    nbrs = [[1, 4], [0, 2], [1, 4], [], [0, 2]]
+    present = [0, 1, 2, 4]
+    slots, rounds, counts = S.run_lossy(z, nbrs, lambda i, k: [] if i == 3 else nbrs[i], give_up=30)
+    assert rounds == 30 and counts["unfinished"] == 5  # robot 3's board too: it ran alone
+    assert sorted(slots[i] for i in present) == [0, 1, 2, 3] and counts["provisional"] == 5
+
+
+def test_a_finished_board_repeats_only_while_a_neighbour_is_not_done_and_boundedly():
+    b = S.SlotFlood(0, 0.1, 2, [1], max_rounds=3)
+    b.receive(S.encode(0, 1, False, {1: 0.5}))
+    assert b.outgoing() and b.finished and b.repeat() is None  # no one heard not done since
+    b.receive(S.encode(1, 1, False, {1: 0.5}))  # 1 did not get the done table
+    assert [b.repeat() is not None for _ in range(4)] == [True, True, True, False]
+    b.receive(S.encode(2, 1, True, {0: 0.1, 1: 0.5}))
+    c = S.SlotFlood(0, 0.1, 2, [1])
+    c.receive(S.encode(0, 1, False, {1: 0.5}))
+    c.outgoing()
+    c.receive(S.encode(1, 1, False, {1: 0.5}))
+    c.receive(S.encode(1, 1, True, {0: 0.1, 1: 0.5}))  # 1 is done: nothing to repeat
+    assert c.repeat() is None
+
+
+class _Pub(list):
+    put = list.append
+
+
+def _flood_board(i, z0, n, nbrs, max_rounds):
+    """runtime/board.py's BoardPeer around its SlotFlood, with its publishers and engine replaced
+    by lists (no Zenoh): what it broadcasts, announces to the world, and feeds its engine."""
+    from swarmform.runtime.board import BoardPeer
+
+    b = BoardPeer.__new__(BoardPeer)
+    b._flood_tx, b._status, fed = _Pub(), _Pub(), []
+    b.engine = type("E", (), {"feed": lambda self, w, now: fed.append(P.decode(w)) if w else []})()
+    b.dispatch = lambda frames: None
+    b.skew, b.clock, b.flood_round_s, b.mode, b.waiting, b.frames_in = 0, None, 0.0, "lockstep", None, 0
+    b.episode = {"episode": 0, "n": n, "z": [z0, 0.0, 0.0, 0.0], "points": [[k, 0.0] for k in range(n)]}
+    b.flood, b.claim = S.SlotFlood(i, z0, n, nbrs, max_rounds), None
+    b._flood_send()
+    claims = lambda: [(m["slot"], m["final"]) for m in map(json.loads, b._status)]  # noqa: E731
+    return b, claims, fed
+
+
+def test_a_board_announces_a_provisional_claim_each_revision_and_the_final_one():
+    """The board's side over the world's keys: the provisional claim at max_rounds (an EPISODE to
+    the engine and a status), again with a new EPISODE when arriving codes revise it, then final;
+    its first SENSE ends the flood."""
+    b, claims, fed = _flood_board(1, 0.5, 3, [0, 2], max_rounds=1)
+    assert claims() == []  # round 0: nothing claimed yet
+    b.timers()  # round 0's timeout: round 1, past max_rounds, claims slot 0 on its own code alone
+    assert claims() == [(0, False)] and fed[-1][1]["slot"] == 0
+    b._on_flood(S.encode(3, 0, False, {0: 0.1}, claim=0))  # robot 0 claims 0 too: a conflict
+    assert b.flood.conflicts == 1 and claims()[-1] == (1, False) and fed[-1][1]["q"] == [1.0, 0.0]
+    b._on_flood(S.encode(3, 2, True, {0: 0.1, 1: 0.5, 2: 0.9}, claim=2))  # a complete table
+    assert claims()[-1] == (1, True) and b.flood.finished and S.decode(b._flood_tx[-1])[2]
+    assert len(claims()) == 3 and len(fed) == 3
+    b.handle("sense", b"")  # (the stub engine takes an empty frame)
+    assert b.flood is None  # the episode runs: later flood messages change nothing
+    b._on_flood(S.encode(9, 0, False, {0: 0.7}, claim=0))
+    assert len(claims()) == 3
 
 
 def test_flood_rejects_a_truncated_message():
@@ -303,21 +402,24 @@ def test_the_flood_is_right_under_half_loss_and_its_losses_are_drawn_per_transmi
     for e in range(20):
         srv = EpisodeServer(builtin("hexagonal", N), 0, e, 1, radio=RadioConfig(loss=0.5))
         nbrs = [srv.start_neighbours(i) for i in range(N)]
-        slots, rounds = run_lossy([srv.latent(i)[0] for i in range(N)], nbrs,
-                                  lambda i, k, srv=srv: [j for j, _ in srv.radio.route(i, 2, tick=-1 - k)])
-        assert slots == srv.slots.tolist() and rounds <= 2 * N + 2
+        hears = lambda i, k, srv=srv: [j for j, _ in srv.radio.route(i, 2, tick=-1 - k)]  # noqa: E731
+        slots, rounds, counts = run_lossy([srv.latent(i)[0] for i in range(N)], nbrs, hears)
+        assert slots == srv.slots.tolist() and rounds <= 2 * N + 2 and counts["provisional"] == 0
     srv = EpisodeServer(builtin("hexagonal", N), 0, 0, 1, radio=RadioConfig(loss=0.5))
     assert len({tuple(j for j, _ in srv.radio.route(0, 2, tick=-1 - k)) for k in range(12)}) > 1
 
 
 def test_a_wrong_claim_is_kept_not_corrected(f32):
-    """With every handshake message lost, each board knows only its own code and claims slot 0: the
-    world records the mismatch and the duplicates, corrects nothing, and runs the episode."""
+    """With every handshake message lost, each board knows only its own code and claims slot 0,
+    provisionally (round 2N + 2 = 8, 4 s), and floods on: the world waits for final claims until its
+    flood timeout, then records the mismatch, the duplicates and the provisional claims, corrects
+    nothing, and runs the episode."""
     spec = RunSpec(n=3, templates=[builtin("triangular", 3)], model=f32, status=False, horizon=5,
-                   radio=RadioConfig(loss=1.0), join_timeout_s=HANG_GUARD_S)
+                   radio=RadioConfig(loss=1.0), join_timeout_s=HANG_GUARD_S, flood_timeout_s=6.0)
     rr = run(spec)
     ep = rr.episodes[0]
     assert ep["slots_ok"] is False and ep["slot_duplicates"] == 2 and rr.ticks == 5
+    assert ep["slots_provisional"] == 3 and ep["slot_revisions"] == 0
     assert sorted(ep["slot_mismatch"].values()) == [[0, 1], [0, 2]]  # [claimed, the world's rank]
 
 
