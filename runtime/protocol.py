@@ -22,7 +22,8 @@ from swarmform.hil_sim.limits import LATENT_DIM, SENSE_MAX, TEAM_MAX
 # 2: EPISODE carries the starting slot's point instead of a distance row; a layer-0 message carries
 # the slot held now, its point, the sender's frame estimate and its swap proposal (trainer/frame.py)
 # 3: SHAPE (formation switching, firmware/core/shape.h); a layer-0 message carries the shape epoch
-VERSION = 3
+# 4: ERROR CONFLICT: a board heard a message carrying its own robot id (a slot claimed twice)
+VERSION = 4
 ESPNOW_MAX = 250  # one ESP-NOW frame
 MSG_MAX_ELEMS = 44  # message vector length limit: keeps a whole layer-0 frame under ESPNOW_MAX
 MODEL_HASH_BYTES = 8  # the first 16 hex digits of the model hash
@@ -178,6 +179,8 @@ ERRORS: tuple[tuple[str, str], ...] = (
               "SENSE while a tick runs, a frame only a board sends; a late, early, repeated or "
               "out-of-order NEIGHBOUR_MSG is not one (the board caches it)"),
     ("MODEL", "(board) a neighbour message whose encoding, fraction bits or length is not this model's"),
+    ("CONFLICT", "(board) a neighbour message carrying this board's own robot id: two robots claim one "
+                 "slot (field: sender); sent once an episode, every such message ignored"),
 )
 ERROR_CODE = {name: i for i, (name, _) in enumerate(ERRORS)}
 

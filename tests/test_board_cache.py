@@ -142,10 +142,18 @@ def test_a_repeated_message_is_ignored_and_counted(lib):
     assert g.msg(1, 1, 0) == [] and g.board.ignored == 1  # the same tick again
     out = g.msg(2, 1, 0)
     assert names(out) == [("NEIGHBOUR_MSG", 1, 1)]
-    assert g.msg(2, 1, 0) == [] and g.msg(0, 1, 0) == []  # a repeat, and own slot's echo
-    assert g.board.ignored == 3 and g.board.errors == 0
+    assert g.msg(2, 1, 0) == []  # a repeat
+    # own id from another robot (a board never hears itself): two robots claim slot 0.  The first
+    # such message of the episode is answered ERROR CONFLICT naming the sender field; all are ignored
+    err = g.msg(0, 1, 0)
+    assert [n for n, _ in err] == ["ERROR"]
+    e = err[0][1]
+    assert e["code"] == P.ERROR_CODE["CONFLICT"] and e["about"] == P.BY_NAME["NEIGHBOUR_MSG"].code
+    assert e["detail"] == 2  # NEIGHBOUR_MSG's field 2: sender
+    assert g.msg(0, 1, 1) == [] and g.board.errors == 1
+    assert g.board.ignored == 4
     assert names(g.msg(1, 1, 1) + g.msg(2, 1, 1)) == [("ACTION", None, 1)]
-    assert g.msg(2, 1, 1) == [] and g.board.ignored == 4
+    assert g.msg(2, 1, 1) == [] and g.board.ignored == 5
     b = g.st.b[0]
     assert list(b["mask"]) == [1, 1] + [0] * (K - 2)
     np.testing.assert_array_equal(b["m"][:2], [m_of(1, 1, 0), m_of(2, 1, 0)])

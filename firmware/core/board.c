@@ -327,6 +327,7 @@ static size_t on_episode(board_t *b, const proto_episode_t *e, uint8_t *out, siz
     b->tick = b->heard_max = 0;
     b->filtered = 0;
     b->ticked = 0;
+    b->conflict = 0;
     b->phase = BOARD_WAIT_SENSE;
     return 0;
 }
@@ -433,8 +434,16 @@ static size_t on_message(board_t *b, const proto_nbr_msg_t *m, uint32_t now_ms, 
     if (policy_msg_in(m->layer, &msg, v) != PROTO_E_OK) {
         return error(b, PROTO_E_MODEL, PROTO_T_NEIGHBOUR_MSG, PROTO_NEIGHBOUR_MSG_R_BYTE_F, out, cap);
     }
+    if (m->sender == b->episode.slot) { /* another robot with this board's id: a slot claimed twice */
+        ++b->ignored;
+        if (b->conflict) {
+            return 0;
+        }
+        b->conflict = 1;
+        return error(b, PROTO_E_CONFLICT, PROTO_T_NEIGHBOUR_MSG, PROTO_NEIGHBOUR_MSG_SENDER_F, out, cap);
+    }
     e = find(b, m->sender);
-    if (m->sender == b->episode.slot || !takes(b, e, m->layer, m->tick)) {
+    if (!takes(b, e, m->layer, m->tick)) {
         ++b->ignored;
         return 0;
     }

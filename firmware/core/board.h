@@ -26,8 +26,10 @@
  * link delivers late, early, twice and out of order, and each of those is an ordinary event.  It
  * replaces the cached message of its layer when there is none, when its sender tick is greater,
  * or when the cached one expired (label - its tick > POLICY_A_MAX: a sender that restarted counts
- * again); otherwise (a repeat, an older message overtaken on the way, or own slot) it is ignored
- * and counted in `ignored`.  Senders this board does not keep this tick are cached too (they may be
+ * again); otherwise (a repeat, an older message overtaken on the way, or own id) it is ignored
+ * and counted in `ignored`.  A message carrying this board's own id comes from another robot that
+ * claims the same slot (a board never hears itself): the first of an episode is answered with
+ * ERROR CONFLICT, so the host learns of the duplicate; nothing on the board repairs it.  Senders this board does not keep this tick are cached too (they may be
  * kept next tick); a new sender in a full cache evicts, among the senders not kept at the last
  * SENSE, the entry whose newest message is oldest (ties: the lowest sender id), so a kept
  * neighbour's messages are never evicted.  EPISODE empties the cache and resets the label.
@@ -112,6 +114,7 @@ typedef struct {
     uint32_t heard_max; /* highest sender tick cached since EPISODE */
     uint32_t filtered;  /* ACTIONs the safety layer changed this episode (safety.h) */
     uint8_t ticked;     /* a SENSE ran this episode: the label moves on from tick */
+    uint8_t conflict;   /* ERROR CONFLICT sent this episode (a message carried own id) */
     proto_episode_t episode;
     frame_t frame; /* the shape's frame and the slot held (frame.h) */
     shape_t shape; /* the next shape, on its way (shape.h) */

@@ -9,7 +9,7 @@
 
 #define PROTO_HEADER_LEN 2
 #define PROTO_CRC_LEN 2
-#define PROTO_VERSION 3  /* protocol version: a frame of another version is rejected (VERSION) */
+#define PROTO_VERSION 4  /* protocol version: a frame of another version is rejected (VERSION) */
 #define PROTO_BODY_MAX 433  /* largest body in bytes: version, type, the largest payload, CRC */
 #define PROTO_WIRE_MAX 436  /* largest frame on the wire, COBS overhead and delimiter included */
 #define PROTO_TEAM_MAX 254  /* largest team: an EPISODE's team_size (ids and slots are u8) */
@@ -29,15 +29,16 @@
 #define PROTO_E_OVERSIZE 2  /* more than PROTO_WIRE_MAX wire bytes, or a payload longer than its type's largest */
 #define PROTO_E_SHORT 3  /* a body shorter than version + type + CRC, or a payload shorter than its fixed part */
 #define PROTO_E_CRC 4  /* CRC mismatch (checked before version and type, so noise never reads as a bad type) */
-#define PROTO_E_VERSION 5  /* a protocol version this codec does not speak (not 3) */
+#define PROTO_E_VERSION 5  /* a protocol version this codec does not speak (not 4) */
 #define PROTO_E_TYPE 6  /* unknown frame type */
 #define PROTO_E_LENGTH 7  /* the payload length is not fixed part + count x record (field: the count) */
 #define PROTO_E_RANGE 8  /* a count above its maximum; EPISODE team_size 0 or above 254, slot >= team_size, an undefined flag; SHAPE off its chunk grid or of another length; NEIGHBOUR_MSG layer > 1; ERROR code unknown */
 #define PROTO_E_NOSPACE 9  /* (encoder only) the output buffer is too small */
 #define PROTO_E_ORDER 10  /* (board) a valid frame out of order: nothing but EPISODE (or HELLO) before an episode, SENSE while a tick runs, a frame only a board sends; a late, early, repeated or out-of-order NEIGHBOUR_MSG is not one (the board caches it) */
 #define PROTO_E_MODEL 11  /* (board) a neighbour message whose encoding, fraction bits or length is not this model's */
-#define PROTO_E_COUNT 12
-#define PROTO_ERROR_NAMES "OK", "COBS", "OVERSIZE", "SHORT", "CRC", "VERSION", "TYPE", "LENGTH", "RANGE", "NOSPACE", "ORDER", "MODEL"
+#define PROTO_E_CONFLICT 12  /* (board) a neighbour message carrying this board's own robot id: two robots claim one slot (field: sender); sent once an episode, every such message ignored */
+#define PROTO_E_COUNT 13
+#define PROTO_ERROR_NAMES "OK", "COBS", "OVERSIZE", "SHORT", "CRC", "VERSION", "TYPE", "LENGTH", "RANGE", "NOSPACE", "ORDER", "MODEL", "CONFLICT"
 
 /* frame types */
 #define PROTO_T_HELLO 0x01
