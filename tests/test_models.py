@@ -60,3 +60,28 @@ def test_one_model_file_serves_every_team_size():
         start, end = (run_shape(ActorPolicy(actor), shape, EvalSpec(n, seeds=1, episodes=2, horizon=h),
                                 progress=False).metrics["match_d"] for h in (0, 150))
         assert end < 0.5 * start, (n, start, end)
+
+
+def test_a_fine_tunes_card_says_what_it_started_from_and_added():
+    """trainer/commands.py's card lines for a fine-tune: the base model's hash and command (kept in
+    the file: the init path may hold another model by now), what its episodes added, and a
+    quant-aware pass after it."""
+    from swarmform.trainer.commands import _lineage_lines
+
+    meta = {"init": "models/n10.pt", "switch": True, "random_shapes": 0.5, "safety": True, "radio": "off",
+            "init_from": {"hash": "ab" * 32, "command": "swarmform train --n 10", "train_wall_s": 240.0,
+                          "quant_aware": {"command": "swarmform quant-aware --model p.pt"}},
+            "quant_aware": {"command": "swarmform quant-aware --model m.pt --out q", "train_wall_s": 120.0}}
+    first, qat = _lineage_lines(meta)
+    assert "ab" * 32 in first and "`swarmform train --n 10` in 4.0 min, then `swarmform quant-aware" in first
+    assert "formation switch" in first and "0.5 of the episodes on random achiral shapes" in first
+    assert "safety layer" in first and "radios" not in first
+    assert qat == "- then onto the int8 weight grid: `swarmform quant-aware --model m.pt --out q` (2.0 min)"
+    assert _lineage_lines({"init": None, "radio": "off"}) == []  # trained from scratch: nothing to say
+
+
+def test_the_shipped_n10_is_trained_for_switching_and_on_the_int8_grid():
+    _, meta = load_model(MODELS[0].with_name("n10.pt"))
+    assert meta["switch"] is True and meta["random_shapes"] > 0 and meta["init_from"]["hash"]
+    assert meta["quant_aware"]["from"] != meta["init_from"]["hash"]  # the grid pass came after the fine-tune
+    assert "formation switch" in MODELS[0].with_name("n10.md").read_text()

@@ -121,6 +121,33 @@ def cmd_eval(args) -> int:
 
 
 
+def _lineage_lines(meta: dict) -> list[str]:
+    """The card's account of a fine-tune: what it started from (recorded in the file, since the init
+    path may hold another model by now) and what its episodes added."""
+    added = [what for on, what in (
+        (meta.get("switch"), "a formation switch halfway through every episode (`--switch`)"),
+        (meta.get("random_shapes"), f"{meta.get('random_shapes')} of the episodes on random achiral shapes "
+                                    "(`--random-shapes`)"),
+        (meta.get("safety"), "the safety layer in the world (`--safety on`)"),
+        (meta.get("radio") == "random", "randomised radios (`--radio random`)")) if on]
+    base, qa = meta.get("init_from"), meta.get("quant_aware")
+    lines = []
+    if meta.get("init") and (base or added):
+        line = f"- fine-tuned from `{meta['init']}`"
+        if base:
+            wall = base.get("train_wall_s")
+            bqa = base.get("quant_aware") or {}
+            line += (f" (weights sha256 {base['hash']}, trained by `{base.get('command', '?')}`"
+                     + ("" if wall is None else f" in {wall / 60:.1f} min")
+                     + (f", then `{bqa['command']}`" if bqa.get("command") else "") + ")")
+        lines.append(line + (" with " + "; ".join(added) if added else ""))
+    if isinstance(qa, dict) and qa.get("command"):
+        wall = qa.get("train_wall_s")
+        lines.append(f"- then onto the int8 weight grid: `{qa['command']}`"
+                     + ("" if wall is None else f" ({wall / 60:.1f} min)"))
+    return lines
+
+
 def write_card(path, model_path, meta: dict, table: str) -> None:
     wall = meta.get("train_wall_s")
     lines = [f"# Model card: {Path(model_path).name}", "",
@@ -132,8 +159,7 @@ def write_card(path, model_path, meta: dict, table: str) -> None:
              f"- architecture {meta['arch']}, hidden {meta['hidden']}, observation contract "
              f"v{meta['contract_version']} (N_max {meta['n_max']}, K_max {meta['k_max']})",
              f"- weights sha256 {meta['hash']}",
-             *([f"- fine-tuned from `{meta.get('init')}` with randomised radios (`--radio random`)"]
-               if meta.get("radio") == "random" else []), "",
+             *_lineage_lines(meta), "",
              "Measured with `swarmform eval` (full BENCHMARK protocol, deterministic policy):", "",
              "```", table, "```", ""]
     Path(path).write_text("\n".join(lines))

@@ -192,9 +192,15 @@ def run_bc(out: Path, n: int, templates: list[Template], cfg: BCConfig, resume: 
     log = RunLog(out)
     torch.manual_seed(cfg.seed)
     actor = Actor()
+    lineage = None
     if cfg.init:
-        actor = load_model(cfg.init)[0]
+        actor, init_meta = load_model(cfg.init)
         actor.train()
+        # what the model card says this run started from, even once the init file is replaced
+        lineage = {k: init_meta.get(k) for k in ("hash", "command", "train_wall_s", "init_from")}
+        qa = init_meta.get("quant_aware")
+        if isinstance(qa, dict):
+            lineage["quant_aware"] = {k: qa.get(k) for k in ("command", "train_wall_s")}
     opt = torch.optim.Adam(actor.parameters(), lr=cfg.lr)
     gen = torch.Generator().manual_seed(cfg.seed)
     start, best, fifo, wall0 = 0, -1e9, [], 0.0
@@ -210,8 +216,8 @@ def run_bc(out: Path, n: int, templates: list[Template], cfg: BCConfig, resume: 
         log.text(f"bc: start N={n} shapes={[t.name for t in templates]} config={asdict(cfg)}")
     world = World(n)
     meta = {**(meta or {}), "n_train": n, "shapes": [t.name for t in templates], "teacher": cfg.teacher,
-            "radio": cfg.radio, "init": cfg.init, "random_shapes": cfg.random_shapes, "switch": cfg.switch,
-            "safety": cfg.safety}
+            "radio": cfg.radio, "init": cfg.init, "init_from": lineage, "random_shapes": cfg.random_shapes,
+            "switch": cfg.switch, "safety": cfg.safety}
     for it in progress(range(start, cfg.iterations), desc="train bc", unit="iteration", initial=start,
                        total=cfg.iterations):
         beta = beta_at(it, cfg)
