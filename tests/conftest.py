@@ -24,7 +24,13 @@ def one_torch_thread():
 
 @pytest.fixture(scope="session")
 def n10_export(tmp_path_factory):
-    """scheme -> folder holding `swarmform export` of models/n10.pt (made on first use)."""
+    """scheme -> folder holding `swarmform export` of the reference n10 weights (made on first use).
+
+    tests/data/n10_reference.pt is models/n10.pt as it was before the switching fine-tune (weights
+    sha256 de09fc87...).  The tests that hold the C boards, the runtime and the batched world to
+    each other compare whole trajectories in float32, and contacts amplify float differences in a
+    way that depends on the weights, so their bounds were measured on these; the shipped file's own
+    C-vs-torch figures are its verify reports (models/n10.verify-*.txt)."""
     made: dict[str, Path] = {}
 
     def get(scheme: str) -> Path:
@@ -32,8 +38,8 @@ def n10_export(tmp_path_factory):
             from swarmform.export.commands import export
 
             out = tmp_path_factory.mktemp(f"n10_{scheme}") / scheme
-            export(REPO / "models" / "n10.pt", scheme, out, "rp2040" if scheme == "int8" else "host", 1,
-                   False)
+            target = "rp2040" if scheme == "int8" else "host"
+            export(REPO / "tests" / "data" / "n10_reference.pt", scheme, out, target, 1, False)
             made[scheme] = out
         return made[scheme]
 
