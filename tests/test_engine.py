@@ -17,7 +17,7 @@ from swarmform.runtime import engine as En
 from swarmform.runtime import protocol as P
 
 REPO = Path(__file__).resolve().parent.parent
-CKPT = REPO / "models" / "n10.pt"
+CKPT = REPO / "tests" / "data" / "n10_reference.pt"  # the weights n10_export exports (conftest.py)
 TIMEOUT = 20
 H = 32
 

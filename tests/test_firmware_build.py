@@ -1,4 +1,4 @@
-"""`swarmform firmware build` for every target from the exported models/n10.pt."""
+"""`swarmform firmware build` for every target from the exported reference n10 weights (conftest.py)."""
 
 from __future__ import annotations
 
