@@ -291,8 +291,7 @@ class BoardPeer:
         """Announce a claim the flood made or changed: the first (final or provisional), a revision
         of a provisional one, and its turning final."""
         f = self.flood
-        news = f.claimed and (self.claim is None or f.take_revision() or (f.finished and not self.claim[1]))
-        if news:
+        if f.claimed and self.claim != (f.slot, f.finished):
             self.claim = (f.slot, f.finished)
             self._begin(f.slot, rounds=f.round + 1, final=f.finished)
 

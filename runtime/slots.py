@@ -66,8 +66,7 @@ def decode(payload: bytes) -> tuple[int, int, bool, int | None, dict[int, float]
 
 class SlotFlood:
     """One board's side of the flood.  Drive it with `outgoing()` / `receive()` / `advance()`;
-    `claimed` says a slot is claimed (final once `finished`), `revised` that it changed since the
-    caller last took it (`take_revision`)."""
+    `claimed` says a slot is claimed (final once `finished`); `slot` is the claim."""
 
     def __init__(self, index: int, z0: float, n: int, neighbours: list[int], max_rounds: int | None = None):
         self.index, self.n = index, n
@@ -79,7 +78,6 @@ class SlotFlood:
         self.max_rounds = max_rounds if max_rounds is not None else 2 * n + 2
         self.conflicts = 0  # messages that carried this board's own claim from another robot
         self.revisions = 0  # times the claim changed after it was first made
-        self.revised = False
         self._claim: int | None = None
         self._done_nbrs: set[int] = set()
         self._heard: dict[int, int] = {}  # neighbour -> latest round heard from it
@@ -143,16 +141,10 @@ class SlotFlood:
         """Go to the next round (its messages were all in, or its timeout passed)."""
         self.round += 1
 
-    def take_revision(self) -> bool:
-        """True once after each change of a claim already made (the caller re-announces it)."""
-        r, self.revised = self.revised, False
-        return r
-
     def _set_claim(self) -> None:
         s = self.slot
         if self.claimed and s != self._claim:
             self.revisions += 1
-            self.revised = True
         self._claim, self.claimed = s, True
 
     @property

@@ -96,7 +96,7 @@ def test_a_provisional_claim_detects_its_conflict_and_repairs_it():
     assert all(b.finished for b in boards)
     assert [b.slot for b in boards] == [2, 0, 4, 3, 1]  # the ranks of z
     assert sum(b.conflicts for b in boards) >= 4 and sum(b.revisions for b in boards) >= 4
-    assert [b.take_revision() for b in boards] == [True, False, True, True, True]
+    assert [b.revisions > 0 for b in boards] == [True, False, True, True, True]
 
 
 def test_a_team_short_of_a_robot_still_claims_distinct_slots():
@@ -412,10 +412,11 @@ def test_the_flood_is_right_under_half_loss_and_its_losses_are_drawn_per_transmi
 def test_a_wrong_claim_is_kept_not_corrected(f32):
     """With every handshake message lost, each board knows only its own code and claims slot 0,
     provisionally (round 2N + 2 = 8, 4 s), and floods on: the world waits for final claims until its
-    flood timeout, then records the mismatch, the duplicates and the provisional claims, corrects
-    nothing, and runs the episode."""
+    flood timeout (12 s: three times the claims' 4 s, so a slow machine still sees them), then
+    records the mismatch, the duplicates and the provisional claims, corrects nothing, and runs the
+    episode."""
     spec = RunSpec(n=3, templates=[builtin("triangular", 3)], model=f32, status=False, horizon=5,
-                   radio=RadioConfig(loss=1.0), join_timeout_s=HANG_GUARD_S, flood_timeout_s=6.0)
+                   radio=RadioConfig(loss=1.0), join_timeout_s=HANG_GUARD_S, flood_timeout_s=12.0)
     rr = run(spec)
     ep = rr.episodes[0]
     assert ep["slots_ok"] is False and ep["slot_duplicates"] == 2 and rr.ticks == 5

@@ -7,9 +7,14 @@
 
 typedef char shape_chunks_fit_the_mask[(SHAPE_CHUNKS <= 32) ? 1 : -1];
 
+static unsigned n_chunks(const shape_t *s)
+{
+    return ((unsigned)s->n + PROTO_SHAPE_CHUNK - 1) / PROTO_SHAPE_CHUNK;
+}
+
 static uint32_t all_chunks(const shape_t *s)
 {
-    const unsigned chunks = ((unsigned)s->n + PROTO_SHAPE_CHUNK - 1) / PROTO_SHAPE_CHUNK;
+    const unsigned chunks = n_chunks(s);
     return chunks >= 32 ? 0xFFFFFFFFu : ((1u << chunks) - 1u);
 }
 
@@ -57,7 +62,7 @@ void shape_switched(shape_t *s, uint32_t t)
 
 int shape_relay(shape_t *s, uint32_t t, uint8_t sender, proto_shape_t *out)
 {
-    const unsigned chunks = ((unsigned)s->n + PROTO_SHAPE_CHUNK - 1) / PROTO_SHAPE_CHUNK;
+    const unsigned chunks = n_chunks(s);
     unsigned k, c = 0;
     if (!s->relaying || s->have == 0) {
         return 0;
