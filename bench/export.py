@@ -32,9 +32,9 @@ from swarmform.export.quantize import quantize
 from swarmform.export.reference import IntReference
 from swarmform.export.rollout import PARITY_SEED_BASE, reference_step, rollouts
 from swarmform.export.verify import ref_tick
-from swarmform.hil_sim.config import horizon_for
-from swarmform.hil_sim.limits import SCHEMES
 from swarmform.hil_sim.templates import resolve
+from swarmform.spec.limits import SCHEMES
+from swarmform.spec.world import horizon_for
 from swarmform.toolchain.targets import TARGETS
 from swarmform.trainer.checkpoint import load_model
 

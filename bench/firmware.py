@@ -35,9 +35,10 @@ from pathlib import Path
 import numpy as np
 
 from swarmform.export.footprint import macs_per_tick
-from swarmform.hil_sim.errors import InputError
 from swarmform.models import DIR as MODELS
-from swarmform.toolchain.host import CORE, STRICT, compile_cached, nn_sources
+from swarmform.spec.build_cache import compile_cached
+from swarmform.spec.errors import InputError
+from swarmform.toolchain.host import CORE, STRICT, nn_sources
 from swarmform.toolchain.targets import KB, TARGETS
 
 REPO = Path(__file__).resolve().parent.parent
@@ -354,9 +355,9 @@ def rp2040js_ticks(policy: Path, ks=RP2040JS_KS, copy_to_ram: bool = False, tick
     the three policy stages, encoding.  Per K: {"k", "tick_cycles", "stages": [a, b, c] cycles,
     "exact": the board's frames equal native board 0's}; with `profile`, "profile": cycles per
     function over the last tick (from the previous ACTION's last byte to this one's)."""
-    from swarmform.runtime import protocol as P
     from swarmform.runtime.emulated import Rp2040Engine, build_image
     from swarmform.runtime.engine import open_engine
+    from swarmform.spec import protocol as P
 
     image = build_image(policy, None, copy_to_ram=copy_to_ram)
     fns = _symbols(image.with_suffix(".elf"), ("policy_stage_a", "policy_stage_b", "policy_stage_c"))

@@ -21,9 +21,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from swarmform.hil_sim.limits import SCHEMES
 from swarmform.models import DIR as MODELS
-from swarmform.toolchain.host import BOARD_CORE, CORE, STRICT, build_root, gcc, nn_sources
+from swarmform.spec.build_cache import build_root
+from swarmform.spec.limits import SCHEMES
+from swarmform.toolchain.host import BOARD_CORE, CORE, STRICT, gcc, nn_sources
 
 REPO = Path(__file__).resolve().parent.parent
 _BENCH = Path(__file__).resolve().parent

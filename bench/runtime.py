@@ -51,7 +51,7 @@ from pathlib import Path
 import numpy as np
 
 from swarmform.models import DIR as MODELS
-from swarmform.runtime import protocol as P
+from swarmform.spec import protocol as P
 
 REPO = Path(__file__).resolve().parent.parent
 _BENCH = Path(__file__).resolve().parent
@@ -162,11 +162,13 @@ def zenoh_run(export: Path, n: int, ticks: int, mode: str, rate: float = 10.0, t
     """One episode of `ticks` ticks on the real runtime; timings, misses, CPU, latency samples."""
     import zenoh
 
+    import swarmform.runtime.radio_relay as R
     import swarmform.runtime.world as W
     from swarmform.hil_sim.server import EpisodeServer
     from swarmform.hil_sim.templates import builtin
-    from swarmform.runtime.keys import Keys, config
     from swarmform.runtime.run import RunSpec, free_port, shutdown
+    from swarmform.runtime.session_config import config
+    from swarmform.spec.keys import Keys
 
     spec = RunSpec(n=n, templates=[builtin(SHAPE, n)], model=export, mode=mode, rate=rate, horizon=ticks)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -212,9 +214,9 @@ def zenoh_run(export: Path, n: int, ticks: int, mode: str, rate: float = 10.0, t
         t_join = time.monotonic() - t0
         server = EpisodeServer(spec.templates[0], seed, 0, ticks, radio=spec.radio)
         if sec:
-            sec.wrap(W, "sense_frame", "encode SENSE")
+            sec.wrap(W, "sense_frame", "encode SENSE")  # the name the tick loop calls
             sec.wrap(world, "_put", "publish (all puts)")
-            sec.wrap(W.TickRouter, "broadcast", "radio route")
+            sec.wrap(R.TickRouter, "broadcast", "radio route")
             sec.wrap(server, "sense_all", "world sense")
             sec.wrap(server, "step", "world step")
             sec.wrap(world, "_collect", "collect (incl. waits)")

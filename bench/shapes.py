@@ -1,6 +1,6 @@
 """Shapes a model never saw: random achiral shapes of a held-out seed (hil_sim/templates.py
 random_achiral; training draws its random shapes from seeds 1,000,000 on, validation from 500,000),
-plus any JSON shape files, scored by the benchmark protocol beside the frame teacher.
+plus any JSON shape files, scored by the benchmark protocol beside the placement teacher.
 
     python bench/shapes.py --model models/n10.pt [--n 10] [--count 8] [--seed 7] [--files a.json,b.json]
         [--seeds 1] [--episodes 32] [--safety off|on|both] [--threads 1]
@@ -46,9 +46,9 @@ def main(argv=None) -> int:
     for on in {"off": [False], "on": [True], "both": [False, True]}[args.safety]:
         wrap = SafePolicy if on else (lambda p: p)
         model = run_protocol(wrap(ActorPolicy(actor)), shapes, spec, progress=False)
-        teacher = run_protocol(wrap(SpringTeacher("frame")), shapes, spec, progress=False)
+        teacher = run_protocol(wrap(SpringTeacher("placement")), shapes, spec, progress=False)
         label = "model+safety" if on else "model"
-        print(format_table(n, model, spec, label, {"teacher-frame" + ("+safety" if on else ""):
+        print(format_table(n, model, spec, label, {"teacher-placement" + ("+safety" if on else ""):
                                                    [r.metrics for r in teacher]}))
         print()
     print(f"{args.model}: {len(shapes)} held-out shapes; wall {time.perf_counter() - t0:.0f} s, "

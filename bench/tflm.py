@@ -1,59 +1,7 @@
 """TensorFlow Lite Micro's integer kernels beside swarmform's int8 export, on the same weights and inputs.
 
-What is compared.  The trained actor (GAT+GRU, per-board stages a/b/c, see trainer/actor.py) is
-rebuilt as three TFLite models, one per stage, with the float weights copied from the torch
-checkpoint, and converted with TFLite's full-integer post-training quantization in two modes:
-
-  16x8   int16 activations, int8 per-channel weights (EXPERIMENTAL_TFLITE_BUILTINS_ACTIVATIONS_INT16_
-         WEIGHTS_INT8): the TFLite counterpart of swarmform's int8 scheme, which also stores int16
-         activations and int8 per-row weights;
-  int8   int8 activations, int8 per-channel weights: the usual TFLM deployment.
-
-The quantized models run in the tflite_micro Python interpreter (TFLM's own reference kernels,
-one board at a time, batch 1, as on a microcontroller) and are set beside swarmform's int8
-scheme, whose figure comes from the Python integer reference (bit-exact with the C; `swarmform
-verify` checks that).  Every row is scored the way verify scores the C: |action diff| against
-the torch float actor over the same held-out board-ticks x 2 action components.
-
-Why it is a fair comparison:
-  * same weights: one checkpoint, copied tensor by tensor; the float TFLite models are first
-    checked against torch, stage by stage (max |diff| a few 1e-6), so any later error is
-    quantization;
-  * same inputs: verify's parity inputs (held-out closed-loop rollouts, PARITY_SEED_BASE, every
-    25th tick), and the GRU state entering each tick is the float rollout's, as verify does;
-  * same exchange: each tick computes every board's m0 first, gathers it by neighbour index, then
-    m1, then the action, with each scheme's own quantized messages (verify's c_tick);
-  * same calibration: both schemes are calibrated on the same CALIBRATION rollouts
-    (CALIB_SEED_BASE, the same episode count, every tick; TFLite's calibrator, which runs one
-    sample at a time, gets a random --rep-cap of their board-ticks), never on the parity seeds;
-    neither is quantization-aware trained.
-What differs, and is reported rather than hidden:
-  * TFLite picks real-valued per-tensor scales from calibrated min/max; swarmform uses power-of-two
-    formats with 1.5x headroom;
-  * TFLite has no integer ELU in 16x8 mode, and its int8 converter wraps ELU in float (dequantize,
-    float ELU, quantize).  Each mode is therefore run twice: 'int ELU' rewrites ELU exactly in ops
-    TFLM runs in integer, elu(x) = relu(x) + 2t / (1 - t) with t = tanh(min(x, 0) / 2), the
-    division as rsqrt(1 - t)^2; 'float ELU' keeps TFLite's own ELU, which then runs in float (the
-    'float ops' column), something an FPU-less board such as the RP2040 pays for in soft float;
-  * the neighbour mask is an additive offset before the softmax (and a multiply after it, so that
-    a robot alone attends to no one); the offset is MASK_OFFSET, not -1e9, because the offset sets
-    the quantization range of the score tensor;
-  * a message crosses between two TFLite models as the sender's integers, re-scaled to the
-    receiver's input scale (calibrated on the same values, so the two scales nearly coincide);
-    swarmform's sender and receiver share one format, so nothing is re-scaled there.
-
-Rows 'swarmform int8' (the shipped scheme) and 'swarmform a8' (the same integer pipeline with
-int8 stored activations, Python reference only, as bench/export.py's width table: the
-like-for-like partner of the TFLite int8 rows); 'tflm float32' is the float TFLite models in TFLM.
-
-Sizes, in bytes over the three stages: '.tflite B' the flatbuffers (weights, graph, quantization
-parameters); 'const B' the constant buffers inside them (weights, biases: int64 in 16x8 mode,
-int32 in int8), for swarmform QuantModel.weight_bytes (its const arrays, multipliers and shifts
-included); 'RAM B' for TFLM the smallest tensor arena with which each stage's interpreter
-allocates and runs, summed over the three interpreters (all held at once on a board, each with its
-own arena; TFLM keeps its own runtime structures and the kernels' op data there too), for
-swarmform export/footprint.py's working RAM for one tick; 'tensors B' the part of that holding
-tensors (TFLM: the arena head its memory planner lays out, from its RecordingMicroAllocator).
+What is compared, why the comparison is fair and what differs, and what each column means:
+docs/tflm.md.
 
 Needs TensorFlow and TFLM, which are not project dependencies:
 
@@ -86,8 +34,8 @@ from swarmform.export.quantize import quantize
 from swarmform.export.reference import reference_for
 from swarmform.export.rollout import CALIB_SEED_BASE, PARITY_SEED_BASE, calibrate, reference_step, rollouts
 from swarmform.export.verify import ref_tick
-from swarmform.hil_sim.config import horizon_for
 from swarmform.hil_sim.templates import resolve
+from swarmform.spec.world import horizon_for
 from swarmform.trainer.actor import ATTENTION_SLOPE
 from swarmform.trainer.checkpoint import load_model
 

@@ -1,4 +1,4 @@
-"""Simulator throughput: robot-steps per second with the spring teacher acting (and the frame teacher).
+"""Simulator throughput: robot-steps per second with the spring teacher acting (and the placement teacher).
 
 For each (N, E) the batched torch world (with its compiled kernels, hil_sim/native, where a C
 compiler is at hand) is timed over --steps steps after a warm-up, beside two baselines on the same
@@ -20,14 +20,14 @@ import numpy as np
 import torch
 
 from swarmform.hil_sim import World
-from swarmform.hil_sim.config import DEFAULT
 from swarmform.hil_sim.reference import ReferenceWorld
 from swarmform.hil_sim.start import sample_batch
 from swarmform.hil_sim.templates import builtin
-from swarmform.trainer.teacher import SpringTeacher, frame_action, spring_action_one
+from swarmform.spec.world import DEFAULT
+from swarmform.trainer.teacher import SpringTeacher, placement_action, spring_action_one
 
 CASES = [(10, 64), (10, 1024), (28, 16), (28, 256), (100, 16), (105, 16)]
-FRAME_CASES = [(10, 64), (28, 16), (100, 16), (105, 16)]  # the frame teacher (trainer/frame.py) acting
+PLACEMENT_CASES = [(10, 64), (28, 16), (100, 16), (105, 16)]  # the placement teacher acting
 
 
 class NumpyWorld:
@@ -142,25 +142,25 @@ def batched_rate(n: int, e: int, steps: int) -> tuple[float, float]:
     return n * e * steps / wall, n * e * steps / cpu
 
 
-def frame_rate(n: int, e: int, steps: int) -> tuple[float, float]:
-    """Robot-steps/s of the world with the frame teacher acting, and the share of the time spent in
-    the boards' frame and handshake (trainer.frame.SwarmFrame.tick)."""
-    from swarmform.trainer.frame import targets
+def placement_rate(n: int, e: int, steps: int) -> tuple[float, float]:
+    """Robot-steps/s of the world with the placement teacher acting, and the share of the time spent in
+    the boards' placement and handshake (trainer.placement.SwarmPlacement.tick)."""
+    from swarmform.trainer.placement import targets
 
     world = World(n)
     world.reset(builtin("hexagonal", n), seed=0, episodes=e)
     for _ in range(5):
-        world.step(frame_action(targets(world), world.sense(), world.cfg))
-    in_frame = 0.0
+        world.step(placement_action(targets(world), world.sense(), world.cfg))
+    in_placement = 0.0
     t0 = time.perf_counter()
     with torch.no_grad():
         for _ in range(steps):
             f0 = time.perf_counter()
             target = targets(world)
-            in_frame += time.perf_counter() - f0
-            world.step(frame_action(target, world.sense(), world.cfg))
+            in_placement += time.perf_counter() - f0
+            world.step(placement_action(target, world.sense(), world.cfg))
     wall = time.perf_counter() - t0
-    return n * e * steps / wall, in_frame / wall
+    return n * e * steps / wall, in_placement / wall
 
 
 def reference_rate(n: int, steps: int, episodes: int = 2) -> float:
@@ -198,10 +198,10 @@ def main() -> None:
         slow = reference_rate(n, max(3, args.steps // 10))
         print(f"{n:>5}{e:>7}{fast:>13,.0f} ({fast_cpu:>8,.0f}){np_wall:>13,.0f} ({np_cpu:>8,.0f})"
               f"{fast / np_wall:>9.2f}x{slow:>15,.0f}{fast / slow:>7.0f}x", flush=True)
-    print("\nthe frame teacher acting (the boards' frame consensus and slot handshake, then drive)")
-    print(f"{'N':>5}{'E':>7}{'batched robot-steps/s':>24}{'share in the frame':>22}")
-    for n, e in FRAME_CASES:
-        rate, share = frame_rate(n, e, args.steps)
+    print("\nthe placement teacher acting (the boards' placement consensus and slot handshake, then drive)")
+    print(f"{'N':>5}{'E':>7}{'batched robot-steps/s':>24}{'share in placement':>22}")
+    for n, e in PLACEMENT_CASES:
+        rate, share = placement_rate(n, e, args.steps)
         print(f"{n:>5}{e:>7}{rate:>24,.0f}{share:>21.0%}", flush=True)
 
 

@@ -9,16 +9,16 @@ import sys
 import time
 from pathlib import Path
 
-from swarmform.hil_sim.config import horizon_for
-from swarmform.hil_sim.limits import TEAM_MAX
 from swarmform.hil_sim.templates import BUILTIN, ShapeError, builtin, resolve
+from swarmform.spec.features import CONTRACT_VERSION, EDGE_DIM, K_MAX, NODE_DIM
+from swarmform.spec.limits import TEAM_MAX
+from swarmform.spec.world import horizon_for
 from swarmform.toolchain import manifest as manifest_io
 from swarmform.toolchain.onnx_stages import STAGES, manifest_entry
 from swarmform.toolchain.targets import TARGETS
 from swarmform.trainer import contract_c
 from swarmform.trainer.actor import ARCH
 from swarmform.trainer.checkpoint import load_model
-from swarmform.trainer.contract import CONTRACT_VERSION, EDGE_DIM, K_MAX, NODE_DIM
 
 from . import codegen, footprint, onnx_graph
 from .errors import ExportError, OutputFolderError

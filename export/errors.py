@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from swarmform.hil_sim.errors import InputError
+from swarmform.spec.errors import InputError
 
 
 class ExportError(InputError):

@@ -16,8 +16,8 @@ import subprocess
 import tempfile
 from pathlib import Path
 
+from swarmform.spec.features import EDGE_DIM, K_MAX, NODE_DIM
 from swarmform.toolchain.targets import KB, TARGETS
-from swarmform.trainer.contract import EDGE_DIM, K_MAX, NODE_DIM
 
 from .errors import BudgetError
 

@@ -1,24 +1,21 @@
-"""Write firmware/core/nn/nn_consts.h: the constants the C kernels share with the Python model.
-
-    python -m swarmform.export.nn_header            # rewrite the committed header
-    python -m swarmform.export.nn_header --check    # exit 1 if it is stale
+"""firmware/core/nn/nn_consts.h: the constants the C kernels share with the Python model
+(`python -m swarmform.generated` writes it; `--check`: exit 1 if it is stale).
 
 The kernels (firmware/core/nn) are model-independent, so these live in one committed header rather
-than in each export's policy_model.h.  tests/test_export_ops.py checks the committed header equals
-`header()`, and the kernels against export/reference.py, which reads the same values.
+than in each export's policy_model.h.  tests/test_generated.py checks the committed header equals
+`header()`, and tests/test_export_ops.py the kernels against export/reference.py, which reads the same values.
 """
 
 from __future__ import annotations
 
-import sys
+from pathlib import Path
 
-from swarmform.toolchain.host import CORE
 from swarmform.trainer.actor import ATTENTION_SLOPE
 
 from .reference import LRELU_SLOPE_Q15
 
-OUT = CORE / "nn" / "nn_consts.h"
-COMMAND = "python -m swarmform.export.nn_header"
+OUT = Path("core") / "nn" / "nn_consts.h"  # under the firmware folder
+COMMAND = "python -m swarmform.generated"
 
 
 def header() -> str:
@@ -35,16 +32,6 @@ def header() -> str:
         "#endif /* NN_CONSTS_H */", ""])
 
 
-def main(argv: list[str]) -> int:
-    text = header()
-    if "--check" in argv:
-        ok = OUT.exists() and OUT.read_text() == text
-        print(f"{OUT}: {'up to date' if ok else f'STALE: run {COMMAND}'}")
-        return 0 if ok else 1
-    OUT.write_text(text)
-    print(f"wrote {OUT}")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:]))
+def outputs(firmware: Path) -> dict[Path, str]:
+    """The file generated from here, under the firmware folder `firmware`: path -> text."""
+    return {firmware / OUT: header()}

@@ -22,9 +22,9 @@ import numpy as np
 import onnx
 from onnx import TensorProto, helper, numpy_helper
 
+from swarmform.spec.features import EDGE_DIM, K_MAX, NODE_DIM
 from swarmform.toolchain.onnx_stages import STAGES
 from swarmform.trainer.actor import ATTENTION_SLOPE, Actor
-from swarmform.trainer.contract import EDGE_DIM, K_MAX, NODE_DIM
 
 OPSET = 17
 IR_VERSION = 8  # onnxruntime >= 1.14 reads it

@@ -32,7 +32,6 @@ from __future__ import annotations
 import argparse
 import copy
 import sys
-import typing
 from collections import defaultdict
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
@@ -41,49 +40,25 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
-from swarmform.hil_sim.config import horizon_for
 from swarmform.hil_sim.robustness import NOISE
 from swarmform.hil_sim.templates import Template, resolve
 from swarmform.hil_sim.world import World
+from swarmform.spec.world import horizon_for
 from swarmform.trainer.actor import ATTENTION_SLOPE, Actor
 from swarmform.trainer.checkpoint import atomic_save, expected_fields, load_model, save_model, weights_hash
 from swarmform.trainer.common import TRAIN_SEED_BASE, VALID_SEED_BASE, RunLog, mixed_templates, validate
 from swarmform.trainer.contract import with_age
 from swarmform.trainer.dagger import bc_loss, unroll_chunk
-from swarmform.trainer.links import Links, MessageHistory
+from swarmform.trainer.held_copies import HeldCopies, MessageHistory
 from swarmform.trainer.observe import body_velocity, observe
 from swarmform.trainer.radio_mix import sample_radios
 from swarmform.trainer.teacher import teacher_action
 
+from .options import QATConfig, add_quant_aware_arguments
 from .quantize import ATTENTION, LINEAR, dequantize_rows, weight_grid
 
 QMAX = 127  # symmetric int8: q in -127..127 (export.quantize.quantize_rows)
 GRID = "int8-per-row"
-
-
-@dataclass
-class QATConfig:
-    model: str = "models/n10.pt"  # the trained float model file: the starting point and the teacher
-    envs: int = 32  # parallel episodes per rollout (every training shape in each rollout)
-    horizon: int | None = None  # steps per rollout (BENCHMARK's horizon for the team size by default)
-    iterations: int = 20  # rollouts; each is followed by `epochs` passes of gradient steps over it
-    epochs: int = 1  # passes over the latest rollout per iteration
-    chunk: int = 20  # BPTT chunk length (steps unrolled from a recorded GRU state)
-    # whose recorded GRU state a chunk starts from: "student" (its own, as in closed loop) or "teacher"
-    # (the float model's: the student then also learns to act like it from the float model's state, what
-    # verify's per-tick parity check feeds it)
-    chunk_start: str = "teacher"
-    batch_episodes: int = 16  # episodes per gradient step (all their robots)
-    lr: float = 1e-4  # Adam; the start is already good: a small step keeps it there (3e-4 already wanders)
-    lr_final_frac: float = 0.1  # lr decays linearly to lr_final_frac * lr over the run
-    clip_grad: float = 1.0  # global gradient-norm clip, as BC
-    alpha_spring: float = 0.0  # weight of dagger.bc_loss against the spring teacher (0: pure distillation)
-    alpha_cos: float = 0.2  # bc_loss's direction-cosine weight (read only when alpha_spring > 0)
-    radio: str | None = None  # off | random (trainer.radio_mix); None: as the model was trained (meta)
-    held_out: bool = True  # measure the action gap on validation seeds (fixed episodes) every iteration
-    keep_best: bool = True  # save the iteration (or the untrained start) with the lowest held-out gap
-    eval_episodes: int = 16  # validation episodes per shape of the snapped result, stored in meta (0: skip)
-    seed: int = 0  # chunk order
 
 
 # ---- 1. fake quantization ---------------------------------------------------------------------
@@ -146,7 +121,7 @@ def _gru(actor: Actor, w: dict, x: torch.Tensor, h: torch.Tensor) -> torch.Tenso
     return out.reshape(*lead, actor.hidden)
 
 
-def qat_forward(actor: Actor, node, edge, mask, h, links: Links | None = None,
+def qat_forward(actor: Actor, node, edge, mask, h, copies: HeldCopies | None = None,
                 weights: dict[str, torch.Tensor] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Actor.forward (batched form, same arguments) with every grid weight fake-quantized.
 
@@ -154,12 +129,12 @@ def qat_forward(actor: Actor, node, edge, mask, h, links: Links | None = None,
     w = fake_quant_weights(actor) if weights is None else weights
     n = node.shape[1]
     m0 = _dense(actor, w, "gat1.w", F.elu(_dense(actor, w, "enc2", F.elu(_dense(actor, w, "enc1", node)))))
-    if links is None:
+    if copies is None:
         nbr0, edge1, mask1 = m0[:, None, :, :].expand(-1, n, -1, -1), edge, mask
     else:
-        nbr0, edge1, mask1 = links.received(0, m0), with_age(edge, links.age1, links.mask1), links.mask1
+        nbr0, edge1, mask1 = copies.received(0, m0), with_age(edge, copies.age1, copies.mask1), copies.mask1
     m1 = _dense(actor, w, "gat2.w", _receive(w, "gat1", m0, nbr0, edge, mask))
-    nbr1 = m1[:, None, :, :].expand(-1, n, -1, -1) if links is None else links.received(1, m1)
+    nbr1 = m1[:, None, :, :].expand(-1, n, -1, -1) if copies is None else copies.received(1, m1)
     h = _gru(actor, w, _receive(w, "gat2", m1, nbr1, edge1, mask1), h)
     return _dense(actor, w, "head", h), h
 
@@ -210,9 +185,9 @@ def distill_loss(pred: torch.Tensor, label: torch.Tensor) -> torch.Tensor:
     return ((pred - label) ** 2).sum(-1).mean()
 
 
-def _teacher_links(links: Links, hist: MessageHistory) -> Links:
+def _teacher_links(copies: HeldCopies, hist: MessageHistory) -> HeldCopies:
     """The same radio routing as the student's tick, with the teacher's own past messages."""
-    return Links(links.age0, links.age1, links.mask0, links.mask1, hist.m0, hist.m1)
+    return HeldCopies(copies.age0, copies.age1, copies.mask0, copies.mask1, hist.m0, hist.m1)
 
 
 @torch.no_grad()
@@ -237,7 +212,7 @@ def collect(student: Actor, teacher: Actor, world: World, templates: list[Templa
     gap = 0.0
     for _ in range(horizon):
         obs = observe(world, history=hist_s)
-        links_t = _teacher_links(obs.links, hist_t) if radios else None
+        links_t = _teacher_links(obs.copies, hist_t) if radios else None
         h_t_in = h_t
         mu_t, h_t = teacher(obs.node, obs.edge, obs.mask, h_t, links_t)
         label = torch.tanh(mu_t)
@@ -247,15 +222,15 @@ def collect(student: Actor, teacher: Actor, world: World, templates: list[Templa
                 rec[k].append(v)
         if record and cfg.alpha_spring > 0:
             rec["spring"].append(teacher_action(world, spring).float())
-        mu_s, h_s = qat_forward(student, obs.node, obs.edge, obs.mask, h_s, obs.links, weights)
+        mu_s, h_s = qat_forward(student, obs.node, obs.edge, obs.mask, h_s, obs.copies, weights)
         action = torch.tanh(mu_s)
         gap += float(distill_loss(action, label))
         if record and radios:
-            for k, v in (("age0", obs.links.age0.to(torch.int8)), ("age1", obs.links.age1.to(torch.int8)),
-                         ("mask1", obs.links.mask1), ("m0", obs.links.sent[0]), ("m1", obs.links.sent[1])):
+            for k, v in (("age0", obs.copies.age0.to(torch.int8)), ("age1", obs.copies.age1.to(torch.int8)),
+                         ("mask1", obs.copies.mask1), ("m0", obs.copies.sent[0]), ("m1", obs.copies.sent[1])):
                 rec[k].append(v)
         if radios:
-            hist_s.push(obs.links, body_velocity(world))
+            hist_s.push(obs.copies, body_velocity(world))
             hist_t.push(links_t, body_velocity(world))
         world.step(action.to(world.dtype))
     return {k: torch.stack(v) for k, v in rec.items()}, gap / horizon
@@ -283,8 +258,8 @@ def chunk_loss(student: Actor, roll: dict, t0: int, eps: torch.Tensor, cfg: QATC
     weights = fake_quant_weights(student)  # the grid of the current weights, with the STE's gradient
     h = roll["h" if cfg.chunk_start == "student" else "h_teacher"][t0][eps]
 
-    def forward(node, edge, mask, h, links):
-        return qat_forward(student, node, edge, mask, h, links, weights)
+    def forward(node, edge, mask, h, copies):
+        return qat_forward(student, node, edge, mask, h, copies, weights)
 
     loss = 0.0
     for t, action in unroll_chunk(forward, roll, t0, eps, cfg.chunk, h):
@@ -358,7 +333,7 @@ def run_qat(out: Path, cfg: QATConfig, resume: bool = False, command: str | None
         cfg = replace(cfg, radio=meta.get("radio") or "off")
     n = int(meta["n_train"])
     templates = _templates(meta, n)
-    spring = meta.get("teacher", "frame")
+    spring = meta.get("teacher", "placement")
     student = copy.deepcopy(teacher).requires_grad_(True).train()
     opt = torch.optim.Adam(student.parameters(), lr=cfg.lr)
     gen = torch.Generator().manual_seed(cfg.seed)
@@ -432,57 +407,23 @@ def save_snapped(path: Path, student: Actor, meta: dict, cfg: QATConfig, kept: d
     return path
 
 
-# ---- command line -----------------------------------------------------------------------------
-def _arg_type(hint):
-    args = [a for a in typing.get_args(hint) if a is not type(None)]
-    return args[0] if args else hint
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """`swarmform quant-aware`'s options: the run folder, and one flag per QATConfig field."""
-    parser.add_argument("--out", required=True, help="run folder (qat_last.pt, train.log, model.pt)")
-    parser.add_argument("--resume", action="store_true", help="continue from <out>/qat_last.pt")
-    parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
-    hints, helps = typing.get_type_hints(QATConfig), _field_comments(QATConfig)
-    for f in fields(QATConfig):
-        flag, kind = f"--{f.name.replace('_', '-')}", _arg_type(hints[f.name])
-        help_ = f"{helps.get(f.name, '')} (default: %(default)s)"
-        if kind is bool:  # --held-out / --no-held-out
-            parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=f.default, help=help_)
-        else:
-            parser.add_argument(flag, type=kind, default=f.default, help=help_)
-
-
-def _field_comments(cls) -> dict[str, str]:
-    """Each config field's comment (the lines above it and the one after it): its --help."""
-    import inspect
-
-    out, above = {}, []
-    for line in inspect.getsource(cls).splitlines()[1:]:
-        text = line.strip()
-        if text.startswith("#"):
-            above.append(text.lstrip("# "))
-        elif ":" in text and not text.startswith(('"', "'")):
-            name = text.split(":", 1)[0].strip()
-            after = text.split("#", 1)[1].strip() if "#" in text else ""
-            out[name] = " ".join([*above, after]).strip()
-            above = []
-    return out
-
-
-def run_from_args(args: argparse.Namespace, command: str) -> int:
+# ---- command line (the options: export/options.py) -----------------------------------------------
+def cmd_quant_aware(args: argparse.Namespace) -> int:
+    """`swarmform quant-aware`: the run recorded with the command line as typed."""
     torch.set_num_threads(args.threads)
     cfg = QATConfig(**{f.name: getattr(args, f.name) for f in fields(QATConfig)})
-    print(run_qat(Path(args.out), cfg, resume=args.resume, command=command))
+    print(run_qat(Path(args.out), cfg, resume=args.resume, command=args.command_line))
     return 0
 
 
 def main(argv: list[str] | None = None, prog: str = "python -m swarmform.export.quant_aware") -> int:
-    example = "example: swarmform quant-aware --model models/n10.pt --out runs/qat_n10"
-    parser = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0], epilog=example)
-    add_arguments(parser)
+    """This module as a program: `swarmform quant-aware`'s options and handler under its own name."""
+    parser = argparse.ArgumentParser(prog=prog)
+    add_quant_aware_arguments(parser)
     argv = sys.argv[1:] if argv is None else list(argv)
-    return run_from_args(parser.parse_args(argv), f"{prog} " + " ".join(argv))
+    args = parser.parse_args(argv)
+    args.command_line = " ".join([prog, *argv])
+    return cmd_quant_aware(args)
 
 
 if __name__ == "__main__":

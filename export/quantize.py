@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from swarmform.hil_sim.limits import SCHEMES
+from swarmform.spec.limits import SCHEMES
 from swarmform.trainer.actor import Actor
 
 from .errors import ScaleOverflowError

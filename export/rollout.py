@@ -4,7 +4,7 @@ Two users: calibration (activation ranges of every tensor the int8 scheme stores
 the trained policy actually visits) and verify (recorded inputs that torch, onnxruntime and the
 C are all fed).  Each tick is cut into the per-board form: B = E x N robots, each with its own
 node features, its neighbours padded to K_MAX nearest-first with a mask, and the index of each
-neighbour in the batch (what it would receive by radio), exactly as trainer/board.py pads them.
+neighbour in the batch (what it would receive by radio), exactly as tests/board_reference.py pads them.
 
 Seed ranges: the benchmark evaluates on seeds 0.., training draws from 1_000_000; calibration
 uses CALIB_SEED_BASE.. and verify's parity inputs PARITY_SEED_BASE.., so neither is tuned on the
@@ -22,8 +22,8 @@ from torch.nn import functional as F
 from swarmform.hil_sim.sensing import nearest_first
 from swarmform.hil_sim.templates import Template
 from swarmform.hil_sim.world import World
+from swarmform.spec.features import K_MAX
 from swarmform.trainer.actor import ATTENTION_SLOPE, Actor
-from swarmform.trainer.contract import K_MAX
 from swarmform.trainer.observe import Obs, observe
 
 CALIB_SEED_BASE = 2_000_000

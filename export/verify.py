@@ -21,10 +21,10 @@ import numpy as np
 import torch
 
 from swarmform.hil_sim.benchmark import EvalSpec, format_table, run_protocol
-from swarmform.hil_sim.config import horizon_for
 from swarmform.hil_sim.progress import progress as bar
 from swarmform.hil_sim.scoring import mean_row
 from swarmform.hil_sim.templates import resolve
+from swarmform.spec.world import horizon_for
 from swarmform.toolchain import manifest as manifest_io
 from swarmform.toolchain.host import PolicyLib
 from swarmform.toolchain.onnx_stages import STAGES, OnnxStages

@@ -1,11 +1,12 @@
-"""hil_sim: the formation world of ../shared/BENCHMARK.md (no learning code lives here).
+"""hil_sim: the formation world of docs/BENCHMARK.md (no learning code lives here; its constants are
+spec/world.py's).
 
-Rooms: config (constants), templates (shapes), start (episode sampler, slots), physics (unicycle,
+Modules: templates (shapes), start (episode sampler, slots), physics (unicycle,
 contacts, push-apart), sensing (neighbour graph, body-frame measurements), world (the batched
 simulator), scoring (rotation + Hungarian), benchmark (the protocol and its table), reference
 (a plain per-robot implementation that tests hold the batched world to).
 
-The names below load on first use (PEP 562): importing `swarmform.hil_sim.errors` for the CLI's
+The names below load on first use (PEP 562): importing `swarmform.spec.errors` for the CLI's
 error type must not pull in torch through the world, so `swarmform --help` stays instant.
 """
 
@@ -13,10 +14,9 @@ from __future__ import annotations
 
 import importlib
 
-_LAZY = {"DEFAULT": "config", "SensorNoise": "config", "WorldConfig": "config",
-         "BUILTIN": "templates", "ShapeError": "templates", "Template": "templates", "World": "world"}
+_LAZY = {"BUILTIN": "templates", "ShapeError": "templates", "Template": "templates", "World": "world"}
 
-__all__ = ["DEFAULT", "BUILTIN", "SensorNoise", "ShapeError", "Template", "World", "WorldConfig"]
+__all__ = ["BUILTIN", "ShapeError", "Template", "World"]
 
 
 def __getattr__(name: str):

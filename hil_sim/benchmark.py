@@ -14,7 +14,8 @@ from typing import Protocol
 import numpy as np
 import torch
 
-from .config import DEFAULT, SensorNoise, WorldConfig, episodes_for, horizon_for, seeds_for
+from swarmform.spec.world import DEFAULT, SensorNoise, WorldConfig, episodes_for, horizon_for, seeds_for
+
 from .progress import progress as progress_bar
 from .radio import RadioConfig
 from .scoring import METRICS, EpisodeScore, is_achiral, mean_row, score_episode, summarize

@@ -7,8 +7,9 @@ import sys
 
 import numpy as np
 
+from swarmform.spec.world import SensorNoise
+
 from .benchmark import EvalSpec, ShapeResult, format_table, write_dump, write_json
-from .config import SensorNoise
 from .radio import RadioConfig
 from .scoring import score_episode, summarize
 from .templates import ShapeError, Template, builtin, validate_points

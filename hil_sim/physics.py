@@ -9,7 +9,7 @@ import math
 
 import torch
 
-from .config import DEFAULT, WorldConfig
+from swarmform.spec.world import DEFAULT, WorldConfig
 
 
 def wrap(angle: torch.Tensor) -> torch.Tensor:

@@ -19,7 +19,8 @@ from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Circle  # noqa: E402
 
-from .config import DEFAULT  # noqa: E402
+from swarmform.spec.world import DEFAULT  # noqa: E402
+
 from .scoring import SUCCESS_D  # noqa: E402
 
 ROBOT = dict(facecolor="tab:blue", edgecolor="navy", alpha=0.55, lw=0.8)

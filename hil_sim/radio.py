@@ -115,9 +115,11 @@ class Radio:
     def begin(self, tick: int, pos: np.ndarray) -> None:
         """The radio at `tick` with robots at `pos` (N, 2) (true positions: noise is a sensor's)."""
         self.in_range = in_range(pos, self.r_comm)
-        self.tick = tick
-        if tick >= 0:  # handshake draws (ticks < 0) live until the episode's first tick
+        # a tick's draws are kept through its substeps (hil_sim.server); handshake draws (ticks < 0)
+        # live until the episode's first tick
+        if tick >= 0 and tick != self.tick:
             self._draws.clear()
+        self.tick = tick
 
     def _draw(self, tick: int) -> tuple[np.ndarray, np.ndarray]:
         if tick not in self._draws:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 
-from .config import DEFAULT, WorldConfig
+from swarmform.spec.world import DEFAULT, WorldConfig
 
 
 def wrap(a: float) -> float:

@@ -23,11 +23,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from .config import DEFAULT
-from .errors import InputError
+from swarmform.spec.errors import InputError
+from swarmform.spec.world import DEFAULT
 
 # numpy, matplotlib and the scorer load inside the functions: `swarmform` builds its parser from
-# add_parser below on every call, and `swarmform --help` must stay instant.
+# add_replay_arguments below on every call, and `swarmform --help` must stay instant.
 if TYPE_CHECKING:
     import numpy as np
 
@@ -277,8 +277,7 @@ def write_replay(log_path: str | Path, out_path: str | Path, shape: str | None =
             "size": (width, height), "heading": how}
 
 
-def add_parser(sub) -> None:
-    p = sub.add_parser("replay", help="animate one episode of a `run --record` log to a GIF")
+def add_replay_arguments(p) -> None:
     p.add_argument("log", help="a log written by `swarmform run --record LOG.jsonl` (or the demo's)")
     p.add_argument("--out", required=True, help="FILE.gif (or FILE.png: the last frame only)")
     p.add_argument("--shape", default=None, help="which shape's episode (default: the first in the log)")

@@ -9,7 +9,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .config import SensorNoise
+from swarmform.spec.world import SensorNoise
+
 from .radio import RadioConfig
 
 NOISE = SensorNoise(range_std=0.002, bearing_std=math.radians(2), heading_std=math.radians(2))

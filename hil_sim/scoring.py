@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from .config import DEFAULT
+from swarmform.spec.world import DEFAULT
 
 ROTATIONS = np.deg2rad(np.arange(360))
 _ROT = np.stack([np.stack([np.cos(ROTATIONS), -np.sin(ROTATIONS)], -1),

@@ -11,7 +11,8 @@ from dataclasses import dataclass
 
 import torch
 
-from .config import DEFAULT, SensorNoise, WorldConfig
+from swarmform.spec.world import DEFAULT, SensorNoise, WorldConfig
+
 from .physics import wrap
 
 
@@ -32,13 +33,6 @@ def body_velocity(heading: torch.Tensor, vel: torch.Tensor) -> torch.Tensor:
     c, s = torch.cos(heading), torch.sin(heading)
     vx, vy = vel[..., 0], vel[..., 1]
     return torch.stack([c * vx + s * vy, -s * vx + c * vy], -1)
-
-
-def comm_graph(pos: torch.Tensor, cfg: WorldConfig = DEFAULT) -> torch.Tensor:
-    diff = pos[:, None, :, :] - pos[:, :, None, :]
-    d2 = (diff**2).sum(-1)
-    eye = torch.eye(pos.shape[1], dtype=torch.bool, device=pos.device)
-    return (d2 < cfg.r_comm**2) & ~eye
 
 
 _OTHERS: dict[tuple[int, str], torch.Tensor] = {}  # (N, device) -> (N, N) bool, j != i

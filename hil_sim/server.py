@@ -15,13 +15,14 @@ indices to the slots the boards claimed in the slot handshake.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
 
-from .config import DEFAULT, SensorNoise, WorldConfig
-from .limits import SENSE_MAX
+from swarmform.spec.limits import SENSE_MAX
+from swarmform.spec.world import DEFAULT, SensorNoise, WorldConfig
+
 from .radio import CLEAN, Radio, RadioConfig  # noqa: F401  (the runtime imports RadioConfig here)
 from .scoring import EpisodeScore, score_episode
 from .sensing import body_velocity, nearest_first
@@ -55,12 +56,24 @@ class EpisodeServer:
 
     def __init__(self, template: Template, seed: int, episode: int, horizon: int,
                  cfg: WorldConfig = DEFAULT, noise: SensorNoise | None = None,
-                 radio: RadioConfig = CLEAN):
+                 radio: RadioConfig = CLEAN, substeps: int = 1):
+        """substeps: physics steps per control period (free-running time, runtime/free_local.py):
+        the world moves in steps of dt / substeps, each robot's action held from the step it lands
+        in, so a board on its own clock senses the world as it is at its own tick.  1: the
+        benchmark's world, one step a tick."""
+        if substeps < 1:
+            raise ValueError(f"substeps {substeps}: the world takes at least one step a tick")
         self.template, self.seed, self.episode, self.horizon = template, seed, episode, horizon
-        self.n = template.n
-        self.world = World(self.n, cfg, noise)
+        self.n, self.substeps = template.n, substeps
+        fine = cfg if substeps == 1 else replace(cfg, dt=cfg.dt / substeps,
+                                                 dtheta_max=cfg.dtheta_max / substeps)
+        self.world = World(self.n, fine, noise)
         self.world.load(sample_batch(self.n, seed, 1, cfg, first_episode=episode), template,
                         noise_seed=seed * 1_000_003 + episode)
+        # Collisions are counted per tick, as the benchmark's world does with one step a tick: a
+        # pair touching at any step of a tick, after a tick in which it never touched, is one onset.
+        self._touched = self._touched_before = None
+        self.tick_onsets = 0
         self.radio = Radio(radio, self.n, seed, episode, cfg.r_comm)
         self.radio.begin(0, self.positions())
         self.action = np.zeros((self.n, 2))
@@ -94,7 +107,8 @@ class EpisodeServer:
     # ---- one tick -------------------------------------------------------------------------------
     @property
     def tick(self) -> int:
-        return self.world.t
+        """Control periods the world has stepped (its physics steps // substeps)."""
+        return self.world.t // self.substeps
 
     def positions(self) -> np.ndarray:
         return self.world.positions()[0]
@@ -115,18 +129,27 @@ class EpisodeServer:
         return out
 
     def step(self, action: np.ndarray) -> int:
-        """Apply (N, 2) actions; returns this step's contact onsets.  The radio moves on with them."""
+        """Apply (N, 2) actions for one physics step (a tick, or 1/substeps of one); returns its
+        contact onsets.  The radio moves on with the robots."""
         self.action = np.asarray(action, dtype=np.float64).reshape(self.n, 2)
         onsets = int(self.world.step(torch.as_tensor(self.action[None]))[0])
-        self.radio.begin(self.world.t, self.positions())
+        if self.substeps > 1:
+            now = self.world.contact[0]
+            self._touched = now.clone() if self._touched is None else self._touched | now
+            if self.world.t % self.substeps == 0:
+                before = self._touched_before
+                self.tick_onsets += int((self._touched if before is None else self._touched & ~before).sum())
+                self._touched_before, self._touched = self._touched, None
+        self.radio.begin(self.tick, self.positions())
         return onsets
 
     @property
     def done(self) -> bool:
-        return self.world.t >= self.horizon
+        return self.world.t >= self.horizon * self.substeps
 
     def result(self, misses: int = 0, log: list[dict] | None = None) -> EpisodeResult:
         final = self.positions()
-        return EpisodeResult(final, int(self.world.collisions[0]),
+        collisions = int(self.world.collisions[0]) if self.substeps == 1 else self.tick_onsets
+        return EpisodeResult(final, collisions,
                              score_episode(final, self.template.points, self.world.cfg.d),
-                             self.world.t, misses, log or [])
+                             self.tick, misses, log or [])

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.sparse.csgraph import connected_components
 
-from .config import DEFAULT, WorldConfig
+from swarmform.spec.world import DEFAULT, WorldConfig
 
 _CANDIDATES = 32  # rejection-sampling draws per vectorised attempt
 

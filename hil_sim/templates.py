@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import DEFAULT
-from .errors import InputError
+from swarmform.spec.errors import InputError
+from swarmform.spec.world import DEFAULT
 
 BUILTIN = ("triangular", "hexagonal", "circular", "rectangular")
 

@@ -13,7 +13,8 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from .config import DEFAULT, SensorNoise, WorldConfig
+from swarmform.spec.world import DEFAULT, SensorNoise, WorldConfig
+
 from .physics import contacts, pair_distances, pair_index, push_apart_fast, unicycle
 from .radio import BatchedRadio, RadioConfig
 from .sensing import Sensing, sense
@@ -63,7 +64,7 @@ class World:
         self.z = t(start.z)
         self.slot = torch.as_tensor(np.asarray(start.slot), dtype=torch.long, device=self.device)
         self._set_shape(templates)
-        #: how many shape switches this episode has had (switch_shape); the boards' frames follow it
+        #: how many shape switches this episode has had (switch_shape); the boards' placements follow it
         self.shape_epoch = 0
         self.set_slots(self.slot)
         self.vel = torch.zeros_like(self.pos)  # world-frame displacement of the last step / dt
@@ -77,7 +78,7 @@ class World:
         self._sensed: Sensing | None = None
         self.radio: BatchedRadio | None = None
         self._ages: tuple[torch.Tensor, torch.Tensor] | None = None
-        #: what the robots' own programs keep between ticks (trainer.frame's estimates and
+        #: what the robots' own programs keep between ticks (trainer.placement's estimates and
         #: handshakes), by name; emptied at every episode start.  The world never reads it.
         self.robot_state: dict = {}
 
@@ -104,7 +105,7 @@ class World:
         self.set_slots(self.slot)
 
     def set_slots(self, slot: torch.Tensor) -> None:
-        """The slots the robots hold now (they may trade them: trainer.frame), and d_pair with them."""
+        """The slots the robots hold now (they may trade them: trainer.placement), and d_pair with them."""
         self.slot = torch.as_tensor(slot, dtype=torch.long, device=self.device)
         #: (E, N, N) desired distance between robots i and j: D[rho_i, rho_j]
         self.d_pair = torch.gather(

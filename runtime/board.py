@@ -1,14 +1,14 @@
-"""Boards on Zenoh: a host (one session) relaying wire frames between the world and its engines.
+"""Boards on Zenoh: a gateway (one session) relaying wire frames between the world and its engines.
 
 The engine is anything with the board's frame interface (runtime/engine.py: native, onnx, torch;
 runtime/bridge.py: a real or emulated board on a serial line).  This file only moves frames:
-  host/<h>/down: SENSE, RX -> engine i      engine i's NEIGHBOUR_MSG, ACTION, ERROR -> host/<h>/up
-(records tagged with the board's index, runtime/hostlink.py), and runs each board's side of the slot
+  gateway/<g>/down: SENSE, RX -> engine i      engine i's NEIGHBOUR_MSG, ACTION, ERROR -> gateway/<g>/up
+(records tagged with the board's index, runtime/gateway_batch.py), and runs each board's side of the slot
 handshake (runtime/slots.py) on radio/<i>/flood_*, after which it hands the engine its EPISODE frame
 (team size, own slot, z, the slot's point).
 
 A lockstep CLOSE record (runtime/world.py) makes the engine go on past the layer it is waiting
-for, as if its deadline had passed.  All the boards of a host share one thread and one session
+for, as if its deadline had passed.  All the boards of a gateway share one thread and one session
 (`serve`): zenoh's callbacks only queue events, so each engine is driven by one thread and sees its
 frames in order, and whatever the boards send while the thread works through the events waiting
 goes out in one put.
@@ -37,11 +37,16 @@ import traceback
 import numpy as np
 import zenoh
 
-from . import hostlink as H
-from . import protocol as P
+from swarmform.spec import protocol as P
+from swarmform.spec.keys import Keys
+from swarmform.spec.link_timing import CLOCK_SYNC
+
+from . import gateway_batch as H
 from . import slots as S
-from .keys import Keys, config
-from .world import restamp_sense, waiting_events
+from .board_clock import DRIFT, BoardClock
+from .events import waiting_events
+from .session_config import config
+from .wire_packing import restamp_sense
 
 _T_MSG, _T_ACTION = (P.BY_NAME[n].code for n in ("NEIGHBOUR_MSG", "ACTION"))
 
@@ -50,49 +55,7 @@ def now_ms() -> int:
     return int(time.monotonic() * 1000) & 0xFFFFFFFF
 
 
-DRIFT = 0.02  # a board crystal's largest rate error in a free-running run: +-2 %
-_CLOCK_KEY = 0xC10C  # SeedSequence key of the boards' crystals
-
-
-class BoardClock:
-    """A free-running board's tick clock: nominal `rate` Hz off by `drift`, first tick `phase` of a
-    period after `start`; tick k is due at start + (phase + k) / (rate (1 + drift))."""
-
-    def __init__(self, seed: int, index: int, episode: int, max_drift: float = DRIFT):
-        self.drift = float(np.random.default_rng([seed, index, _CLOCK_KEY]).uniform(-max_drift, max_drift))
-        self.phase = float(np.random.default_rng([seed, index, episode, _CLOCK_KEY]).random())
-        self.start: float | None = None
-        self.period = 0.1
-        self.next = 0  # the crystal's next tick number
-        self.run = 0  # ticks the engine ran
-        self.skipped = 0  # ticks a late wake-up missed (their numbers are not reused)
-        self.unsensed = 0  # ticks before the world's first sensing came: nothing to sense yet
-
-    def begin(self, now: float, rate: float) -> None:
-        self.start, self.period = now, 1.0 / (rate * (1.0 + self.drift))
-
-    def due_at(self, k: int) -> float:
-        return self.start + (self.phase + k) * self.period
-
-    def take(self, now: float) -> int | None:
-        """The tick to run now, if one is due: the latest due one (earlier ones missed by a late
-        wake-up are skipped and counted); None before it."""
-        if self.start is None or now < self.due_at(self.next):
-            return None
-        k = max(self.next, int((now - self.start) / self.period - self.phase))
-        while self.due_at(k) > now:  # float rounding at a boundary
-            k -= 1
-        self.skipped += k - self.next
-        self.next = k + 1
-        return k
-
-    def summary(self) -> dict:
-        return {"drift": self.drift, "phase": self.phase, "rate_hz": 1.0 / self.period,
-                "ticks_counted": self.next, "ticks_run": self.run, "skipped": self.skipped,
-                "unsensed": self.unsensed}
-
-
-class Host:
+class Gateway:
     """A Zenoh session's boards as the world sees them: one `down` key in, one `up` key out.  Boards
     add their frames to `batch`; `flush` sends what is there in one put."""
 
@@ -111,12 +74,12 @@ class Host:
 
 
 class BoardPeer:
-    def __init__(self, session: zenoh.Session, keys: Keys, host: Host, index: int, engine,
+    def __init__(self, session: zenoh.Session, keys: Keys, gateway: Gateway, index: int, engine,
                  events: queue.Queue, layer_timeout_ms: int, flood_round_s: float = 0.5,
-                 clock_seed: int = 0, max_drift: float = DRIFT):
-        self.s, self.k, self.host, self.i, self.engine = session, keys, host, index, engine
+                 clock_seed: int = 0, max_drift: float = DRIFT, clock_sync: float = CLOCK_SYNC):
+        self.s, self.k, self.gateway, self.i, self.engine = session, keys, gateway, index, engine
         self.layer_timeout_ms, self.flood_round_s = layer_timeout_ms, flood_round_s
-        self.clock_seed, self.max_drift = clock_seed, max_drift
+        self.clock_seed, self.max_drift, self.clock_sync = clock_seed, max_drift, clock_sync
         self.clock: BoardClock | None = None  # free-running: this episode's clock
         self.rate = 10.0  # free-running: the nominal tick rate (the world's `start` says)
         self.sensed: bytes | None = None  # free-running: the sensors' latest reading (a SENSE frame)
@@ -157,7 +120,7 @@ class BoardPeer:
             hello["model_hash"] = bytes(hello["model_hash"]).hex()
         backend = getattr(self.engine, "backend", "?")
         self._status.put(json.dumps({"type": "ready", "index": self.i, "backend": backend,
-                                     "host": self.host.name, "hello": hello}).encode())
+                                     "gateway": self.gateway.name, "hello": hello}).encode())
 
     # ---- frames out -----------------------------------------------------------------------------
     def _note(self, t: int, tick: int, layer: int) -> None:
@@ -174,7 +137,7 @@ class BoardPeer:
             self.frames_out += 1
             t, tick, layer = P.frame_head(w)
             self._note(t, tick, layer)
-            self.host.batch.add(H.TX if t in P.RADIO_TYPES else H.OUT, self.i, w)
+            self.gateway.batch.add(H.TX if t in P.RADIO_TYPES else H.OUT, self.i, w)
 
     # ---- events ---------------------------------------------------------------------------------
     def handle(self, kind: str, payload: bytes) -> None:
@@ -195,6 +158,12 @@ class BoardPeer:
             # Neighbours' messages, back to back.  A tick's SENSE and its deliveries come on the one
             # down key, in order, so a message never overtakes its SENSE; a free-running board takes
             # them whatever their tick (board.c caches each for the tick that uses it).
+            if self.clock is not None and self.clock.sync:  # the phase lock hears layer-0 messages
+                now = time.monotonic()
+                for w in P.split_frames(payload):
+                    t, _, layer = P.frame_head(w)
+                    if t == _T_MSG and layer == 0:
+                        self.clock.heard(now)
             feed_all = getattr(self.engine, "feed_all", None)
             if feed_all is not None:
                 self.dispatch(feed_all(payload, self.now()))
@@ -234,7 +203,8 @@ class BoardPeer:
             self.sensed = None
             self.clock = None
             if self.mode == "free":
-                self.clock = BoardClock(self.clock_seed, self.i, int(msg.get("episode", 0)), self.max_drift)
+                self.clock = BoardClock(self.clock_seed, self.i, int(msg.get("episode", 0)), self.max_drift,
+                                        self.clock_sync)
                 self.rate = float(msg.get("rate", 10.0))
             if "slot" in msg:  # the world's direct assignment
                 self._begin(int(msg["slot"]), rounds=0)
@@ -354,25 +324,26 @@ class BoardPeer:
 
 def serve(endpoint: str, run: str, boards: list[tuple[int, object]], layer_timeout_ms: int,
           zenoh_mode: str = "client", max_s: float | None = None, parent: int | None = None,
-          clock_seed: int = 0, max_drift: float = DRIFT) -> None:
-    """Run boards (index, engine) as one host until the world stops them, the parent process is
-    gone, or max_s.  clock_seed, max_drift: the boards' crystals in a free-running run (BoardClock)."""
+          clock_seed: int = 0, max_drift: float = DRIFT, clock_sync: float = CLOCK_SYNC) -> None:
+    """Run boards (index, engine) as one gateway until the world stops them, the parent process is
+    gone, or max_s.  clock_seed, max_drift, clock_sync: the boards' crystals in a free-running run
+    and their phase lock (BoardClock)."""
     keys = Keys(run)
     events: queue.Queue = queue.Queue()
     session = zenoh.open(config(zenoh_mode, connect=[endpoint]))
-    host = Host(session, keys)
+    gateway = Gateway(session, keys)
     peers: dict[int, BoardPeer] = {}
     # The down key first: a board's liveliness token tells the world it may send, so by then every
     # subscriber a board listens on exists.
-    down = session.declare_subscriber(keys.down(host.name),
+    down = session.declare_subscriber(keys.down(gateway.name),
                                       lambda s: events.put((None, "down", s.payload.to_bytes())))
     for index, engine in boards:
-        peers[index] = p = BoardPeer(session, keys, host, index, engine, events, layer_timeout_ms,
-                                     clock_seed=clock_seed, max_drift=max_drift)
+        peers[index] = p = BoardPeer(session, keys, gateway, index, engine, events, layer_timeout_ms,
+                                     clock_seed=clock_seed, max_drift=max_drift, clock_sync=clock_sync)
         if hasattr(engine, "attach"):  # a serial engine pushes the board's answers into the queue
             engine.attach(lambda w, p=p: events.put((p, "frames", w)))
     gc.collect()
-    gc.freeze()  # engines, sessions, modules live as long as the host: no collection walks them
+    gc.freeze()  # engines, sessions, modules live as long as the gateway: no collection walks them
     t_end = None if max_s is None else time.monotonic() + max_s
     t_timers = 0.0
     try:
@@ -391,13 +362,13 @@ def serve(endpoint: str, run: str, boards: list[tuple[int, object]], layer_timeo
                 t_timers = now + 0.002
                 for p in peers.values():
                     p.timers()
-            host.flush()
+            gateway.flush()
     finally:
-        host.flush()
+        gateway.flush()
         down.undeclare()
         for p in peers.values():
             p.close()
-        host.close()
+        gateway.close()
         session.close()
         for _, engine in boards:
             if hasattr(engine, "close"):
@@ -407,7 +378,7 @@ def serve(endpoint: str, run: str, boards: list[tuple[int, object]], layer_timeo
 def _down(peers: dict[int, BoardPeer], payload: bytes) -> None:
     """A batch from the world: each record to its board, in order.  An RX record's frame goes to the
     boards it lists (the radio's receivers): collected per board and fed together, before that
-    board's next record of another kind and at the end.  A record for a board not on this host is a
+    board's next record of another kind and at the end.  A record for a board not on this gateway is a
     stray and dropped."""
     rx: dict[int, list[bytes]] = {}
 
@@ -438,7 +409,7 @@ def _down(peers: dict[int, BoardPeer], payload: bytes) -> None:
 
 def worker_main(endpoint: str, run: str, indices: list[int], backend: str, model: str,
                 layer_timeout_ms: int, parent: int, last_words=None,
-                clock: tuple[int, float] = (0, DRIFT)) -> None:
+                clock: tuple[int, float, float] = (0, DRIFT, CLOCK_SYNC)) -> None:
     """A worker process's entry (multiprocessing, spawn): its share of the team's boards.
 
     If it fails, it sends "Type: message" down `last_words` (a Connection) for the parent to end the
@@ -449,7 +420,7 @@ def worker_main(endpoint: str, run: str, indices: list[int], backend: str, model
     except KeyboardInterrupt:  # Ctrl-C reaches the whole process group: the parent reports it
         raise SystemExit(130) from None
     except BaseException as exc:
-        from swarmform.hil_sim.errors import InputError
+        from swarmform.spec.errors import InputError
 
         if last_words is not None:
             try:
@@ -462,7 +433,8 @@ def worker_main(endpoint: str, run: str, indices: list[int], backend: str, model
 
 
 def _serve_share(endpoint: str, run: str, indices: list[int], backend: str, model: str,
-                 layer_timeout_ms: int, parent: int, clock: tuple[int, float] = (0, DRIFT)) -> None:
+                 layer_timeout_ms: int, parent: int,
+                 clock: tuple[int, float, float] = (0, DRIFT, CLOCK_SYNC)) -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     from .engine import open_engine
 
@@ -474,4 +446,5 @@ def _serve_share(endpoint: str, run: str, indices: list[int], backend: str, mode
 
     boards = [(i, open_engine(backend, Path(model), board_id=i, layer_timeout_ms=layer_timeout_ms))
               for i in indices]
-    serve(endpoint, run, boards, layer_timeout_ms, parent=parent, clock_seed=clock[0], max_drift=clock[1])
+    serve(endpoint, run, boards, layer_timeout_ms, parent=parent, clock_seed=clock[0], max_drift=clock[1],
+          clock_sync=clock[2])

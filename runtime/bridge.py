@@ -21,9 +21,8 @@ from __future__ import annotations
 
 import threading
 
-from swarmform.hil_sim.errors import InputError
-
-from . import protocol as P
+from swarmform.spec import protocol as P
+from swarmform.spec.errors import InputError
 
 BACKEND = "serial"
 _T_HELLO, _T_ERROR = P.BY_NAME["HELLO"].code, P.BY_NAME["ERROR"].code
@@ -40,9 +39,9 @@ class SerialEngine:
     backend = BACKEND
 
     def __init__(self, port: str, baud: int | None = None, hello_timeout_s: float = 3.0):
-        from .link import UART0_BAUD
+        from swarmform.spec.link_timing import UART0_BAUD
 
-        baud = UART0_BAUD if baud is None else baud  # the ports' UART0 rate (runtime/link.py)
+        baud = UART0_BAUD if baud is None else baud  # the ports' UART0 rate (spec/link_timing.py)
         try:
             import serial
         except ImportError:  # pragma: no cover - pyserial is a runtime dependency

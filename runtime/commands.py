@@ -1,10 +1,12 @@
-"""Command handlers of the runtime room: `swarmform run` and `swarmform board`."""
+"""Command handlers of the runtime room: `swarmform run`, `board` and `router`; the options of those
+and of `bridge` (runtime/bridge.py), which load nothing heavy."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from swarmform.hil_sim.errors import InputError
+from swarmform.spec.errors import InputError
+from swarmform.spec.link_timing import CLOCK_SYNC
 
 # Only the parsers are built when `swarmform` starts; zenoh, the engines and the world load when a
 # runtime command runs.
@@ -23,7 +25,7 @@ def _model_for(backend: str, model: str) -> Path:
 
 
 def _noise(values):
-    from swarmform.hil_sim.config import SensorNoise
+    from swarmform.spec.world import SensorNoise
 
     if not values:
         return None
@@ -66,7 +68,8 @@ def spec_from_args(args):
                    listen=args.listen, external=external, workers=args.workers, slots=args.slots,
                    emulate=_emulate(getattr(args, "emulate", None)),
                    deadline_s=args.deadline, run=args.run, join_timeout_s=args.join_timeout,
-                   switches=switches, safety=getattr(args, "safety", "on") == "on")
+                   switches=switches, safety=getattr(args, "safety", "on") == "on",
+                   clock_sync=getattr(args, "clock_sync", CLOCK_SYNC))
 
 
 def _mode(args) -> str:
@@ -156,7 +159,9 @@ def _free_summary(spec, rr, n_rejected, by_code, ignored, sensing, slots, died) 
         drift = [100 * c["drift"] for c in clocks]
         skipped = sum(c.get("skipped", 0) for c in clocks)
         board += (f"; board clocks drift {min(drift):+.2f}..{max(drift):+.2f} % "
-                  f"(up to +-{100 * spec.drift:g} %), random phase, {skipped} ticks skipped by late wake-ups")
+                  f"(up to +-{100 * spec.drift:g} %), random phase, "
+                  + (f"phase lock gain {spec.clock_sync:g}" if spec.clock_sync else "no phase lock")
+                  + f", {skipped} ticks skipped by late wake-ups")
     overruns = sum(e.get("overruns", 0) for e in eps)
     return (f"free clocks, {team_label(spec)}: {rr.ticks} world steps at {spec.rate:g} Hz in "
             f"{rr.wall_s:.1f} s; {board}; ACTIONs applied {sum(acts)}, steps a robot kept its last ACTION "
@@ -218,7 +223,7 @@ def board_ids(text: str, flag: str = "--id") -> list[int]:
 
 
 def cmd_board(args) -> int:
-    """Boards joining a run at --connect from this machine: one Zenoh session (a host, hostlink.py)
+    """Boards joining a run at --connect from this machine: one Zenoh session (a gateway, gateway_batch.py)
     serving every --id, each board its own engine."""
     from .board import serve
     from .engine import open_engine
@@ -234,7 +239,7 @@ def cmd_board(args) -> int:
     label = f"board {ids[0]}" if len(ids) == 1 else f"boards {args.id}"
     print(f"{label} ({args.backend}) joining run {args.run!r} at {args.connect}", flush=True)
     serve(args.connect, args.run, engines, args.layer_timeout_ms, zenoh_mode=args.zenoh_mode,
-          max_s=args.max_s, clock_seed=args.clock_seed)
+          max_s=args.max_s, clock_seed=args.clock_seed, clock_sync=args.clock_sync)
     return 0
 
 
@@ -245,8 +250,8 @@ def cmd_router(args) -> int:
 
     import zenoh
 
-    from .keys import config
     from .run import RunSpecError
+    from .session_config import config
 
     try:
         session = zenoh.open(config("router", listen=[args.listen], connect=args.connect or None))
@@ -265,8 +270,7 @@ def cmd_router(args) -> int:
     return 0
 
 
-def add_parsers(sub) -> None:
-    p = sub.add_parser("run", help="a Zenoh router, the world and N boards here; episodes scored")
+def add_run_arguments(p) -> None:
     p.add_argument("--boards", type=int, required=True, help="team size N")
     p.add_argument("--shape", default="all", help="a builtin shape, 'all', or a JSON shape file")
     p.add_argument("--switch", default=None, metavar="SHAPE@0,SHAPE@TICK,...",
@@ -281,6 +285,7 @@ def add_parsers(sub) -> None:
                    help="free: every board on its own 10 Hz clock (a crystal off by up to +-2 %%, a random "
                         "phase), the world stepping physics on its own and applying each robot's last "
                         "ACTION; no lockstep barrier, no per-tick deadline")
+    _clock_sync_argument(p)
     p.add_argument("--rate", type=float, default=10.0,
                    help="tick rate, Hz (realtime; free: the world's steps and the boards' nominal rate)")
     p.add_argument("--loss", type=float, default=0.0, help="radio loss probability per message and receiver")
@@ -311,7 +316,15 @@ def add_parsers(sub) -> None:
     p.add_argument("--plot", default=None, help="draw final configurations to this PNG")
     p.add_argument("--dump-final", default=None, help="final positions, one JSON line per shape")
 
-    p = sub.add_parser("board", help="run boards that join a run at --connect (one Zenoh session)")
+
+def _clock_sync_argument(p) -> None:
+    p.add_argument("--clock-sync", type=float, default=CLOCK_SYNC, metavar="GAIN",
+                   help="free-running runs: the boards' phase lock, each tick moving its next tick by GAIN "
+                        "times the mean offset of the neighbours' layer-0 messages it heard (0: off; "
+                        "docs/free-running.md)")
+
+
+def add_board_arguments(p) -> None:
     p.add_argument("--id", required=True, help="robot index 0..N-1, or several: 5,6,7 or 5-9")
     p.add_argument("--connect", required=True, help="the run's router endpoint, e.g. tcp/127.0.0.1:7447")
     p.add_argument("--model", required=True)
@@ -321,11 +334,12 @@ def add_parsers(sub) -> None:
                    help="5000: lockstep's; a free-running run (--clock free) wants 25")
     p.add_argument("--clock-seed", type=int, default=0,
                    help="free-running runs: seeds this board's crystal (its drift) with its --id")
+    _clock_sync_argument(p)
     p.add_argument("--zenoh-mode", default="client", choices=["client", "peer"])
     p.add_argument("--max-s", type=float, default=None, help="leave after this many seconds")
 
 
-    p = sub.add_parser("router", help="a Zenoh router for boards on this machine, joined to a run's router")
+def add_router_arguments(p) -> None:
     p.add_argument("--listen", required=True,
                    help="where this machine's boards connect, e.g. tcp/0.0.0.0:7448")
     p.add_argument("--connect", action="append", default=[],
@@ -333,6 +347,17 @@ def add_parsers(sub) -> None:
     p.add_argument("--max-s", type=float, default=None, help="leave after this many seconds")
 
 
-def dispatch(args) -> int:
-    return {"run": cmd_run, "board": cmd_board, "router": cmd_router}[args.command](args)
 
+
+def add_bridge_arguments(p) -> None:
+    p.add_argument("--port", required=True, help="serial device of the board (or a pty)")
+    p.add_argument("--id", type=int, required=True, help="the board's robot index in the run, 0..N-1")
+    p.add_argument("--connect", required=True, help="the run's Zenoh endpoint, e.g. tcp/10.0.0.2:7447")
+    p.add_argument("--run", default="default", help="run name (the key prefix swarmform/<run>/)")
+    p.add_argument("--baud", type=int, default=None,
+                   help="serial rate (default: the ports' UART0 rate, spec/link_timing.py: 921600; USB CDC "
+                        "ignores it)")
+    p.add_argument("--layer-timeout-ms", type=int, default=5000,
+                   help="the run's layer timeout (the board keeps its own; default 5000)")
+    p.add_argument("--hello-timeout", type=float, default=3.0,
+                   help="seconds to wait for the board's HELLO after the port opens (default 3)")

@@ -10,7 +10,7 @@ and handed to the callback `runtime.board.serve` attaches.
   swarmform run --boards 10 --model EXPORT --emulate rp2040:0,3       # UART0
   swarmform run --boards 10 --model EXPORT --emulate rp2040-usb:0,3   # USB CDC
 
-The runner paces UART0 at the link's baud rate (runtime/link.py UART0_BAUD, 921600 8N1: one byte
+The runner paces UART0 at the link's baud rate (spec/link_timing.py UART0_BAUD, 921600 8N1: one byte
 per 10.85 us, what the image's uart_init sets from ports/common/link_timing.h) in EMULATED time,
 both ways, and counts the CPU's cycles at the firmware's clk_sys.  It holds a byte back while the RX
 FIFO is full (as RTS flow control would) and counts it (`stats["rxStalls"]`): the image's UART0
@@ -43,10 +43,10 @@ import threading
 from pathlib import Path
 
 import swarmform.toolchain as _toolchain  # its folder holds the Node runner
-from swarmform.hil_sim.errors import InputError
+from swarmform.spec import link_timing as _link
+from swarmform.spec import protocol as P
+from swarmform.spec.errors import InputError
 
-from . import link as _link
-from . import protocol as P
 from .bridge import SerialEngine
 
 BACKEND = "rp2040js"
@@ -128,7 +128,7 @@ def ensure_runner() -> Path:
     if npm is None:
         raise EmulatorError(f"{marker.parent} is not installed and npm is not on PATH "
                             f"(run `npm ci` in {RUNNER_DIR})")
-    from swarmform.toolchain.host import build_root
+    from swarmform.spec.build_cache import build_root
 
     with _lock(build_root() / "rp2040js" / "npm-ci.lock"):
         if not marker.is_file():
@@ -143,8 +143,8 @@ def build_image(export: Path, layer_timeout_ms: int | None = None, copy_to_ram: 
                 link: str = "uart") -> Path:
     """The SDK image (.bin) of `export` for an emulated RP2040 (host link `link`, loop on core 0),
     built into the build cache; the SDK's CMake makes a rebuild of an unchanged tree a no-op."""
+    from swarmform.spec.build_cache import build_root
     from swarmform.toolchain import manifest
-    from swarmform.toolchain.host import build_root
     from swarmform.toolchain.pico_build import build_pico
 
     export = Path(export).resolve()
@@ -367,7 +367,8 @@ class EmulatedBoards:
         def main():
             try:
                 serve(endpoint, spec.run, list(zip(indices, self.engines, strict=True)),
-                      spec.layer_timeout_ms, clock_seed=spec.seed, max_drift=spec.drift)
+                      spec.layer_timeout_ms, clock_seed=spec.seed, max_drift=spec.drift,
+                      clock_sync=spec.clock_sync)
             except BaseException as exc:  # noqa: BLE001 - kept: the world sees the boards go silent
                 self.error = exc
 

@@ -17,7 +17,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from swarmform.hil_sim.errors import InputError
+from swarmform.spec import features
+from swarmform.spec.errors import InputError
 from swarmform.toolchain import board_lib, manifest
 from swarmform.toolchain.board_lib import Board, CallbackBoard
 
@@ -58,15 +59,15 @@ class _TorchStages:
     def __init__(self, model: Path):
         import torch
 
-        from swarmform.trainer import contract, contract_c
+        from swarmform.trainer import contract_c
         from swarmform.trainer.checkpoint import load_model
 
         model = Path(model)
         ckpt = manifest.read(model).model_file if model.is_dir() else model
         actor, meta = load_model(ckpt)
         self.torch, self.actor = torch, actor.float().eval()
-        self.lib_args = (contract_c.header(), actor.hidden, str(meta["hash"]), contract.K_MAX,
-                         contract.NODE_DIM, contract.EDGE_DIM)
+        self.lib_args = (contract_c.header(), actor.hidden, str(meta["hash"]), features.K_MAX,
+                         features.NODE_DIM, features.EDGE_DIM)
 
     def stage_a(self, node):
         with self.torch.no_grad():

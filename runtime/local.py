@@ -1,6 +1,6 @@
 """A team of engines in one process, no Zenoh: the lockstep reference the distributed run must equal.
 
-Same world (hil_sim.server.EpisodeServer), same radio bookkeeping (runtime.world.TickRouter), same
+Same world (hil_sim.server.EpisodeServer), same radio bookkeeping (runtime.radio_relay.TickRouter), same
 engines and frames as `swarmform run --mode lockstep`, only the transport is a Python queue.  In
 lockstep a board's layer ends when all its neighbours' messages are in or the radio closes the layer,
 and a board combines its neighbours by row, not by arrival order, so the Zenoh run and this one give
@@ -14,13 +14,31 @@ from collections import deque
 import numpy as np
 
 from swarmform.hil_sim.server import EpisodeResult, EpisodeServer
+from swarmform.spec import protocol as P
 
-from . import protocol as P
+from .radio_relay import TickRouter
 from .slots import run_in_process
 from .switching import Switcher
-from .world import TickRouter, sense_frame
+from .wire_packing import sense_frame
 
 _T_MSG, _T_ACTION = P.BY_NAME["NEIGHBOUR_MSG"].code, P.BY_NAME["ACTION"].code
+
+
+def start_team(server: EpisodeServer, engines: list, handshake: bool, safety: bool) -> tuple[list[int], int]:
+    """The slot handshake (the flood on the start graph, in process; or the true ranks without it)
+    and every engine's EPISODE: (slots, flood rounds)."""
+    n = server.n
+    if handshake:
+        slots, rounds = run_in_process([server.latent(i)[0] for i in range(n)],
+                                       [server.start_neighbours(i) for i in range(n)])
+    else:
+        slots, rounds = server.slots.tolist(), 0
+    points = server.shape_points()
+    for i, eng in enumerate(engines):
+        eng.feed(P.encode("EPISODE", {"team_size": n, "slot": slots[i], "z": server.latent(i),
+                                      "q": [float(x) for x in points[slots[i]]],
+                                      "flags": P.EPISODE_SAFETY if safety else 0}), 0)
+    return slots, rounds
 
 
 def run_local(server: EpisodeServer, engines: list, handshake: bool = True,
@@ -31,16 +49,7 @@ def run_local(server: EpisodeServer, engines: list, handshake: bool = True,
     ahead (default lead_for(N)); `safety`: the boards' safety layer (EPISODE flags), on as in
     `swarmform run`."""
     n = server.n
-    if handshake:
-        nbrs = [server.start_neighbours(i) for i in range(n)]
-        slots, rounds = run_in_process([server.latent(i)[0] for i in range(n)], nbrs)
-    else:
-        slots, rounds = server.slots.tolist(), 0
-    points = server.shape_points()
-    for i, eng in enumerate(engines):
-        eng.feed(P.encode("EPISODE", {"team_size": n, "slot": slots[i], "z": server.latent(i),
-                                      "q": [float(x) for x in points[slots[i]]],
-                                      "flags": P.EPISODE_SAFETY if safety else 0}), 0)
+    slots, rounds = start_team(server, engines, handshake, safety)
     slot_of = np.asarray(slots)
     sw = Switcher(server, list(switches or []), entry=0, lead=lead)
     router = TickRouter(server, set(range(n)))

@@ -9,7 +9,7 @@ Modes (runtime/world.py): lockstep (the default; bit-exact with runtime/local.py
 (`--mode realtime`: the world's clock ticks every board), free (`--clock free`: every board on its
 own drifting clock, the world stepping physics on its own; `drift` and the seed give the boards'
 crystals in the workers, never to the world).  Layer timeouts by default: lockstep 5 s (the radio's
-close ends a layer), realtime 40 % of a tick, free runtime/link.py's FREE_WINDOW (25 ms at 10 Hz).
+close ends a layer), realtime 40 % of a tick, free spec/link_timing.py's FREE_WINDOW (25 ms at 10 Hz).
 """
 
 from __future__ import annotations
@@ -29,16 +29,18 @@ import numpy as np
 import zenoh
 
 from swarmform.hil_sim.benchmark import EVAL_SEED_BASE, EvalSpec, ShapeResult, format_table
-from swarmform.hil_sim.config import DEFAULT, SensorNoise, horizon_for
-from swarmform.hil_sim.errors import InputError
-from swarmform.hil_sim.limits import TEAM_MAX
 from swarmform.hil_sim.scoring import summarize
 from swarmform.hil_sim.server import EpisodeServer, RadioConfig
 from swarmform.hil_sim.templates import Template
+from swarmform.spec.errors import InputError
+from swarmform.spec.keys import Keys
+from swarmform.spec.limits import TEAM_MAX
+from swarmform.spec.link_timing import CLOCK_SYNC, free_layer_timeout_ms
+from swarmform.spec.world import DEFAULT, SensorNoise, horizon_for
 
-from .board import DRIFT, worker_main
-from .keys import Keys, config
-from .link import free_layer_timeout_ms
+from .board import worker_main
+from .board_clock import DRIFT
+from .session_config import config
 from .world import WorldPeer
 
 MODES = ("lockstep", "realtime", "free")  # free: `--clock free`, every board on its own clock
@@ -96,6 +98,7 @@ class RunSpec:
     status: bool = True
     on_tick: object = None  # called as on_tick(server, row) after every tick (tests, tools)
     drift: float = DRIFT  # free: each board's crystal is off its nominal rate by up to this (board-side)
+    clock_sync: float = CLOCK_SYNC  # free: the boards' phase lock gain (runtime/board_clock.py); 0: off
     #: formation switches of every episode (runtime/switching.py); templates is then the starting shape
     switches: list = field(default_factory=list)
     safety: bool = True  # the boards' safety layer (firmware/core/safety.h); off: the policy's raw command
@@ -113,7 +116,7 @@ class RunSpec:
         if self.layer_timeout_ms is None:
             # lockstep: the radio's close ends a layer; the board's own deadline only guards a
             # stalled world.  realtime: two layers must fit a tick with room for the ACTION.
-            # free: the batched world's layer window, a quarter tick (runtime/link.py FREE_WINDOW).
+            # free: the batched world's layer window, a quarter tick (spec/link_timing.py FREE_WINDOW).
             if self.mode == "free":
                 self.layer_timeout_ms = free_layer_timeout_ms(self.rate)
             else:
@@ -130,6 +133,8 @@ def check_limits(spec: RunSpec) -> None:
                            "phases (RadioConfig.phase, the batched world's) would count them twice")
     if not 0.0 <= spec.drift < 0.5:
         raise RunSpecError(f"clock drift {spec.drift}: must be in [0, 0.5)")
+    if not 0.0 <= spec.clock_sync <= 1.0:
+        raise RunSpecError(f"--clock-sync {spec.clock_sync}: the phase lock's gain must be in [0, 1]")
     if not 3 <= spec.n <= TEAM_MAX:
         raise RunSpecError(f"--boards {spec.n}: a team has 3 to {TEAM_MAX} robots (TEAM_MAX: an "
                            "EPISODE frame's team_size is bounded by it)")
@@ -271,7 +276,8 @@ class Workers:
                 reader, writer = ctx.Pipe(duplex=False)
                 p = ctx.Process(target=worker_main, daemon=True,
                                 args=(endpoint, spec.run, share, spec.backend, str(spec.model),
-                                      spec.layer_timeout_ms, os.getpid(), writer, (spec.seed, spec.drift)))
+                                      spec.layer_timeout_ms, os.getpid(), writer,
+                                      (spec.seed, spec.drift, spec.clock_sync)))
                 p.start()
                 writer.close()  # only the worker writes
                 self.all.append(Worker(k, share, p, reader))

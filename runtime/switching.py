@@ -15,11 +15,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from swarmform.hil_sim.errors import InputError
 from swarmform.hil_sim.scoring import SUCCESS_D, score_episode
 from swarmform.hil_sim.templates import ShapeError, Template, resolve
-
-from . import protocol as P
+from swarmform.spec import protocol as P
+from swarmform.spec.errors import InputError
 
 LEAD = 20  # ticks between handing a one-chunk command to the entry board and the switch
 CHECK_EVERY = 10  # ticks between the world's scorings after a switch, until succ@0.25d

@@ -10,8 +10,7 @@ from pathlib import Path
 from swarmform.models import DIR as MODELS
 
 
-def add_parser(sub) -> None:
-    p = sub.add_parser("demo", help="export n10 to int8 C, build the host firmware, 10 boards over Zenoh")
+def add_demo_arguments(p) -> None:
     p.add_argument("--model", default=str(MODELS / "n10.pt"))
     p.add_argument("--out", default="demo_out", help="folder for the export, PNG, JSON and log")
     p.add_argument("--episodes", type=int, default=2, help="per shape")
@@ -19,7 +18,7 @@ def add_parser(sub) -> None:
     p.add_argument("--horizon", type=int, default=None)
     p.add_argument("--calib", type=int, default=8, help="int8 calibration episodes")
     p.add_argument("--switch", default=SWITCH,
-                   help="the formation switching episode of step 4 (as `swarmform run --switch`); "
+                   help="the formation switching episode of step 5 (as `swarmform run --switch`); "
                         "'' skips it")
 
 
@@ -40,7 +39,7 @@ def cmd_demo(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
     exp = out / "n10-int8"
-    steps = 4 if args.switch else 3
+    steps = 5 if args.switch else 4
     print(f"[1/{steps}] export {args.model} -> {exp} (int8, RP2040 budget)", flush=True)
     export(args.model, "int8", exp, target="rp2040", calib=args.calib, force=True)
     print(f"[2/{steps}] build the host firmware (firmware/core + ports/host)", flush=True)
@@ -58,6 +57,7 @@ def cmd_demo(args) -> int:
     gif = out / "demo_episode.gif"  # the first episode (triangular), 60 frames of its 300 ticks
     write_replay(out / "demo_log.jsonl", gif, shape="triangular", episode=0, seed=args.seed, max_frames=60)
     wrote = [args.plot, gif, args.json, out / "demo_log.jsonl"]
+    free_running(args, exp, spec, steps)
     if args.switch:
         wrote.append(switching(args, exp, out))
     print(f"wrote {', '.join(map(str, wrote))}; demo took {time.monotonic() - t0:.0f} s")
@@ -65,15 +65,32 @@ def cmd_demo(args) -> int:
     return 0
 
 
+def free_running(args, exp: Path, lockstep, steps: int) -> None:
+    """The same boards and episodes on their own clocks, in emulated time (runtime/free_local.py):
+    the free-running figure beside the lockstep one."""
+    from swarmform.runtime.free_local import free_team_rows
+
+    print(f"[4/{steps}] the same boards and episodes on their own clocks, in emulated time: crystals off by "
+          "up to +-2 %, random phases, the boards' phase lock, the world in 10 steps a tick", flush=True)
+    t0 = time.monotonic()
+    rows = free_team_rows(exp, 10, lockstep.templates, args.episodes, args.seed, horizon=args.horizon)
+    cols = ("succ@0.25d", "worst_robot", "match_d", "coll_per_n")
+    print(f"{'shape':15s} {'succ@0.25d':>11s} {'worst robot':>11s} {'match_d':>11s} {'coll/N':>11s}")
+    for name, m in [*rows, ("mean", {c: sum(r[c] for _, r in rows) / len(rows) for c in cols})]:
+        print(f"{name:15s} " + " ".join(f"{m[c]:11.3f}" for c in cols))
+    print(f"free-running, native boards, emulated time: {len(rows) * args.episodes} episodes in "
+          f"{time.monotonic() - t0:.0f} s (docs/free-running.md)", flush=True)
+
+
 def switching(args, exp: Path, out: Path) -> Path:
-    """Step 4: one episode that changes formation mid-run; the SHAPE command goes into board 0 and
+    """Step 5: one episode that changes formation mid-run; the SHAPE command goes into board 0 and
     the boards' own radio flood carries it (runtime/switching.py).  Returns the GIF it writes."""
     from swarmform.hil_sim.replay import write_replay
     from swarmform.runtime.run import RunSpec, run
     from swarmform.runtime.switching import describe, parse_switch
 
     start, switches = parse_switch(args.switch, 10)
-    print(f"[4/4] formation switching: {args.switch} (command into board 0, spread by the boards' radio)",
+    print(f"[5/5] formation switching: {args.switch} (command into board 0, spread by the boards' radio)",
           flush=True)
     spec = RunSpec(n=10, templates=[start], model=exp, backend="native", mode="lockstep", episodes=1,
                    seed=args.seed, switches=switches)

@@ -8,17 +8,37 @@ import json
 import sys
 from pathlib import Path
 
-from swarmform.trainer.checkpoint import load_model
-from swarmform.trainer.commands import resolve_many
-from swarmform.trainer.contract import A_MAX
-from swarmform.trainer.policy import ActorPolicy
+from swarmform.spec.features import A_MAX
+
+
+def add_robustness_arguments(p) -> None:
+    p.add_argument("--model", required=True)
+    p.add_argument("--compare", nargs="*", default=None, help="more model files, side by side")
+    p.add_argument("--n", type=int, default=None, help="team size (default: the model's)")
+    p.add_argument("--shape", default="all", help="comma-separated shapes or JSON files, or 'all'")
+    p.add_argument("--cases", default=None, help="comma-separated case names (default: every case)")
+    p.add_argument("--refuse-late", action="store_true",
+                   help="also the first model under the rule before contract v2 (a message not in by "
+                        "its own tick's deadline is refused): what the message cache buys")
+    p.add_argument("--seeds", type=int, default=5, help="seeds per shape")
+    p.add_argument("--episodes", type=int, default=None, help="per seed (default: BENCHMARK's)")
+    p.add_argument("--horizon", type=int, default=None, help="steps (default: BENCHMARK's)")
+    p.add_argument("--json", default=None, help="write every row (and per-shape metrics) as JSON")
+    p.add_argument("--runtime", default=None, metavar="EXPORT_DIR",
+                   help="also run every case through `swarmform run` with native boards of this export")
+    p.add_argument("--runtime-episodes", type=int, default=1, help="--runtime: episodes per shape")
+    p.add_argument("--runtime-only", action="store_true", help="--runtime rows only (no batched rows)")
 
 
 def cmd_robustness(args) -> int:
     """The BENCHMARK protocol under every case of hil_sim.robustness, for one model or several."""
+    # torch loads here, not at import: `swarmform` reads this module's options on every call
     from swarmform.hil_sim.benchmark import EvalSpec, run_protocol
     from swarmform.hil_sim.robustness import BY_NAME, CASES, format_rows
     from swarmform.hil_sim.scoring import mean_row
+    from swarmform.trainer.checkpoint import load_model
+    from swarmform.trainer.commands import resolve_many
+    from swarmform.trainer.policy import ActorPolicy
 
     paths = [args.model, *(args.compare or [])]
     loaded = [load_model(p) for p in paths]

@@ -12,7 +12,7 @@ import numpy as np
 from test_obs import py_observe
 from tools import HANG_GUARD_S
 
-from swarmform.runtime import protocol as P
+from swarmform.spec import protocol as P
 
 H = 32
 
@@ -43,7 +43,7 @@ class Link:
 
 def scene(seed: int = 0, team: int = 3):
     """`team` robots within sensing range of each other: positions, headings, velocities, z, points
-    (one tick: the frame still sits on each robot, so its target is its own point)."""
+    (one tick: the placement still sits on each robot, so its target is its own point)."""
     rng = np.random.default_rng(seed)
     pos = rng.uniform(-0.4, 0.4, (team, 2))
     th = rng.uniform(-np.pi, np.pi, team)

@@ -7,17 +7,28 @@ import math
 import numpy as np
 import pytest
 import torch
+from board_reference import board_inputs, board_tick
 from torch.distributions import Normal
 
 from swarmform.hil_sim.start import EpisodeStart, sample_batch
 from swarmform.hil_sim.templates import builtin
 from swarmform.hil_sim.world import World
-from swarmform.trainer.actor import HIDDEN, Actor
-from swarmform.trainer.board import board_inputs, board_tick
-from swarmform.trainer.contract import EDGE_DIM, K_MAX, NODE_DIM
+from swarmform.spec.features import EDGE_DIM, HIDDEN, K_MAX, NODE_DIM
+from swarmform.trainer.actor import Actor
 from swarmform.trainer.observe import observe
 
-TOL = 1e-5
+# The two forms compute the same function in a different order (per board over K_MAX padded
+# neighbours vs batched over the whole team, and a permuted team), so they are compared in float64,
+# where no kernel's summation order matters: float64's unit roundoff 1.1e-16, times the longest dot
+# product (3 x HIDDEN = 96 terms, Higham's gamma_n bound for any order) and the sizes along the
+# way (|weights x inputs| summed <= ~30 for these std 0.3 nets), through some 10 layers, is about
+# 3e-12 at worst; measured (AMD EPYC, AVX2 and ATEN_CPU_CAPABILITY=default) below 1e-14.  In
+# float32 the same comparisons measured 2.7e-6 with torch's AVX2 kernels and 3.2e-6 with
+# ATEN_CPU_CAPABILITY=default against the former 1e-5: a margin that depended on the CPU.  A real
+# difference between the forms (a neighbour dropped, k_max not reached, an edge transposed) is
+# 1e-3 or more (test_board_tick_with_fewer_boards_than_k_max_differs_when_truncated).
+F64 = torch.float64
+TOL = 1e-11
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -87,13 +98,13 @@ def test_board_tick_equals_batched_forward(case):
         assert float(rng_[others].min()) >= float(kept.max())
     else:
         assert int(counts.min()) >= 1 and int(counts.max()) <= K_MAX
-    actor = _actor(seed=n)
+    actor = _actor(seed=n).to(F64)
     gen = torch.Generator().manual_seed(n)
-    h = torch.randn(1, n, actor.hidden, generator=gen)
-    obs = observe(world)
+    h = torch.randn(1, n, actor.hidden, generator=gen, dtype=F64)
+    obs = observe(world, dtype=F64)
     with torch.no_grad():
         mu, h_new = actor(obs.node, obs.edge, obs.mask, h)
-    mu_b, h_b = board_tick(actor, world, 0, h[0])
+    mu_b, h_b = board_tick(actor, world, 0, h[0], dtype=F64)
     assert mu_b.shape == (n, 2) and h_b.shape == (n, actor.hidden)
     # non-trivial: the actions spread, and the state moved away from the one given
     assert float(mu.std()) > 0.1 and float((h_new - h).abs().max()) > 0.1
@@ -105,11 +116,11 @@ def test_board_tick_with_fewer_boards_than_k_max_differs_when_truncated():
     """With k_max = 4 the per-board form really drops far neighbours (so k_max reaches it)."""
     state = _dense_state(30)
     world = _world(*state[:4], builtin("triangular", 30), vel=state[4], last=state[5])
-    actor = _actor(seed=2)
-    h = torch.zeros(30, actor.hidden)
-    mu16, _ = board_tick(actor, world, 0, h)
-    mu4, _ = board_tick(actor, world, 0, h, k_max=4)
-    obs4 = observe(world, k_max=4)
+    actor = _actor(seed=2).to(F64)
+    h = torch.zeros(30, actor.hidden, dtype=F64)
+    mu16, _ = board_tick(actor, world, 0, h, dtype=F64)
+    mu4, _ = board_tick(actor, world, 0, h, k_max=4, dtype=F64)
+    obs4 = observe(world, k_max=4, dtype=F64)
     with torch.no_grad():
         mu4_batched, _ = actor(obs4.node, obs4.edge, obs4.mask, h[None])
     assert float((mu4 - mu4_batched[0]).abs().max()) <= TOL
@@ -126,12 +137,12 @@ def test_permutation_equivariance(case):
     tpl = builtin("circular", n)
     perm = np.random.default_rng(n).permutation(n)
     assert not np.array_equal(perm, np.arange(n))
-    actor = _actor(seed=5)
-    h = torch.randn(1, n, actor.hidden, generator=torch.Generator().manual_seed(1))
+    actor = _actor(seed=5).to(F64)
+    h = torch.randn(1, n, actor.hidden, generator=torch.Generator().manual_seed(1), dtype=F64)
     w1 = _world(pos, heading, z, slot, tpl, vel, last)
     w2 = _world(pos[perm], heading[perm], z[perm], slot[perm], tpl, vel[perm], last[perm])
     with torch.no_grad():
-        o1, o2 = observe(w1), observe(w2)
+        o1, o2 = observe(w1, dtype=F64), observe(w2, dtype=F64)
         mu1, h1 = actor(o1.node, o1.edge, o1.mask, h)
         mu2, h2 = actor(o2.node, o2.edge, o2.mask, h[:, perm])
     p = torch.as_tensor(perm)
@@ -154,9 +165,9 @@ def _isolated_world():
 
 def test_robot_without_neighbours_gets_a_finite_action():
     world = _isolated_world()
-    actor = _actor(seed=9)
-    h = torch.randn(1, world.n, actor.hidden, generator=torch.Generator().manual_seed(0))
-    obs = observe(world)
+    actor = _actor(seed=9).to(F64)
+    h = torch.randn(1, world.n, actor.hidden, generator=torch.Generator().manual_seed(0), dtype=F64)
+    obs = observe(world, dtype=F64)
     assert not bool(obs.mask[0, 0].any())
     with torch.no_grad():
         mu, h_new = actor(obs.node, obs.edge, obs.mask, h)
@@ -174,10 +185,10 @@ def test_robot_without_neighbours_gets_a_finite_action():
 
 def test_board_tick_for_a_robot_without_neighbours():
     world = _isolated_world()
-    actor = _actor(seed=9)
-    h = torch.zeros(world.n, actor.hidden)
-    mu_b, _ = board_tick(actor, world, 0, h)
-    obs = observe(world)
+    actor = _actor(seed=9).to(F64)
+    h = torch.zeros(world.n, actor.hidden, dtype=F64)
+    mu_b, _ = board_tick(actor, world, 0, h, dtype=F64)
+    obs = observe(world, dtype=F64)
     with torch.no_grad():
         mu, _ = actor(obs.node, obs.edge, obs.mask, h[None])
     assert float((mu[0] - mu_b).abs().max()) <= TOL

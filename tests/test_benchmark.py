@@ -19,10 +19,10 @@ from swarmform.hil_sim.benchmark import (
     write_dump,
     write_json,
 )
-from swarmform.hil_sim.config import DEFAULT, SensorNoise, episodes_for, horizon_for
 from swarmform.hil_sim.scoring import METRICS, score_episode
 from swarmform.hil_sim.start import sample_batch
 from swarmform.hil_sim.templates import builtin
+from swarmform.spec.world import DEFAULT, SensorNoise, episodes_for, horizon_for
 
 
 def test_world_constants_are_benchmark_md():

@@ -14,15 +14,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 from test_obs import py_observe, robot
+from wire_messages import encode_message
 
 from swarmform.export.quantize import EDGE_BITS
 from swarmform.export.verify import to_fixed
-from swarmform.runtime import protocol as P
-from swarmform.trainer import contract
+from swarmform.spec import features
+from swarmform.spec import protocol as P
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
-K, H = contract.K_MAX, 32
+K, H = features.K_MAX, 32
 TIMEOUT = 20  # ms a layer waits
 
 
@@ -79,7 +80,7 @@ def _scene(seed: int, n: int):
     ids = rng.permutation([s for s in range(team) if s != r["slot"]])[:n]
     r["msg_slot"] = ids.astype(np.uint8)  # robot ids are the slots robots start with
     r["have"] = np.ones(n, np.uint8)
-    r["target"] = r["q"].copy()  # the first tick: the frame sits on the robot, so the target is its point
+    r["target"] = r["q"].copy()  # the first tick: the placement sits on the robot, so the target is its point
     return rng, r, team
 
 
@@ -99,7 +100,7 @@ def _msg(tick, layer, sender, m, r=None, j=None, q=None):
                               "q": r["msg_q"][j].tolist()}
     frac = None if q is None else q[f"msg{layer}"]
     return {"tick": tick, "layer": layer, "sender": sender,
-            "payload": P.encode_message(layer, m.tolist(), frac=frac, **extra)}
+            "payload": encode_message(layer, m.tolist(), frac=frac, **extra)}
 
 
 def _payload(frame, layer):
@@ -226,10 +227,10 @@ def test_bad_and_out_of_order_frames_get_errors_and_are_counted(built):
     b.feed("SENSE", _sense(r, 1))
     errs.append(b.feed("SENSE", _sense(r, 2)))  # the tick is still running
     errs.append(b.feed("NEIGHBOUR_MSG", {"tick": 1, "layer": 0, "sender": int(r["msg_slot"][0]),
-                                         "payload": P.encode_message(1, [0.0] * H)}))  # wrong layout
+                                         "payload": encode_message(1, [0.0] * H)}))  # wrong layout
     errs.append(b.feed("NEIGHBOUR_MSG", {"tick": 1, "layer": 0, "sender": int(r["msg_slot"][0]),
-                                         "payload": P.encode_message(0, [0.0] * 8, z=[0.0] * 4,
-                                                                     v_body=[0.0] * 2, slot=0)}))
+                                         "payload": encode_message(0, [0.0] * 8, z=[0.0] * 4,
+                                                                   v_body=[0.0] * 2, slot=0)}))
     codes = [(e[0][0], P.ERRORS[e[0][1]["code"]][0], e[0][1]["count"]) for e in errs]
     assert codes == [("ERROR", "ORDER", 1), ("ERROR", "CRC", 2), ("ERROR", "ORDER", 3),
                      ("ERROR", "ORDER", 4), ("ERROR", "LENGTH", 5), ("ERROR", "MODEL", 6)]
@@ -244,4 +245,4 @@ def test_hello_reports_identity(built):
     name, v = P.decode(bytes(out[:n]))
     assert name == "HELLO" and v["board_id"] == 0xB0A4D
     assert bytes(v["model_hash"]).hex() == policy.model_hash[:16]
-    assert v["contract_version"] == contract.CONTRACT_VERSION and v["fw_version"] == 0x000100
+    assert v["contract_version"] == features.CONTRACT_VERSION and v["fw_version"] == 0x000100

@@ -10,12 +10,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from wire_messages import encode_message
 
-from swarmform.runtime import protocol as P
+from swarmform.spec import features
+from swarmform.spec import protocol as P
 from swarmform.trainer import contract, contract_c
 
-H, K, ND, ED = 8, contract.K_MAX, contract.NODE_DIM, contract.EDGE_DIM
-A_MAX = contract.A_MAX
+H, K, ND, ED = 8, features.K_MAX, features.NODE_DIM, features.EDGE_DIM
+A_MAX = features.A_MAX
 AGE = ED - 1  # msg_age: the last edge feature
 CACHE = K + 4  # board.h's BOARD_CACHE default (POLICY_K_MAX + 4)
 TIMEOUT = 20  # ms a layer waits
@@ -106,8 +108,8 @@ class Rig:
         extra = {} if layer else {"z": z_of(sender, c), "v_body": v_of(sender, c), "slot": sender,
                                   "q": [self.d_row[sender] if sender < self.team else 0.0, 0.0]}
         return self.feed("NEIGHBOUR_MSG", {"tick": tick, "layer": layer, "sender": sender,
-                                           "payload": P.encode_message(layer, m_of(sender, c, layer).tolist(),
-                                                                       **extra)}, now)
+                                           "payload": encode_message(layer, m_of(sender, c, layer).tolist(),
+                                                                     **extra)}, now)
 
     def edges(self, rows):
         """Stage b's edges by the contract: rows [(sender, content tick, age)] in kept order, or
@@ -165,8 +167,8 @@ def test_a_bad_message_is_answered_and_leaves_the_cache_alone(lib):
     g = Rig(lib)
     g.sense(1, [1, 2])
     g.msg(1, 1, 0)
-    for payload in (P.encode_message(0, [0.5] * (H - 1), z=z_of(1, 2), v_body=v_of(1, 2), slot=1),
-                    P.encode_message(1, [0.5] * H)):  # another model's length; layer 1's layout
+    for payload in (encode_message(0, [0.5] * (H - 1), z=z_of(1, 2), v_body=v_of(1, 2), slot=1),
+                    encode_message(1, [0.5] * H)):  # another model's length; layer 1's layout
         wire = P.encode("NEIGHBOUR_MSG", {"tick": 2, "layer": 0, "sender": 1, "payload": payload})
         name, v = P.decode(g.board.feed(wire, 0)[0])
         assert name == "ERROR" and P.ERRORS[v["code"]][0] in ("MODEL", "LENGTH")
@@ -354,6 +356,6 @@ def test_messages_before_any_episode_are_still_out_of_order(lib):
 
     b = CallbackBoard(lib, Record(), 7, TIMEOUT)
     wire = P.encode("NEIGHBOUR_MSG", {"tick": 1, "layer": 1, "sender": 2,
-                                      "payload": P.encode_message(1, [0.0] * H)})
+                                      "payload": encode_message(1, [0.0] * H)})
     name, v = P.decode(b.feed(wire, 0)[0])
     assert name == "ERROR" and P.ERRORS[v["code"]][0] == "ORDER" and b.errors == 1

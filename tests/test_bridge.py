@@ -33,8 +33,8 @@ from tools import HANG_GUARD_S
 from swarmform.hil_sim.benchmark import EVAL_SEED_BASE
 from swarmform.hil_sim.server import EpisodeServer, RadioConfig
 from swarmform.hil_sim.templates import builtin
-from swarmform.runtime import protocol as P
 from swarmform.runtime.bridge import SerialEngine, SerialPortError
+from swarmform.spec import protocol as P
 
 N = 10
 SHAPE = "circular"
@@ -47,7 +47,7 @@ LAYER_MS = 5000  # the QEMU image's fixed layer timeout (firmware/ports/qemu/mai
 # the M3 vs glibc; test_qemu_episode.py), and the closed loop feeds that back and grows it.  Max
 # |final position difference| to the all-emulated team, measured (circular, seed EVAL_SEED_BASE):
 # 80 ticks 4.7e-8 m, 100 ticks 1.7e-7 m, 200 ticks 4.9e-5 m, 300 ticks 6.6e-4 m (contract v2's n10);
-# contract v3's n10, whose boards also run the frame: 2.6e-6 m at this test's TICKS.  The bound is
+# contract v3's n10, whose boards also run the placement: 2.6e-6 m at this test's TICKS.  The bound is
 # about 10x the measurement at the longest horizon of each band.  int8 is integer-only: exact.
 F32_POS_BOUND = 3e-5 if TICKS <= 100 else 5e-4 if TICKS <= 200 else 5e-3
 

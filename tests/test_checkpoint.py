@@ -7,7 +7,8 @@ import os
 import pytest
 import torch
 
-from swarmform.hil_sim.errors import InputError
+from swarmform.spec.errors import InputError
+from swarmform.spec.features import CONTRACT_VERSION
 from swarmform.trainer.actor import ARCH, Actor
 from swarmform.trainer.checkpoint import (
     FORMAT,
@@ -18,7 +19,6 @@ from swarmform.trainer.checkpoint import (
     save_model,
     weights_hash,
 )
-from swarmform.trainer.contract import CONTRACT_VERSION
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 

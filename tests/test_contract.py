@@ -12,12 +12,10 @@ import numpy as np
 import pytest
 import torch
 
-from swarmform.hil_sim.config import DEFAULT
-from swarmform.hil_sim.limits import LATENT_DIM
 from swarmform.hil_sim.start import EpisodeStart, sample_batch
 from swarmform.hil_sim.templates import builtin
 from swarmform.hil_sim.world import World
-from swarmform.trainer.contract import (
+from swarmform.spec.features import (
     EDGE_DIM,
     EDGE_FEATURES,
     K_MAX,
@@ -25,11 +23,11 @@ from swarmform.trainer.contract import (
     NODE_DIM,
     NODE_FEATURES,
     TARGET_CLIP,
-    build_edges,
-    build_node,
-    keep_nearest,
     table_rows,
 )
+from swarmform.spec.limits import LATENT_DIM
+from swarmform.spec.world import DEFAULT
+from swarmform.trainer.contract import build_edges, build_node, keep_nearest
 from swarmform.trainer.observe import observe
 
 D, R, V = DEFAULT.d, DEFAULT.r_comm, DEFAULT.v_max
@@ -323,7 +321,7 @@ def test_observe_rows_match_sensing():
         assert float(obs.edge[0, i, j, EDGE["d_des"]][0]) == pytest.approx(want_d / D, abs=1e-6)
         np.testing.assert_allclose(obs.edge[0, i, j, EDGE["z_src"]].numpy(), world.z[0, j].numpy(),
                                    atol=1e-6)
-    # the first tick: the frame sits on the robot along its heading, so the target is its slot's point
+    # the first tick: the placement sits on the robot along its heading, so the target is its slot's point
     q = torch.as_tensor(world.templates[0].points[int(world.slot[0, i])])
     want = q * min(1.0, TARGET_CLIP / float(q.norm())) / D
     np.testing.assert_allclose(obs.node[0, i, NODE["target"]].numpy(), want.numpy(), atol=1e-6)

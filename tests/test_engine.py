@@ -3,7 +3,7 @@
 Every backend is the C board core (board.c through toolchain/board_lib.py); native runs the
 export's C policy, onnx and torch supply the policy stages from Python.  They run an N=10 world
 tick with the test as the radio; their actions agree with each other and with
-trainer.board.board_tick, and the same bad or out-of-order frames get the same ERROR frames."""
+tests/board_reference.py's board_tick, and the same bad or out-of-order frames get the same ERROR frames."""
 
 from __future__ import annotations
 
@@ -12,9 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from wire_messages import encode_message
 
 from swarmform.runtime import engine as En
-from swarmform.runtime import protocol as P
+from swarmform.spec import protocol as P
 
 REPO = Path(__file__).resolve().parent.parent
 CKPT = REPO / "tests" / "data" / "n10_reference.pt"  # the weights n10_export exports (conftest.py)
@@ -106,8 +107,10 @@ def _run(backend, model, world_seed=0, ticks=2):
 
 
 def _reference(world_seed=0, ticks=2):
-    """trainer.board.board_tick on the same world: tanh(mu), the deterministic action the C sends."""
-    from swarmform.trainer.board import board_tick
+    """board_tick (tests/board_reference.py) on the same world: tanh(mu), the deterministic action
+    the C sends."""
+    from board_reference import board_tick
+
     from swarmform.trainer.checkpoint import load_model
 
     actor, _ = load_model(CKPT)
@@ -171,7 +174,7 @@ def test_hello_is_the_same_from_every_backend(exports, gcc):
 
 
 def test_bad_inputs_raise_input_errors(tmp_path, exports):
-    from swarmform.hil_sim.errors import InputError
+    from swarmform.spec.errors import InputError
 
     with pytest.raises(InputError, match="manifest.json"):
         En.open_engine("onnx", tmp_path, 0, TIMEOUT)
@@ -222,8 +225,8 @@ def _bad_inputs():
 
     def msg(tick=9, layer=0, sender=1, payload=None):
         if payload is None:
-            payload = (P.encode_message(0, [0.5] * H, z=z, v_body=[0.0, 0.0], slot=sender) if layer == 0
-                       else P.encode_message(1, [0.25] * H))
+            payload = (encode_message(0, [0.5] * H, z=z, v_body=[0.0, 0.0], slot=sender) if layer == 0
+                       else encode_message(1, [0.25] * H))
         return P.encode("NEIGHBOUR_MSG", {"tick": tick, "layer": layer, "sender": sender, "payload": payload})
 
     good_action = P.encode_body("ACTION", {"tick": 1, "u": 0.0, "w": 0.0})
@@ -250,9 +253,9 @@ def _bad_inputs():
         sense,  # the tick is running
         msg(tick=8),  # a sender whose clock runs ahead: cached (replaces the first copy)
         msg(sender=9),  # not sensed: cached too (it may be kept next tick)
-        msg(payload=P.encode_message(0, list(range(H)), frac=8, z=z, v_body=[0, 0], slot=1)),  # Q16
-        msg(payload=P.encode_message(0, [0.5] * 8, z=z, v_body=[0, 0], slot=1)),  # wrong count
-        msg(payload=P.encode_message(1, [0.5] * H)),  # layer-1 layout on layer 0
+        msg(payload=encode_message(0, list(range(H)), frac=8, z=z, v_body=[0, 0], slot=1)),  # Q16
+        msg(payload=encode_message(0, [0.5] * 8, z=z, v_body=[0, 0], slot=1)),  # wrong count
+        msg(payload=encode_message(1, [0.5] * H)),  # layer-1 layout on layer 0
         msg(payload=bytes([7, 0, H]) + b"\x00" * (4 * H + 25)),  # unknown encoding
         msg(payload=b"\x01\x00"),  # short
         msg(payload=bytes([1, 3, H]) + b"\x00" * (4 * H + 25)),  # frac on f32
@@ -317,7 +320,7 @@ def test_a_missing_m0_is_dropped_at_the_deadline_alike(exports, gcc):
         # too late for this tick: cached for the next one, never an ERROR
         assert eng.feed(m0[late], 100 + TIMEOUT + 1) == []
         m1 = P.encode("NEIGHBOUR_MSG", {"tick": 3, "layer": 1, "sender": slots[ids[0]],
-                                        "payload": P.encode_message(1, [0.3] * H)})
+                                        "payload": encode_message(1, [0.3] * H)})
         out += eng.feed(m1, 100 + TIMEOUT + 2)
         assert eng.poll(100 + 2 * TIMEOUT - 1) == []
         out += eng.poll(100 + 2 * TIMEOUT)  # ACTION without the m1s still missing

@@ -8,6 +8,7 @@ import pytest
 
 from swarmform.export import nn_header
 from swarmform.export import reference as R
+from swarmform.firmware import ROOT as FIRMWARE
 from swarmform.trainer.actor import ATTENTION_SLOPE
 
 LSB = 2.0**-15
@@ -51,11 +52,6 @@ def test_exp_is_monotone_and_exact_at_zero():
     assert np.all(np.diff(e) <= 0)
 
 
-def test_committed_nn_consts_is_the_generated_one():
-    assert nn_header.OUT.read_text() == nn_header.header(), f"run: {nn_header.COMMAND}"
-    assert nn_header.main(["--check"]) == 0
-
-
 def test_the_kernels_slope_is_the_actors(monkeypatch):
     """One definition: the C macros are the actor's slope, and the Q15 one is the value the int8
     reference has always used (bit-exact C); a changed slope makes the committed header stale."""
@@ -63,7 +59,7 @@ def test_the_kernels_slope_is_the_actors(monkeypatch):
     assert f"#define NN_LEAKY_SLOPE_F32 {ATTENTION_SLOPE}f\n" in text
     assert "#define NN_LEAKY_SLOPE_Q15 6554\n" in text and R.LRELU_SLOPE_Q15 == 6554
     monkeypatch.setattr(nn_header, "ATTENTION_SLOPE", 0.1)
-    assert nn_header.header() != nn_header.OUT.read_text()
+    assert nn_header.header() != (FIRMWARE / nn_header.OUT).read_text()
 
 
 def test_leaky_relu_slope():
@@ -93,7 +89,7 @@ def nn():
     from tools import require
 
     require("gcc")
-    from swarmform.toolchain.host import NNLib
+    from nn_ops import NNLib
 
     return NNLib()
 

@@ -19,7 +19,7 @@ from swarmform.export.quantize import quantize
 from swarmform.export.reference import reference_for
 from swarmform.export.rollout import reference_step, rollouts, trace
 from swarmform.hil_sim.templates import builtin, resolve
-from swarmform.trainer import contract
+from swarmform.spec import features
 from swarmform.trainer.actor import Actor
 from swarmform.trainer.checkpoint import save_model, weights_hash
 
@@ -83,9 +83,9 @@ def test_export_writes_every_artefact(model, exports):
             assert (d / f).is_file(), (scheme, f)
         man = json.loads((d / "manifest.json").read_text())
         assert man["scheme"] == scheme and man["model"]["hash"] == weights_hash(actor)
-        assert man["model"]["contract_version"] == contract.CONTRACT_VERSION
+        assert man["model"]["contract_version"] == features.CONTRACT_VERSION
         assert man["macs_per_tick"] == footprint.macs_per_tick(actor.hidden)
-        assert man["dims"]["k_max"] == contract.K_MAX
+        assert man["dims"]["k_max"] == features.K_MAX
         assert man["sizes"]["weight_bytes"] == sum(a["bytes"] for a in man["arrays"].values())
         assert man["messages"]["m0"]["bytes"] == 32 * (2 if scheme == "int8" else 4)
     man = json.loads((exports["int8"] / "manifest.json").read_text())
@@ -101,18 +101,18 @@ def test_header_carries_the_contract_and_identity(model, exports):
     _, actor = model
     d = _defines("".join((exports["int8"] / f).read_text() for f in ("policy_model.h", "policy_contract.h")))
     assert d["POLICY_MODEL_HASH"] == f'"{weights_hash(actor)}"'
-    assert d["POLICY_CONTRACT_VERSION"] == str(contract.CONTRACT_VERSION)
-    assert d["POLICY_K_MAX"] == "16" and d["POLICY_NODE_DIM"] == str(contract.NODE_DIM)
+    assert d["POLICY_CONTRACT_VERSION"] == str(features.CONTRACT_VERSION)
+    assert d["POLICY_K_MAX"] == "16" and d["POLICY_NODE_DIM"] == str(features.NODE_DIM)
     assert d["POLICY_SCHEME"] == "POLICY_SCHEME_INT8" and d["POLICY_ACT_BITS"] == "16"
-    for prefix, table in (("NODE", contract.NODE_FEATURES), ("EDGE", contract.EDGE_FEATURES)):
-        for name, off, size, scale, _ in contract.table_rows(table):
+    for prefix, table in (("NODE", features.NODE_FEATURES), ("EDGE", features.EDGE_FEATURES)):
+        for name, off, size, scale, _ in features.table_rows(table):
             key = f"POLICY_{prefix}_{name.upper()}"
             assert int(d[f"{key}_OFFSET"]) == off and int(d[f"{key}_SIZE"]) == size
             assert float(d[f"{key}_SCALE"].rstrip("f")) == pytest.approx(scale, rel=1e-7)
     src = (exports["int8"] / "policy_model.c").read_text()
     scales = re.search(r"policy_node_scale\[\d+\] = \{([^}]*)\}", src).group(1)
     vals = [float(v.rstrip("f")) for v in scales.replace("\n", " ").split(",") if v.strip()]
-    want = [f.scale for f in contract.NODE_FEATURES for _ in range(f.size)]
+    want = [f.scale for f in features.NODE_FEATURES for _ in range(f.size)]
     assert vals == pytest.approx(want, rel=1e-7)
 
 

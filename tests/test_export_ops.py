@@ -10,8 +10,8 @@ import torch
 
 from swarmform.export import reference as R
 from swarmform.export.quantize import quantize
+from swarmform.spec.features import EDGE_DIM, K_MAX
 from swarmform.trainer.actor import Actor
-from swarmform.trainer.contract import EDGE_DIM, K_MAX
 
 pytestmark = pytest.mark.toolchain
 H = 32
@@ -24,7 +24,7 @@ def nn():
     from tools import require
 
     require("gcc")
-    from swarmform.toolchain.host import NNLib
+    from nn_ops import NNLib
 
     return NNLib()
 

@@ -13,8 +13,8 @@ from swarmform.export.footprint import _kind, _sections
 from swarmform.toolchain.host import CORE, STRICT
 from swarmform.toolchain.targets import TARGETS
 
-FILES = ("protocol.c", "cobs.c", "crc16.c", "obs.c", "frame.c", "shape.c", "safety.c", "mixer.c", "board.c",
-         "policy_io.c")
+FILES = ("protocol.c", "cobs.c", "crc16.c", "obs.c", "placement.c", "shape.c", "safety.c", "mixer.c",
+         "board.c", "policy_io.c")
 ALLOWED_INCLUDES = {"stdint.h", "stddef.h", "string.h", "math.h"}
 
 

@@ -19,7 +19,7 @@ import pytest
 from tools import HANG_GUARD_S
 
 from swarmform.cli import build_parser, main
-from swarmform.hil_sim.errors import InputError
+from swarmform.spec.errors import InputError
 
 REPO = Path(__file__).resolve().parent.parent
 N10 = REPO / "models" / "n10.pt"
@@ -163,7 +163,8 @@ def test_shape_file_errors_come_before_torch_and_zenoh(argv, message):
 
 
 def test_the_world_is_still_importable_from_the_room():
-    from swarmform.hil_sim import BUILTIN, DEFAULT, World
+    from swarmform.hil_sim import BUILTIN, World
+    from swarmform.spec.world import DEFAULT
 
     assert World(3).n == 3 and "circular" in BUILTIN and DEFAULT.d > 0
 
@@ -331,6 +332,7 @@ def test_the_demo_ends_with_the_next_commands(monkeypatch, tmp_path, capsys):
     monkeypatch.setattr(rc, "report", lambda *a, **k: None)
     monkeypatch.setattr(rp, "write_replay", lambda *a, **k: {})
     monkeypatch.setattr(demo, "switching", lambda *a, **k: tmp_path / "d" / "demo_switch.gif")
+    monkeypatch.setattr(demo, "free_running", lambda *a, **k: None)
     assert main(["demo", "--out", str(tmp_path / "d")]) == 0
     lines = capsys.readouterr().out.rstrip().splitlines()
     tail = lines[lines.index("next, try:") + 1:]

@@ -44,7 +44,7 @@ def _cli(*args: str, timeout: float = HANG_GUARD_S) -> subprocess.CompletedProce
 def test_a_team_larger_than_the_wire_allows_is_refused_at_once(f32):
     """--boards 200 (then above TEAM_MAX 128) printed a worker's `RANGE ... team_size: 200 > 128`
     and never exited."""
-    from swarmform.hil_sim.limits import TEAM_MAX
+    from swarmform.spec.limits import TEAM_MAX
 
     big = TEAM_MAX + 1
     r = _cli("run", "--boards", str(big), "--model", str(f32), *SMALL)
@@ -141,7 +141,7 @@ def test_run_names_a_missing_export_file_in_one_line(f32, tmp_path, backend, mis
 
 
 def test_a_gcc_failure_is_a_short_input_error(f32, tmp_path):
-    from swarmform.hil_sim.errors import InputError
+    from swarmform.spec.errors import InputError
     from swarmform.toolchain.host import PolicyLib
 
     bad = _broken(f32, tmp_path, "cut", lambda d: (d / "policy_model.c").write_text(

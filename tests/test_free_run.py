@@ -4,7 +4,7 @@ Each board (runtime/board.py BoardClock) ticks at 10 Hz off by a drift drawn boa
 [-2 %, +2 %] with a random phase, senses with the latest sensing the world published under its own
 tick counter, and sends its ACTION whenever its tick ends; the world steps physics every 100 ms of
 its wall clock with each robot's last ACTION and routes every broadcast whatever its tick
-(runtime/world.py FreeRouter).  Bounded by counts, never by speed: every wait is a hang guard.
+(runtime/radio_relay.py FreeRouter).  Bounded by counts, never by speed: every wait is a hang guard.
 """
 
 from __future__ import annotations
@@ -15,10 +15,10 @@ from tools import HANG_GUARD_S
 
 from swarmform.hil_sim.server import EpisodeServer, RadioConfig
 from swarmform.hil_sim.templates import builtin
-from swarmform.runtime import protocol as P
-from swarmform.runtime.board import BoardClock
+from swarmform.runtime.board_clock import BoardClock
 from swarmform.runtime.run import RunSpec, RunSpecError, run
-from swarmform.runtime.world import restamp_sense, sense_frame
+from swarmform.runtime.wire_packing import restamp_sense, sense_frame
+from swarmform.spec import protocol as P
 
 SHAPE = "circular"
 
@@ -75,12 +75,12 @@ def test_free_run_settings_are_checked():
 def test_clock_free_on_the_command_line():
     from argparse import ArgumentParser
 
-    from swarmform.hil_sim.errors import InputError
-    from swarmform.runtime.commands import _mode, add_parsers
+    from swarmform.runtime.commands import _mode, add_run_arguments
+    from swarmform.spec.errors import InputError
 
     p = ArgumentParser()
-    add_parsers(p.add_subparsers(dest="command"))
-    base = ["run", "--boards", "4", "--model", "m"]
+    add_run_arguments(p)
+    base = ["--boards", "4", "--model", "m"]
     assert _mode(p.parse_args(base + ["--clock", "free"])) == "free"
     assert _mode(p.parse_args(base)) == "lockstep"
     assert _mode(p.parse_args(base + ["--mode", "realtime"])) == "realtime"
@@ -127,9 +127,10 @@ def _spread_seed(n: int, drift: float) -> int:
 
 
 def test_a_fast_crystal_runs_more_ticks_than_a_slow_one(f32):
-    """Crystals of +-25 % over 40 world steps (the default +-2 % would take minutes to show)."""
+    """Crystals of +-25 % over 40 world steps (the default +-2 % would take minutes to show), the
+    phase lock off (it would keep the team on one rate)."""
     n, drift = 3, 0.25
-    spec = _spec(f32, n, horizon=40, drift=drift, seed=_spread_seed(n, drift))
+    spec = _spec(f32, n, horizon=40, drift=drift, seed=_spread_seed(n, drift), clock_sync=0.0)
     ep = run(spec).episodes[0]
     clocks = ep["clocks"]
     fast = max(range(n), key=lambda i: clocks[i]["drift"])

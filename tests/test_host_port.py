@@ -15,8 +15,8 @@ import pytest
 from port_link import Link, episode, one_tick, process_link, reference_actions, scene, sense, stop_processes
 from tools import HANG_GUARD_S
 
-from swarmform.runtime import protocol as P
-from swarmform.trainer import contract
+from swarmform.spec import features
+from swarmform.spec import protocol as P
 
 LAYER_MS = 5000  # long: the test, not the deadline, paces the exchange
 
@@ -45,7 +45,7 @@ def test_hello_names_the_board_and_the_model(built):
         name, v = process_link(procs[0]).frame()
         assert name == "HELLO" and v["board_id"] == 0x5A17 and v["fw_version"] == 0x000100
         assert bytes(v["model_hash"]).hex() == policy.model_hash[:16]
-        assert v["contract_version"] == contract.CONTRACT_VERSION
+        assert v["contract_version"] == features.CONTRACT_VERSION
     finally:
         stop_processes(procs)
 

@@ -12,12 +12,12 @@ import torch
 from tools import require
 
 from swarmform.hil_sim import native
-from swarmform.hil_sim.config import DEFAULT
 from swarmform.hil_sim.physics import push_apart, push_apart_fast
 from swarmform.hil_sim.reference import ReferenceWorld
 from swarmform.hil_sim.sensing import sense, sense_torch
 from swarmform.hil_sim.templates import builtin
 from swarmform.hil_sim.world import World
+from swarmform.spec.world import DEFAULT
 from swarmform.trainer.teacher import SpringTeacher
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))

@@ -1,4 +1,4 @@
-"""One home per shared constant: hil_sim/limits.py (world, wire, contract sizes), trainer/actor.py's
+"""One home per shared constant: spec/limits.py (world, wire, contract sizes), trainer/actor.py's
 ATTENTION_SLOPE, hil_sim.sensing.nearest_first (the neighbour-selection rule).  These tests fail
 when a side types one of them again instead of importing it."""
 
@@ -8,10 +8,9 @@ import ast
 import re
 from pathlib import Path
 
-from swarmform.hil_sim import limits
-from swarmform.hil_sim.config import DEFAULT
-from swarmform.runtime import protocol as P
-from swarmform.trainer import contract
+from swarmform.spec import features, limits
+from swarmform.spec import protocol as P
+from swarmform.spec.world import DEFAULT
 
 REPO = Path(__file__).resolve().parent.parent
 ROOMS = ("hil_sim", "trainer", "export", "runtime", "toolchain", "swarmform")
@@ -34,13 +33,13 @@ def _assigned_names(path: Path) -> set[str]:
 
 def test_every_side_reads_the_same_sizes():
     assert DEFAULT.latent_dim == limits.LATENT_DIM
-    sizes = {f.name: f.size for f in (*contract.NODE_FEATURES, *contract.EDGE_FEATURES)}
+    sizes = {f.name: f.size for f in (*features.NODE_FEATURES, *features.EDGE_FEATURES)}
     assert sizes["z"] == sizes["z_src"] == limits.LATENT_DIM
     assert (P.TEAM_MAX, P.SENSE_MAX, P.LATENT_DIM) == (limits.TEAM_MAX, limits.SENSE_MAX, limits.LATENT_DIM)
     # no feature is sized by the team (contract v3): a model serves every team the wire carries
-    assert all(f.size <= limits.LATENT_DIM for f in (*contract.NODE_FEATURES, *contract.EDGE_FEATURES))
+    assert all(f.size <= limits.LATENT_DIM for f in (*features.NODE_FEATURES, *features.EDGE_FEATURES))
     # ... and keeps at most what one SENSE lists
-    assert contract.K_MAX <= limits.SENSE_MAX
+    assert features.K_MAX <= limits.SENSE_MAX
 
 
 def test_no_module_defines_a_shared_size_again():
@@ -51,7 +50,7 @@ def test_no_module_defines_a_shared_size_again():
         if path.name == "limits.py" and path.parent.name == "hil_sim":
             continue
         again = _assigned_names(path) & shared
-        assert not again, f"{path.relative_to(REPO)} defines {sorted(again)}: import hil_sim.limits"
+        assert not again, f"{path.relative_to(REPO)} defines {sorted(again)}: import spec.limits"
 
 
 def test_the_attention_slope_is_typed_once():
@@ -68,7 +67,7 @@ def test_the_attention_slope_is_typed_once():
 
 def test_the_neighbour_rule_has_one_home():
     """The stable sort that is the rule lives in hil_sim/sensing.py; the sites call nearest_first."""
-    sites = ("hil_sim/server.py", "trainer/contract.py", "trainer/board.py", "export/rollout.py")
+    sites = ("hil_sim/server.py", "trainer/contract.py", "tests/board_reference.py", "export/rollout.py")
     for site in sites:
         text = (REPO / site).read_text()
         assert "argsort" not in text and "nearest_first(" in text, site

@@ -1,4 +1,4 @@
-"""runtime/link.py: the board links' timing, computed once from the wire format, and the files
+"""spec/link_timing.py: the board links' timing, computed once from the wire format, and the files
 generated from it (firmware/ports/common/link_timing.h, the esp32 Kconfig defaults) that the ports
 build with.  Pure arithmetic and text: no compiler needed."""
 
@@ -7,28 +7,20 @@ from __future__ import annotations
 import re
 
 import pytest
+from wire_messages import encode_message
 
 from swarmform.firmware import PORTS
-from swarmform.hil_sim.limits import SENSE_MAX
+from swarmform.firmware import ROOT as FIRMWARE
 from swarmform.hil_sim.radio import RadioConfig
-from swarmform.runtime import link as L
-from swarmform.runtime import protocol as P
-from swarmform.trainer.contract import K_MAX
+from swarmform.spec import link_timing as L
+from swarmform.spec import protocol as P
+from swarmform.spec.features import HIDDEN, K_MAX
+from swarmform.spec.limits import SENSE_MAX
 
 
 # ---- the generated files ------------------------------------------------------------------------------
-def test_committed_link_timing_header_is_the_generated_one():
-    assert L.HEADER.read_text() == L.header(), f"run: {L.COMMAND}"
-
-
-def test_committed_esp32_kconfig_defaults_are_the_generated_ones():
-    text = L.KCONFIG.read_text()
-    assert text == L.kconfig(text), f"run: {L.COMMAND}"
-    assert L.main(["--check"]) == 0
-
-
 def test_a_stale_kconfig_block_is_caught_and_the_rest_kept():
-    text = L.KCONFIG.read_text()
+    text = (FIRMWARE / L.KCONFIG).read_text()
     stale = text.replace(f"    default {L.timing(L.UART0).timeout_ms} if SWARMFORM_LINK_UART0",
                          "    default 20 if SWARMFORM_LINK_UART0")
     assert stale != text and L.kconfig(stale) == text
@@ -40,10 +32,10 @@ def test_a_stale_kconfig_block_is_caught_and_the_rest_kept():
 @pytest.mark.parametrize("elem", L.ELEM_BYTES)
 @pytest.mark.parametrize("layer", [0, 1])
 def test_a_message_takes_the_wire_bytes_the_timing_assumes(layer, elem):
-    h = L.DESIGN_HIDDEN
+    h = HIDDEN
     m = [12345] * h if elem == 2 else [0.5] * h
     extra = {"z": [0.1, -0.2, 0.3, -0.4], "v_body": [0.01, 0.0], "slot": 3} if layer == 0 else {}
-    payload = P.encode_message(layer, m, frac=10 if elem == 2 else None, **extra)
+    payload = encode_message(layer, m, frac=10 if elem == 2 else None, **extra)
     assert len(payload) == L.message_payload_bytes(layer, h, elem)
     wire = P.encode("NEIGHBOUR_MSG", {"tick": 7, "layer": layer, "sender": 2, "payload": list(payload)})
     assert len(wire) == L.message_wire_bytes(layer, h, elem)  # under 254 bytes COBS adds one byte
@@ -59,7 +51,7 @@ def test_sense_and_action_take_at_most_the_bytes_the_timing_assumes():
 
 # ---- the links ----------------------------------------------------------------------------------------
 def test_uart0_at_921600_carries_a_layer_of_k_max_messages_in_the_tick():
-    """Contract v3's layer-0 message carries the frame (25 bytes more) and protocol v3's the shape
+    """Contract v3's layer-0 message carries the placement (25 bytes more) and protocol v3's the shape
     epoch and the blocked flag (2 more): at 16 neighbours the layer timeout covers layer 0 with 1.40x
     instead of 1.5x; the tick still fits its 100 ms."""
     t = L.timing(L.UART0, 2)

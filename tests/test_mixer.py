@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from swarmform.hil_sim.config import DEFAULT
+from swarmform.spec.world import DEFAULT
 
 
 class Geometry(ctypes.Structure):

@@ -52,7 +52,7 @@ def test_one_model_file_serves_every_team_size():
     from swarmform.hil_sim.templates import builtin
 
     actor, meta = load_model(Path(__file__).resolve().parents[1] / "models" / "n10.pt")
-    from swarmform.hil_sim.limits import TEAM_MAX
+    from swarmform.spec.limits import TEAM_MAX
 
     assert meta["n_max"] == TEAM_MAX
     for n in (10, 21, 28, 100):

@@ -13,12 +13,13 @@ import torch
 
 from swarmform.export.quantize import EDGE_BITS
 from swarmform.export.verify import to_fixed
-from swarmform.hil_sim.limits import TEAM_MAX
+from swarmform.spec import features
+from swarmform.spec.limits import TEAM_MAX
 from swarmform.trainer import contract
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
-K, ND, ED = contract.K_MAX, contract.NODE_DIM, contract.EDGE_DIM
+K, ND, ED = features.K_MAX, features.NODE_DIM, features.EDGE_DIM
 F32, U8 = np.float32, np.uint8
 
 
@@ -113,7 +114,7 @@ def test_alone_and_crowded(clib):
     rng = np.random.default_rng(99)
     alone = robot(rng, 0, 5)
     _, node, _, mask = c_observe(clib, alone)
-    assert node[contract.table_rows(contract.NODE_FEATURES)[1][1]] == pytest.approx(
+    assert node[features.table_rows(features.NODE_FEATURES)[1][1]] == pytest.approx(
         contract.DEFAULT.r_comm / contract.DEFAULT.d)  # nn_dist is r_comm when alone
     assert not mask.any()
     crowd = robot(rng, 30, 32)
@@ -139,7 +140,7 @@ def test_set_age_is_the_contracts_with_age(clib):
     rng = np.random.default_rng(7)
     for _ in range(20):
         edge = rng.normal(0, 1, (K, ED)).astype(F32)
-        age = rng.integers(0, contract.A_MAX + 1, K).astype(U8)
+        age = rng.integers(0, features.A_MAX + 1, K).astype(U8)
         mask = (rng.random(K) < 0.6).astype(U8)
         got = edge.copy()
         clib.obs_set_age(_p(got), _p(age), _p(mask))

@@ -123,8 +123,7 @@ def test_the_wheel_holds_every_source_under_one_import_name(installed):
                  "swarmform/firmware/ports/esp32/sdkconfig.defaults",
                  "swarmform/firmware/ports/esp32/main/Kconfig.projbuild",
                  "swarmform/firmware/ports/pico/CMakeLists.txt", "swarmform/firmware/core/nn/nn.h",
-                 "swarmform/models/n10.pt", "swarmform/toolchain/host_batch.c",
-                 "swarmform/toolchain/host_ops.c"):
+                 "swarmform/models/n10.pt", "swarmform/toolchain/host_batch.c"):
         assert must in files
     # nothing from the tests or the benches
     for n in files:
@@ -136,8 +135,8 @@ def test_the_wheel_holds_every_source_under_one_import_name(installed):
 def test_installed_swarmform_is_the_wheel_not_the_checkout(installed, tmp_path):
     venv, site, env, *_ = installed
     probe = ("import sys, swarmform, swarmform.firmware as fw, swarmform.models as m, "
-             "swarmform.toolchain.host as h, torch\n"
-             "print(swarmform.__file__); print(fw.ROOT); print(m.DIR); print(h.build_root())\n"
+             "swarmform.spec.build_cache as b, swarmform.toolchain.host, torch\n"
+             "print(swarmform.__file__); print(fw.ROOT); print(m.DIR); print(b.build_root())\n"
              "print(any('editable' in repr(f).lower() for f in sys.meta_path))")
     out = run([venv / "bin" / "python", "-c", probe], cwd=tmp_path, env=env).stdout.splitlines()
     pkg = (site / "swarmform").resolve()

@@ -10,12 +10,12 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from swarmform.hil_sim.config import DEFAULT
 from swarmform.hil_sim.physics import pair_index, push_apart, unicycle, wrap
 from swarmform.hil_sim.reference import ReferenceWorld
 from swarmform.hil_sim.start import EpisodeStart
 from swarmform.hil_sim.templates import builtin
 from swarmform.hil_sim.world import World
+from swarmform.spec.world import DEFAULT
 from swarmform.trainer.teacher import spring_action
 
 DC = DEFAULT.contact_dist

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import pytest
 
-from swarmform.hil_sim.errors import InputError
+from swarmform.spec.errors import InputError
 from swarmform.toolchain import flash, pico_build, uf2
 
 

@@ -2,7 +2,7 @@
 outgoing NEIGHBOUR_MSG and SHAPE frames go to the radio one whole wire frame each, everything else to
 serial byte for byte, each ACTION's (tick, u, w) to the motors; the radio receive queue is FIFO,
 bounded and counts what it drops; only a valid NEIGHBOUR_MSG or SHAPE is taken from the air.  Frames come from
-runtime/protocol.py's encoder.  The shared port loop with a radio (port_io_t.frame_in, as the
+spec/protocol.py's encoder.  The shared port loop with a radio (port_io_t.frame_in, as the
 esp32 port runs it) on the exported n10 policy: heard messages reach the board, its own m0 and m1
 go by air, forged and corrupt radio frames never reach it, and the tick equals the same frames fed
 straight to a board.  Also: the board ports include only core headers or SDK headers."""
@@ -15,8 +15,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from wire_messages import encode_message
 
-from swarmform.runtime import protocol as P
+from swarmform.spec import protocol as P
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
@@ -46,7 +47,7 @@ def msg(layer: int, tick: int = 7, sender: int = 2, hidden: int = 32, q16: bool 
     m = (rng.integers(-2000, 2000, hidden).tolist() if q16
          else rng.normal(size=hidden).astype(np.float32).tolist())
     extra = dict(z=[0.1, 0.2, 0.3, 0.4], v_body=[0.05, 0.0], slot=sender) if layer == 0 else {}
-    payload = P.encode_message(layer, m, frac=10 if q16 else None, **extra)
+    payload = encode_message(layer, m, frac=10 if q16 else None, **extra)
     return P.encode("NEIGHBOUR_MSG", dict(tick=tick, layer=layer, sender=sender, payload=list(payload)))
 
 
@@ -163,7 +164,7 @@ def test_port_sources_include_only_known_headers(port):
 
 def test_the_wire_limits_the_ports_rely_on():
     """One radio frame holds the largest layer-0 message frame (hidden 44), as PROTOCOL.md says."""
-    payload = P.encode_message(0, [0.0] * P.MSG_MAX_ELEMS, z=[0.0] * 4, v_body=[0.0, 0.0], slot=0)
+    payload = encode_message(0, [0.0] * P.MSG_MAX_ELEMS, z=[0.0] * 4, v_body=[0.0, 0.0], slot=0)
     wire = P.encode("NEIGHBOUR_MSG", dict(tick=0, layer=0, sender=0, payload=list(payload)))
     assert len(wire) <= P.ESPNOW_MAX < P.WIRE_MAX
 

@@ -11,11 +11,12 @@ from pathlib import Path
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from wire_messages import encode_message
 
-from swarmform.hil_sim import limits
-from swarmform.runtime import protocol as P
-from swarmform.runtime import protocol_header as G
-from swarmform.trainer import contract
+from swarmform.firmware import ROOT as FIRMWARE
+from swarmform.spec import features, limits
+from swarmform.spec import protocol as P
+from swarmform.spec import protocol_header as G
 
 HERE = Path(__file__).resolve().parent
 FAST = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -118,19 +119,9 @@ def _f32(v):
 
 
 # ---- the one definition ---------------------------------------------------------------------------
-def test_committed_header_is_the_generated_one():
-    assert G.OUT.read_text() == G.header(), f"run: {G.COMMAND}"
-
-
-def test_committed_protocol_md_tables_are_the_generated_ones():
-    text = G.DOC.read_text()
-    assert text == G.document(text), f"run: {G.COMMAND}"
-    assert G.main(["--check"]) == 0
-
-
 def test_a_stale_protocol_md_is_caught_and_its_prose_kept():
     """Edits inside a generated block are stale (and rewritten); edits to the prose are not."""
-    text = G.DOC.read_text()
+    text = (FIRMWARE / G.DOC).read_text()
     stale = text.replace(f"| PROTO_TEAM_MAX | {P.TEAM_MAX} |", "| PROTO_TEAM_MAX | 32 |")
     assert stale != text and G.document(stale) == text
     prose = text.replace("## Framing", "## Framing, by hand")
@@ -142,7 +133,7 @@ def test_a_stale_protocol_md_is_caught_and_its_prose_kept():
 
 def test_the_document_states_every_limit_from_the_table():
     """The numbers that once drifted (433/436 bytes, team 1..32) come from the table now."""
-    text = G.DOC.read_text()
+    text = (FIRMWARE / G.DOC).read_text()
     for macro, value, _ in G.LIMITS:
         assert f"| {macro} | {value} |" in text
     assert f"N, robots in the team (1..{limits.TEAM_MAX})" in text
@@ -160,12 +151,12 @@ def test_limits_come_from_one_home():
 
 
 def test_limits_fit_the_contract_and_one_espnow_frame():
-    assert P.SENSE_MAX >= contract.K_MAX
-    assert contract.K_MAX <= 255 and P.TEAM_MAX <= 255  # ids and counts are u8
-    big0 = P.encode_message(0, [1.0] * P.MSG_MAX_ELEMS, z=[0.0] * 4, v_body=[0.0] * 2, slot=0)
+    assert P.SENSE_MAX >= features.K_MAX
+    assert features.K_MAX <= 255 and P.TEAM_MAX <= 255  # ids and counts are u8
+    big0 = encode_message(0, [1.0] * P.MSG_MAX_ELEMS, z=[0.0] * 4, v_body=[0.0] * 2, slot=0)
     assert len(big0) <= P.ESPNOW_MAX
     # the whole serial frame of a hidden-32 layer-0 message fits one ESP-NOW frame too
-    m0 = P.encode_message(0, [1.5] * 32, z=[0.0] * 4, v_body=[0.0] * 2, slot=3)
+    m0 = encode_message(0, [1.5] * 32, z=[0.0] * 4, v_body=[0.0] * 2, slot=3)
     wire = P.encode("NEIGHBOUR_MSG", {"tick": 1, "layer": 0, "sender": 3, "payload": m0})
     assert len(m0) == 3 + 32 * 4 + 52 and len(wire) <= P.ESPNOW_MAX
     # a full SHAPE chunk too (formation switching relays it over the radio)
@@ -198,6 +189,67 @@ def test_the_c_crc_equals_python_on_every_length(clib):
         for _ in range(5):
             data = bytes(rng.integers(0, 256, n, dtype=np.uint8))
             assert fn(data, n) == P.crc16_ccitt_false(data), n
+
+
+def _cobs_rule(data: bytes) -> bytes:
+    """COBS as the wire writes it (firmware/core/cobs.c): each run between zeros as (length + 1, run),
+    runs of 254 or more split as 0xFF blocks, an empty group after a run that fills its last block."""
+    out = bytearray()
+    for part in data.split(b"\x00"):
+        while len(part) >= 254:
+            out += b"\xff" + part[:254]
+            part = part[254:]
+        out.append(len(part) + 1)
+        out += part
+    return bytes(out)
+
+
+# runs of nonzero bytes joined by zeros, the lengths around the 254-byte block edge drawn often
+RUN_LENGTHS = st.one_of(st.sampled_from([0, 1, 253, 254, 255, 507, 508, 509]), st.integers(0, 300))
+COBS_DATA = st.lists(st.tuples(RUN_LENGTHS, st.integers(1, 255)), max_size=4).map(
+    lambda runs: b"\x00".join(bytes([b]) * n for n, b in runs))
+
+
+@FAST
+@given(st.one_of(COBS_DATA, st.binary(max_size=600)))
+def test_cobs_the_package_the_c_and_the_rule_agree(clib, data):
+    """spec/protocol.py's COBS (the `cobs` package's C, plus the empty group it leaves out) against
+    the rule and against cobs.c, byte for byte, both ways."""
+    size, buf = ctypes.c_size_t, ctypes.c_char_p
+    clib.cobs_encode.restype, clib.cobs_encode.argtypes = size, [buf, size, buf, size]
+    clib.cobs_decode.argtypes = [buf, size, buf, size, ctypes.POINTER(size)]
+    enc = P.cobs_encode(data)
+    assert enc == _cobs_rule(data)
+    out = ctypes.create_string_buffer(P.wire_len_max(len(data)) + 1)
+    n = clib.cobs_encode(data, len(data), out, len(out))
+    assert out.raw[:n] == enc
+    assert P.cobs_decode(enc) == data and P.cobs_decode(enc, limit=7)[:7] == data[:7]
+    got, got_len = ctypes.create_string_buffer(len(data) + 1), ctypes.c_size_t()
+    assert clib.cobs_decode(enc, len(enc), got, len(got), ctypes.byref(got_len)) == 0
+    assert got.raw[:got_len.value] == data
+
+
+@FAST
+@given(st.binary(max_size=300))
+def test_cobs_decode_of_any_bytes_is_the_walk(wire):
+    """Any bytes, sound or not: the package's decoder gives what the walk gives (which names the
+    fault when there is one), and a peek judges only the bytes it reads."""
+    try:
+        want = P._cobs_walk(wire, "?", None)
+    except P.ProtocolError as e:
+        with pytest.raises(P.ProtocolError) as got:
+            P.cobs_decode(wire)
+        assert str(got.value) == str(e)
+    else:
+        assert P.cobs_decode(wire) == want
+    try:
+        peek = P._cobs_walk(wire, "?", 5)
+    except P.ProtocolError as e:
+        with pytest.raises(P.ProtocolError) as got:
+            P.cobs_decode(wire, limit=5)
+        assert str(got.value) == str(e)
+    else:
+        assert P.cobs_decode(wire, limit=5)[:len(peek)] == peek
 
 
 # ---- Python and C codecs --------------------------------------------------------------------------
@@ -234,9 +286,9 @@ def test_message_payloads_match(clib, layer, count, q16, data):
     extra = {} if layer else {"z": data.draw(st.lists(F32, min_size=4, max_size=4)),
                               "v_body": data.draw(st.lists(F32, min_size=2, max_size=2)),
                               "slot": data.draw(U8), "q": data.draw(st.lists(F32, min_size=2, max_size=2)),
-                              "frame": data.draw(st.lists(F32, min_size=4, max_size=4)),
+                              "placement": data.draw(st.lists(F32, min_size=4, max_size=4)),
                               "prop": data.draw(U8)}
-    payload = P.encode_message(layer, m, frac=frac, **extra)
+    payload = encode_message(layer, m, frac=frac, **extra)
     got = P.decode_message(layer, payload)
     assert got["m"] == _f32(m) and got["frac"] == frac
     assert c_msg(clib, layer, payload) == (0, payload)
@@ -373,7 +425,7 @@ def test_encoder_refuses_out_of_range_fields():
     with pytest.raises(P.ProtocolError, match="frame BOGUS"):
         P.encode("BOGUS", {})
     with pytest.raises(P.ProtocolError, match="MSG0, field count"):
-        P.encode_message(0, [0.0] * (P.MSG_MAX_ELEMS + 1), z=[0.0] * 4, v_body=[0.0] * 2, slot=0)
+        encode_message(0, [0.0] * (P.MSG_MAX_ELEMS + 1), z=[0.0] * 4, v_body=[0.0] * 2, slot=0)
 
 
 @FAST
@@ -390,34 +442,6 @@ def test_stream_splits_at_delimiters(clib, chunks):
     assert list(lens[:n]) == expect
     kept = b"".join(p for p in parts if 0 < len(p) <= P.WIRE_MAX)
     assert bytes(out[:sum(x for x in expect if x > 0)]) == kept
-
-
-def _imports(nodes) -> list[str]:
-    import ast
-
-    return [n for node in nodes for n in
-            ([a.name for a in node.names] if isinstance(node, ast.Import)
-             else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])]
-
-
-def test_runtime_never_imports_trainer():
-    """The codec never imports trainer/; no runtime module does at import time.  Only the onnx and
-    torch engine backends import it (trainer.contract, the one definition of the features), lazily
-    inside them; test_engine.py checks the native path never loads trainer."""
-    import ast
-
-    for name in ("protocol.py", "protocol_header.py"):
-        tree = ast.parse((HERE.parent / "runtime" / name).read_text())
-        names = _imports(ast.walk(tree))
-        assert not any(_is_trainer(n) for n in names), f"{name} imports trainer"
-    for path in (HERE.parent / "runtime").rglob("*.py"):
-        top = ast.parse(path.read_text()).body  # module-level statements only
-        assert not any(_is_trainer(n) for n in _imports(top)), f"{path.name} imports trainer"
-
-
-def _is_trainer(module: str) -> bool:
-    """trainer, trainer.x or swarmform.trainer.x (a relative `..trainer` reads as trainer)."""
-    return "trainer" in module.split(".")[:2]
 
 
 @settings(max_examples=200, deadline=None)

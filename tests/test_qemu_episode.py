@@ -32,13 +32,13 @@ from tools import HANG_GUARD_S
 
 from swarmform.hil_sim.templates import builtin
 from swarmform.hil_sim.world import World
-from swarmform.runtime import protocol as P
+from swarmform.spec import protocol as P
 from swarmform.trainer.observe import body_velocity
 
 pytestmark = pytest.mark.toolchain
 
 N = 10
-# The benchmark horizon for N <= 10 is 300 ticks (hil_sim.config.horizon_for), but the emulated
+# The benchmark horizon for N <= 10 is 300 ticks (spec.world.horizon_for), but the emulated
 # UART is slow (QEMU hands the guest a byte at a time; a tick moves ~2-3 KB to the board): measured
 # 0.12-0.34 s a tick on this 2-core box, so the default is the first 100 ticks (under a minute).
 # SWARMFORM_QEMU_EPISODE_TICKS=300 runs the whole benchmark episode (measured: f32 102 s, int8 53 s).

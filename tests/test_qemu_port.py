@@ -24,7 +24,7 @@ from port_link import (
 )
 from tools import HANG_GUARD_S
 
-from swarmform.trainer import contract
+from swarmform.spec import features
 
 pytestmark = pytest.mark.toolchain
 
@@ -78,7 +78,7 @@ def test_emulated_board_runs_ticks_like_the_host(built):
         name, v = links[0].frame(timeout=HANG_GUARD_S)
         assert name == "HELLO" and v["board_id"] == 0x00E3
         assert bytes(v["model_hash"]).hex() == policy.model_hash[:16]
-        assert v["contract_version"] == contract.CONTRACT_VERSION
+        assert v["contract_version"] == features.CONTRACT_VERSION
         assert all(link.frame()[0] == "HELLO" for link in links[1:])
         for t, robots in enumerate(scenes):
             start = time.monotonic()

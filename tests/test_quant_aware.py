@@ -19,7 +19,7 @@ from swarmform.hil_sim.templates import resolve
 from swarmform.hil_sim.world import World
 from swarmform.trainer.actor import Actor
 from swarmform.trainer.checkpoint import load_model, weights_hash
-from swarmform.trainer.links import MessageHistory
+from swarmform.trainer.held_copies import MessageHistory
 from swarmform.trainer.observe import observe
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -113,7 +113,7 @@ def weight_grid_rows(w: torch.Tensor):
 
 def test_qat_forward_is_the_snapped_actor():
     """Fake-quant forward of the float actor == plain forward of the snapped actor, with and without a
-    radio (stale copies through Links)."""
+    radio (stale copies through HeldCopies)."""
     actor = load_model(N10)[0]
     snapped = snap(actor)
     world = World(10, radio=RadioConfig(loss=0.3, latency=1))
@@ -129,8 +129,8 @@ def test_qat_forward_is_the_snapped_actor():
     hist.m1.normal_()
     world.step(torch.zeros(4, 10, 2, dtype=world.dtype))
     obs = observe(world, history=hist)
-    got = qat_forward(actor, obs.node, obs.edge, obs.mask, h, obs.links)
-    want = snapped(obs.node, obs.edge, obs.mask, h, obs.links)
+    got = qat_forward(actor, obs.node, obs.edge, obs.mask, h, obs.copies)
+    want = snapped(obs.node, obs.edge, obs.mask, h, obs.copies)
     for g, w in zip(got, want, strict=True):
         torch.testing.assert_close(g, w, atol=2e-5, rtol=0)
 

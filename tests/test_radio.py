@@ -1,17 +1,18 @@
-"""The radio model (hil_sim.radio) and the delay-tolerant actor over it (trainer.links, trainer.board)."""
+"""The radio model (hil_sim.radio) and the delay-tolerant actor over it (trainer.held_copies, and the
+per-board form, tests/board_reference.py)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 import torch
+from board_reference import RadioTeam
 
 from swarmform.hil_sim.radio import NEVER, BatchedRadio, Radio, RadioConfig, draws, phase_delay
 from swarmform.hil_sim.templates import builtin
 from swarmform.hil_sim.world import World
+from swarmform.spec.features import A_MAX
 from swarmform.trainer.actor import Actor
-from swarmform.trainer.board import RadioTeam
-from swarmform.trainer.contract import A_MAX
 from swarmform.trainer.policy import ActorPolicy
 
 R = 0.18

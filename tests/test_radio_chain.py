@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from batched_reference import follow_batched, record_steps
 
 from swarmform.hil_sim.radio import RadioConfig
 from swarmform.hil_sim.server import EpisodeServer
@@ -23,36 +24,30 @@ N = 10
 TICKS = 30
 
 
-def _batched(model, shape, cfg: RadioConfig, ticks: int) -> np.ndarray:
-    actor, _ = load_model(model)
-    world = World(N, radio=cfg)
-    world.reset(shape, seed=0, episodes=1)
-    policy = ActorPolicy(actor)
-    policy.reset(world)
-    with torch.no_grad():
-        for _ in range(ticks):
-            world.step(policy.act(world))
-    return world.positions()[0]
-
-
 @pytest.mark.parametrize("cfg", [RadioConfig(loss=0.2, latency=1), RadioConfig(jitter=2, loss=0.1),
                                  RadioConfig(phase=True, loss=0.2)],
                          ids=["loss+latency", "jitter+loss", "phase+loss"])
 def test_boards_on_the_runtime_radio_equal_the_batched_radio(n10_export, cfg):
     """torch boards (board.c with the actor's stages in Python, float32 wire) in the in-process
-    lockstep team vs the batched actor in float64 features: positions within 2e-5 after 30 ticks.
-    The two differ by float rounding only (the boards' frame in float32 too), which contacts
-    amplify (measured on the contract-v3 n10 with phase + loss: 1e-8 at tick 10, 3.1e-7 at 30,
-    1.7e-5 at 35, 3.1e-4 at 40); one message used differently, or at another age, or one slot traded
-    differently, moves a robot by 1e-4 or more at once."""
+    lockstep team vs the batched actor on the batched radio, tick by tick (tests/batched_reference.py):
+    the batched world stepped with the boards' actions lands on their positions bit for bit, and
+    every tick's action is the float64 batched actor's, on the copies and ages the batched radio
+    hands it, to within the boards' float32 rounding as the GRU carries it, (t + 1) x 64 ulps.
+    Measured on an AMD EPYC (AVX2, no AVX-512), of that bound: loss+latency 0.33, jitter+loss 0.10,
+    phase+loss 0.10; with ATEN_CPU_CAPABILITY=default 0.22, 0.11, 0.07.  One message used
+    differently, or at another age, or one slot traded differently, moves an action by 1e-2 or more
+    at once.  (Closed-loop positions, the comparison before, were held to 2e-5 after 30 ticks and
+    depended on the CPU's torch kernels.)"""
     from tools import require
 
     require("gcc")
     model = n10_export("f32") / "model.pt"
     shape = builtin("hexagonal", N)
     engines = [open_engine("torch", model, i, 5000) for i in range(N)]
+    server = EpisodeServer(shape, 0, 0, TICKS, radio=cfg)
+    actions, after = record_steps(server)  # what the world applies each tick, where it lands
     try:
-        result, stats = run_local(EpisodeServer(shape, 0, 0, TICKS, radio=cfg), engines, safety=False)
+        result, stats = run_local(server, engines, safety=False)
     finally:
         for eng in engines:
             if hasattr(eng, "close"):
@@ -60,13 +55,13 @@ def test_boards_on_the_runtime_radio_equal_the_batched_radio(n10_export, cfg):
     assert stats["slots_ok"]
     assert stats["late"] > 0 or cfg.loss > 0  # the radio did get in the way
     assert stats["errors"] == 0  # no board answered a late, early or repeated message with ERROR
-    want = _batched(model, shape, cfg, TICKS)
-    assert np.abs(result.final - want).max() < 2e-5
+    assert len(actions) == TICKS and np.array_equal(after[-1], result.final)
+    follow_batched(model, shape, actions, after, radio=cfg)
 
 
 def test_a_late_radio_forms_the_shape_with_or_without_the_policys_cache(n10_export):
     """One tick of latency.  Contract v2's policy formed nothing when its layers refused messages
-    older than their own tick (every robot alone); under v3 the shape comes through the frame,
+    older than their own tick (every robot alone); under v3 the shape comes through the placement,
     which reads the copies the board holds whatever the policy's layers refuse, so the team forms
     the shape either way (the layers then only keep robots apart)."""
     actor, _ = load_model(n10_export("f32") / "model.pt")

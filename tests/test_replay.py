@@ -48,9 +48,9 @@ def test_last_frame_png_and_cli(run_log, tmp_path):
     out = tmp_path / "last.png"
     res = subprocess.run([sys.executable, "-c",
                           "import sys, argparse; from swarmform.hil_sim import replay;"
-                          "ap = argparse.ArgumentParser(); replay.add_parser(ap.add_subparsers());"
+                          "ap = argparse.ArgumentParser(); replay.add_replay_arguments(ap);"
                           "sys.exit(replay.cmd_replay(ap.parse_args(sys.argv[1:])))",
-                          "replay", str(run_log), "--out", str(out)],
+                          str(run_log), "--out", str(out)],
                          capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr
     assert "circular episode 0" in res.stdout and out.stat().st_size > 0

@@ -1,11 +1,12 @@
 """Which room may import which: read from the import statements of every .py file (ast, nothing is
 imported).  A room is a top-level folder mapped to swarmform.<room>; swarmform/ is the CLI on top.
 
-    hil_sim    -> (no other room)
-    trainer    -> hil_sim
-    toolchain  -> hil_sim, and the data packages swarmform.firmware / swarmform.models
-    export     -> hil_sim, trainer, toolchain
-    runtime    -> hil_sim, toolchain; trainer only inside a function body (lazy: its torch backend)
+    spec       -> (no other room): the definitions every room shares
+    hil_sim    -> spec
+    trainer    -> spec, hil_sim
+    toolchain  -> spec, hil_sim, and the data packages swarmform.firmware / swarmform.models
+    export     -> spec, hil_sim, trainer, toolchain
+    runtime    -> spec, hil_sim, toolchain; trainer only inside a function body (lazy: its torch backend)
     swarmform  -> anything
     firmware, models (data packages) -> no room
 
@@ -22,14 +23,15 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parent.parent
-ROOMS = ("hil_sim", "trainer", "toolchain", "export", "runtime", "swarmform", "firmware", "models")
+ROOMS = ("spec", "hil_sim", "trainer", "toolchain", "export", "runtime", "swarmform", "firmware", "models")
 EVERYTHING = frozenset(ROOMS)
 ALLOWED = {  # at module level (and so also lazily)
-    "hil_sim": frozenset(),
-    "trainer": frozenset({"hil_sim"}),
-    "toolchain": frozenset({"hil_sim", "firmware", "models"}),
-    "export": frozenset({"hil_sim", "trainer", "toolchain"}),
-    "runtime": frozenset({"hil_sim", "toolchain"}),
+    "spec": frozenset(),
+    "hil_sim": frozenset({"spec"}),
+    "trainer": frozenset({"spec", "hil_sim"}),
+    "toolchain": frozenset({"spec", "hil_sim", "firmware", "models"}),
+    "export": frozenset({"spec", "hil_sim", "trainer", "toolchain"}),
+    "runtime": frozenset({"spec", "hil_sim", "toolchain"}),
     "swarmform": EVERYTHING,
     "firmware": frozenset(),
     "models": frozenset(),
@@ -179,6 +181,8 @@ BAD = [
     ("hil_sim/x.py", "from swarmform.trainer import actor\n", "hil_sim may not import trainer"),
     ("hil_sim/x.py", "from ..trainer import actor\n", "relative import leaves its room"),
     ("toolchain/x.py", "from swarmform.trainer.contract import K_MAX\n", "toolchain may not import trainer"),
+    ("spec/x.py", "from swarmform.hil_sim.world import World\n", "spec may not import hil_sim"),
+    ("spec/x.py", "def f():\n    from swarmform.toolchain import host\n", "spec may not import toolchain"),
     ("trainer/x.py", "from swarmform.models import DIR\n", "trainer may not import models"),
     ("firmware/__init__.py", "from swarmform.toolchain import host\n", "firmware may not import toolchain"),
     ("tests/test_x.py", "from trainer.actor import Actor\n", "old top-level name 'trainer'"),
@@ -187,9 +191,10 @@ BAD = [
 ]
 GOOD = [
     ("runtime/x.py", "def f():\n    from swarmform.trainer.checkpoint import load_model\n"),
-    ("runtime/x.py", "from swarmform.runtime import protocol as P\nfrom . import slots\n"
-                     "from .keys import Keys\n"),
-    ("runtime/x.py", "from swarmform.toolchain.host import CORE\nfrom swarmform.hil_sim import config\n"),
+    ("runtime/x.py", "from swarmform.spec import protocol as P\nfrom . import slots\n"
+                     "from .session_config import config\n"),
+    ("runtime/x.py", "from swarmform.toolchain.host import CORE\nfrom swarmform.hil_sim import radio\n"),
+    ("hil_sim/x.py", "from swarmform.spec.world import DEFAULT\nfrom swarmform.spec import limits\n"),
     ("export/x.py", "from swarmform.trainer import contract\n"
                     "from swarmform.toolchain.host import PolicyLib\n"),
     ("toolchain/x.py", "from swarmform.firmware import CORE\nfrom swarmform.models import DIR\n"),
@@ -207,3 +212,20 @@ def test_the_checker_reports_a_broken_rule(rel, source, why):
 @pytest.mark.parametrize("rel,source", GOOD)
 def test_the_checker_passes_what_the_rules_allow(rel, source):
     assert violations(source, rel) == []
+
+
+def test_the_ground_floor_loads_without_torch_or_zenoh():
+    """Every room, the C generators and a bare tool can read the shared definitions (spec/) without
+    paying for torch or opening Zenoh: importing all of spec loads neither (a fresh interpreter)."""
+    import subprocess
+    import sys
+
+    from tools import HANG_GUARD_S
+
+    names = sorted(p.stem for p in (REPO / "spec").glob("*.py") if p.stem != "__init__")
+    code = ("import sys\n" + "".join(f"import swarmform.spec.{n}\n" for n in names)
+            + "print(sorted(m for m in ('torch', 'zenoh', 'onnx') if m in sys.modules))")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=HANG_GUARD_S)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.strip() == "[]", run.stdout
+    assert {"limits", "errors", "world", "features", "protocol", "link_timing", "keys"} <= set(names)

@@ -39,8 +39,8 @@ from tools import HANG_GUARD_S, require
 from swarmform.hil_sim.benchmark import EVAL_SEED_BASE
 from swarmform.hil_sim.server import EpisodeServer, RadioConfig
 from swarmform.hil_sim.templates import builtin
-from swarmform.runtime import link as L
-from swarmform.runtime import protocol as P
+from swarmform.spec import link_timing as L
+from swarmform.spec import protocol as P
 
 pytestmark = pytest.mark.toolchain
 

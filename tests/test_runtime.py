@@ -12,19 +12,18 @@ import time
 
 import numpy as np
 import pytest
-import torch
 from scipy.sparse.csgraph import shortest_path
 from tools import HANG_GUARD_S
 
-from swarmform.hil_sim.config import DEFAULT
 from swarmform.hil_sim.server import EpisodeServer, Radio, RadioConfig
 from swarmform.hil_sim.start import sample_episode, slots_from_latents
 from swarmform.hil_sim.templates import builtin
-from swarmform.runtime import protocol as P
 from swarmform.runtime import slots as S
 from swarmform.runtime.engine import open_engine
 from swarmform.runtime.local import run_local
 from swarmform.runtime.run import RunSpec, free_port, run
+from swarmform.spec import protocol as P
+from swarmform.spec.world import DEFAULT
 
 N = 10
 SHAPE = builtin("circular", N)
@@ -194,8 +193,8 @@ def test_radio_reaches_only_robots_in_range_and_loses_reproducibly():
 
 
 def test_the_world_packs_sense_frames_as_the_codec_does():
-    from swarmform.runtime import protocol as P
-    from swarmform.runtime.world import sense_frame
+    from swarmform.runtime.wire_packing import sense_frame
+    from swarmform.spec import protocol as P
 
     server = EpisodeServer(builtin("hexagonal", 28), 4, 1, 10)
     server.step(np.full((28, 2), 0.5))
@@ -223,7 +222,7 @@ def f32(n10_export):
 @pytest.mark.parametrize("backend, loss, noisy", [("native", 0.0, False), ("native", 0.2, False),
                                                   ("native", 0.0, True), ("onnx", 0.0, False)])
 def test_lockstep_over_zenoh_equals_the_in_process_team(f32, backend, loss, noisy):
-    from swarmform.hil_sim.config import SensorNoise
+    from swarmform.spec.world import SensorNoise
 
     noise = SensorNoise(0.002, 0.02, 0.02) if noisy else None
     ticks = 60 if backend == "native" else 30  # onnx boards are Python: about 1 ms a board-tick
@@ -239,37 +238,39 @@ def test_lockstep_over_zenoh_equals_the_in_process_team(f32, backend, loss, nois
 
 
 def test_torch_boards_reproduce_the_batched_world(n10_export):
-    """Torch boards over Zenoh vs the trainer's batched actor on the batched world, same seeds.
-    Boards get float32 SENSE frames and compute per robot, the batched actor batches in float64
-    features: the difference starts at 1e-9 and contacts amplify it (measured 1.7e-7 at tick 100,
-    3.6e-5 at tick 150), so positions are held to 1e-6 over the first 100 ticks."""
-    from swarmform.hil_sim.world import World
-    from swarmform.trainer.checkpoint import load_model
-    from swarmform.trainer.policy import ActorPolicy
+    """Torch boards over Zenoh vs the trainer's batched actor on the batched world, same seeds, tick
+    by tick (tests/batched_reference.py): the batched world stepped with the boards' actions lands
+    on the run's positions bit for bit, and every tick's action is the float64 batched actor's to
+    within the board's float32 rounding as its GRU carries it, (t + 1) x 64 ulps.  Measured on an
+    AMD EPYC (AVX2, no AVX-512): at most 0.16 of that bound (5.8e-5 by tick 100), 0.16 (5.9e-5)
+    with ATEN_CPU_CAPABILITY=default.  (Closed-loop positions, the comparison before, moved with torch's
+    kernels: 1.9e-6 at tick 100 here, 6.9e-7 with ATEN_CPU_CAPABILITY=default, 1.7e-7 on another
+    CPU.)"""
+    from batched_reference import follow_batched
 
     model = n10_export("f32") / "model.pt"
-    rr = run(_spec(model, backend="torch", horizon=100, safety=False))  # the policy raw, as batched
-    actor, _ = load_model(model)
-    w = World(N)
-    w.reset(SHAPE, seed=0, episodes=1)
-    pol = ActorPolicy(actor)
-    pol.reset(w)
-    with torch.no_grad():
-        for _ in range(100):
-            w.step(pol.act(w))
-    assert np.abs(rr.results[0].finals[0] - w.positions()[0]).max() < 1e-6
+    actions, after = [], []
+
+    def on_tick(server, row):  # after the world's step: the actions it applied, where it landed
+        actions.append(server.world.last_action[0].numpy().copy())
+        after.append(server.positions().copy())
+
+    rr = run(_spec(model, backend="torch", horizon=100, safety=False, on_tick=on_tick))  # the policy raw
+    assert len(actions) == 100 and np.array_equal(after[-1], rr.results[0].finals[0])
+    follow_batched(model, SHAPE, actions, after)
 
 
 def test_a_listening_board_never_hears_a_robot_out_of_range(f32, tmp_path):
-    """Listen on every host's down key as its boards do, then check each delivery the radio made to
+    """Listen on every gateway's down key as its boards do, then check each delivery the radio made to
     a board against the positions the world routed at (its log)."""
     import json
 
     import zenoh
 
-    from swarmform.runtime import hostlink as H
-    from swarmform.runtime import protocol as P
-    from swarmform.runtime.keys import Keys, config
+    from swarmform.runtime import gateway_batch as H
+    from swarmform.runtime.session_config import config
+    from swarmform.spec import protocol as P
+    from swarmform.spec.keys import Keys
 
     port = free_port()
     spec = _spec(f32, listen=f"tcp/127.0.0.1:{port}", horizon=40, radio=RadioConfig(loss=0.1))
@@ -287,7 +288,7 @@ def test_a_listening_board_never_hears_a_robot_out_of_range(f32, tmp_path):
     assert s is not None
     keys = Keys()
 
-    def on(sample):  # a host's batch: each RX record's frame is fed to the boards it lists
+    def on(sample):  # a gateway's batch: each RX record's frame is fed to the boards it lists
         for kind, arg, body in H.records(sample.payload.to_bytes(), H.DOWN):
             if kind == H.RX:
                 receivers, wire = H.rx_parts(arg, body)

@@ -29,7 +29,7 @@ from port_link import (
 )
 from tools import HANG_GUARD_S
 
-from swarmform.trainer import contract
+from swarmform.spec import features
 
 pytestmark = pytest.mark.toolchain
 
@@ -149,7 +149,7 @@ def test_emulated_board_runs_ticks_like_the_host(built, tmp_path):
         name, v = links[0].frame(timeout=HANG_GUARD_S)
         assert name == "HELLO" and v["board_id"] == BOARD_ID
         assert bytes(v["model_hash"]).hex() == policy.model_hash[:16]
-        assert v["contract_version"] == contract.CONTRACT_VERSION
+        assert v["contract_version"] == features.CONTRACT_VERSION
         assert all(link.frame()[0] == "HELLO" for link in links[1:])
 
         def tick(t):
@@ -193,7 +193,7 @@ def test_emulated_board_runs_ticks_like_the_host(built, tmp_path):
 
 
 def test_float_export_is_refused(n10_export):
-    from swarmform.hil_sim.errors import InputError
+    from swarmform.spec.errors import InputError
     from swarmform.toolchain.rv32 import build_sifive_port
 
     with pytest.raises(InputError, match="int8 only"):

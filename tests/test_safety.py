@@ -11,11 +11,13 @@ import ctypes
 import numpy as np
 import pytest
 import torch
+from wire_messages import encode_message
 
-from swarmform.hil_sim.config import DEFAULT
 from swarmform.hil_sim.sensing import Sensing
-from swarmform.runtime import protocol as P
-from swarmform.trainer import contract, contract_c
+from swarmform.spec import features
+from swarmform.spec import protocol as P
+from swarmform.spec.world import DEFAULT
+from swarmform.trainer import contract_c
 from swarmform.trainer.safety import CHECK_RANGE, filter_action, safe_radius
 
 R, L = safe_radius(), DEFAULT.step_len
@@ -32,8 +34,8 @@ def lib():
     require("gcc")
     from swarmform.toolchain.board_lib import callback_lib
 
-    lib = callback_lib(contract_c.header(), 8, "ab" * 8, contract.K_MAX, contract.NODE_DIM,
-                       contract.EDGE_DIM)
+    lib = callback_lib(contract_c.header(), 8, "ab" * 8, features.K_MAX, features.NODE_DIM,
+                       features.EDGE_DIM)
     lib.safety_filter.restype = ctypes.c_int
     return lib
 
@@ -117,10 +119,10 @@ def test_a_board_with_the_flag_sends_the_filtered_action(lib):
     """Record's stages always command (0.125, -0.5); a neighbour 32 mm ahead makes it unsafe."""
     sense = P.encode("SENSE", {"tick": 0, "vel_body": [0.0, 0.0],
                                "nbr": [{"id": 1, "rel_pos": [0.032, -0.004], "rel_heading": 0.0}]})
-    msg = P.encode("NEIGHBOUR_MSG", {"tick": 0, "layer": 0, "sender": 1, "payload": P.encode_message(
+    msg = P.encode("NEIGHBOUR_MSG", {"tick": 0, "layer": 0, "sender": 1, "payload": encode_message(
         0, [0.0] * 8, z=[0.0] * 4, v_body=[0.0, 0.0], slot=1)})
     msg1 = P.encode("NEIGHBOUR_MSG", {"tick": 0, "layer": 1, "sender": 1,
-                                      "payload": P.encode_message(1, [0.0] * 8)})
+                                      "payload": encode_message(1, [0.0] * 8)})
     want, _ = c_filter(lib, np.array([[0.032, -0.004]], np.float32), [0.125, -0.5])
     assert not np.allclose(want, [0.125, -0.5])
     for flags, expect in ((0, [0.125, -0.5]), (P.EPISODE_SAFETY, want)):
@@ -133,7 +135,7 @@ def test_a_board_with_the_flag_sends_the_filtered_action(lib):
 
 def test_boards_with_the_safety_layer_touch_less_and_still_form(n10_export):
     """Ten native boards, lockstep, circular episodes of 150 ticks: the layer filters, the team
-    touches less than without it (the full benchmark: README, "On the floor"), and it
+    touches less than without it (the full benchmark: docs/on-the-floor.md), and it
     still forms the shape."""
     from swarmform.hil_sim.server import EpisodeServer
     from swarmform.hil_sim.templates import builtin
@@ -152,23 +154,23 @@ def test_boards_with_the_safety_layer_touch_less_and_still_form(n10_export):
 
 
 def test_a_blocked_board_proposes_a_swap_a_free_one_would_not():
-    """trainer/frame.py's blocked rule: a swap that costs a little summed squared distance (gain
+    """trainer/placement.py's blocked rule: a swap that costs a little summed squared distance (gain
     -0.1 d^2: the neighbour beside the point takes it) is proposed only when the pair involves a
     blocked board."""
     from swarmform.hil_sim.templates import builtin
     from swarmform.hil_sim.world import World
-    from swarmform.trainer.frame import BLOCKED_MARGIN, SWAP_MARGIN, SwarmFrame
+    from swarmform.trainer.placement import BLOCKED_MARGIN, SWAP_MARGIN, SwarmPlacement
 
     world = World(3)
     world.reset(builtin("triangular", 3), seed=0, episodes=1)
-    frame = SwarmFrame(world)
+    placement = SwarmPlacement(world)
     d = DEFAULT.d
     # i = 0 sees j = 1 33 mm ahead; i's point is 50 mm away, 40 mm to the left of j; j's where j stands
     sensed = sensing_of(np.array([[0.0, 0.0], [0.033, 0.0], [0.0, 0.3]]))
-    frame.q[0, frame.slot[0, 0]] = torch.tensor([0.030, 0.040], dtype=torch.float64)
+    placement.q[0, placement.slot[0, 0]] = torch.tensor([0.030, 0.040], dtype=torch.float64)
     q_j = torch.zeros(1, 3, 3, 2, dtype=torch.float64)
     q_j[0, 0, 1] = torch.tensor([0.033, 0.0])
-    slot_j = frame.slot[:, None, :].expand(1, 3, 3).clone()
+    slot_j = placement.slot[:, None, :].expand(1, 3, 3).clone()
     usable = torch.zeros(1, 3, 3, dtype=torch.bool)
     usable[0, 0, 1] = True
     gain = 2 * 0.033 * (0.030 - 0.033)
@@ -176,8 +178,8 @@ def test_a_blocked_board_proposes_a_swap_a_free_one_would_not():
     for relaxed, want in ((False, -1), (True, 1)):
         flags = torch.zeros(1, 3, 3, dtype=torch.bool)
         flags[0, 0, 1] = relaxed
-        frame._propose(sensed, usable, slot_j, q_j, flags)
-        assert int(frame.prop[0, 0]) == want
+        placement._propose(sensed, usable, slot_j, q_j, flags)
+        assert int(placement.prop[0, 0]) == want
 
 
 def test_a_board_boxed_in_says_it_is_blocked(lib):

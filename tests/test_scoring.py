@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from swarmform.hil_sim.config import DEFAULT
 from swarmform.hil_sim.scoring import METRICS, EpisodeScore, mean_row, score_episode, summarize
 from swarmform.hil_sim.templates import BUILTIN, builtin
+from swarmform.spec.world import DEFAULT
 
 D = DEFAULT.d
 

@@ -7,20 +7,28 @@ import math
 import numpy as np
 import pytest
 import torch
+from board_reference import board_inputs
 
-from swarmform.hil_sim.config import DEFAULT, SensorNoise
-from swarmform.hil_sim.limits import LATENT_DIM, SENSE_MAX
-from swarmform.hil_sim.sensing import comm_graph, nearest_first, sense
+from swarmform.hil_sim.sensing import nearest_first, sense
 from swarmform.hil_sim.server import EpisodeServer
 from swarmform.hil_sim.start import EpisodeStart
 from swarmform.hil_sim.templates import builtin
 from swarmform.hil_sim.world import World
-from swarmform.trainer.board import board_inputs
-from swarmform.trainer.contract import K_MAX, keep_nearest
+from swarmform.spec.features import K_MAX
+from swarmform.spec.limits import LATENT_DIM, SENSE_MAX
+from swarmform.spec.world import DEFAULT, SensorNoise
+from swarmform.trainer.contract import keep_nearest
 from swarmform.trainer.teacher import spring_action
 
 R = DEFAULT.r_comm
 N = 9
+
+
+def comm_graph(pos: torch.Tensor) -> torch.Tensor:
+    """The truth the sensing is held to: (E, N, N) bool, j strictly inside r_comm of i, j != i."""
+    diff = pos[:, None, :, :] - pos[:, :, None, :]
+    eye = torch.eye(pos.shape[1], dtype=torch.bool)
+    return ((diff**2).sum(-1) < R**2) & ~eye
 
 
 def _world(pos: np.ndarray, heading: np.ndarray, noise: SensorNoise | None = None, slot=None) -> World:
@@ -191,7 +199,8 @@ def test_nearest_first_is_the_rule_ties_and_all():
 @pytest.mark.parametrize("noise", [None, NOISE], ids=["exact", "noisy"])
 def test_every_site_selects_the_same_neighbours(noise):
     """A crowd (more than SENSE_MAX in range of some robots): the SENSE list, the board's kept
-    neighbours (trainer/board.py, export/rollout.py) and the contract's mask all apply the one rule."""
+    neighbours (tests/board_reference.py, export/rollout.py) and the contract's mask all apply the one
+    rule."""
     from swarmform.export.rollout import per_board
     from swarmform.trainer.observe import observe
 

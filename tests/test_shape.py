@@ -4,7 +4,7 @@ A board takes a SHAPE command's chunks, relays one a tick, switches at the state
 once it holds every chunk, ignores older epochs and repeats, lets a newer epoch replace an
 incomplete one, refuses another team size, and stops relaying after the switch; its layer-0
 message carries the shape epoch and, from the switch on, its slot's point of the new shape.  The
-batched world's switch (World.switch_shape, trainer/frame.py) and a team of C boards switched by
+batched world's switch (World.switch_shape, trainer/placement.py) and a team of C boards switched by
 the SHAPE flood (runtime/local.py) agree, and no trade is judged across a switch."""
 
 from __future__ import annotations
@@ -16,11 +16,12 @@ from test_board_cache import TIMEOUT, Record
 
 from swarmform.hil_sim.templates import builtin
 from swarmform.hil_sim.world import World
-from swarmform.runtime import protocol as P
 from swarmform.runtime.switching import Switch, SwitchSpecError, parse_switch, shape_frames
-from swarmform.trainer import contract, contract_c
-from swarmform.trainer.frame import SwarmFrame
-from swarmform.trainer.teacher import frame_action
+from swarmform.spec import features
+from swarmform.spec import protocol as P
+from swarmform.trainer import contract_c
+from swarmform.trainer.placement import SwarmPlacement
+from swarmform.trainer.teacher import placement_action
 
 RELAY_TICKS = 30  # shape.h's SHAPE_RELAY_TICKS
 
@@ -32,8 +33,8 @@ def lib():
     require("gcc")
     from swarmform.toolchain.board_lib import callback_lib
 
-    return callback_lib(contract_c.header(), 8, "ab" * 8, contract.K_MAX, contract.NODE_DIM,
-                        contract.EDGE_DIM)
+    return callback_lib(contract_c.header(), 8, "ab" * 8, features.K_MAX, features.NODE_DIM,
+                        features.EDGE_DIM)
 
 
 class Alone:
@@ -163,50 +164,46 @@ def test_the_batched_frame_switches_every_board_and_judges_no_trade_across_it():
     copies sent before it (the old shape's points) start no trade."""
     world = World(10)
     world.reset(builtin("hexagonal", 10), seed=2, episodes=4)
-    frame = SwarmFrame(world)
-    world.robot_state["frame"] = frame
+    placement = SwarmPlacement(world)
+    world.robot_state["placement"] = placement
     for _ in range(60):
-        world.step(frame_action(frame.tick(world), world.sense(), world.cfg))
+        world.step(placement_action(placement.tick(world), world.sense(), world.cfg))
     new = builtin("circular", 10)
     world.switch_shape(new)
-    proposals_before = frame.prop.clone()
-    targets = frame.tick(world)
-    q = torch.as_tensor(new.points)[frame.slot]
-    assert torch.allclose(frame.own_q(), q)
-    assert torch.allclose(targets, frame.c + torch.stack([
-        frame.o[..., 0] * q[..., 0] - frame.o[..., 1] * q[..., 1],
-        frame.o[..., 1] * q[..., 0] + frame.o[..., 0] * q[..., 1]], -1))
-    assert bool((frame.prop < 0).all()), proposals_before  # this tick's copies are all the old shape's
+    proposals_before = placement.prop.clone()
+    targets = placement.tick(world)
+    q = torch.as_tensor(new.points)[placement.slot]
+    assert torch.allclose(placement.own_q(), q)
+    assert torch.allclose(targets, placement.c + torch.stack([
+        placement.o[..., 0] * q[..., 0] - placement.o[..., 1] * q[..., 1],
+        placement.o[..., 1] * q[..., 0] + placement.o[..., 0] * q[..., 1]], -1))
+    assert bool((placement.prop < 0).all()), proposals_before  # this tick's copies are all the old shape's
     assert world.templates[0] is new and torch.allclose(world.d_slot[0], torch.as_tensor(new.distances))
 
 
 def test_c_boards_switched_by_the_flood_follow_the_batched_world(n10_export):
     """Ten torch boards (board.c) switched by the SHAPE command into board 0, against the batched
-    actor whose world switches every robot at the same tick: every board switches at the stated tick,
-    and positions stay within float rounding amplified by the new shape's larger spring terms
-    (measured 3.1e-5 m over the 8 ticks after it)."""
+    actor whose world switches every robot at the same tick: every board switches at the stated
+    tick, and tick by tick (tests/batched_reference.py) the batched world stepped with the boards'
+    actions lands on their positions bit for bit and every action, before the switch and after it,
+    is the float64 batched actor's to within (t + 1) x 64 ulps.  Measured on an AMD EPYC (AVX2, no
+    AVX-512): at most 0.15 of that bound (2.2e-5 by tick 60), 0.03 after the switch (6.4e-6); with
+    ATEN_CPU_CAPABILITY=default 0.14 (1.4e-5) and 0.02 (4.8e-6).  (Closed-loop positions, the
+    comparison before, measured 1.0017e-6 against 1e-6 before the switch here.)"""
+    from batched_reference import follow_batched, record_steps
+
     from swarmform.hil_sim.server import EpisodeServer
     from swarmform.runtime.engine import open_engine
     from swarmform.runtime.local import run_local
-    from swarmform.trainer.checkpoint import load_model
-    from swarmform.trainer.policy import ActorPolicy
 
     n, at, ticks = 10, 60, 70
     a, b = builtin("circular", n), builtin("triangular", n)
     model = n10_export("f32") / "model.pt"
     engines = [open_engine("torch", model, i, 5000) for i in range(n)]
-    res, st = run_local(EpisodeServer(a, 0, 0, ticks), engines, switches=[Switch(at, b)], safety=False)
+    server = EpisodeServer(a, 0, 0, ticks)
+    actions, after = record_steps(server)  # what the world applies each tick, where it lands
+    res, st = run_local(server, engines, switches=[Switch(at, b)], safety=False)
     (rep,) = st["switches"]
     assert rep["boards_switched"] == n and set(rep["switched"].values()) == {at}
-    actor, _ = load_model(model)
-    w = World(n)
-    w.reset(a, seed=0, episodes=1)
-    pol = ActorPolicy(actor)
-    pol.reset(w)
-    with torch.no_grad():
-        for t in range(ticks):
-            if t == at:
-                w.switch_shape(b)
-            w.step(pol.act(w))
-            got = np.asarray(res.log[t + 1]["pos"]) if t + 1 < ticks else res.final
-            assert np.abs(got - w.positions()[0]).max() < (1e-6 if t < at else 2e-4), t
+    assert len(actions) == ticks and np.array_equal(after[-1], res.final)
+    follow_batched(model, a, actions, after, switch=(at, b))

@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from swarmform.hil_sim.config import DEFAULT, WorldConfig
 from swarmform.hil_sim.start import is_connected, sample_batch, sample_episode, slots_from_latents
+from swarmform.spec.world import DEFAULT, WorldConfig
 
 
 def _pairwise(p: np.ndarray) -> np.ndarray:

@@ -10,11 +10,11 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from swarmform.hil_sim.config import DEFAULT
 from swarmform.hil_sim.physics import unicycle
 from swarmform.hil_sim.sensing import sense
 from swarmform.hil_sim.start import slots_from_latents
 from swarmform.hil_sim.templates import builtin
+from swarmform.spec.world import DEFAULT
 from swarmform.trainer.teacher import (
     F_NORM_FACTOR,
     SpringTeacher,

@@ -9,7 +9,6 @@ import math
 import numpy as np
 import pytest
 
-from swarmform.hil_sim.config import DEFAULT
 from swarmform.hil_sim.scoring import score_episode
 from swarmform.hil_sim.templates import (
     BUILTIN,
@@ -23,6 +22,7 @@ from swarmform.hil_sim.templates import (
     resolve,
     triangular,
 )
+from swarmform.spec.world import DEFAULT
 
 D = DEFAULT.d
 SIZES = [*range(3, 13), 21, 28, 37, 50]

@@ -47,7 +47,7 @@ def require_dep(find, what: str):
     it is not on this machine.  A machine that names its deps folder ($SWARMFORM_DEPS, which
     .ci/run sets when one exists) promises them: there, with SWARMFORM_REQUIRE_TOOLCHAINS=1, a
     missing one fails."""
-    from swarmform.hil_sim.errors import InputError
+    from swarmform.spec.errors import InputError
 
     try:
         return find()

@@ -1,7 +1,7 @@
 """The toolchain room: what turns firmware sources and an export folder into running code.
 
-  host.py            gcc build cache; the host builds of the policy, the nn ops and the ports;
-                     ctypes bindings to the policy and the ops (PolicyLib, NNLib)
+  host.py            the host builds of the policy and the ports (cached by spec/build_cache.py);
+                     ctypes bindings to the policy (PolicyLib)
   board_lib.py       the C board core (board.c) through ctypes, the one board state machine that
                      every runtime backend runs; its policy stages native C or supplied by Python
   firmware_build.py  `swarmform firmware build`: a port or the core library for a board target

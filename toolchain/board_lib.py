@@ -20,17 +20,14 @@ from pathlib import Path
 import numpy as np
 
 from swarmform.firmware import PORTS
+from swarmform.spec.build_cache import build_root
+from swarmform.spec.protocol import split_frames
 
 from . import manifest
-from .host import BOARD_CORE, CORE, board_sources, build_root, compile_shared
+from .host import BOARD_CORE, CORE, board_sources, compile_shared
 
 CALLBACK_HEADER = "policy_model.h"
 CONTRACT_HEADER = "policy_contract.h"
-
-
-def split_frames(wire: bytes) -> list[bytes]:
-    """0x00-delimited wire bytes -> frames, each with its delimiter."""
-    return [f + b"\x00" for f in wire.split(b"\x00")[:-1]]
 
 
 def _bind(lib: ctypes.CDLL) -> ctypes.CDLL:

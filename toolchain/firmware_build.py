@@ -16,14 +16,12 @@ import shutil
 import subprocess
 from pathlib import Path
 
-from swarmform.hil_sim.errors import InputError
+from swarmform.spec.build_cache import build_failed
+from swarmform.spec.errors import InputError
 
 from . import host, manifest, rv32
-from .targets import TARGETS
+from .targets import BUILD_TARGETS, LIB_TARGETS, SDK_TARGETS, TARGETS
 
-BUILD_TARGETS = ("host", "qemu-m3", "qemu-rv32", "rp2040", "rp2350", "esp32c3", "pico", "pico2")
-SDK_TARGETS = ("pico", "pico2")  # whole board images through the vendor SDK (toolchain/pico_build.py)
-LIB_TARGETS = ("rp2040", "rp2350", "esp32c3")
 # the portable core: everything but the port (no I/O, no clock)
 LIB_FLAGS = ("-ffunction-sections", "-fdata-sections")
 
@@ -70,7 +68,7 @@ def lib_sources(policy: Path) -> list[Path]:
 def _run(cmd: list[str], log: Path | None = None) -> str:
     res = subprocess.run(cmd, capture_output=True, text=True)
     if res.returncode != 0:
-        raise host.build_failed(cmd, res.stderr, log or Path(cmd[-1]).with_suffix(".log"))
+        raise build_failed(cmd, res.stderr, log or Path(cmd[-1]).with_suffix(".log"))
     return res.stdout
 
 

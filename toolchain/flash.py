@@ -49,7 +49,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from swarmform.hil_sim.errors import InputError
+from swarmform.spec.errors import InputError
 
 from . import uf2
 

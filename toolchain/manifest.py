@@ -12,8 +12,8 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from swarmform.hil_sim.errors import InputError
-from swarmform.hil_sim.limits import SCHEMES
+from swarmform.spec.errors import InputError
+from swarmform.spec.limits import SCHEMES
 
 FILE = "manifest.json"
 # the generated C an export folder holds for the firmware build (contract, then model)

@@ -17,10 +17,11 @@ import subprocess
 import tarfile
 from pathlib import Path
 
-from swarmform.hil_sim.errors import InputError
+from swarmform.firmware import PORTS, ROOT
+from swarmform.spec.build_cache import build_failed, build_root
+from swarmform.spec.errors import InputError
 
 from . import manifest, uf2
-from .host import PORTS, ROOT, build_failed, build_root
 
 PICO_TARGETS = {"pico": ("rp2040", "RP2040"), "pico2": ("rp2350", "RP2350")}  # target -> (board, chip)
 LINKS = ("usb", "uart")

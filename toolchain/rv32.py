@@ -4,7 +4,7 @@ flags, toolchain/targets.py TARGETS["esp32c3"]; int8 is the scheme a core withou
 
 Start-up and the link come from picolibc (`--specs=picolibc.specs`, `--crt0=minimal`: sp, gp,
 .data copied, .bss zeroed, main) with firmware/ports/sifive/sifive_e.ld giving picolibc.ld the
-sifive_e memory map.  Cached like every port build (toolchain/host.py compile_cached).
+sifive_e memory map.  Cached like every port build (spec/build_cache.py compile_cached).
 """
 
 from __future__ import annotations
@@ -12,9 +12,10 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from swarmform.hil_sim.errors import InputError
+from swarmform.spec.build_cache import compile_cached
+from swarmform.spec.errors import InputError
 
-from .host import CORE, PORTS, STRICT, board_sources, compile_cached
+from .host import CORE, PORTS, STRICT, board_sources
 from .targets import TARGETS
 
 SIFIVE = PORTS / "sifive"

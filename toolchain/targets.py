@@ -36,3 +36,9 @@ TARGETS = {
                       ("--specs=picolibc.specs", "-march=rv32imc", "-mabi=ilp32", "-Os"),
                      "riscv64-unknown-elf-size"),
 }
+
+# What `swarmform firmware build --target` takes (toolchain/firmware_build.py): the ports' programs and
+# images, the portable core as a static library for these TARGETS boards, and the Pico SDK apps.
+LIB_TARGETS = ("rp2040", "rp2350", "esp32c3")
+SDK_TARGETS = ("pico", "pico2")  # whole board images through the vendor SDK (toolchain/pico_build.py)
+BUILD_TARGETS = ("host", "qemu-m3", "qemu-rv32", *LIB_TARGETS, *SDK_TARGETS)

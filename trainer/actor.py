@@ -24,12 +24,13 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from .contract import EDGE_DIM, NODE_DIM, with_age
+from swarmform.spec.features import EDGE_DIM, HIDDEN, NODE_DIM
 
-HIDDEN = 32
+from .contract import with_age
+
 ARCH = "gat2-gru"
 # The attention scores' leaky_relu slope below zero, defined once: the exporter's ONNX graph and
-# Python reference read it here, and `python -m swarmform.export.nn_header` writes it (and its Q15
+# Python reference read it here, and `python -m swarmform.generated` writes it (and its Q15
 # form) into firmware/core/nn/nn_consts.h for the C kernels.
 ATTENTION_SLOPE = 0.2
 
@@ -94,19 +95,19 @@ class Actor(nn.Module):
         return self.head(h), h
 
     # ---- batched form: the same stages with the neighbour axis over the whole team -------------
-    def forward(self, node, edge, mask, h, links=None) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, node, edge, mask, h, copies=None) -> tuple[torch.Tensor, torch.Tensor]:
         """node (E, N, Fn); edge (E, N, N, Fe) [i, j]; mask (E, N, N); h (E, N, H) -> mu, h'.
 
-        links (trainer.links.Links): with a radio, the copy of each neighbour's messages each robot
-        holds (and their ages, which stage c's edges carry); None: every message arrives fresh."""
+        copies (trainer.held_copies.HeldCopies): with a radio, the copy of each neighbour's messages
+        each robot holds (and their ages, which stage c's edges carry); None: every message arrives fresh."""
         n = node.shape[1]
         m0 = self.stage_a(node)
-        if links is None:
+        if copies is None:
             m1 = self.stage_b(m0, m0[:, None, :, :].expand(-1, n, -1, -1), edge, mask)
             return self.stage_c(m1, m1[:, None, :, :].expand(-1, n, -1, -1), edge, mask, h)
-        m1 = self.stage_b(m0, links.received(0, m0), edge, mask)
-        edge1 = with_age(edge, links.age1, links.mask1)
-        return self.stage_c(m1, links.received(1, m1), edge1, links.mask1, h)
+        m1 = self.stage_b(m0, copies.received(0, m0), edge, mask)
+        edge1 = with_age(edge, copies.age1, copies.mask1)
+        return self.stage_c(m1, copies.received(1, m1), edge1, copies.mask1, h)
 
     def initial_state(self, e_count: int, n: int) -> torch.Tensor:
         return torch.zeros(e_count, n, self.hidden)

@@ -16,11 +16,11 @@ from pathlib import Path
 
 import torch
 
-from swarmform.hil_sim.errors import InputError
-from swarmform.hil_sim.limits import TEAM_MAX
+from swarmform.spec.errors import InputError
+from swarmform.spec.features import CONTRACT_VERSION, EDGE_DIM, K_MAX, NODE_DIM
+from swarmform.spec.limits import TEAM_MAX
 
 from .actor import ARCH, Actor
-from .contract import CONTRACT_VERSION, EDGE_DIM, K_MAX, NODE_DIM
 
 FORMAT = "swarmform-model"
 FORMAT_VERSION = 1

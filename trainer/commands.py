@@ -1,4 +1,4 @@
-"""Command handlers of the learning room: teacher, train, eval, plot."""
+"""Command handlers of the learning room: teacher, train, eval, plot (their options: trainer/options.py)."""
 
 from __future__ import annotations
 
@@ -13,8 +13,10 @@ import torch
 from swarmform.hil_sim.benchmark import format_table, run_protocol
 from swarmform.hil_sim.commands import report, spec_from_args
 from swarmform.hil_sim.templates import Template, resolve
+from swarmform.spec.flags import command_line, config_values
 
 from .checkpoint import load_model
+from .options import TrainOptions
 from .policy import ActorPolicy
 from .teacher import SpringTeacher
 
@@ -36,19 +38,9 @@ def resolve_many(spec: str, n: int) -> list[Template]:
 
 
 def train_command(args) -> str:
-    """The command line that reproduces this run, recorded in the model file and its card."""
-    parts = ["swarmform train", f"--n {args.n}", f"--shapes {args.shapes}", f"--out {args.out}",
-             f"--stage {args.stage}"]
-    for flag in ("bc_iterations", "ppo_iterations", "envs", "horizon", "eval_episodes", "threads", "radio",
-                 "init", "lr", "beta_warmup", "random_shapes", "safety"):
-        value = getattr(args, flag)
-        if value is not None:
-            parts.append(f"--{flag.replace('_', '-')} {value}")
-    if getattr(args, "switch", False):
-        parts.append("--switch")
-    if args.resume:
-        parts.append("--resume")
-    return " ".join(parts)
+    """The command line that reproduces this run, recorded in the model file and its card: every
+    option of TrainOptions that is given."""
+    return command_line("swarmform train", args, TrainOptions)
 
 
 def cmd_train(args) -> int:
@@ -62,15 +54,7 @@ def cmd_train(args) -> int:
     t0 = time.time()
     bc_best = out / "bc_best.pt"
     if args.stage in ("bc", "all"):
-        cfg = BCConfig()
-        for field, value in (("iterations", args.bc_iterations), ("envs", args.envs),
-                             ("horizon", args.horizon), ("eval_episodes", args.eval_episodes),
-                             ("radio", args.radio), ("init", args.init), ("lr", args.lr),
-                             ("beta_warmup", args.beta_warmup), ("random_shapes", args.random_shapes),
-                             ("switch", args.switch or None),
-                             ("safety", None if args.safety is None else args.safety == "on")):
-            if value is not None:
-                setattr(cfg, field, value)
+        cfg = BCConfig(**config_values(args, TrainOptions, "bc"))  # the options given; the rest BCConfig's
         run_bc(out, args.n, templates, cfg, resume=args.resume, meta={"command": command})
     if args.stage in ("ppo", "all"):
         from .mappo import PPOConfig, run_ppo
@@ -79,11 +63,7 @@ def cmd_train(args) -> int:
             print(f"swarmform train: error: {bc_best}: no BC checkpoint to refine (run --stage bc)",
                   file=sys.stderr)
             return 2
-        cfg = PPOConfig()
-        for field, value in (("iterations", args.ppo_iterations), ("envs", args.envs),
-                             ("horizon", args.horizon), ("eval_episodes", args.eval_episodes)):
-            if value is not None:
-                setattr(cfg, field, value)
+        cfg = PPOConfig(**config_values(args, TrainOptions, "ppo"))
         run_ppo(out, args.n, templates, bc_best, cfg, resume=args.resume, meta={"command": command})
     # the shipped model is the better of the two stages on validation
     best = bc_best

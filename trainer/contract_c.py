@@ -10,10 +10,11 @@ types a contract number by hand.
 
 from __future__ import annotations
 
-from swarmform.hil_sim.config import DEFAULT
-from swarmform.hil_sim.limits import SCHEMES
+from swarmform.spec import features
+from swarmform.spec.limits import SCHEMES
+from swarmform.spec.world import DEFAULT
 
-from . import contract, frame, safety
+from . import placement, safety
 
 FILE = "policy_contract.h"
 
@@ -54,35 +55,35 @@ def header() -> str:
          "#ifndef POLICY_CONTRACT_H", "#define POLICY_CONTRACT_H", "",
          "/* quantization schemes (policy_model.h's POLICY_SCHEME is one of these) */"]
     L += [define(f"POLICY_SCHEME_{name.upper()}", code) for name, code in SCHEMES.items()]
-    L += ["", define("POLICY_CONTRACT_VERSION", contract.CONTRACT_VERSION), "",
+    L += ["", define("POLICY_CONTRACT_VERSION", features.CONTRACT_VERSION), "",
           "/* dimensions */",
-          define("POLICY_NODE_DIM", contract.NODE_DIM), define("POLICY_EDGE_DIM", contract.EDGE_DIM),
+          define("POLICY_NODE_DIM", features.NODE_DIM), define("POLICY_EDGE_DIM", features.EDGE_DIM),
           "/* target (own slot's point) is clipped to this length, metres */",
-          define("POLICY_TARGET_CLIP", contract.TARGET_CLIP),
+          define("POLICY_TARGET_CLIP", features.TARGET_CLIP),
           "/* the most neighbours a board processes; beyond it the nearest POLICY_K_MAX are kept */",
-          define("POLICY_K_MAX", contract.K_MAX), define("POLICY_ACT_DIM", 2),
+          define("POLICY_K_MAX", features.K_MAX), define("POLICY_ACT_DIM", 2),
           "/* the oldest neighbour message used, in ticks (own tick - sender's tick); older: masked */",
-          define("POLICY_A_MAX", contract.A_MAX), "",
-          f"/* observation contract v{contract.CONTRACT_VERSION} */"]
-    L += _table("NODE", contract.table_rows(contract.NODE_FEATURES))
-    L += _table("EDGE", contract.table_rows(contract.EDGE_FEATURES))
-    L += ["/* world constants the observation builder uses (hil_sim/config.py), metres, seconds */",
+          define("POLICY_A_MAX", features.A_MAX), "",
+          f"/* observation contract v{features.CONTRACT_VERSION} */"]
+    L += _table("NODE", features.table_rows(features.NODE_FEATURES))
+    L += _table("EDGE", features.table_rows(features.EDGE_FEATURES))
+    L += ["/* world constants the observation builder uses (spec/world.py), metres, seconds */",
           define("POLICY_WORLD_DT", DEFAULT.dt), define("POLICY_WORLD_V_MAX", DEFAULT.v_max),
           define("POLICY_WORLD_D", DEFAULT.d), define("POLICY_WORLD_R_COMM", DEFAULT.r_comm),
           define("POLICY_WORLD_CONTACT_DIST", DEFAULT.contact_dist),
-          define("POLICY_WORLD_NEAR_DIST", contract.NEAR_DIST),
-          define("POLICY_WORLD_RISK_NEAR_CAP", contract.RISK_NEAR_CAP),
+          define("POLICY_WORLD_NEAR_DIST", features.NEAR_DIST),
+          define("POLICY_WORLD_RISK_NEAR_CAP", features.RISK_NEAR_CAP),
           define("POLICY_WORLD_DTHETA_MAX", DEFAULT.dtheta_max), "",
-          "/* the slot-swap handshake (trainer/frame.py, firmware/core/frame.c): the gain a swap must",
-          " * bring (m^2), and the ticks after the proposals a swap waits for, then stays open */",
-          define("POLICY_SWAP_MARGIN", frame.SWAP_MARGIN * DEFAULT.d ** 2),
-          define("POLICY_SWAP_DECIDED", f"{frame.SWAP_DECIDED}u"),
-          define("POLICY_SWAP_PENDING_TICKS", f"{frame.SWAP_PENDING_TICKS}u"),
+          "/* the slot-swap handshake (trainer/placement.py, firmware/core/placement.c): the gain a swap",
+          " * must bring (m^2), and the ticks after the proposals a swap waits for, then stays open */",
+          define("POLICY_SWAP_MARGIN", placement.SWAP_MARGIN * DEFAULT.d ** 2),
+          define("POLICY_SWAP_DECIDED", f"{placement.SWAP_DECIDED}u"),
+          define("POLICY_SWAP_PENDING_TICKS", f"{placement.SWAP_PENDING_TICKS}u"),
           "/* a blocked board (its safety layer changed its command this many ticks running, this far",
           " * from its point, m): a swap with it needs a gain above the blocked margin (m^2) */",
-          define("POLICY_SWAP_BLOCKED_TICKS", f"{frame.BLOCKED_TICKS}u"),
-          define("POLICY_SWAP_BLOCKED_FAR", frame.BLOCKED_FAR * DEFAULT.d),
-          define("POLICY_SWAP_BLOCKED_MARGIN", frame.BLOCKED_MARGIN * DEFAULT.d ** 2), "",
+          define("POLICY_SWAP_BLOCKED_TICKS", f"{placement.BLOCKED_TICKS}u"),
+          define("POLICY_SWAP_BLOCKED_FAR", placement.BLOCKED_FAR * DEFAULT.d),
+          define("POLICY_SWAP_BLOCKED_MARGIN", placement.BLOCKED_MARGIN * DEFAULT.d ** 2), "",
           "/* the safety layer (trainer/safety.py, firmware/core/safety.c): keep-out radius and check",
           " * range (m), the weight of a turn change, the candidate grids of u and w */",
           define("POLICY_SAFETY_RADIUS", safety.safe_radius(DEFAULT)),

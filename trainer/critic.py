@@ -11,8 +11,8 @@ import torch
 from torch import nn
 
 from swarmform.hil_sim.world import World
+from swarmform.spec.features import NODE_DIM
 
-from .contract import NODE_DIM
 from .reward import stress
 
 GLOBAL_DIM = 5

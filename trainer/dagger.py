@@ -24,17 +24,17 @@ from pathlib import Path
 
 import torch
 
-from swarmform.hil_sim.config import horizon_for
 from swarmform.hil_sim.progress import progress
 from swarmform.hil_sim.templates import Template, random_shapes
 from swarmform.hil_sim.world import World
+from swarmform.spec.features import A_MAX
+from swarmform.spec.world import horizon_for
 
 from . import safety
 from .actor import Actor
 from .checkpoint import atomic_save, load_model
 from .common import TRAIN_SEED_BASE, RunLog, log_and_keep_best
-from .contract import A_MAX
-from .links import Links, MessageHistory
+from .held_copies import HeldCopies, MessageHistory
 from .observe import body_velocity, observe
 from .radio_mix import rollout_noise, sample_radios
 from .teacher import teacher_action
@@ -55,7 +55,7 @@ class BCConfig:
     alpha_cos: float = 0.2
     eval_every: int = 2
     eval_episodes: int = 16
-    teacher: str = "frame"
+    teacher: str = "placement"
     seed: int = 0
     radio: str = "off"  # off: every message fresh; random: each episode its own radio (radio_mix)
     init: str | None = None  # a model file to start from (fine-tuning) instead of random weights
@@ -106,15 +106,15 @@ def collect(actor: Actor, world: World, templates: list[Template], cfg: BCConfig
         rec["mask"].append(obs.mask)
         rec["h"].append(h)
         rec["target"].append(target)
-        mu, h = actor(obs.node, obs.edge, obs.mask, h, obs.links)
+        mu, h = actor(obs.node, obs.edge, obs.mask, h, obs.copies)
         if hist is not None:
-            links = obs.links
-            rec["age0"].append(links.age0.to(torch.int8))
-            rec["age1"].append(links.age1.to(torch.int8))
-            rec["mask1"].append(links.mask1)
-            rec["m0"].append(links.sent[0])
-            rec["m1"].append(links.sent[1])
-            hist.push(links, body_velocity(world))
+            copies = obs.copies
+            rec["age0"].append(copies.age0.to(torch.int8))
+            rec["age1"].append(copies.age1.to(torch.int8))
+            rec["mask1"].append(copies.mask1)
+            rec["m0"].append(copies.sent[0])
+            rec["m1"].append(copies.sent[1])
+            hist.push(copies, body_velocity(world))
         act = beta * target + (1 - beta) * torch.tanh(mu)
         world.step(safety.apply(world, act) if cfg.safety else act)
     return {k: torch.stack(v) for k, v in rec.items()}
@@ -130,21 +130,21 @@ def _past(roll: dict, key: str, t0: int, eps: torch.Tensor) -> torch.Tensor:
 def unroll_chunk(forward, roll: dict, t0: int, eps: torch.Tensor, steps: int, h: torch.Tensor):
     """Yield (t, tanh(mu)) for `steps` ticks of a recorded rollout from GRU state h.
 
-    forward(node, edge, mask, h, links) -> (mu, h).  With a radio the actor reads the recorded
-    copies of its neighbours' messages (links); this tick's messages join the history the next tick
+    forward(node, edge, mask, h, copies) -> (mu, h).  With a radio the actor reads the recorded
+    copies of its neighbours' messages (copies); this tick's messages join the history the next tick
     reads, with their graph, so a stale message carries the gradient back to the tick that sent it."""
     radio = "age0" in roll
     if radio:
         past0, past1 = _past(roll, "m0", t0, eps), _past(roll, "m1", t0, eps)
     for t in range(t0, t0 + steps):
-        links = None
+        copies = None
         if radio:
-            links = Links(roll["age0"][t][eps].long(), roll["age1"][t][eps].long(), roll["mask"][t][eps],
-                          roll["mask1"][t][eps], past0, past1)
-        mu, h = forward(roll["node"][t][eps], roll["edge"][t][eps], roll["mask"][t][eps], h, links)
+            copies = HeldCopies(roll["age0"][t][eps].long(), roll["age1"][t][eps].long(),
+                                roll["mask"][t][eps], roll["mask1"][t][eps], past0, past1)
+        mu, h = forward(roll["node"][t][eps], roll["edge"][t][eps], roll["mask"][t][eps], h, copies)
         if radio:
-            past0 = torch.cat([links.sent[0].unsqueeze(0), past0[:-1]], 0)
-            past1 = torch.cat([links.sent[1].unsqueeze(0), past1[:-1]], 0)
+            past0 = torch.cat([copies.sent[0].unsqueeze(0), past0[:-1]], 0)
+            past1 = torch.cat([copies.sent[1].unsqueeze(0), past1[:-1]], 0)
         yield t, torch.tanh(mu)
 
 

@@ -22,10 +22,10 @@ from pathlib import Path
 import torch
 from torch.distributions import Normal
 
-from swarmform.hil_sim.config import horizon_for
 from swarmform.hil_sim.progress import progress
 from swarmform.hil_sim.templates import Template
 from swarmform.hil_sim.world import World
+from swarmform.spec.world import horizon_for
 
 from .actor import Actor
 from .checkpoint import atomic_save, load_model

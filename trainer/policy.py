@@ -4,15 +4,16 @@ from __future__ import annotations
 
 import torch
 
+from swarmform.spec.features import A_MAX
+
 from .actor import Actor
-from .contract import A_MAX
-from .links import MessageHistory
+from .held_copies import MessageHistory
 from .observe import body_velocity, observe
 
 
 class ActorPolicy:
     """In a world with a radio, every robot acts on the copies of its neighbours' messages that the
-    radio delivered (trainer.links), up to max_age ticks old (0: refuse late messages, the rule
+    radio delivered (trainer.held_copies), up to max_age ticks old (0: refuse late messages, the rule
     before contract v2); otherwise on fresh ones."""
 
     def __init__(self, actor: Actor, name: str = "model", max_age: int = A_MAX):
@@ -27,7 +28,7 @@ class ActorPolicy:
 
     def act(self, world) -> torch.Tensor:
         obs = observe(world, history=self.history, max_age=self.max_age)
-        mu, self.h = self.actor(obs.node, obs.edge, obs.mask, self.h, obs.links)
+        mu, self.h = self.actor(obs.node, obs.edge, obs.mask, self.h, obs.copies)
         if self.history is not None:
-            self.history.push(obs.links, body_velocity(world))
+            self.history.push(obs.copies, body_velocity(world))
         return torch.tanh(mu).to(world.dtype)

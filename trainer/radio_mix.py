@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from swarmform.hil_sim.config import SensorNoise
 from swarmform.hil_sim.radio import RadioConfig
 from swarmform.hil_sim.robustness import NOISE
+from swarmform.spec.world import SensorNoise
 
 LOSSES = (0.0, 0.1, 0.2, 0.3, 0.4)
 LATENCIES = (0, 0, 1, 1, 2)  # latency 0 and 1 twice as likely as 2

@@ -13,7 +13,7 @@ otherwise takes the nearest safe one of a fixed set of candidates:
           touch at all (each keeps R from where the other is, and the other moves at most L); with
           the default 1/2 they touch only when both drive straight at each other at full speed, and
           a robot may pass through a gap a contact distance + L wide instead of + 2 L.  Measured
-          (README, "On the floor"): at 1 no contact, but N = 21 at 20 % loss lost 0.023 of
+          (docs/on-the-floor.md): at 1 no contact, but N = 21 at 20 % loss lost 0.023 of
           succ@0.25d; at 1/2 coll/N 0.03-0.06 and at most 0.004 lost.  Turning on the spot (u = 0)
           is always safe, so a safe candidate always exists.
   nearest the candidate (u_k, w_k) of least (u_k - u)^2 + TURN_COST (w_k - w)^2, the first of a tie
@@ -28,9 +28,9 @@ from __future__ import annotations
 
 import torch
 
-from swarmform.hil_sim.config import DEFAULT, WorldConfig
 from swarmform.hil_sim.physics import unicycle
 from swarmform.hil_sim.sensing import Sensing
+from swarmform.spec.world import DEFAULT, WorldConfig
 
 U_GRID = (1.0, 0.75, 0.5, 0.25, 0.0, -0.25, -0.5)  # forward commands a candidate may take
 W_GRID = (-1.0, -0.75, -0.5, -0.25, 0.0, 0.25, 0.5, 0.75, 1.0)  # turns
@@ -100,7 +100,7 @@ def filter_action(action: torch.Tensor, sensed: Sensing, cfg: WorldConfig = DEFA
 def apply(world, action: torch.Tensor) -> torch.Tensor:
     """The world's robots' safety layers on (E, N, 2) commands: the filtered ones, and
     world.robot_state["safety_changed"] counting, per robot, the ticks running its command was
-    changed (what trainer/frame.py's blocked flag reads, as board.c's frame reads its board's)."""
+    changed (what trainer/placement.py's blocked flag reads, as board.c's placement reads its board's)."""
     out = filter_action(action, world.sense(), world.cfg)
     changed = (out != action.clamp(-1.0, 1.0)).any(-1)
     count = world.robot_state.get("safety_changed", torch.zeros(changed.shape, dtype=torch.long))

@@ -11,8 +11,8 @@ import math
 
 import torch
 
-from swarmform.hil_sim.config import DEFAULT, WorldConfig
 from swarmform.hil_sim.sensing import Sensing
+from swarmform.spec.world import DEFAULT, WorldConfig
 
 SPRING_K = 1.0  # k of eq. 3.5
 F_NORM_FACTOR = 0.05  # F_norm = 0.05 d in eq. 3.8
@@ -63,31 +63,34 @@ def spring_action_one(neighbours: list[tuple[float, float, float]], cfg: WorldCo
     return u, w
 
 
-FRAME_GAIN = 20.0  # force per metre toward the target point: u saturates beyond 0.1 mm
-FRAME_KEEP_OUT = 0.040  # the frame teacher pushes off any neighbour nearer than this (metres)
+PLACEMENT_GAIN = 20.0  # force per metre toward the target point: u saturates beyond 0.1 mm
+PLACEMENT_KEEP_OUT = 0.040  # the placement teacher pushes off any neighbour nearer than this (metres)
 
 
-def frame_action(target: torch.Tensor, sensed: Sensing, cfg: WorldConfig = DEFAULT) -> torch.Tensor:
-    """(E, N, 2) actions: drive to the (E, N, 2) body-frame target point (trainer.frame), pushed off
-    neighbours nearer than FRAME_KEEP_OUT by a spring of unit stiffness."""
+def placement_action(target: torch.Tensor, sensed: Sensing, cfg: WorldConfig = DEFAULT) -> torch.Tensor:
+    """(E, N, 2) actions: drive to the (E, N, 2) body-frame target point (trainer.placement), pushed off
+    neighbours nearer than PLACEMENT_KEEP_OUT by a spring of unit stiffness."""
     m = sensed.mask.to(target.dtype)
     r = sensed.range
-    push = m * (r - FRAME_KEEP_OUT).clamp(max=0.0)
+    push = m * (r - PLACEMENT_KEEP_OUT).clamp(max=0.0)
     unit = sensed.rel_pos / r.clamp(min=1e-12).unsqueeze(-1)
-    force = FRAME_GAIN * target + (push.unsqueeze(-1) * unit).sum(2)
+    force = PLACEMENT_GAIN * target + (push.unsqueeze(-1) * unit).sum(2)
     return force_to_action(force, cfg)
 
 
-#: teacher variants by name: the thesis' springs, the edge-weighted springs, and the shared frame
-#: (trainer.frame: frame consensus and slot swaps, then drive to the slot's point)
-VARIANTS = {"thesis": 0.0, "weighted": 2.0, "frame": None}
+#: teacher variants by name: the thesis' springs, the edge-weighted springs, and the shared placement
+#: (trainer.placement: placement consensus and slot swaps, then drive to the slot's point)
+VARIANTS = {"thesis": 0.0, "weighted": 2.0, "placement": None}
+#: the placement variant's name before issue 26 (models trained then record it as their teacher)
+_FORMER = {"frame": "placement"}
 
 
 def teacher_action(world, variant: str) -> torch.Tensor:
     """(E, N, 2) actions of teacher `variant` in `world` now (the label behaviour cloning fits)."""
-    if variant == "frame":
-        from .frame import targets
-        return frame_action(targets(world), world.sense(), world.cfg)
+    variant = _FORMER.get(variant, variant)
+    if variant == "placement":
+        from .placement import targets
+        return placement_action(targets(world), world.sense(), world.cfg)
     if variant not in VARIANTS:
         raise ValueError(f"unknown teacher variant {variant!r}: expected one of {sorted(VARIANTS)}")
     return spring_action(world.sense(), world.d_pair, world.cfg, weight_power=VARIANTS[variant])
@@ -96,16 +99,17 @@ def teacher_action(world, variant: str) -> torch.Tensor:
 class SpringTeacher:
     """The teacher as a policy of the benchmark protocol: act(world) -> (E, N, 2).
 
-    The frame variant drives to the targets of the boards' frame estimator and swap handshake
-    (trainer.frame.targets: one per world and tick, shared with a student acting in that world)."""
+    The placement variant drives to the targets of the boards' placement estimator and swap handshake
+    (trainer.placement.targets: one per world and tick, shared with a student acting in that world)."""
 
     def __init__(self, variant: str = "thesis"):
+        variant = _FORMER.get(variant, variant)
         if variant not in VARIANTS:
             raise ValueError(f"unknown teacher variant {variant!r}: expected one of {sorted(VARIANTS)}")
         self.variant = variant
         self.name = "teacher" if variant == "thesis" else f"teacher-{variant}"
 
-    def reset(self, world) -> None:  # the frame variant's state is the boards', in the world
+    def reset(self, world) -> None:  # the placement variant's state is the boards', in the world
         pass
 
     def act(self, world) -> torch.Tensor:

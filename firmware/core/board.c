@@ -83,11 +83,11 @@ static size_t send_msg(board_t *b, int layer, const policy_msg_t *m, uint8_t *ou
     policy_msg_out(layer, m, &msg);
     memcpy(msg.z, b->episode.z, sizeof msg.z);
     memcpy(msg.v_body, b->vel_body, sizeof msg.v_body);
-    msg.slot = b->frame.slot;
-    msg.shape = b->frame.epoch;
-    msg.blocked = b->frame.blocked;
-    memcpy(msg.q, b->frame.q, sizeof msg.q);
-    frame_message(&b->frame, msg.frame, &msg.prop);
+    msg.slot = b->placement.slot;
+    msg.shape = b->placement.epoch;
+    msg.blocked = b->placement.blocked;
+    memcpy(msg.q, b->placement.q, sizeof msg.q);
+    placement_message(&b->placement, msg.placement, &msg.prop);
     f.type = PROTO_T_NEIGHBOUR_MSG;
     f.u.nbr_msg.tick = b->tick;
     f.u.nbr_msg.layer = (uint8_t)layer;
@@ -175,7 +175,7 @@ static void store(board_t *b, board_entry_t *e, const proto_nbr_msg_t *m, const 
         e = victim(b);
         memset(e, 0, sizeof *e); /* nothing of an evicted sender may pass for the new one's */
         e->sender = m->sender;
-        e->fc[0].tick = e->fc[1].tick = UINT32_MAX; /* no frame copy yet: never before a tick */
+        e->fc[0].tick = e->fc[1].tick = UINT32_MAX; /* no placement copy yet: never before a tick */
     }
     memcpy(e->m[layer], v, sizeof e->m[layer]);
     e->tick[layer] = m->tick;
@@ -193,7 +193,7 @@ static void store(board_t *b, board_entry_t *e, const proto_nbr_msg_t *m, const 
         e->fc[0].shape = msg->shape;
         e->fc[0].blocked = msg->blocked;
         memcpy(e->fc[0].q, msg->q, sizeof e->fc[0].q);
-        memcpy(e->fc[0].frame, msg->frame, sizeof e->fc[0].frame);
+        memcpy(e->fc[0].placement, msg->placement, sizeof e->fc[0].placement);
     }
     b->heard_max = m->tick > b->heard_max ? m->tick : b->heard_max; /* the next label catches up */
 }
@@ -245,7 +245,7 @@ static void gather0(board_t *b)
     memset(a, 0, sizeof a);
     for (r = 0; r < b->k; ++r) {
         const board_entry_t *e = usable(b, r, 0, &a[r]);
-        if (e && obs_edge(b->vel_body, &b->nbr[b->keep[r]], &e->msg0, b->frame.q,
+        if (e && obs_edge(b->vel_body, &b->nbr[b->keep[r]], &e->msg0, b->placement.q,
                           b->episode.team_size, b->scratch + r * POLICY_EDGE_DIM)) {
             b->mask[r] = 1;
             memcpy(b->m_nbr + r * H, e->m[0], sizeof e->m[0]);
@@ -287,7 +287,7 @@ static size_t finish_m1(board_t *b, uint8_t *out, size_t cap)
                                                   * next tick's odometry and prev_action feature */
         const int changed = safety_filter(b->nbr, b->n_nbr, b->prev_action);
         b->filtered += (uint32_t)changed;
-        b->frame.changed = (uint8_t)(changed ? (b->frame.changed < 255u ? b->frame.changed + 1u : 255u) : 0u);
+        b->placement.changed = (uint8_t)(changed ? (b->placement.changed < 255u ? b->placement.changed + 1u : 255u) : 0u);
     }
     memset(&f, 0, sizeof f);
     f.type = PROTO_T_ACTION;
@@ -319,7 +319,7 @@ static size_t on_episode(board_t *b, const proto_episode_t *e, uint8_t *out, siz
         return error(b, PROTO_E_RANGE, PROTO_T_EPISODE, PROTO_EPISODE_TEAM_SIZE_F, out, cap);
     }
     b->episode = *e;
-    frame_init(&b->frame, e->slot, e->q);
+    placement_init(&b->placement, e->slot, e->q);
     shape_init(&b->shape, e->team_size);
     memset(b->h, 0, sizeof b->h);
     memset(b->prev_action, 0, sizeof b->prev_action);
@@ -342,11 +342,11 @@ static uint32_t label(const board_t *b, uint32_t sensed)
     return t > b->heard_max ? t : b->heard_max;
 }
 
-/* The frame's view of the cache at label t: every sender's newest layer-0 copy sent before t. */
-static int frame_copies(const board_t *b, uint32_t t, frame_copy_t *copies)
+/* The placement's view of the cache at label t: every sender's newest layer-0 copy sent before t. */
+static int placement_copies(const board_t *b, uint32_t t, placement_copy_t *copies)
 {
     int i, h, n = 0;
-    for (i = 0; i < BOARD_CACHE && n < FRAME_COPIES_MAX; ++i) {
+    for (i = 0; i < BOARD_CACHE && n < PLACEMENT_COPIES_MAX; ++i) {
         const board_entry_t *e = &b->cache[i];
         if (!(e->have & HAVE(0))) {
             continue;
@@ -375,7 +375,7 @@ static size_t relay_shape(board_t *b, uint8_t *out, size_t cap)
 static size_t on_sense(board_t *b, const proto_sense_t *s, uint32_t now_ms, uint8_t *out, size_t cap)
 {
     float node[POLICY_NODE_DIM], target[2];
-    frame_copy_t copies[BOARD_CACHE];
+    placement_copy_t copies[BOARD_CACHE];
     int i;
     if (b->phase != BOARD_WAIT_SENSE) {
         return error(b, PROTO_E_ORDER, PROTO_T_SENSE, PROTO_SENSE_TICK_F, out, cap);
@@ -391,11 +391,11 @@ static size_t on_sense(board_t *b, const proto_sense_t *s, uint32_t now_ms, uint
     b->n_nbr = s->n_nbr;
     b->k = obs_keep_nearest(b->nbr, s->n_nbr, b->keep);
     if (shape_due(&b->shape, b->tick)) { /* a formation switch: this tick's target is the new shape's */
-        frame_switch(&b->frame, b->shape.incoming, (const float(*)[2])b->shape.pt);
+        placement_switch(&b->placement, b->shape.incoming, (const float(*)[2])b->shape.pt);
         shape_switched(&b->shape, b->tick);
     }
-    frame_tick(&b->frame, b->tick, b->vel_body, b->prev_action, b->nbr, s->n_nbr, b->keep, b->k, copies,
-               frame_copies(b, b->tick, copies), target);
+    placement_tick(&b->placement, b->tick, b->vel_body, b->prev_action, b->nbr, s->n_nbr, b->keep, b->k, copies,
+               placement_copies(b, b->tick, copies), target);
     obs_node(b->vel_body, b->prev_action, b->episode.z, target, b->nbr, b->keep, b->k, node);
     policy_node_in(node, b->node);
     policy_stage_a(b->node, b->m0_own, &b->work);

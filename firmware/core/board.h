@@ -15,7 +15,7 @@
  * the action against this tick's SENSE before it goes out; the filtered one is the ACTION, and the
  * prev_action the next tick's features and odometry read.
  *
- * Before stage a, the frame (frame.h) takes this SENSE and the cached layer-0 copies: it moves the
+ * Before stage a, the placement (placement.h) takes this SENSE and the cached layer-0 copies: it moves the
  * board's estimate of where the shape sits, runs the slot-swap handshake and gives the target the
  * node features take; the layer-0 message carries the slot held, its point, the estimate and the
  * proposal.
@@ -55,8 +55,8 @@
  * RAM, measured for the RP2040 (n10 int8 export, K_MAX 16, hidden 32; arm-none-eabi-gcc
  * -mcpu=cortex-m0plus -mthumb -O2, a probe file of `char x[sizeof(board_t)]` arrays read with
  * arm-none-eabi-nm -S; firmware/README.md has the command): sizeof(board_t) = 13,056 B under
- * contract v3 and protocol v3, of which the cache is 4,960 B (BOARD_CACHE 20 x 248 B an entry, the
- * frame's copies of the last two layer-0 messages included), the frame 1,196 B (frame.h) and the
+ * contract v3 and protocol v4 (as under v3), of which the cache is 4,960 B (BOARD_CACHE 20 x 248 B an entry, the
+ * placement's copies of the last two layer-0 messages included), the placement 1,196 B (placement.h) and the
  * incoming shape 2,052 B (shape.h; 12,048 B in all with -DSHAPE_MAX=128); before formation
  * switching and the safety layer it was 10,828 B, and contract v2's 11,080 B (45 node features).
  */
@@ -66,7 +66,7 @@
 #include <stddef.h>
 #include <stdint.h>
 
-#include "frame.h"
+#include "placement.h"
 #include "obs.h"
 #include "policy.h"
 #include "protocol.h"
@@ -94,10 +94,10 @@ typedef enum { BOARD_NO_EPISODE, BOARD_WAIT_SENSE, BOARD_WAIT_M0, BOARD_WAIT_M1 
 typedef struct {
     uint32_t tick[2]; /* the sender's tick of the layer-0 / layer-1 message */
     obs_msg0_t msg0;  /* z, v_body, slot, q of the layer-0 message */
-    /* what the frame reads of the newest two layer-0 messages ([0] the newest): at a SENSE it takes
+    /* what the placement reads of the newest two layer-0 messages ([0] the newest): at a SENSE it takes
      * the newest one sent before this tick, so a neighbour whose message of this tick came in
-     * early still counts with its last tick's (frame.h) */
-    frame_copy_t fc[2];
+     * early still counts with its last tick's (placement.h) */
+    placement_copy_t fc[2];
     policy_msg_t m[2][POLICY_HIDDEN];
     uint8_t sender;
     uint8_t have;
@@ -116,7 +116,7 @@ typedef struct {
     uint8_t ticked;     /* a SENSE ran this episode: the label moves on from tick */
     uint8_t conflict;   /* ERROR CONFLICT sent this episode (a message carried own id) */
     proto_episode_t episode;
-    frame_t frame; /* the shape's frame and the slot held (frame.h) */
+    placement_t placement; /* the shape's placement and the slot held (placement.h) */
     shape_t shape; /* the next shape, on its way (shape.h) */
     float vel_body[2];
     float prev_action[2];

@@ -44,7 +44,7 @@ void obs_sincos(float x, float *s, float *c);
 int obs_keep_nearest(const obs_nbr_t *nbr, int n, uint8_t keep[POLICY_K_MAX]);
 
 /* Node features.  prev_action is clipped to [-1, 1]; target is own slot's point in the body frame
- * (frame.h), metres. */
+ * (placement.h), metres. */
 void obs_node(const float vel_body[2], const float prev_action[2], const float z[PROTO_LATENT_DIM],
               const float target[2], const obs_nbr_t *nbr, const uint8_t *keep, int k,
               float node[POLICY_NODE_DIM]);

@@ -1,7 +1,7 @@
 /*
  * protocol.c - frame codec.  Fields are written byte by byte in little-endian order (never by
  * casting a struct onto the buffer), so the bytes are the same on every core and compiler, and
- * the checks run in the same order as runtime/protocol.py's, so both reject a bad frame with the
+ * the checks run in the same order as spec/protocol.py's, so both reject a bad frame with the
  * same reason.
  */
 #include "protocol.h"
@@ -95,7 +95,7 @@ const char *proto_field_name(int type, int field)
     }
 }
 
-/* ---- semantic ranges (runtime/protocol.py _ranges) ------------------------------------------- */
+/* ---- semantic ranges (spec/protocol.py _ranges) ------------------------------------------- */
 static int check_ranges(const proto_frame_t *f, proto_status_t *st)
 {
     switch (f->type) {
@@ -530,7 +530,7 @@ size_t proto_msg_encode(int layer, const proto_msg_t *msg, uint8_t *out, size_t 
         put_f32(x + PROTO_MSG0_Q_OFF, msg->q[0]);
         put_f32(x + PROTO_MSG0_Q_OFF + 4, msg->q[1]);
         for (k = 0; k < 4; ++k) {
-            put_f32(x + PROTO_MSG0_FRAME_OFF + 4 * k, msg->frame[k]);
+            put_f32(x + PROTO_MSG0_PLACEMENT_OFF + 4 * k, msg->placement[k]);
         }
         x[PROTO_MSG0_PROP_OFF] = msg->prop;
         x[PROTO_MSG0_BLOCKED_OFF] = msg->blocked;
@@ -582,7 +582,7 @@ int proto_msg_decode(int layer, const uint8_t *payload, size_t len, proto_msg_t 
         msg->q[0] = get_f32(x + PROTO_MSG0_Q_OFF);
         msg->q[1] = get_f32(x + PROTO_MSG0_Q_OFF + 4);
         for (k = 0; k < 4; ++k) {
-            msg->frame[k] = get_f32(x + PROTO_MSG0_FRAME_OFF + 4 * k);
+            msg->placement[k] = get_f32(x + PROTO_MSG0_PLACEMENT_OFF + 4 * k);
         }
         msg->prop = x[PROTO_MSG0_PROP_OFF];
         msg->blocked = x[PROTO_MSG0_BLOCKED_OFF];

@@ -1,7 +1,7 @@
 /*
  * protocol.h - the board wire protocol (firmware/PROTOCOL.md): frames as C structs, their
  * encoder and decoder, and the NEIGHBOUR_MSG payload layouts.  Layout constants come from
- * protocol_defs.h, generated from runtime/protocol.py (the one definition; the Python codec there
+ * protocol_defs.h, generated from spec/protocol.py (the one definition; the Python codec there
  * is tested byte for byte against this one).  No malloc, no static state: every buffer is the
  * caller's, and the largest frame is PROTO_WIRE_MAX bytes on the wire.
  */
@@ -123,7 +123,7 @@ const char *proto_frame_name(int type);
 const char *proto_field_name(int type, int field);
 
 /* A NEIGHBOUR_MSG payload.  m holds floats (PROTO_MSG_ENC_F32) or int16 (PROTO_MSG_ENC_Q16, x =
- * q / 2^frac); z, v_body, slot, q, frame, prop, blocked and shape only on layer 0. */
+ * q / 2^frac); z, v_body, slot, q, placement, prop, blocked and shape only on layer 0. */
 typedef struct {
     uint8_t encoding;
     uint8_t frac;
@@ -136,9 +136,9 @@ typedef struct {
     float v_body[2];
     uint8_t slot;     /* the slot the sender holds now */
     float q[2];       /* that slot's point, metres */
-    float frame[4];   /* the sender's frame estimate: origin x, y, x-axis cos, sin (its body frame) */
+    float placement[4]; /* the sender's placement estimate: origin x, y, x-axis cos, sin (its body frame) */
     uint8_t prop;     /* robot id it proposes a swap to, PROTO_NO_PROPOSAL: none */
-    uint8_t blocked;  /* 1: the sender's safety layer keeps it from its point (frame.h) */
+    uint8_t blocked;  /* 1: the sender's safety layer keeps it from its point (placement.h) */
     uint8_t shape;    /* epoch of the shape the sender holds: no swap is judged across a switch */
 } proto_msg_t;
 #define PROTO_NO_PROPOSAL 0xFFu

@@ -20,7 +20,7 @@
  * What a board holds: the incoming shape's points, 8 B each, never the N x N distance matrix
  * (64 KB of float at N = 128).  sizeof(shape_t) on the RP2040 (arm-none-eabi-gcc -mcpu=cortex-m0plus
  * -O2, the probe of board.h): 2,052 B at the default SHAPE_MAX = PROTO_TEAM_MAX (254), 1,044 B
- * with -DSHAPE_MAX=128; the FE310 image (16 KB of RAM, full) builds -DSHAPE_MAX=8.  At the switch, the frame (frame.h) takes the point of the slot it
+ * with -DSHAPE_MAX=128; the FE310 image (16 KB of RAM, full) builds -DSHAPE_MAX=8.  At the switch, the placement (placement.h) takes the point of the slot it
  * holds (and of the one a pending swap would revert to); afterwards it learns the points of slots it
  * trades into from the partner's message, as before.
  */
@@ -57,8 +57,8 @@ void shape_init(shape_t *s, uint8_t team_size);
  * shape or a chunk not held yet, SHAPE_BAD_TEAM for another team size (or one above SHAPE_MAX). */
 shape_take_t shape_take(shape_t *s, const proto_shape_t *m);
 
-/* At label t, before the frame's tick: whether the incoming shape is complete and due (then the
- * caller switches the frame to s->pt, and calls shape_switched). */
+/* At label t, before the placement's tick: whether the incoming shape is complete and due (then the
+ * caller switches the placement to s->pt, and calls shape_switched). */
 int shape_due(const shape_t *s, uint32_t t);
 void shape_switched(shape_t *s, uint32_t t);
 

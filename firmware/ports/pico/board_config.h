@@ -9,7 +9,7 @@
 #define SWARMFORM_BOARD_ID 0x0001u /* HELLO's board id; the host maps it to a robot */
 #endif
 
-/* The link's rate and the layer timeout come from ports/common/link_timing.h, which runtime/link.py
+/* The link's rate and the layer timeout come from ports/common/link_timing.h, which spec/link_timing.py
  * generates from the wire format: a layer of K_MAX neighbours' messages on this link, with a
  * margin, such that two layers and the board's compute fit the 100 ms tick.  The export's message
  * size (policy_model.h's POLICY_MSG_ELEM_BYTES) picks the figure. */

@@ -17,7 +17,7 @@
  * turn, as its main loop finds time, and ignores the baud divider), so a layer of messages takes
  * as long as the loaded host machine makes it: the deadline is 5 s here, long enough that no
  * message of a test's exchange arrives after it.  A real board's deadline is computed from its
- * link's rate in ports/common/link_timing.h (runtime/link.py: 35 ms for K_MAX int8 messages on
+ * link's rate in ports/common/link_timing.h (spec/link_timing.py: 35 ms for K_MAX int8 messages on
  * UART0 at 921600). */
 #ifndef QEMU_LAYER_TIMEOUT_MS
 #define QEMU_LAYER_TIMEOUT_MS 5000u

@@ -10,7 +10,7 @@ CFLAGS := --specs=picolibc.specs -march=rv32imc -mabi=ilp32 -Os -ffunction-secti
           -std=c99 -Wall -Wextra -Werror -pedantic -DBOARD_CACHE=17 -DSHAPE_MAX=8
 LDFLAGS := --crt0=minimal -Tsifive_e.ld -Wl,--gc-sections
 SRC := main.c uart.c ../common/port_loop.c \
-       $(addprefix $(CORE)/,board.c obs.c frame.c shape.c safety.c protocol.c cobs.c crc16.c policy_io.c policy.c) \
+       $(addprefix $(CORE)/,board.c obs.c placement.c shape.c safety.c protocol.c cobs.c crc16.c policy_io.c policy.c) \
        $(wildcard $(CORE)/nn/*.c) $(POLICY)/policy_model.c
 
 $(OUT)/image.elf: $(SRC) sifive_e.ld sifive_e.h

@@ -18,7 +18,7 @@
 #include "freertos/task.h"
 #include "frame_route.h"
 #include "drive.h"
-#include "link_timing.h" /* UART0's baud, the receive buffer (runtime/link.py) */
+#include "link_timing.h" /* UART0's baud, the receive buffer (spec/link_timing.py) */
 #include "port_loop.h"
 #include "sdkconfig.h"
 #ifdef CONFIG_SWARMFORM_LINK_USB_JTAG

@@ -1,6 +1,6 @@
 """The board wire protocol (firmware/PROTOCOL.md), defined once: the table below and its codec.
 
-`python -m swarmform.runtime.protocol_header` writes firmware/core/protocol_defs.h and the tables of
+`python -m swarmform.generated` writes firmware/core/protocol_defs.h and the tables of
 firmware/PROTOCOL.md from this table, and a test checks the committed files equal the generated
 ones, so neither the C codec nor the document can drift from this one.
 
@@ -15,12 +15,15 @@ import binascii
 import struct
 from dataclasses import dataclass
 
-# The sizes the wire shares with the world and the contract live in hil_sim.limits; they are names
+import cobs.cobs as _cobs
+
+# The sizes the wire shares with the world and the contract live in spec.limits; they are names
 # of this module too, since the frame table below is built from them.
-from swarmform.hil_sim.limits import LATENT_DIM, SENSE_MAX, TEAM_MAX
+from swarmform.spec.limits import LATENT_DIM, SENSE_MAX, TEAM_MAX
 
 # 2: EPISODE carries the starting slot's point instead of a distance row; a layer-0 message carries
-# the slot held now, its point, the sender's frame estimate and its swap proposal (trainer/frame.py)
+# the slot held now, its point, the sender's placement estimate and its swap proposal
+# (trainer/placement.py)
 # 3: SHAPE (formation switching, firmware/core/shape.h); a layer-0 message carries the shape epoch
 # 4: ERROR CONFLICT: a board heard a message carrying its own robot id (a slot claimed twice)
 VERSION = 4
@@ -146,12 +149,12 @@ MSG_HEAD: tuple[Field, ...] = (
 MSG0_EXTRA: tuple[Field, ...] = (  # after the vector, layer 0 only
     Field("z", "f", LATENT_DIM, "sender's latent code"),
     Field("v_body", "f", 2, "sender's velocity in its body frame, m/s"),
-    Field("slot", "B", doc="the slot the sender holds now (slots are traded: trainer/frame.py)"),
+    Field("slot", "B", doc="the slot the sender holds now (slots are traded: trainer/placement.py)"),
     Field("q", "f", 2, "that slot's point of the shape, metres"),
-    Field("frame", "f", 4, "sender's estimate of the shape's frame in its body frame: origin x, y, "
+    Field("placement", "f", 4, "sender's estimate of the shape's placement in its body frame: origin x, y, "
           "then x-axis cos, sin"),
     Field("prop", "B", doc=f"robot id the sender proposes a slot swap to; {0xFF} (0xFF): none"),
-    Field("blocked", "B", doc="1: the sender's safety layer keeps it from its point (trainer/frame.py): "
+    Field("blocked", "B", doc="1: the sender's safety layer keeps it from its point (trainer/placement.py): "
           "a swap with it needs less gain; else 0"),
     Field("shape", "B", doc="epoch of the shape the sender holds (SHAPE): no swap across a switch"),
 )
@@ -205,20 +208,30 @@ def crc16_ccitt_false(data: bytes) -> int:
 
 
 def cobs_encode(data: bytes) -> bytes:
-    """Each run between zeros becomes (length + 1, run), runs of 254 or more split as 0xFF blocks."""
-    out = bytearray()
-    for part in bytes(data).split(b"\x00"):
-        while len(part) >= 254:
-            out += b"\xff" + part[:254]
-            part = part[254:]
-        out.append(len(part) + 1)
-        out += part
-    return bytes(out)
+    """Each run between zeros becomes (length + 1, run), runs of 254 or more split as 0xFF blocks.
+
+    The `cobs` package's C does the work; it leaves out the empty group that firmware/core/cobs.c
+    (and this codec, always) writes after a last run of a multiple of 254 bytes, so that is added."""
+    out = _cobs.encode(data)
+    if len(data) < 254:  # no run fills a block
+        return out
+    last_run = len(data) - 1 - bytes(data).rfind(0)
+    return out + b"\x01" if last_run and last_run % 254 == 0 else out
 
 
 def cobs_decode(data: bytes, frame: str = "?", limit: int | None = None) -> bytes:
     """COBS bytes (no delimiter) -> body; with `limit`, only as far as the first `limit` body bytes
-    (a header peek), which may then come back longer than asked."""
+    (a header peek), which may then come back longer than asked.
+
+    The `cobs` package's C decodes a sound frame whole; one it refuses is walked again here, which
+    names what is wrong or, for a peek, judges only the bytes the peek reads."""
+    try:
+        return _cobs.decode(data)
+    except _cobs.DecodeError:
+        return _cobs_walk(data, frame, limit)
+
+
+def _cobs_walk(data: bytes, frame: str, limit: int | None) -> bytes:
     out, i, n = bytearray(), 0, len(data)
     while i < n and (limit is None or len(out) < limit):
         code = data[i]
@@ -444,30 +457,9 @@ def _not_an_action(body: bytes):
 
 
 # ---- NEIGHBOUR_MSG payloads -----------------------------------------------------------------------
-def encode_message(layer: int, m, *, frac: int | None = None, z=None, v_body=None, slot=None, q=(0.0, 0.0),
-                   frame=(0.0, 0.0, 1.0, 0.0), prop=NO_PROPOSAL, blocked=0, shape=0) -> bytes:
-    """Payload bytes of one layer message: m as float32, or as int16 Q`frac` when frac is given."""
-    m = list(m)
-    name = f"MSG{layer}"
-    if layer not in (0, 1):
-        raise ProtocolError("RANGE", name, "layer", f"{layer} is not 0 or 1")
-    if len(m) > MSG_MAX_ELEMS:
-        raise ProtocolError("OVERSIZE", name, "count", f"{len(m)} > MSG_MAX_ELEMS {MSG_MAX_ELEMS}")
-    enc = MSG_ENC_F32 if frac is None else MSG_ENC_Q16
-    out = _pack(name, MSG_HEAD, {"encoding": enc, "frac": frac or 0, "count": len(m)})
-    if enc == MSG_ENC_Q16:
-        if not all(isinstance(q, int) and -32768 <= q <= 32767 for q in m):
-            raise ProtocolError("RANGE", name, "m", "Q16 messages take int16 values")
-        out += struct.pack(f"<{len(m)}h", *m)
-    else:
-        out += struct.pack(f"<{len(m)}f", *m)
-    if layer == 0:
-        out += _pack(name, MSG0_EXTRA, {"z": z, "v_body": v_body, "slot": slot, "q": q, "frame": frame,
-                                         "prop": prop, "blocked": blocked, "shape": shape})
-    return out
-
-
 def decode_message(layer: int, payload: bytes) -> dict:
+    """One layer message's payload (a board's C builds them, protocol.c; the tests' too,
+    tests/wire_messages.py) -> {"m", "frac"} and, on layer 0, the extra fields."""
     name = f"MSG{layer}"
     if len(payload) < MSG_HEAD_LEN:
         raise ProtocolError("SHORT", name, "length", f"{len(payload)} bytes < header {MSG_HEAD_LEN}")

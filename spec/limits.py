@@ -1,7 +1,7 @@
 """Sizes every side of the system shares, defined once: the world, the wire and the firmware.
 
 Low in the dependency order on purpose (it imports nothing), so the world (hil_sim), the wire
-(runtime/protocol.py, whose generator writes them into firmware/core/protocol_defs.h for the C)
+(spec/protocol.py, whose generator writes them into firmware/core/protocol_defs.h for the C)
 and the observation contract (trainer/contract.py) all import these instead of typing them.
 A model's own sizes (K_MAX) are the contract's, not these.
 """

@@ -1,10 +1,10 @@
 """Link timing, computed once: how long a layer of neighbour messages takes on each board link, the
 layer timeout that covers it, and whether a whole tick fits the control period.
 
-    python -m swarmform.runtime.link            # print the table, write the generated files
-    python -m swarmform.runtime.link --check    # exit 1 if a generated file is stale
+    python -m swarmform.spec.link_timing    # print the table
 
-Generated from here (tests/test_link_timing.py checks the committed files equal the generated ones):
+Generated from here by `python -m swarmform.generated` (tests/test_generated.py checks the committed
+files equal the generated ones):
   firmware/ports/common/link_timing.h         the ports' baud rate, RX buffer and layer timeouts
   firmware/ports/esp32/main/Kconfig.projbuild  its SWARMFORM_LAYER_TIMEOUT_MS defaults (one block)
 
@@ -47,7 +47,7 @@ MARGIN the timeout is cut to the longest that fits and `Timing.margin` says what
 a message that misses it is not lost, the board uses it at its next tick with age 1 (firmware/core/
 board.c keeps each neighbour's newest message up to A_MAX ticks).
 
-The design point is the shipped models' hidden size, 32 (`DESIGN_HIDDEN`), in both message
+The design point is the shipped models' hidden size, 32 (`spec.features.HIDDEN`), in both message
 encodings: 2 bytes an element (Q16: the int8 scheme, the RP2040's and the ESP32-C3's) and 4 (f32:
 the f32 and w8a32 schemes).  The header picks by the export's POLICY_MSG_ELEM_BYTES.
 """
@@ -55,19 +55,16 @@ the f32 and w8a32 schemes).  The header picks by the export's POLICY_MSG_ELEM_BY
 from __future__ import annotations
 
 import math
-import sys
 from dataclasses import dataclass
-from functools import cache
-
-from swarmform.hil_sim.config import DEFAULT
-from swarmform.hil_sim.limits import SENSE_MAX
-from swarmform.toolchain.host import ROOT
+from pathlib import Path
 
 from . import protocol as P
+from .features import HIDDEN, K_MAX
+from .limits import SENSE_MAX
+from .world import DEFAULT
 
 TICK_MS = DEFAULT.dt * 1000.0  # the control period, 100 ms
 MARGIN = 1.5  # every layer timeout is at least this x its layer's time on the link
-DESIGN_HIDDEN = 32  # the shipped models' hidden size (models/n10.md, n21.md, n28.md)
 ELEM_BYTES = (2, 4)  # message element sizes: Q16 (int8 scheme), f32 (f32, w8a32)
 
 UART0_BAUD = 921600
@@ -90,20 +87,15 @@ ESP32_APB_HZ = 80_000_000  # the ESP32's and ESP32-C3's UART source clock (APB)
 # free clocks waits hil_sim.radio.RadioConfig.window = 0.25 of a tick (25 ms at 10 Hz); the runtime
 # uses the same figure so that both worlds close a layer alike.  2 x 25 ms + the compute fit a tick.
 FREE_WINDOW = 0.25
+# A free-running board's phase lock (runtime/board_clock.py BoardClock): each tick it moves its next
+# tick by this fraction of the mean offset of the layer-0 messages it heard since its last one.
+# docs/free-running.md: 0.7 was the best of 0.15, 0.3, 0.4, 0.7 and 1.0 at N = 10 (1.0 overshoots).
+CLOCK_SYNC = 0.7
 
 
 def free_layer_timeout_ms(rate: float) -> int:
     """The board's layer timeout in a free-running run at `rate` Hz: FREE_WINDOW of its period."""
     return max(1, int(round(FREE_WINDOW * 1000.0 / rate)))
-
-
-@cache
-def k_max() -> int:
-    """The most neighbours a board processes (trainer.contract.K_MAX, its one home; imported here,
-    not at module level: the runtime loads trainer only lazily)."""
-    from swarmform.trainer.contract import K_MAX
-
-    return K_MAX
 
 
 # ---- wire sizes ---------------------------------------------------------------------------------
@@ -116,7 +108,7 @@ def _wire(fixed_and_records: int) -> int:
     return P.wire_len_max(P.HEADER_LEN + fixed_and_records + P.CRC_LEN)
 
 
-def message_wire_bytes(layer: int, hidden: int = DESIGN_HIDDEN, elem_bytes: int = 2) -> int:
+def message_wire_bytes(layer: int, hidden: int = HIDDEN, elem_bytes: int = 2) -> int:
     """Wire bytes of one layer-`layer` NEIGHBOUR_MSG: COBS(body) + 0x00, at most (COBS's worst case)."""
     return _wire(P.BY_NAME["NEIGHBOUR_MSG"].fixed_len + message_payload_bytes(layer, hidden, elem_bytes))
 
@@ -136,8 +128,8 @@ def rx_buffer_bytes(elem: int) -> int:
     esp32 port's UART driver buffer, so a board that computes while its neighbours' messages arrive
     loses no byte (the RP2040's RX FIFO alone holds 32 bytes: 0.35 ms at 921600).  By message size,
     because the int8 image must fit the RP2040's 16 KB static RAM budget (4 KB, not f32's 8 KB)."""
-    messages = sum(message_wire_bytes(layer, DESIGN_HIDDEN, elem) for layer in (0, 1))
-    need = sense_wire_bytes() + k_max() * messages
+    messages = sum(message_wire_bytes(layer, HIDDEN, elem) for layer in (0, 1))
+    need = sense_wire_bytes() + K_MAX * messages
     return 1 << (need - 1).bit_length()
 
 
@@ -198,8 +190,8 @@ def compute_ms() -> float:
     return MARGIN * BOARD_TICK_CYCLES_K16 * 1000.0 / CLK_SYS_HZ
 
 
-def timing(link: Link, elem_bytes: int = 2, hidden: int = DESIGN_HIDDEN, k: int | None = None) -> Timing:
-    k = k_max() if k is None else k
+def timing(link: Link, elem_bytes: int = 2, hidden: int = HIDDEN, k: int | None = None) -> Timing:
+    k = K_MAX if k is None else k
     frames = link.frames_per_layer(k)
     layer = tuple(link.latency_ms + frames * link.frame_ms(message_wire_bytes(ly, hidden, elem_bytes))
                   for ly in (0, 1))
@@ -221,9 +213,9 @@ def baud_error(clock_hz: float, baud: float, frac_bits: int, oversample: int) ->
 
 
 # ---- generated files ----------------------------------------------------------------------------
-COMMAND = "python -m swarmform.runtime.link"
-HEADER = ROOT / "ports" / "common" / "link_timing.h"
-KCONFIG = ROOT / "ports" / "esp32" / "main" / "Kconfig.projbuild"
+COMMAND = "python -m swarmform.generated"
+HEADER = Path("ports") / "common" / "link_timing.h"  # under the firmware folder
+KCONFIG = Path("ports") / "esp32" / "main" / "Kconfig.projbuild"
 
 
 def _d(name: str, value, doc: str = "") -> str:
@@ -231,18 +223,19 @@ def _d(name: str, value, doc: str = "") -> str:
 
 
 def header() -> str:
-    k = k_max()
+    k = K_MAX
     L = ["/*",
-         f" * link_timing.h - GENERATED by `{COMMAND}` from runtime/link.py; do not edit.",
+         f" * link_timing.h - GENERATED by `{COMMAND}` from spec/link_timing.py; do not edit.",
          " * The board links' rates and the layer timeouts that cover a layer of K_MAX neighbours'",
-         f" * messages (hidden {DESIGN_HIDDEN}) with a margin of {MARGIN:g}x, and whether two layers + the",
-         f" * board's compute fit the {TICK_MS:.0f} ms tick (runtime/link.py says how each figure is made).",
+         f" * messages (hidden {HIDDEN}) with a margin of {MARGIN:g}x, and whether two layers + the",
+         f" * board's compute fit the {TICK_MS:.0f} ms tick (spec/link_timing.py says how each figure",
+         " * is made).",
          " * Include policy_model.h first: its POLICY_MSG_ELEM_BYTES picks the unsuffixed defaults.",
          " */",
          "#ifndef LINK_TIMING_H", "#define LINK_TIMING_H", "",
          _d("LINK_TICK_MS", f"{TICK_MS:.0f}u", "the control period"),
-         _d("LINK_K_MAX", f"{k}u", "neighbours a board processes (trainer/contract.py K_MAX)"),
-         _d("LINK_DESIGN_HIDDEN", f"{DESIGN_HIDDEN}u", "the message length the figures are for"),
+         _d("LINK_K_MAX", f"{k}u", "neighbours a board processes (spec/features.py K_MAX)"),
+         _d("LINK_HIDDEN", f"{HIDDEN}u", "the message length the figures are for"),
          _d("LINK_MARGIN_PERCENT", f"{round(MARGIN * 100)}u", "layer timeout / layer time, at least"),
          _d("LINK_UART0_BAUD", f"{UART0_BAUD}u", "UART0 of the pico and esp32 ports, 8N1"),
          _d("LINK_USB_CDC_BYTES_PER_S", f"{USB_CDC_BYTES_PER_S}u", "assumed full-speed CDC throughput"),
@@ -271,7 +264,7 @@ def header() -> str:
     return "\n".join(L)
 
 
-KCONFIG_BEGIN = f"    # generated: link_timing by `{COMMAND}` from runtime/link.py; do not edit"
+KCONFIG_BEGIN = f"    # generated: link_timing by `{COMMAND}` from spec/link_timing.py; do not edit"
 KCONFIG_END = "    # end generated: link_timing"
 
 
@@ -286,7 +279,7 @@ def kconfig_block() -> list[str]:
             f"    default {e2['uart0'].timeout_ms} if SWARMFORM_LINK_UART0",
             f"    default {e2['usb_cdc'].timeout_ms}",
             "    help",
-            f"        A layer of {k_max()} neighbours' messages (hidden {DESIGN_HIDDEN}, int8) takes "
+            f"        A layer of {K_MAX} neighbours' messages (hidden {HIDDEN}, int8) takes "
             f"{e2['espnow'].layer_ms[0]:.1f} ms",
             f"        by ESP-NOW at 1 Mbit/s, {e2['uart0'].layer_ms[0]:.1f} ms on UART0 at {UART0_BAUD}, "
             f"{e2['usb_cdc'].layer_ms[0]:.1f} ms by USB;",
@@ -322,13 +315,11 @@ def table() -> str:
     return "\n".join(rows)
 
 
-def main(argv: list[str]) -> int:
-    from .protocol_header import write_generated
-
-    if "--check" not in argv:
-        print(table())
-    return write_generated({HEADER: header(), KCONFIG: kconfig(KCONFIG.read_text())}, COMMAND, argv)
+def outputs(firmware: Path) -> dict[Path, str]:
+    """The files generated from here, under the firmware folder `firmware`: path -> text."""
+    kconfig_path = firmware / KCONFIG
+    return {firmware / HEADER: header(), kconfig_path: kconfig(kconfig_path.read_text())}
 
 
 if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:]))
+    print(table())

@@ -12,11 +12,11 @@ from dataclasses import dataclass, field
 
 import torch
 
-from .contract import A_MAX
+from swarmform.spec.features import A_MAX
 
 
 @dataclass
-class Links:
+class HeldCopies:
     """One tick's routing: per receiver i and sender j, the age of the copy used at each layer.
 
     age0, age1 (E, N, N) long, clipped to 0..A_MAX; mask0 = kept & a layer-0 copy <= A_MAX old;
@@ -70,13 +70,13 @@ class MessageHistory:
         """(A_MAX + 1, E, N, 2): body velocities now and 1..A_MAX ticks ago."""
         return torch.cat([vel_now.unsqueeze(0), self.vel.to(vel_now.dtype)], 0)
 
-    def links(self, age0, age1, mask0, mask1) -> Links:
-        return Links(age0, age1, mask0, mask1, self.m0, self.m1)
+    def held(self, age0, age1, mask0, mask1) -> HeldCopies:
+        return HeldCopies(age0, age1, mask0, mask1, self.m0, self.m1)
 
-    def push(self, links: Links, vel_now: torch.Tensor, detach: bool = True) -> None:
-        """After the tick: the messages `links` saw sent, and the velocity they carried (training
+    def push(self, copies: HeldCopies, vel_now: torch.Tensor, detach: bool = True) -> None:
+        """After the tick: the messages `copies` saw sent, and the velocity they carried (training
         keeps the graph, detach=False, so a stale message's gradient reaches the tick that sent it)."""
-        m0, m1 = links.sent[0], links.sent[1]
+        m0, m1 = copies.sent[0], copies.sent[1]
         if detach:
             m0, m1 = m0.detach(), m1.detach()
         self.m0 = torch.cat([m0.unsqueeze(0), self.m0[:-1]], 0)

@@ -1,22 +1,22 @@
-"""The per-host batch: how the world and a host of boards exchange a tick's frames in a few puts.
+"""The per-gateway batch: how the world and a gateway of boards exchange a tick's frames in a few puts.
 
-A host is one Zenoh session serving one or more boards: a worker process of `swarmform run`, a
-`swarmform board`, a `swarmform bridge`.  Every frame the world sends any of the host's boards
-(SENSE, the radio's deliveries, a lockstep close) goes out on the host's one `down` key, and every
+A gateway is one Zenoh session serving one or more boards: a worker process of `swarmform run`, a
+`swarmform board`, a `swarmform bridge`.  Every frame the world sends any of the gateway's boards
+(SENSE, the radio's deliveries, a lockstep close) goes out on the gateway's one `down` key, and every
 frame its boards send (NEIGHBOUR_MSG broadcasts, ACTION, ERROR) comes back on its one `up` key, a
-put carrying every record ready at that moment.  Per tick that is a handful of puts per host
+put carrying every record ready at that moment.  Per tick that is a handful of puts per gateway
 instead of several per board: per-put cost, not the frames, bounded the runtime (issue 15: 33 us
 of the world's CPU and 41 us of a worker's per message at N = 100).
 
 A record is (kind u8, arg u16, length u16, payload), little-endian, back to back.  For SENSE,
 CLOSE, TX and OUT, arg is the board's index (the robot index of keys.py) and the payload one wire
 frame of firmware/PROTOCOL.md, unchanged; CLOSE's payload is (tick u32, layer u8), and its arg
-ALL (0xFFFF) closes the layer for every board of the host.  An RX record is one
-broadcast as the radio delivers it to this host: arg is the number k of receivers, the payload
+ALL (0xFFFF) closes the layer for every board of the gateway.  An RX record is one
+broadcast as the radio delivers it to this gateway: arg is the number k of receivers, the payload
 their k indices (u16 each) and then the sender's wire frame, unchanged.  The radio does the range
-filtering and the loss draws, so the host hands each listed board the frame and no other board
-gets it: a broadcast crosses to each host once, not once per receiver.  Records of one put keep
-their order, and Zenoh keeps the order of one publisher's puts, so a host sees a tick's SENSE
+filtering and the loss draws, so the gateway hands each listed board the frame and no other board
+gets it: a broadcast crosses to each gateway once, not once per receiver.  Records of one put keep
+their order, and Zenoh keeps the order of one publisher's puts, so a gateway sees a tick's SENSE
 before that tick's deliveries.
 """
 
@@ -26,13 +26,13 @@ import struct
 
 import numpy as np
 
-SENSE, RX, CLOSE, TX, OUT = 1, 2, 3, 4, 5  # world -> host: SENSE, RX, CLOSE; host -> world: TX, OUT
+SENSE, RX, CLOSE, TX, OUT = 1, 2, 3, 4, 5  # world -> gateway: SENSE, RX, CLOSE; gateway -> world: TX, OUT
 KINDS = {SENSE: "sense", RX: "rx", CLOSE: "close", TX: "tx", OUT: "out"}
 DOWN, UP = (SENSE, RX, CLOSE), (TX, OUT)
 _REC = struct.Struct("<BHH")
 _CLOSE = struct.Struct("<IB")
 PAYLOAD_MAX = 0xFFFF
-ALL = 0xFFFF  # a CLOSE record's arg: every board of the host (a board index is below TEAM_MAX)
+ALL = 0xFFFF  # a CLOSE record's arg: every board of the gateway (a board index is below TEAM_MAX)
 
 
 class BatchError(ValueError):

@@ -1,4 +1,4 @@
-"""The boards' shared frame and slot swaps (trainer/frame.py): odometry, consensus, the handshake."""
+"""The boards' shared placement and slot swaps (trainer/placement.py): odometry, consensus, the handshake."""
 
 from __future__ import annotations
 
@@ -14,19 +14,19 @@ from swarmform.hil_sim.sensing import body_velocity
 from swarmform.hil_sim.start import EpisodeStart
 from swarmform.hil_sim.templates import builtin
 from swarmform.hil_sim.world import World
-from swarmform.trainer.frame import SwarmFrame, rotate
-from swarmform.trainer.teacher import SpringTeacher, frame_action
+from swarmform.trainer.placement import SwarmPlacement, rotate
+from swarmform.trainer.teacher import SpringTeacher, placement_action
 
 
-def _world_frame(world: World, frame: SwarmFrame) -> tuple[torch.Tensor, torch.Tensor]:
+def _world_frame(world: World, placement: SwarmPlacement) -> tuple[torch.Tensor, torch.Tensor]:
     """Every robot's estimate (origin, x-axis) brought into the world frame, for checking only."""
     own = torch.stack([torch.cos(world.heading), torch.sin(world.heading)], -1)
-    return world.pos + rotate(own, frame.c), rotate(own, frame.o)
+    return world.pos + rotate(own, placement.c), rotate(own, placement.o)
 
 
-def _run(world: World, frame: SwarmFrame, ticks: int) -> None:
+def _run(world: World, placement: SwarmPlacement, ticks: int) -> None:
     for _ in range(ticks):
-        world.step(frame_action(frame.tick(world), world.sense(), world.cfg))
+        world.step(placement_action(placement.tick(world), world.sense(), world.cfg))
 
 
 def test_odometry_keeps_a_lone_robots_estimate_still_in_the_world():
@@ -36,31 +36,31 @@ def test_odometry_keeps_a_lone_robots_estimate_still_in_the_world():
     far = np.array([[[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]])  # out of each other's range
     world.load(EpisodeStart(far, np.array([[0.3, -1.0, 2.0]]), np.zeros((1, 3, 4)), np.array([[0, 1, 2]])),
                builtin("triangular", 3))
-    frame = SwarmFrame(world)
+    placement = SwarmPlacement(world)
     start = world.pos.clone()
     rng = np.random.default_rng(0)
     for _ in range(40):
-        frame.tick(world)
+        placement.tick(world)
         world.step(torch.as_tensor(rng.uniform(-1, 1, (1, 3, 2))))
-    frame.tick(world)
-    c_world, o_world = _world_frame(world, frame)
+    placement.tick(world)
+    c_world, o_world = _world_frame(world, placement)
     assert torch.allclose(c_world, start, atol=1e-12)
     assert torch.allclose(o_world[0, :, 0], torch.cos(torch.tensor([0.3, -1.0, 2.0], dtype=torch.float64)))
 
 
 @pytest.mark.parametrize("radio", [None, RadioConfig(loss=0.3, latency=1, jitter=1)], ids=["ideal", "lossy"])
-def test_the_team_agrees_on_one_frame(radio):
-    """From 'the template sits on me', neighbour averaging reaches one frame for the whole team
+def test_the_team_agrees_on_one_placement(radio):
+    """From 'the template sits on me', neighbour averaging reaches one placement for the whole team
     (copies are paired with the pose sensed when they were sent, so stale copies do not drag it)."""
     world = World(10, radio=radio)
     world.reset(builtin("hexagonal", 10), seed=3, episodes=4)
-    frame = SwarmFrame(world, swaps=False)
-    _run(world, frame, 1)
-    c0, _ = _world_frame(world, frame)
+    placement = SwarmPlacement(world, swaps=False)
+    _run(world, placement, 1)
+    c0, _ = _world_frame(world, placement)
     assert (c0 - c0.mean(1, keepdim=True)).norm(dim=-1).max() > 0.01  # they start apart
-    _run(world, frame, 150)
-    frame.tick(world)
-    c, o = _world_frame(world, frame)
+    _run(world, placement, 150)
+    placement.tick(world)
+    c, o = _world_frame(world, placement)
     assert (c - c.mean(1, keepdim=True)).norm(dim=-1).max() < 1e-4
     assert (o - o.mean(1, keepdim=True)).norm(dim=-1).max() < 1e-3
 
@@ -72,17 +72,17 @@ def test_swaps_keep_the_slots_a_permutation(loss):
     n, e = 21, 8
     world = World(n, radio=RadioConfig(loss=loss))
     world.reset(builtin("rectangular", n), seed=1, episodes=e)
-    frame = SwarmFrame(world)
+    placement = SwarmPlacement(world)
     start = world.slot.clone()
-    _run(world, frame, 300)
-    assert frame.swaps > 0
+    _run(world, placement, 300)
+    assert placement.swaps > 0
     if loss:
-        assert frame.reverts > 0  # the revert path ran, and still
+        assert placement.reverts > 0  # the revert path ran, and still
     for k in range(e):
         assert sorted(world.slot[k].tolist()) == list(range(n)), f"episode {k}: {world.slot[k].tolist()}"
     assert not torch.equal(world.slot, start)
     assert torch.equal(world.d_pair[0, 0, 1], world.d_slot[0, world.slot[0, 0], world.slot[0, 1]])
-    assert float(frame.tick(world).norm(dim=-1).mean()) < 0.25 * world.cfg.d
+    assert float(placement.tick(world).norm(dim=-1).mean()) < 0.25 * world.cfg.d
 
 
 def test_swap_gain_is_the_pair_cost_drop():
@@ -105,16 +105,16 @@ def test_swap_gain_is_the_pair_cost_drop():
 def test_ticking_out_of_step_is_refused():
     world = World(5)
     world.reset(builtin("circular", 5), seed=0, episodes=1)
-    frame = SwarmFrame(world)
-    frame.tick(world)
+    placement = SwarmPlacement(world)
+    placement.tick(world)
     with pytest.raises(ValueError, match="once per world step"):
-        frame.tick(world)
+        placement.tick(world)
 
 
-def test_frame_teacher_closes_a_large_circle():
+def test_placement_teacher_closes_a_large_circle():
     """N = 21's large circle, which no spring teacher forms (0.006 on the full protocol)."""
     spec = EvalSpec(21, seeds=1, episodes=8)
-    res = run_shape(SpringTeacher("frame"), builtin("circular", 21), spec, progress=False)
+    res = run_shape(SpringTeacher("placement"), builtin("circular", 21), spec, progress=False)
     assert res.metrics["succ@0.25d"] >= 0.875
 
 
@@ -123,22 +123,22 @@ RADIOS = {"ideal": None, "lossy": RadioConfig(loss=0.3), "late": RadioConfig(los
 
 
 @pytest.mark.parametrize("radio", list(RADIOS.values()), ids=list(RADIOS))
-def test_the_board_runs_the_batched_frame(n10_export, radio):
-    """firmware/core/frame.c inside board.c, fed the world's SENSE frames and its neighbours'
-    layer-0 messages (routed as the batched radio routes them), sends the slot, frame estimate and
-    proposal that trainer/frame.py computes for that robot, tick after tick, swaps and reverts
+def test_the_board_runs_the_batched_placement(n10_export, radio):
+    """firmware/core/placement.c inside board.c, fed the world's SENSE frames and its neighbours'
+    layer-0 messages (routed as the batched radio routes them), sends the slot, placement estimate and
+    proposal that trainer/placement.py computes for that robot, tick after tick, swaps and reverts
     included.  The world executes the boards' own commands (their odometry is what they
     commanded); robot ids on the wire are the slots robots start with."""
     from tools import require
 
     require("gcc")
     from swarmform.runtime import engine as En
-    from swarmform.runtime import protocol as P
+    from swarmform.spec import protocol as P
 
     n, ticks = 10, 40
     world = World(n, dtype=torch.float32, radio=radio)
     world.reset(builtin("rectangular", n), seed=4, episodes=1)
-    frame = SwarmFrame(world)
+    placement = SwarmPlacement(world)
     engines = [En.open_engine("native", n10_export("f32"), 100 + i, 20) for i in range(n)]
     ids = world.slot[0].tolist()  # fixed: a robot's id is the slot it starts with
     points = world.templates[0].points
@@ -146,7 +146,7 @@ def test_the_board_runs_the_batched_frame(n10_export, radio):
     prev_mask = torch.zeros(n, n, dtype=torch.bool)  # who sensed whom last tick (the ideal radio)
     swaps = 0
     for t in range(ticks):
-        frame.tick(world)
+        placement.tick(world)
         s = world.sense()
         vb = body_velocity(world.heading, world.vel)[0]
         sent, actions = {}, torch.zeros(1, n, 2)
@@ -173,13 +173,14 @@ def test_the_board_runs_the_batched_frame(n10_export, radio):
             assert len(m0) == 1 and m0[0]["sender"] == ids[i]
             sent[i] = m0[0]
             got = P.decode_message(0, bytes(m0[0]["payload"]))
-            want_prop = int(frame.sent_prop[0, 0, i])
+            want_prop = int(placement.sent_prop[0, 0, i])
             assert got["slot"] == int(world.slot[0, i]), (t, i)
             assert got["prop"] == (P.NO_PROPOSAL if want_prop < 0 else ids[want_prop]), (t, i)
-            np.testing.assert_allclose(got["frame"], torch.cat([frame.c[0, i], frame.o[0, i]]).numpy(),
+            np.testing.assert_allclose(got["placement"],
+                                       torch.cat([placement.c[0, i], placement.o[0, i]]).numpy(),
                                        atol=2e-5, err_msg=f"tick {t}, robot {i}")
             np.testing.assert_allclose(got["q"], points[int(world.slot[0, i])], atol=1e-6)
-            for k in range(1, 3):  # the layers close at their deadlines: this test checks the frame
+            for k in range(1, 3):  # the layers close at their deadlines: this test checks the placement
                 for name, v in (P.decode(f) for f in eng.poll(10**6 * t + 100 * k)):
                     if name == "ACTION":
                         actions[0, i] = torch.tensor([v["u"], v["w"]])
@@ -188,5 +189,5 @@ def test_the_board_runs_the_batched_frame(n10_export, radio):
             wires[(i, t)] = P.encode("NEIGHBOUR_MSG", {k: sent[i][k] for k in fields})
         prev_mask = s.mask[0].clone()
         world.step(actions)
-        swaps = frame.swaps
+        swaps = placement.swaps
     assert swaps > 0

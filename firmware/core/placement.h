@@ -1,13 +1,13 @@
 /*
- * frame.h - the shape's frame the team agrees on, and the slot swaps, on one board
- * (trainer/frame.py is the batched form, and the one the tests hold this to).
+ * placement.h - the shape's placement the team agrees on, and the slot swaps, on one board
+ * (trainer/placement.py is the batched form, and the one the tests hold this to).
  *
  * A board keeps where it believes the shape sits: origin c and x-axis o (a unit vector) in its own
  * body frame, starting as "on me, along my heading".  Each tick, before the policy's stage a:
  *   1. odometry: c and o move by the turn it commanded and the displacement it measured;
  *   2. consensus: c and o are averaged with each kept neighbour's copy (its layer-0 message),
- *      brought into this board's frame by the pose it sensed at the tick that copy was sent, then
- *      by its own motion since (a copy paired with today's pose drags the frame along);
+ *      brought into this board's body frame by the pose it sensed at the tick that copy was sent, then
+ *      by its own motion since (a copy paired with today's pose drags the estimate along);
  *   3. the swap handshake: settle a pending swap (a copy of the partner holding this board's old
  *      slot confirms it; an unconfirmed copy without it, once the partner has had every copy of
  *      the proposal, reverts it; so does a window that closes unconfirmed), take a swap both sides
@@ -22,23 +22,23 @@
  * neighbour in front takes the point, the blocked board the neighbour's.
  * Only own odometry, sensing and what neighbours sent are used.  Copies count from 1 to
  * POLICY_A_MAX + 1 ticks old (the newest held before this tick's exchange); a board keeps its own
- * past FRAME_HIST ticks (the kept neighbours' poses, its motion since, what it sent) to pair them:
+ * past PLACEMENT_HIST ticks (the kept neighbours' poses, its motion since, what it sent) to pair them:
  * a copy from a neighbour it did not keep at the copy's tick is not averaged in.
  *
- * RAM: sizeof(frame_t) is 1,192 B on the RP2040 at POLICY_A_MAX 3 and K_MAX 16 (5 past ticks of
+ * RAM: sizeof(placement_t) is 1,192 B on the RP2040 at POLICY_A_MAX 3 and K_MAX 16 (5 past ticks of
  * the 16 kept neighbours' poses; arm-none-eabi-nm -S of a sizeof probe, as board.h); nothing in it
  * depends on the team size.
  */
-#ifndef FRAME_H
-#define FRAME_H
+#ifndef PLACEMENT_H
+#define PLACEMENT_H
 
 #include <stdint.h>
 
 #include "obs.h"
 
-#define FRAME_HIST (POLICY_A_MAX + 2)
-#define FRAME_NONE 0xFFu
-#define FRAME_COPIES_MAX 48 /* copies one tick reads at most (a board's message cache) */
+#define PLACEMENT_HIST (POLICY_A_MAX + 2)
+#define PLACEMENT_NONE 0xFFu
+#define PLACEMENT_COPIES_MAX 48 /* copies one tick reads at most (a board's message cache) */
 
 /* One past tick of this board: its label, the neighbours it kept (their sensed poses), its own
  * motion since (a point then is R(turn) x + shift now) and what it sent (its slot and proposal). */
@@ -50,7 +50,7 @@ typedef struct {
     uint8_t n;
     uint8_t slot, prop;
     uint8_t valid;
-} frame_past_t;
+} placement_past_t;
 
 typedef struct {
     float c[2], o[2]; /* the shape's origin and x-axis, body frame */
@@ -60,8 +60,8 @@ typedef struct {
     uint32_t swaps, reverts;
     uint8_t id;       /* own robot id (the EPISODE's slot) */
     uint8_t slot;     /* the slot held now */
-    uint8_t prop;     /* the robot proposed to in the last message, FRAME_NONE */
-    uint8_t pend;     /* the partner of a pending swap, FRAME_NONE */
+    uint8_t prop;     /* the robot proposed to in the last message, PLACEMENT_NONE */
+    uint8_t pend;     /* the partner of a pending swap, PLACEMENT_NONE */
     uint8_t pend_old; /* the slot held before it */
     uint8_t confirmed;
     uint8_t started;
@@ -69,35 +69,35 @@ typedef struct {
     uint8_t changed;  /* in: ticks running the safety layer changed this board's command (board.c) */
     uint8_t far;      /* the last tick's target was POLICY_SWAP_BLOCKED_FAR or farther */
     uint8_t blocked;  /* this tick: changed >= POLICY_SWAP_BLOCKED_TICKS and far (sent in layer 0) */
-    frame_past_t past[FRAME_HIST]; /* [0]: this tick */
-} frame_t;
+    placement_past_t past[PLACEMENT_HIST]; /* [0]: this tick */
+} placement_t;
 
-/* A neighbour's newest layer-0 copy, as the frame reads it. */
+/* A neighbour's newest layer-0 copy, as the placement reads it. */
 typedef struct {
     uint32_t tick; /* the sender's tick */
     float q[2];
-    float frame[4]; /* c x, y, o cos, sin in the sender's body frame */
+    float placement[4]; /* c x, y, o cos, sin in the sender's body frame */
     uint8_t id, slot, prop;
     uint8_t shape;   /* the epoch of the shape the sender held */
     uint8_t blocked; /* the sender was blocked when it sent it */
-} frame_copy_t;
+} placement_copy_t;
 
-void frame_init(frame_t *f, uint8_t id, const float q[2]);
+void placement_init(placement_t *f, uint8_t id, const float q[2]);
 
 /* One tick at label t, before stage a: nbr[0..n) as sensed (keep[0..k) the kept ones), copies of
  * the neighbours heard; writes own target (metres, body frame). */
-void frame_tick(frame_t *f, uint32_t t, const float vel_body[2], const float prev_action[2],
-                const obs_nbr_t *nbr, int n, const uint8_t *keep, int k, const frame_copy_t *copies,
+void placement_tick(placement_t *f, uint32_t t, const float vel_body[2], const float prev_action[2],
+                const obs_nbr_t *nbr, int n, const uint8_t *keep, int k, const placement_copy_t *copies,
                 int n_copies, float target[2]);
 
-/* A formation switch (shape.h), before this tick's frame_tick: the shape `epoch` with points pt[slot]
+/* A formation switch (shape.h), before this tick's placement_tick: the shape `epoch` with points pt[slot]
  * (SHAPE_MAX rows): own point from it, and a pending swap's old slot's.  From now on a swap is
  * judged only on copies of this shape (their point is this shape's); settling a pending swap reads
  * slots only, so it goes on across the switch. */
-void frame_switch(frame_t *f, uint8_t epoch, const float (*pt)[2]);
+void placement_switch(placement_t *f, uint8_t epoch, const float (*pt)[2]);
 
-/* What this tick's layer-0 message carries: the frame estimate and the proposal (FRAME_NONE while
+/* What this tick's layer-0 message carries: the placement estimate and the proposal (PLACEMENT_NONE while
  * a swap is pending). */
-void frame_message(const frame_t *f, float frame[4], uint8_t *prop);
+void placement_message(const placement_t *f, float placement[4], uint8_t *prop);
 
-#endif /* FRAME_H */
+#endif /* PLACEMENT_H */

@@ -1,4 +1,4 @@
-"""The world constants of ../shared/BENCHMARK.md, in one place.
+"""The world constants of docs/BENCHMARK.md, in one place.
 
 Everything downstream (trainer, runtime, firmware generators) reads these values from here;
 nobody types 0.045 or 0.180 again.  Units: metres, seconds, radians.

@@ -2,14 +2,12 @@
 
 Every key starts with `swarmform/<run>/`, so several runs can share one router.  `<i>` is the
 board's robot index 0..N-1 (its name on Zenoh; on the wire, inside frames, robots are named by
-slot).  `<host>` names a Zenoh session that serves boards (its zid): a tick's frames travel per
-host, batched (runtime/hostlink.py).  `ctl` and `status` are JSON; `flood` payloads are the
+slot).  `<gateway>` names a Zenoh session that serves boards (its zid): a tick's frames travel per
+gateway, batched (runtime/gateway_batch.py).  `ctl` and `status` are JSON; `flood` payloads are the
 handshake's (runtime/slots.py).
 """
 
 from __future__ import annotations
-
-import zenoh
 
 ROOT = "swarmform"
 
@@ -31,23 +29,23 @@ class Keys:
     def flood_tx(self, i: int) -> str:
         return f"{self.base}/radio/{i}/flood_tx"
 
-    def status(self, i: int) -> str:  # JSON: ready (with HELLO fields and the board's host), slot claim
+    def status(self, i: int) -> str:  # JSON: ready (with HELLO fields and the board's gateway), slot claim
         return f"{self.base}/board/{i}/status"
 
     def alive(self, i: int) -> str:  # liveliness token
         return f"{self.base}/board/{i}/alive"
 
-    # every tick's frames, one key each way per host (a Zenoh session serving boards; hostlink.py)
-    def down(self, host: str) -> str:  # world -> host: SENSE, the radio's deliveries, lockstep closes
-        return f"{self.base}/host/{host}/down"
+    # every tick's frames, one key each way per gateway (a Zenoh session serving boards; gateway_batch.py)
+    def down(self, gateway: str) -> str:  # world -> gateway: SENSE, the radio's deliveries, lockstep closes
+        return f"{self.base}/gateway/{gateway}/down"
 
-    def up(self, host: str) -> str:  # host -> world: NEIGHBOUR_MSG broadcasts, ACTION, ERROR
-        return f"{self.base}/host/{host}/up"
+    def up(self, gateway: str) -> str:  # gateway -> world: NEIGHBOUR_MSG broadcasts, ACTION, ERROR
+        return f"{self.base}/gateway/{gateway}/up"
 
     # the world's wildcards
     @property
     def all_up(self) -> str:
-        return f"{self.base}/host/*/up"
+        return f"{self.base}/gateway/*/up"
 
     @property
     def all_flood_tx(self) -> str:
@@ -66,25 +64,6 @@ class Keys:
         return int(str(key).split("/")[3])
 
     @staticmethod
-    def host_of(key) -> str:
-        """The <host> of a concrete host key."""
+    def gateway_of(key) -> str:
+        """The <gateway> of a concrete gateway key."""
         return str(key).split("/")[3]
-
-
-def config(mode: str, listen: list[str] | None = None, connect: list[str] | None = None) -> zenoh.Config:
-    """A loopback-friendly config: no multicast scouting (nothing leaves the endpoints named), and
-    for peers no gossip (a board talks to the router, not to every other board)."""
-    import json
-
-    if mode not in ("router", "peer", "client"):
-        raise ValueError(f"zenoh mode {mode!r}: router, peer or client")
-    c = zenoh.Config()
-    c.insert_json5("mode", json.dumps(mode))
-    c.insert_json5("scouting/multicast/enabled", "false")
-    if mode == "peer":
-        c.insert_json5("scouting/gossip/enabled", "false")
-    if listen:
-        c.insert_json5("listen/endpoints", json.dumps(listen))
-    if connect:
-        c.insert_json5("connect/endpoints", json.dumps(connect))
-    return c

@@ -1,4 +1,5 @@
-"""One robot's tick, built only from what that robot has: the per-board form of the actor.
+"""One robot's tick, built only from what that robot has: the per-board form of the actor, a test
+reference (the product runs the boards' C, firmware/core/board.c; only tests run this).
 
 `BoardInputs` is what robot i holds at a tick (its own odometry and command, z_i, slot, the shape's
 distance row, and per neighbour: sensed pose, received id, z_j, v_j, slot_j).  `board_tick` runs the
@@ -12,15 +13,15 @@ from dataclasses import dataclass
 
 import torch
 
-from swarmform.hil_sim.limits import LATENT_DIM
 from swarmform.hil_sim.radio import Radio, RadioConfig
 from swarmform.hil_sim.sensing import nearest_first
 from swarmform.hil_sim.world import World
-
-from .actor import Actor
-from .contract import A_MAX, K_MAX, build_edges, build_node, with_age
-from .frame import targets as frame_targets
-from .observe import body_velocity
+from swarmform.spec.features import A_MAX, K_MAX
+from swarmform.spec.limits import LATENT_DIM
+from swarmform.trainer.actor import Actor
+from swarmform.trainer.contract import build_edges, build_node, with_age
+from swarmform.trainer.observe import body_velocity
+from swarmform.trainer.placement import targets as placement_targets
 
 
 @dataclass
@@ -29,7 +30,7 @@ class BoardInputs:
     prev_action: torch.Tensor  # (2,)
     z: torch.Tensor  # (LATENT_DIM,)
     slot: int
-    target: torch.Tensor  # (2,) own slot's point in the body frame (the board's frame, trainer.frame)
+    target: torch.Tensor  # (2,) own slot's point in the body frame (the board's placement, trainer.placement)
     d_row: torch.Tensor  # (N,) desired distance from own slot to every slot
     nbr: list[int]  # neighbour ids, at most K_MAX, nearest first
     rel_pos: torch.Tensor  # (K, 2) sensed, body frame
@@ -41,7 +42,7 @@ def board_inputs(world: World, e: int, i: int, k_max: int = K_MAX) -> BoardInput
     s = world.sense()
     order, valid = nearest_first(s.mask[e, i], s.range[e, i], k_max)
     ids = order[valid]
-    target = frame_targets(world)[e, i]  # the frame first: it may trade this tick's slot
+    target = placement_targets(world)[e, i]  # the placement first: it may trade this tick's slot
     slot = int(world.slot[e, i])
     return BoardInputs(body_velocity(world)[e, i], world.last_action[e, i], world.z[e, i], slot, target,
                        world.d_slot[e, slot], ids.tolist(), s.rel_pos[e, i, ids], s.rel_heading[e, i, ids])
@@ -102,7 +103,7 @@ class RadioTeam:
     its tick it uses a kept neighbour's copy when it is at most A_MAX ticks old, with that age as the
     msg_age feature.  Ticks run in lockstep (all stage a, then all stage b, then all stage c), and a
     message with delay 0 is in before the layer closes.  Tests hold this to the batched form
-    (trainer.links): the same radio, routed two ways."""
+    (trainer.held_copies): the same radio, routed two ways."""
 
     def __init__(self, actor: Actor, world: World, e: int, cfg: RadioConfig, seed: int, episode: int,
                  k_max: int = K_MAX, dtype=torch.float32):

@@ -1,8 +1,8 @@
 /*
- * frame.c - the shape's frame and the slot swaps on one board (frame.h; trainer/frame.py is the
- * batched form, step for step).
+ * placement.c - the shape's placement and the slot swaps on one board (placement.h;
+ * trainer/placement.py is the batched form, step for step).
  */
-#include "frame.h"
+#include "placement.h"
 
 #include <math.h>
 #include <string.h>
@@ -23,20 +23,20 @@ static void unit_of(float angle, float u[2])
     obs_sincos(angle, &u[1], &u[0]);
 }
 
-void frame_init(frame_t *f, uint8_t id, const float q[2])
+void placement_init(placement_t *f, uint8_t id, const float q[2])
 {
     memset(f, 0, sizeof *f);
     f->o[0] = 1.0f; /* the shape sits on me, along my heading */
     f->id = f->slot = id;
     f->q[0] = q[0];
     f->q[1] = q[1];
-    f->prop = f->pend = FRAME_NONE;
+    f->prop = f->pend = PLACEMENT_NONE;
 }
 
-static const frame_past_t *past_at(const frame_t *f, uint32_t tick)
+static const placement_past_t *past_at(const placement_t *f, uint32_t tick)
 {
     int h;
-    for (h = 0; h < FRAME_HIST; ++h) {
+    for (h = 0; h < PLACEMENT_HIST; ++h) {
         if (f->past[h].valid && f->past[h].tick == tick) {
             return &f->past[h];
         }
@@ -57,7 +57,7 @@ static int find_id(const uint8_t *ids, int n, uint8_t id)
 
 /* Into this tick's body frame: turned by the commanded w, moved by the measured v; the past ticks'
  * motion since grows by this step. */
-static void odometry(frame_t *f, const float vel_body[2], const float prev_action[2])
+static void odometry(placement_t *f, const float vel_body[2], const float prev_action[2])
 {
     const float turn = clampf(prev_action[1], -1.0f, 1.0f) * POLICY_WORLD_DTHETA_MAX;
     const float step[2] = {vel_body[0] * POLICY_WORLD_DT, vel_body[1] * POLICY_WORLD_DT};
@@ -70,9 +70,9 @@ static void odometry(frame_t *f, const float vel_body[2], const float prev_actio
     rot(back, f->o, v);
     f->o[0] = v[0];
     f->o[1] = v[1];
-    memmove(&f->past[1], &f->past[0], sizeof(frame_past_t) * (FRAME_HIST - 1));
-    for (h = 1; h < FRAME_HIST; ++h) {
-        frame_past_t *p = &f->past[h];
+    memmove(&f->past[1], &f->past[0], sizeof(placement_past_t) * (PLACEMENT_HIST - 1));
+    for (h = 1; h < PLACEMENT_HIST; ++h) {
+        placement_past_t *p = &f->past[h];
         p->turn -= turn;
         rot(back, p->shift, v);
         p->shift[0] = v[0] - step[0];
@@ -83,14 +83,14 @@ static void odometry(frame_t *f, const float vel_body[2], const float prev_actio
 /* Average own estimate with the usable copies, each brought in by the pose sensed when it was sent;
  * in the kept neighbours' order (order[]: copy index per kept row, -1 for none), so the sum does
  * not depend on the order the messages came in. */
-static void consensus(frame_t *f, const frame_copy_t *copies, const uint8_t *usable, const int *order, int k)
+static void consensus(placement_t *f, const placement_copy_t *copies, const uint8_t *usable, const int *order, int k)
 {
     float c[2] = {f->c[0], f->c[1]}, o[2] = {f->o[0], f->o[1]}, count = 1.0f, norm;
     int row;
     for (row = 0; row < k; ++row) {
         const int m = order[row];
-        const frame_copy_t *cp = m >= 0 ? &copies[m] : NULL;
-        const frame_past_t *then;
+        const placement_copy_t *cp = m >= 0 ? &copies[m] : NULL;
+        const placement_past_t *then;
         float rel[2], since[2], a[2], b[2];
         int r;
         if (!cp || !usable[m] || (then = past_at(f, cp->tick)) == NULL ||
@@ -98,14 +98,14 @@ static void consensus(frame_t *f, const frame_copy_t *copies, const uint8_t *usa
             continue; /* out of range when it sent this copy: nothing to pair it with */
         }
         unit_of(then->pose[r][2], rel);
-        rot(rel, &cp->frame[0], a);
+        rot(rel, &cp->placement[0], a);
         a[0] += then->pose[r][0];
         a[1] += then->pose[r][1];
         unit_of(then->turn, since);
         rot(since, a, b);
         c[0] += b[0] + then->shift[0];
         c[1] += b[1] + then->shift[1];
-        rot(rel, &cp->frame[2], a);
+        rot(rel, &cp->placement[2], a);
         rot(since, a, b);
         o[0] += b[0];
         o[1] += b[1];
@@ -119,15 +119,15 @@ static void consensus(frame_t *f, const frame_copy_t *copies, const uint8_t *usa
     f->o[1] = o[1] / norm;
 }
 
-static void settle(frame_t *f, uint32_t t, const frame_copy_t *copies, const uint8_t *heard, int n_copies)
+static void settle(placement_t *f, uint32_t t, const placement_copy_t *copies, const uint8_t *heard, int n_copies)
 {
     const uint32_t decided = f->pend_t + POLICY_SWAP_DECIDED;
     int m, revert = 0, done;
-    if (f->pend == FRAME_NONE) {
+    if (f->pend == PLACEMENT_NONE) {
         return;
     }
     for (m = 0; m < n_copies; ++m) {
-        const frame_copy_t *cp = &copies[m];
+        const placement_copy_t *cp = &copies[m];
         if (!heard[m] || cp->id != f->pend) {
             continue;
         }
@@ -146,20 +146,20 @@ static void settle(frame_t *f, uint32_t t, const frame_copy_t *copies, const uin
         ++f->reverts;
     }
     if (revert || done) {
-        f->pend = FRAME_NONE;
+        f->pend = PLACEMENT_NONE;
     }
 }
 
-static void commit(frame_t *f, const frame_copy_t *copies, const uint8_t *heard, int n_copies)
+static void commit(placement_t *f, const placement_copy_t *copies, const uint8_t *heard, int n_copies)
 {
-    const frame_copy_t *take = NULL;
+    const placement_copy_t *take = NULL;
     int m;
-    if (f->pend != FRAME_NONE) {
+    if (f->pend != PLACEMENT_NONE) {
         return;
     }
     for (m = 0; m < n_copies; ++m) {
-        const frame_copy_t *cp = &copies[m];
-        const frame_past_t *then;
+        const placement_copy_t *cp = &copies[m];
+        const placement_past_t *then;
         if (!heard[m] || cp->prop != f->id || cp->shape != f->epoch || (then = past_at(f, cp->tick)) == NULL) {
             continue;
         }
@@ -183,19 +183,19 @@ static void commit(frame_t *f, const frame_copy_t *copies, const uint8_t *heard,
     ++f->swaps;
 }
 
-static void propose(frame_t *f, const obs_nbr_t *nbr, const uint8_t *keep, const frame_copy_t *copies,
+static void propose(placement_t *f, const obs_nbr_t *nbr, const uint8_t *keep, const placement_copy_t *copies,
                     const uint8_t *usable, const int *order, int k)
 {
     float best = -1.0f; /* the largest gain above its pair's margin */
-    uint8_t who = FRAME_NONE;
+    uint8_t who = PLACEMENT_NONE;
     int row;
-    f->prop = FRAME_NONE;
-    if (f->pend != FRAME_NONE) {
+    f->prop = PLACEMENT_NONE;
+    if (f->pend != PLACEMENT_NONE) {
         return;
     }
     for (row = 0; row < k; ++row) { /* kept order: a tie goes the same way whatever came in first */
         const int m = order[row], r = keep[row];
-        const frame_copy_t *cp = m >= 0 ? &copies[m] : NULL;
+        const placement_copy_t *cp = m >= 0 ? &copies[m] : NULL;
         float dq[2], d[2], gain;
         if (!cp || !usable[m] || cp->slot == f->slot || cp->shape != f->epoch) {
             continue;
@@ -215,16 +215,16 @@ static void propose(frame_t *f, const obs_nbr_t *nbr, const uint8_t *keep, const
     }
 }
 
-void frame_tick(frame_t *f, uint32_t t, const float vel_body[2], const float prev_action[2],
-                const obs_nbr_t *nbr, int n, const uint8_t *keep, int k, const frame_copy_t *copies,
+void placement_tick(placement_t *f, uint32_t t, const float vel_body[2], const float prev_action[2],
+                const obs_nbr_t *nbr, int n, const uint8_t *keep, int k, const placement_copy_t *copies,
                 int n_copies, float target[2])
 {
-    uint8_t heard[FRAME_COPIES_MAX], usable[FRAME_COPIES_MAX];
+    uint8_t heard[PLACEMENT_COPIES_MAX], usable[PLACEMENT_COPIES_MAX];
     int order[PROTO_SENSE_MAX_NBR];
-    frame_past_t *now;
+    placement_past_t *now;
     int m, r;
-    if (n_copies > FRAME_COPIES_MAX) {
-        n_copies = FRAME_COPIES_MAX;
+    if (n_copies > PLACEMENT_COPIES_MAX) {
+        n_copies = PLACEMENT_COPIES_MAX;
     }
     if (f->started) {
         odometry(f, vel_body, prev_action);
@@ -267,7 +267,7 @@ void frame_tick(frame_t *f, uint32_t t, const float vel_body[2], const float pre
     commit(f, copies, heard, n_copies);
     propose(f, nbr, keep, copies, usable, order, k);
     now->slot = f->slot;
-    now->prop = f->pend != FRAME_NONE ? FRAME_NONE : f->prop;
+    now->prop = f->pend != PLACEMENT_NONE ? PLACEMENT_NONE : f->prop;
     rot(f->o, f->q, target);
     target[0] += f->c[0];
     target[1] += f->c[1];
@@ -275,22 +275,22 @@ void frame_tick(frame_t *f, uint32_t t, const float vel_body[2], const float pre
                        POLICY_SWAP_BLOCKED_FAR * POLICY_SWAP_BLOCKED_FAR);
 }
 
-void frame_switch(frame_t *f, uint8_t epoch, const float (*pt)[2])
+void placement_switch(placement_t *f, uint8_t epoch, const float (*pt)[2])
 {
     f->epoch = epoch;
     f->q[0] = pt[f->slot][0];
     f->q[1] = pt[f->slot][1];
-    if (f->pend != FRAME_NONE) {
+    if (f->pend != PLACEMENT_NONE) {
         f->pend_q[0] = pt[f->pend_old][0];
         f->pend_q[1] = pt[f->pend_old][1];
     }
 }
 
-void frame_message(const frame_t *f, float frame[4], uint8_t *prop)
+void placement_message(const placement_t *f, float placement[4], uint8_t *prop)
 {
-    frame[0] = f->c[0];
-    frame[1] = f->c[1];
-    frame[2] = f->o[0];
-    frame[3] = f->o[1];
-    *prop = f->pend != FRAME_NONE ? FRAME_NONE : f->prop;
+    placement[0] = f->c[0];
+    placement[1] = f->c[1];
+    placement[2] = f->o[0];
+    placement[3] = f->o[1];
+    *prop = f->pend != PLACEMENT_NONE ? PLACEMENT_NONE : f->prop;
 }

@@ -1,6 +1,6 @@
-"""The shared template frame and local slot swaps: what every board runs before its policy, batched.
+"""The shared template placement and local slot swaps: what every board runs before its policy, batched.
 
-firmware/core/frame.c is the same algorithm on one board (board.c runs it on every SENSE); the
+firmware/core/placement.c is the same algorithm on one board (board.c runs it on every SENSE); the
 tests hold the C, fed the world's frames, to this file tick for tick.  The policy reads its
 result as the `target` node feature (trainer/contract.py, v3).
 
@@ -9,27 +9,28 @@ of range is pushed away by the long edges it does see: at N = 21 one episode in 
 So every board also keeps an estimate of where the template sits, and the team agrees on it by
 talking to neighbours only:
 
-  frame   robot i holds the template's origin c_i and x-axis o_i (a unit vector) in its own body
-          frame.  Each tick it (1) moves them by its own odometry (the turn it commanded and the
-          displacement it measured), then (2) averages them with every neighbour's copy, brought
-          into its frame by the relative pose it sensed at the tick that copy was sent,
-          c_j -> p_ij + R(th_j - th_i) c_j, and then by its own odometry since (pairing a copy
-          with today's pose instead drags the frame along with every robot's last step and
-          turn: the estimates then drift by centimetres and tens of degrees).  Starting
-          from "the template sits on me, along my heading", the estimates converge to one frame
-          (multi-hop: a robot hears of robots it never sees), and its slot's point
-          target_i = c_i + R(o_i) q_{rho_i} is where it should drive, in its own body frame.
-  swaps   which robot takes which point is the team's choice (the scorer matches by the Hungarian
-          method), so neighbours swap slots when that brings both nearer their points:
-          gain_ij = |t(q_i)|^2 + |p_j - t(q_j)|^2 - |t(q_j)|^2 - |p_j - t(q_i)|^2 = 2 p_j . R(o_i)(q_i - q_j).
-          Handshake over a lossy, late radio: i proposes j in its message (its best neighbour, by a
-          margin); when i's newest copy of j proposes i and i's own message of that tick proposed j,
-          i takes the slot j held in that copy and stays pending.  A copy of j holding i's old
-          slot confirms the swap.  Once j has had every usable copy of the proposal (copies sent
-          from SWAP_DECIDED ticks after it), an unconfirmed copy without it means j never took
-          part: i takes its old slot back (only j could have taken it).  Both stay pending,
-          proposing to nobody, until that window closes, so every copy judged shows this swap's
-          outcome and nothing later.
+  placement  robot i holds the template's origin c_i and x-axis o_i (a unit vector) in its own
+             body frame.  Each tick it (1) moves them by its own odometry (the turn it commanded and the
+             displacement it measured), then (2) averages them with every neighbour's copy, brought
+             into its body frame by the relative pose it sensed at the tick that copy was sent,
+             c_j -> p_ij + R(th_j - th_i) c_j, and then by its own odometry since (pairing a copy
+             with today's pose instead drags the estimate along with every robot's last step and
+             turn: the estimates then drift by centimetres and tens of degrees).  Starting
+             from "the template sits on me, along my heading", the estimates converge to one placement
+             (multi-hop: a robot hears of robots it never sees), and its slot's point
+             target_i = c_i + R(o_i) q_{rho_i} is where it should drive, in its own body frame.
+  swaps      which robot takes which point is the team's choice (the scorer matches by the Hungarian
+             method), so neighbours swap slots when that brings both nearer their points:
+             gain_ij = |t(q_i)|^2 + |p_j - t(q_j)|^2 - |t(q_j)|^2 - |p_j - t(q_i)|^2
+                     = 2 p_j . R(o_i)(q_i - q_j).
+             Handshake over a lossy, late radio: i proposes j in its message (its best neighbour, by a
+             margin); when i's newest copy of j proposes i and i's own message of that tick proposed j,
+             i takes the slot j held in that copy and stays pending.  A copy of j holding i's old
+             slot confirms the swap.  Once j has had every usable copy of the proposal (copies sent
+             from SWAP_DECIDED ticks after it), an unconfirmed copy without it means j never took
+             part: i takes its old slot back (only j could have taken it).  Both stay pending,
+             proposing to nobody, until that window closes, so every copy judged shows this swap's
+             outcome and nothing later.
 
 Every input is the robot's own odometry, its sensing (relative pose of neighbours in range) and
 what neighbours sent in their layer-0 message: c, o, the slot it holds, that slot's point q and
@@ -47,8 +48,9 @@ from __future__ import annotations
 import torch
 
 from swarmform.hil_sim.sensing import body_velocity
+from swarmform.spec.features import A_MAX, K_MAX
 
-from .contract import A_MAX, K_MAX, keep_nearest
+from .contract import keep_nearest
 
 SWAP_MARGIN = 0.05  # gain (in d^2) a swap must bring: no swapping back and forth over noise
 SWAP_DECIDED = A_MAX + 2  # ticks after the proposals by which the partner has had every usable copy
@@ -65,16 +67,16 @@ _L = A_MAX + 2  # sent-message history: ages 0..A_MAX + 1 relative to the curren
 
 
 def targets(world) -> torch.Tensor:
-    """This tick's (E, N, 2) body-frame targets of every robot of `world`: its boards' SwarmFrame
+    """This tick's (E, N, 2) body-frame targets of every robot of `world`: its boards' SwarmPlacement
     (kept in world.robot_state, new at every episode start) ticked once per world tick, however many
     policies (the actor, the teacher labelling its states) ask."""
     state = world.robot_state
-    if state.get("frame_t") != world.t or "frame" not in state:
-        if "frame" not in state:
-            state["frame"] = SwarmFrame(world)
-        state["frame_targets"] = state["frame"].tick(world)
-        state["frame_t"] = world.t
-    return state["frame_targets"]
+    if state.get("placement_t") != world.t or "placement" not in state:
+        if "placement" not in state:
+            state["placement"] = SwarmPlacement(world)
+        state["placement_targets"] = state["placement"].tick(world)
+        state["placement_t"] = world.t
+    return state["placement_targets"]
 
 
 def rotate(o: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
@@ -83,8 +85,8 @@ def rotate(o: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
                         o[..., 1] * v[..., 0] + o[..., 0] * v[..., 1]], -1)
 
 
-class SwarmFrame:
-    """The frame estimates and swap handshakes of E x N boards, stepped once per world tick.
+class SwarmPlacement:
+    """The placement estimates and swap handshakes of E x N boards, stepped once per world tick.
 
     Call `tick(world)` at the start of every tick, before any policy acts: it updates every
     robot's estimate and slot (writing the slots into the world: they are what each robot knows of
@@ -130,7 +132,7 @@ class SwarmFrame:
     # ---- one tick ---------------------------------------------------------------------------------
     def tick(self, world) -> torch.Tensor:
         if world.t != self.t + (1 if self.started else 0):
-            raise ValueError(f"SwarmFrame stepped at world tick {world.t} after tick {self.t}: call "
+            raise ValueError(f"SwarmPlacement stepped at world tick {world.t} after tick {self.t}: call "
                              "tick() once per world step")
         sensed = world.sense()
         e, n = self.slot.shape
@@ -162,7 +164,7 @@ class SwarmFrame:
         age = held.clamp(max=A_MAX + 1)
         ei = torch.arange(e)[:, None, None]
         jj = torch.arange(n)[None, None, :]
-        co_j = self.sent_co[age, ei, jj]  # (E, N, N, 4) in j's frame
+        co_j = self.sent_co[age, ei, jj]  # (E, N, N, 4) in j's body frame
         slot_j = self.sent_slot[age, ei, jj]
         prop_j = self.sent_prop[age, ei, jj]
         q_j = self.sent_q[age, ei, jj]  # (E, N, N, 2)
@@ -223,7 +225,7 @@ class SwarmFrame:
         jj = torch.arange(n)[None, None, :]
         then = self.seen[age, ei, ii, jj]  # (E, N, N, 3): how i saw j when j sent that copy
         rel = torch.stack([torch.cos(then[..., 2]), torch.sin(then[..., 2])], -1)
-        c_then = then[..., :2] + rotate(rel, co_j[..., :2])  # j's origin, in i's frame back then
+        c_then = then[..., :2] + rotate(rel, co_j[..., :2])  # j's origin, in i's body frame back then
         o_then = rotate(rel, co_j[..., 2:])
         turn = self.odo_turn[age, ei, ii]  # (E, N, N): i's own motion since
         since = torch.stack([torch.cos(turn), torch.sin(turn)], -1)

@@ -1,0 +1,76 @@
+"""A board's crystal: the tick clock a free-running board runs on, drawn board-side.
+
+A rate off nominal by a drift uniform in [-max_drift, +max_drift] (+-2 %), drawn from (clock seed,
+board index), and a phase uniform in [0, 1) of a period, drawn per episode.  The Zenoh board
+(runtime/board.py) reads it against the wall clock; the virtual-time team (runtime/free_local.py)
+against emulated time, so both runs draw the same crystals from the same seed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+DRIFT = 0.02  # a board crystal's largest rate error in a free-running run: +-2 %
+_CLOCK_KEY = 0xC10C  # SeedSequence key of the boards' crystals
+
+
+class BoardClock:
+    """A free-running board's tick clock: nominal `rate` Hz off by `drift`, first tick `phase` of a
+    period after `start`; tick k is due at start + (phase + k) / (rate (1 + drift)) + shift.
+
+    The phase lock (`sync` > 0) is the board's own: it hears its neighbours' layer-0 messages, which
+    each board sends when its tick senses, and notes when each came relative to its own last tick
+    (`heard`), wrapped into half a period either way; at its next tick it moves its schedule
+    (`shift`) by `sync` times their mean.  Every board doing so pulls the team's ticks together, so
+    they sense the world at nearly the same instant, whatever their phases and crystals (a board
+    off by drift_i is pulled back each tick; the team keeps a common rate).  It reads only its own
+    clock and its own radio: arrival times, never a neighbour's clock.  sync 0: the free crystal."""
+
+    def __init__(self, seed: int, index: int, episode: int, max_drift: float = DRIFT, sync: float = 0.0):
+        if not 0.0 <= sync <= 1.0:
+            raise ValueError(f"clock sync gain {sync}: must be in [0, 1]")
+        self.drift = float(np.random.default_rng([seed, index, _CLOCK_KEY]).uniform(-max_drift, max_drift))
+        self.phase = float(np.random.default_rng([seed, index, episode, _CLOCK_KEY]).random())
+        self.sync = sync
+        self.start: float | None = None
+        self.period = 0.1
+        self.shift = 0.0  # the phase lock's moves of the schedule, in the clock's units
+        self.next = 0  # the crystal's next tick number
+        self.run = 0  # ticks the engine ran
+        self.skipped = 0  # ticks a late wake-up missed (their numbers are not reused)
+        self.unsensed = 0  # ticks before the world's first sensing came: nothing to sense yet
+        self.last: float | None = None  # when the last tick ran
+        self._offsets: list[float] = []
+
+    def begin(self, now: float, rate: float) -> None:
+        self.start, self.period = now, 1.0 / (rate * (1.0 + self.drift))
+
+    def due_at(self, k: int) -> float:
+        return self.start + (self.phase + k) * self.period + self.shift
+
+    def heard(self, now: float) -> None:
+        """A neighbour's layer-0 message came in at `now` (the phase lock's input)."""
+        if self.sync and self.last is not None:
+            e = (now - self.last) % self.period
+            self._offsets.append(e - self.period if e > self.period / 2 else e)
+
+    def take(self, now: float) -> int | None:
+        """The tick to run now, if one is due: the latest due one (earlier ones missed by a late
+        wake-up are skipped and counted); None before it.  The phase lock moves the next one."""
+        if self.start is None or now < self.due_at(self.next):
+            return None
+        k = max(self.next, int((now - self.start - self.shift) / self.period - self.phase))
+        while self.due_at(k) > now:  # float rounding at a boundary
+            k -= 1
+        self.skipped += k - self.next
+        self.next = k + 1
+        self.last = now
+        if self._offsets:
+            self.shift += self.sync * sum(self._offsets) / len(self._offsets)
+            self._offsets.clear()
+        return k
+
+    def summary(self) -> dict:
+        return {"drift": self.drift, "phase": self.phase, "rate_hz": 1.0 / self.period,
+                "ticks_counted": self.next, "ticks_run": self.run, "skipped": self.skipped,
+                "unsensed": self.unsensed, "sync": self.sync, "shift_periods": self.shift / self.period}

@@ -1,0 +1,124 @@
+"""A free-running episode (`swarmform run --clock free`): the world on its own clock, no world tick.
+
+No world tick reaches a board.  Every board runs its own clock (runtime/board.py: a crystal off by up
+to +-2 % and a random phase, drawn board-side; the world never sees them) and at each of its ticks
+senses with the latest sensing the world published, under its own tick counter.  The world steps
+physics on its own wall clock at `rate` Hz, applying each robot the last ACTION its board sent (zero
+before the first), and after each step publishes every robot's sensing.  The radio
+(radio_relay.FreeRouter) relays every broadcast whatever its tick, loss drawn per message, latency
+and jitter in ticks turned into wall time at the nominal period; no close, no deadline.
+
+The world's other clocks (lockstep, realtime) and everything a free episode shares with them (the
+start, the slot handshake, the transport, the end) are the WorldPeer's (runtime/world.py), which
+hands a free episode to `free_episode` after the handshake.  The log has one row per world step.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from swarmform.hil_sim.server import EpisodeResult, EpisodeServer
+from swarmform.spec import protocol as P
+
+from . import gateway_batch as H
+from .events import waiting_events
+from .radio_relay import FreeRouter
+from .wire_packing import sense_frame
+
+if TYPE_CHECKING:
+    from .world import WorldPeer
+
+
+def free_episode(peer: WorldPeer, server: EpisodeServer, team: set[int], slot_of: np.ndarray,
+                 stats: dict) -> tuple[EpisodeResult, dict]:
+    """The world on its own clock: every period a physics step with each robot's last ACTION,
+    then every robot's sensing published; the boards tick on theirs (module docstring)."""
+    period = 1.0 / peer.rate
+    router = FreeRouter(server, set(team), period)
+    actions = np.zeros((peer.n, 2))
+    fresh: set[int] = set()  # boards whose ACTION came since the last step
+    stats.update(actions={i: 0 for i in sorted(team)}, overruns=0)
+    log = []
+    peer._switch_tick(server.tick, router.alive)
+    publish_sensing(peer, server, router.alive, slot_of)
+    t_next = time.monotonic() + period
+    while not server.done:
+        _collect(peer, router, actions, fresh, stats, t_next)
+        misses = len(router.alive - fresh)  # robots that keep their last ACTION this step
+        stats["misses"] += misses
+        fresh = set()
+        for i in set(range(peer.n)) - router.alive:
+            actions[i] = 0.0  # a robot without a live board stops
+        pos = server.positions().tolist()
+        heading = server.headings().tolist()
+        step = server.tick
+        onsets = server.step(actions)
+        peer._sw.after_step(step)
+        if not server.done:
+            peer._switch_tick(server.tick, router.alive)
+        publish_sensing(peer, server, router.alive, slot_of)
+        peer._log_tick(server, log, {"tick": step, "pos": pos, "heading": heading, "alive": len(router.alive),
+                                     "misses": misses, "onsets": onsets, "stale": 0,
+                                     "delivered": router.delivered, "late": router.late, "lost": router.lost})
+        t_next += period
+        if t_next < time.monotonic() - period:  # more than a period behind (a loaded machine):
+            stats["overruns"] += 1  # the next step comes at once, not a burst of them
+            t_next = time.monotonic()
+    peer._finish(server, team, router, stats)
+    stats["board_ticks"] = {i: c.get("ticks") for i, c in sorted(peer.board_counts.items())}
+    stats["clocks"] = {i: c.get("clock") for i, c in sorted(peer.board_counts.items())}
+    return server.result(stats["misses"], log), stats
+
+
+def publish_sensing(peer: WorldPeer, server: EpisodeServer, alive: set[int], slot_of: np.ndarray) -> None:
+    """Every live robot's sensing now, as a SENSE frame whose tick is the world's step (a
+    free-running board relabels it with its own tick when it senses)."""
+    senses = server.sense_all()
+    for i in sorted(alive):
+        peer._send(i, H.SENSE, sense_frame(server.tick, senses[i], slot_of))
+    peer._flush()
+
+
+def _collect(peer: WorldPeer, router: FreeRouter, actions: np.ndarray, fresh: set[int], stats: dict,
+             until: float) -> None:
+    """Route broadcasts, deliver what the radio delayed, take ACTIONs, until `until`."""
+    while True:
+        now = time.monotonic()
+        due = router.due(now)
+        for js, w in due:
+            peer._deliver(js, w)
+        if now >= until and not due:
+            peer._flush()
+            return
+        nxt = router.next_due()
+        wait = max(0.0, min(until, nxt if nxt is not None else until) - now)
+        batch = waiting_events(peer.q, 0.0 if due else wait)
+        now = time.monotonic()
+        for kind, i, payload in peer._events(batch, stats):
+            if kind == "tx" and i in router.alive:
+                try:
+                    peer._deliver(router.broadcast(i, payload, now), payload)
+                except P.ProtocolError:
+                    stats["errors"] += 1
+                    continue
+                if peer._sw.watching(router.server.tick):
+                    peer._sw.heard(i, router.server.tick, payload)  # a board's epoch, at world time
+            elif kind == "out":
+                try:
+                    _, u, w = P.decode_action(payload)
+                except P.ProtocolError:  # an ERROR frame, or a bad frame
+                    peer._board_frame(i, payload, stats)
+                    continue
+                if i in router.alive:
+                    actions[i] = (u, w)  # whatever its tick: the latest
+                    fresh.add(i)
+                    stats["actions"][i] = stats["actions"].get(i, 0) + 1
+            else:
+                peer._membership(kind, i, payload)
+                if kind == "dead" and i in router.alive:
+                    router.drop(i)
+                    stats["died"].append([router.server.tick, i])
+        peer._flush()
