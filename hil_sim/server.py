@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from swarmform.spec.limits import SENSE_MAX
+from swarmform.spec.link_timing import FREE_SUBSTEPS  # noqa: F401  (free-running runs take it here)
 from swarmform.spec.world import DEFAULT, SensorNoise, WorldConfig
 
 from .radio import CLEAN, Radio, RadioConfig  # noqa: F401  (the runtime imports RadioConfig here)

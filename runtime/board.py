@@ -242,7 +242,8 @@ class BoardPeer:
         with a new EPISODE each time it is revised, until the first SENSE."""
         e = self.episode
         q = [float(x) for x in np.asarray(e["points"], dtype=np.float64)[slot]]
-        flags = P.EPISODE_SAFETY if e.get("safety") else 0
+        # free-running (a crystal of its own): each ACTION applies from when it goes out
+        flags = (P.EPISODE_SAFETY if e.get("safety") else 0) | (0 if self.clock is None else P.EPISODE_FREE)
         frame = P.encode("EPISODE", {"team_size": e["n"], "slot": slot, "z": e["z"], "q": q, "flags": flags})
         self.dispatch(self.engine.feed(frame, self.now()))
         if self.clock is not None and self.clock.start is None:  # free-running: the crystal starts

@@ -6,7 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from swarmform.spec.errors import InputError
-from swarmform.spec.link_timing import CLOCK_SYNC
+from swarmform.spec.link_timing import CLOCK_SYNC, FREE_SUBSTEPS
 
 # Only the parsers are built when `swarmform` starts; zenoh, the engines and the world load when a
 # runtime command runs.
@@ -69,7 +69,8 @@ def spec_from_args(args):
                    emulate=_emulate(getattr(args, "emulate", None)),
                    deadline_s=args.deadline, run=args.run, join_timeout_s=args.join_timeout,
                    switches=switches, safety=getattr(args, "safety", "on") == "on",
-                   clock_sync=getattr(args, "clock_sync", CLOCK_SYNC))
+                   clock_sync=getattr(args, "clock_sync", CLOCK_SYNC),
+                   substeps=getattr(args, "substeps", FREE_SUBSTEPS))
 
 
 def _mode(args) -> str:
@@ -284,8 +285,11 @@ def add_run_arguments(p) -> None:
     p.add_argument("--clock", default="world", choices=["world", "free"],
                    help="free: every board on its own 10 Hz clock (a crystal off by up to +-2 %%, a random "
                         "phase), the world stepping physics on its own and applying each robot's last "
-                        "ACTION; no lockstep barrier, no per-tick deadline")
+                        "ACTION from the moment it lands; no lockstep barrier, no per-tick deadline")
     _clock_sync_argument(p)
+    p.add_argument("--substeps", type=int, default=FREE_SUBSTEPS, metavar="S",
+                   help="free-running runs: the world's physics steps a period, so a board senses the world "
+                        "as it is at its own tick (1: one step a period, the coarse world)")
     p.add_argument("--rate", type=float, default=10.0,
                    help="tick rate, Hz (realtime; free: the world's steps and the boards' nominal rate)")
     p.add_argument("--loss", type=float, default=0.0, help="radio loss probability per message and receiver")

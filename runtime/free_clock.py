@@ -3,8 +3,12 @@
 No world tick reaches a board.  Every board runs its own clock (runtime/board.py: a crystal off by up
 to +-2 % and a random phase, drawn board-side; the world never sees them) and at each of its ticks
 senses with the latest sensing the world published, under its own tick counter.  The world steps
-physics on its own wall clock at `rate` Hz, applying each robot the last ACTION its board sent (zero
-before the first), and after each step publishes every robot's sensing.  The radio
+physics on its own wall clock, `substeps` steps a period of 1 / `rate` s (hil_sim.server
+FREE_SUBSTEPS by default, `--substeps`), each ACTION applying from the instant it lands until the
+next one (zero before the first), and after each step publishes every robot's sensing: a board
+senses the world as it is at its own tick, and its action moves the robot from when it arrives, as
+on a real robot.  One step a period (`--substeps 1`) is the coarse world before it, where a board
+off the world's phase senses a snapshot up to a period old.  The radio
 (radio_relay.FreeRouter) relays every broadcast whatever its tick, loss drawn per message, latency
 and jitter in ticks turned into wall time at the nominal period; no close, no deadline.
 
@@ -34,36 +38,44 @@ if TYPE_CHECKING:
 
 def free_episode(peer: WorldPeer, server: EpisodeServer, team: set[int], slot_of: np.ndarray,
                  stats: dict) -> tuple[EpisodeResult, dict]:
-    """The world on its own clock: every period a physics step with each robot's last ACTION,
-    then every robot's sensing published; the boards tick on theirs (module docstring)."""
+    """The world on its own clock: `server.substeps` physics steps a period, each applying every
+    robot its ACTIONs weighted by how long each held in the step, then every robot's sensing
+    published; the boards tick on theirs (module docstring)."""
     period = 1.0 / peer.rate
+    step_s = period / server.substeps
     router = FreeRouter(server, set(team), period)
-    actions = np.zeros((peer.n, 2))
-    fresh: set[int] = set()  # boards whose ACTION came since the last step
+    land = _Landing(peer.n, time.monotonic())
+    fresh: set[int] = set()  # boards whose ACTION came since the last period began
     stats.update(actions={i: 0 for i in sorted(team)}, overruns=0)
     log = []
     peer._switch_tick(server.tick, router.alive)
     publish_sensing(peer, server, router.alive, slot_of)
-    t_next = time.monotonic() + period
+    t_next = time.monotonic() + step_s
     while not server.done:
-        _collect(peer, router, actions, fresh, stats, t_next)
-        misses = len(router.alive - fresh)  # robots that keep their last ACTION this step
-        stats["misses"] += misses
-        fresh = set()
+        first = server.world.t % server.substeps == 0
+        if first:  # a period begins: the log row's start
+            pos, heading = server.positions().tolist(), server.headings().tolist()
+            tick, onsets_before = server.tick, server.tick_onsets
+            onsets = 0
+        _collect(peer, router, land, fresh, stats, t_next)
         for i in set(range(peer.n)) - router.alive:
-            actions[i] = 0.0  # a robot without a live board stops
-        pos = server.positions().tolist()
-        heading = server.headings().tolist()
-        step = server.tick
-        onsets = server.step(actions)
-        peer._sw.after_step(step)
-        if not server.done:
-            peer._switch_tick(server.tick, router.alive)
+            land.stop(i)  # a robot without a live board stops
+        onsets += server.step(land.command(time.monotonic()))
+        if server.world.t % server.substeps == 0:  # the period's last step
+            misses = len(router.alive - fresh)  # robots that kept their last ACTION all period
+            stats["misses"] += misses
+            fresh = set()
+            peer._sw.after_step(tick)
+            if not server.done:
+                peer._switch_tick(server.tick, router.alive)
+            if server.substeps > 1:
+                onsets = server.tick_onsets - onsets_before
+            peer._log_tick(server, log, {"tick": tick, "pos": pos, "heading": heading,
+                                         "alive": len(router.alive), "misses": misses, "onsets": onsets,
+                                         "stale": 0, "delivered": router.delivered, "late": router.late,
+                                         "lost": router.lost})
         publish_sensing(peer, server, router.alive, slot_of)
-        peer._log_tick(server, log, {"tick": step, "pos": pos, "heading": heading, "alive": len(router.alive),
-                                     "misses": misses, "onsets": onsets, "stale": 0,
-                                     "delivered": router.delivered, "late": router.late, "lost": router.lost})
-        t_next += period
+        t_next += step_s
         if t_next < time.monotonic() - period:  # more than a period behind (a loaded machine):
             stats["overruns"] += 1  # the next step comes at once, not a burst of them
             t_next = time.monotonic()
@@ -71,6 +83,38 @@ def free_episode(peer: WorldPeer, server: EpisodeServer, team: set[int], slot_of
     stats["board_ticks"] = {i: c.get("ticks") for i, c in sorted(peer.board_counts.items())}
     stats["clocks"] = {i: c.get("clock") for i, c in sorted(peer.board_counts.items())}
     return server.result(stats["misses"], log), stats
+
+
+class _Landing:
+    """Each robot's ACTION from the instant it lands, on the wall clock: a physics step's command is
+    each robot's actions weighted by how long each held in the step (exact for the turn, which is
+    linear in w); with one step a period the step before the landing never sees it."""
+
+    def __init__(self, n: int, now: float):
+        self.actions = np.zeros((n, 2))  # the latest ACTION of each robot (zero before the first)
+        self.held = np.zeros((n, 2))  # sum of action x seconds held, this step
+        self.since = np.full(n, now)  # when the action now held began to count, this step
+        self.t0 = now  # when this step began
+
+    def landed(self, i: int, u: float, w: float, now: float) -> None:
+        self.held[i] += self.actions[i] * (now - self.since[i])
+        self.since[i] = now
+        self.actions[i] = (u, w)
+
+    def stop(self, i: int) -> None:
+        self.actions[i] = 0.0
+        self.held[i] = 0.0
+
+    def command(self, now: float) -> np.ndarray:
+        """This step's (N, 2) command, ending it at `now`."""
+        span = now - self.t0
+        if span <= 0:
+            return self.actions.copy()
+        out = (self.held + self.actions * (now - self.since)[:, None]) / span
+        self.held[:] = 0.0
+        self.since[:] = now
+        self.t0 = now
+        return out
 
 
 def publish_sensing(peer: WorldPeer, server: EpisodeServer, alive: set[int], slot_of: np.ndarray) -> None:
@@ -82,7 +126,7 @@ def publish_sensing(peer: WorldPeer, server: EpisodeServer, alive: set[int], slo
     peer._flush()
 
 
-def _collect(peer: WorldPeer, router: FreeRouter, actions: np.ndarray, fresh: set[int], stats: dict,
+def _collect(peer: WorldPeer, router: FreeRouter, land: _Landing, fresh: set[int], stats: dict,
              until: float) -> None:
     """Route broadcasts, deliver what the radio delayed, take ACTIONs, until `until`."""
     while True:
@@ -113,7 +157,7 @@ def _collect(peer: WorldPeer, router: FreeRouter, actions: np.ndarray, fresh: se
                     peer._board_frame(i, payload, stats)
                     continue
                 if i in router.alive:
-                    actions[i] = (u, w)  # whatever its tick: the latest
+                    land.landed(i, u, w, now)  # whatever its tick: the latest, from now
                     fresh.add(i)
                     stats["actions"][i] = stats["actions"].get(i, 0) + 1
             else:

@@ -73,7 +73,7 @@ def run_free_local(server: EpisodeServer, engines: list, *, rate: float = 10.0, 
     period = 1000.0 / rate  # ms
     step_ms = period / server.substeps
     timeout = free_layer_timeout_ms(rate) if layer_timeout_ms is None else layer_timeout_ms
-    slots, rounds = start_team(server, engines, handshake, safety)
+    slots, rounds = start_team(server, engines, handshake, safety, free=True)
     slot_of = np.asarray(slots)
     crystals = [BoardClock(clock_seed, i, server.episode, drift, sync) for i in range(n)]
     for i, c in enumerate(crystals):

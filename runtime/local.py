@@ -24,9 +24,11 @@ from .wire_packing import sense_frame
 _T_MSG, _T_ACTION = P.BY_NAME["NEIGHBOUR_MSG"].code, P.BY_NAME["ACTION"].code
 
 
-def start_team(server: EpisodeServer, engines: list, handshake: bool, safety: bool) -> tuple[list[int], int]:
+def start_team(server: EpisodeServer, engines: list, handshake: bool, safety: bool,
+               free: bool = False) -> tuple[list[int], int]:
     """The slot handshake (the flood on the start graph, in process; or the true ranks without it)
-    and every engine's EPISODE: (slots, flood rounds)."""
+    and every engine's EPISODE: (slots, flood rounds).  free: the boards run in the world's time
+    (EPISODE_FREE: each ACTION applies from when it goes out)."""
     n = server.n
     if handshake:
         slots, rounds = run_in_process([server.latent(i)[0] for i in range(n)],
@@ -37,7 +39,8 @@ def start_team(server: EpisodeServer, engines: list, handshake: bool, safety: bo
     for i, eng in enumerate(engines):
         eng.feed(P.encode("EPISODE", {"team_size": n, "slot": slots[i], "z": server.latent(i),
                                       "q": [float(x) for x in points[slots[i]]],
-                                      "flags": P.EPISODE_SAFETY if safety else 0}), 0)
+                                      "flags": (P.EPISODE_SAFETY if safety else 0)
+                                      | (P.EPISODE_FREE if free else 0)}), 0)
     return slots, rounds
 
 

@@ -30,7 +30,7 @@ import zenoh
 
 from swarmform.hil_sim.benchmark import EVAL_SEED_BASE, EvalSpec, ShapeResult, format_table
 from swarmform.hil_sim.scoring import summarize
-from swarmform.hil_sim.server import EpisodeServer, RadioConfig
+from swarmform.hil_sim.server import FREE_SUBSTEPS, EpisodeServer, RadioConfig
 from swarmform.hil_sim.templates import Template
 from swarmform.spec.errors import InputError
 from swarmform.spec.keys import Keys
@@ -99,6 +99,7 @@ class RunSpec:
     on_tick: object = None  # called as on_tick(server, row) after every tick (tests, tools)
     drift: float = DRIFT  # free: each board's crystal is off its nominal rate by up to this (board-side)
     clock_sync: float = CLOCK_SYNC  # free: the boards' phase lock gain (runtime/board_clock.py); 0: off
+    substeps: int = FREE_SUBSTEPS  # free: the world's physics steps a period (hil_sim/server.py)
     #: formation switches of every episode (runtime/switching.py); templates is then the starting shape
     switches: list = field(default_factory=list)
     safety: bool = True  # the boards' safety layer (firmware/core/safety.h); off: the policy's raw command
@@ -133,6 +134,8 @@ def check_limits(spec: RunSpec) -> None:
                            "phases (RadioConfig.phase, the batched world's) would count them twice")
     if not 0.0 <= spec.drift < 0.5:
         raise RunSpecError(f"clock drift {spec.drift}: must be in [0, 0.5)")
+    if not 1 <= spec.substeps <= 100:
+        raise RunSpecError(f"--substeps {spec.substeps}: the world takes 1 to 100 physics steps a period")
     if not 0.0 <= spec.clock_sync <= 1.0:
         raise RunSpecError(f"--clock-sync {spec.clock_sync}: the phase lock's gain must be in [0, 1]")
     if not 3 <= spec.n <= TEAM_MAX:
@@ -369,7 +372,7 @@ def run(spec: RunSpec, log_path: str | None = None) -> RunResult:
                 if episodes:  # a board lost earlier may be restarting: give it a moment to rejoin
                     world.wait_for_boards(spec.rejoin_s)
                 server = EpisodeServer(template, spec.seed, e, spec.horizon, noise=spec.noise,
-                                       radio=spec.radio)
+                                       radio=spec.radio, substeps=spec.substeps if spec.mode == "free" else 1)
                 res, stats = world.run_episode(server)
                 ticks += res.ticks
                 status.done()

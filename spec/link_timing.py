@@ -91,6 +91,13 @@ FREE_WINDOW = 0.25
 # tick by this fraction of the mean offset of the layer-0 messages it heard since its last one.
 # docs/free-running.md: 0.7 was the best of 0.15, 0.3, 0.4, 0.7 and 1.0 at N = 10 (1.0 overshoots).
 CLOCK_SYNC = 0.7
+# The emulated world's physics steps a period in free-running time (`swarmform run --clock free`,
+# runtime/free_local.py; hil_sim/server.py EpisodeServer): a board senses the world within a tenth
+# of a period of its own tick, and an ACTION applies from the step it lands in, as the board's
+# odometry counts it (firmware/core/board.h, EPISODE_FREE).  docs/free-running.md: 4 was as good as
+# 10 with the phase lock (match_d 0.011 and 0.012 d), 1 far worse; 10 costs about 3x one step a
+# period in emulation time.
+FREE_SUBSTEPS = 10
 
 
 def free_layer_timeout_ms(rate: float) -> int:

@@ -31,6 +31,8 @@ ESPNOW_MAX = 250  # one ESP-NOW frame
 MSG_MAX_ELEMS = 44  # message vector length limit: keeps a whole layer-0 frame under ESPNOW_MAX
 MODEL_HASH_BYTES = 8  # the first 16 hex digits of the model hash
 EPISODE_SAFETY = 0x01  # EPISODE flags bit: the board's safety layer is on
+EPISODE_FREE = 0x02  # EPISODE flags bit: the board runs in the world's time (free-running)
+EPISODE_FLAGS = EPISODE_SAFETY | EPISODE_FREE
 SHAPE_CHUNK = 24  # points of a shape per SHAPE frame: a frame stays under ESPNOW_MAX
 SHAPE_LAYER = 2  # the radio layer a SHAPE broadcast draws its losses from (hil_sim/radio.py)
 CONSOLE = 0xFF  # SHAPE sender: a host or a serial console, not a robot
@@ -96,7 +98,9 @@ FRAMES: tuple[Frame, ...] = (
         Field("z", "f", LATENT_DIM, "own latent code z_i"),
         Field("q", "f", 2, "the starting slot's point of the shape, metres (the shape's own frame)"),
         Field("flags", "B", doc=f"bit 0 ({EPISODE_SAFETY}): the safety layer filters every ACTION "
-              "(firmware/core/safety.h); other bits 0", default=0),
+              f"(firmware/core/safety.h); bit 1 ({EPISODE_FREE}): free-running, an ACTION applies from "
+              "the moment it goes out (the odometry counts each for the time it held: "
+              "firmware/core/board.h); other bits 0", default=0),
     ), "host -> board at episode start"),
     Frame("SENSE", 0x03, (
         Field("tick", "I", doc="control tick"),
@@ -290,9 +294,9 @@ def _ranges(fr: Frame, v: dict):
             raise ProtocolError("RANGE", fr.name, "team_size", f"{v['team_size']} not in 1..{TEAM_MAX}")
         if v["slot"] >= v["team_size"]:
             raise ProtocolError("RANGE", fr.name, "slot", f"{v['slot']} >= team_size {v['team_size']}")
-        if v.get("flags", 0) & ~EPISODE_SAFETY:
+        if v.get("flags", 0) & ~EPISODE_FLAGS:
             raise ProtocolError("RANGE", fr.name, "flags",
-                                f"0x{v['flags']:02x}: only bit 0 (safety) is defined")
+                                f"0x{v['flags']:02x}: only bits 0 (safety) and 1 (free) are defined")
     if fr.name == "NEIGHBOUR_MSG" and v["layer"] > 1:
         raise ProtocolError("RANGE", fr.name, "layer", f"{v['layer']} is not 0 or 1")
     if fr.name == "SHAPE":

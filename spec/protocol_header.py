@@ -31,6 +31,9 @@ LIMITS: tuple[tuple[str, int, str], ...] = (
     ("PROTO_CONSOLE", P.CONSOLE, "SHAPE sender id of a host or serial console (no robot has it)"),
     ("PROTO_EPISODE_SAFETY", P.EPISODE_SAFETY,
      "EPISODE flags bit: the board's safety layer filters its ACTIONs"),
+    ("PROTO_EPISODE_FREE", P.EPISODE_FREE,
+     "EPISODE flags bit: free-running, an ACTION applies from the moment it goes out"),
+    ("PROTO_EPISODE_FLAGS", P.EPISODE_FLAGS, "every EPISODE flags bit defined"),
 )
 
 

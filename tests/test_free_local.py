@@ -109,3 +109,44 @@ def test_free_team_rows_score_every_shape_as_the_benchmark(int8):
     for _, m in rows:
         assert set(METRICS) <= set(m) and m["match_d_max"] == m["match_d"]  # one episode
         assert 0.0 <= m["succ@0.25d"] <= 1.0 and m["coll_per_n"] >= 0.0
+
+
+def _lone_board_axes(export, flags: int, timeout: int = 30, period: int = 104, ticks: int = 8):
+    """Board 0 of a team of 2 senses robot 1 beside it every `period` ms, and robot 1 never speaks:
+    each layer 0 waits out its deadline, so the ACTION goes out `timeout` ms into the period.  The
+    placement's axis angle (from its layer-0 messages) and the ACTION's w, per tick."""
+    from swarmform.spec import protocol as P
+
+    eng = open_engine("native", export, 0, timeout)
+    eng.feed(P.encode("EPISODE", {"team_size": 2, "slot": 0, "z": [0.1, -0.2, 0.3, 0.4], "q": [0.0, 0.0],
+                                  "flags": flags}), 0)
+    axes, turns = [], []
+    for m in range(ticks):
+        sense = P.encode("SENSE", {"tick": m, "vel_body": [0.0, 0.0],
+                                   "nbr": [{"id": 1, "rel_pos": [0.1, 0.05], "rel_heading": 0.4}]})
+        out = eng.feed(sense, period * m) + eng.poll(period * m + timeout)
+        for w in out:
+            name, v = P.decode(w)
+            if name == "NEIGHBOUR_MSG" and v["layer"] == 0:
+                o = P.decode_message(0, bytes(v["payload"]))["placement"][2:]
+                axes.append(np.arctan2(o[1], o[0]))
+            elif name == "ACTION":
+                turns.append(v["w"])
+    assert len(axes) == len(turns) == ticks
+    return np.asarray(axes), np.asarray(turns)
+
+
+def test_a_free_boards_odometry_counts_each_turn_for_the_time_it_held(int8):
+    """In lockstep the last ACTION's turn counts for one world step; with EPISODE_FREE the one
+    before it counts until the last went out (30 ms into a 104 ms period), the last after, over the
+    104 ms the board's clock measured (1.04 world steps)."""
+    from swarmform.spec import protocol as P
+    from swarmform.spec.world import DEFAULT
+
+    wrap = lambda a: (a + np.pi) % (2 * np.pi) - np.pi  # noqa: E731
+    for flags, before, span in ((0, 0.0, 1.0), (P.EPISODE_FREE, 30 / 104, 1.04)):
+        axes, w = _lone_board_axes(int8, flags)
+        assert np.abs(w[:-1]).max() > 0.05  # it turns: the two blends differ
+        prev = np.concatenate([[0.0], w[:-2]])  # the ACTION before the last, 0 before the first
+        want = -(before * prev + (1 - before) * w[:-1]) * DEFAULT.dtheta_max * span
+        assert np.allclose(wrap(np.diff(axes)), want, rtol=0, atol=2e-5), flags

@@ -383,7 +383,7 @@ CASES = {
     "count past its maximum": (_set(EPISODE_BODY, 2, P.TEAM_MAX + 1), "RANGE", "EPISODE", "team_size"),
     "no team": (_set(EPISODE_BODY, 2, 0x00), "RANGE", "EPISODE", "team_size"),
     "slot outside the team": (_set(EPISODE_BODY, 3, 0x03), "RANGE", "EPISODE", "slot"),
-    "an undefined episode flag": (_set(EPISODE_BODY, 28, 0x02), "RANGE", "EPISODE", "flags"),
+    "an undefined episode flag": (_set(EPISODE_BODY, 28, 0x04), "RANGE", "EPISODE", "flags"),
     # SHAPE body: version, type, tick u32, sender, epoch, at u32, team_size (byte 12), first, n_pts
     "a shape chunk off the chunk grid": (_set(SHAPE_BODY, 13, 3), "RANGE", "SHAPE", "first"),
     "a shape chunk past the team": (_set(SHAPE_BODY, 13, 2 * P.SHAPE_CHUNK), "RANGE", "SHAPE", "first"),

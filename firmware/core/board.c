@@ -275,13 +275,15 @@ static void gather1(board_t *b, uint8_t mask1[K])
     policy_edge_ages_in(b->scratch, b->edge);
 }
 
-static size_t finish_m1(board_t *b, uint8_t *out, size_t cap)
+static size_t finish_m1(board_t *b, uint32_t now_ms, uint8_t *out, size_t cap)
 {
     uint8_t mask1[K];
     policy_act_t act[POLICY_ACT_DIM];
     proto_frame_t f;
     gather1(b, mask1);
     policy_stage_c(b->m1_own, b->m_nbr, b->edge, mask1, b->h, act, &b->work);
+    memcpy(b->before_action, b->prev_action, sizeof b->before_action);
+    b->action_ms = now_ms;
     policy_action_out(act, b->prev_action);
     if (b->episode.flags & PROTO_EPISODE_SAFETY) { /* the motors get the filtered command, and so does
                                                   * next tick's odometry and prev_action feature */
@@ -307,7 +309,7 @@ static size_t finish_m0(board_t *b, uint32_t now_ms, uint8_t *out, size_t cap)
     b->phase = BOARD_WAIT_M1;
     b->deadline_ms = now_ms + b->layer_timeout_ms;
     if (layer_in(b, 1)) { /* every m1 is in already (those neighbours were faster) */
-        n += finish_m1(b, out + n, cap - n);
+        n += finish_m1(b, now_ms, out + n, cap - n);
     }
     return n;
 }
@@ -323,6 +325,8 @@ static size_t on_episode(board_t *b, const proto_episode_t *e, uint8_t *out, siz
     shape_init(&b->shape, e->team_size);
     memset(b->h, 0, sizeof b->h);
     memset(b->prev_action, 0, sizeof b->prev_action);
+    memset(b->before_action, 0, sizeof b->before_action);
+    b->sense_ms = b->action_ms = 0;
     memset(b->cache, 0, sizeof b->cache); /* another episode: other slots, other clocks */
     b->tick = b->heard_max = 0;
     b->filtered = 0;
@@ -330,6 +334,27 @@ static size_t on_episode(board_t *b, const proto_episode_t *e, uint8_t *out, siz
     b->conflict = 0;
     b->phase = BOARD_WAIT_SENSE;
     return 0;
+}
+
+/* The command the motors held since the last SENSE and for how many world steps (board.h): in
+ * lockstep the last ACTION, one step; on a free-running board the one before it until the last went
+ * out, then the last, over the period its own clock measured.  A period counts at most
+ * BOARD_SPAN_MAX steps: past that the board stalled, and its odometry was lost anyway. */
+#define BOARD_SPAN_MAX 4.0f
+static float held_since(const board_t *b, uint32_t now_ms, float held[2])
+{
+    const uint32_t period = now_ms - b->sense_ms, late = b->action_ms - b->sense_ms;
+    float before = 0.0f, span = 1.0f;
+    int i;
+    if ((b->episode.flags & PROTO_EPISODE_FREE) && b->ticked && period > 0u) {
+        before = late >= period ? 1.0f : (float)late / (float)period;
+        span = (float)period / (1000.0f * POLICY_WORLD_DT);
+        span = span < BOARD_SPAN_MAX ? span : BOARD_SPAN_MAX;
+    }
+    for (i = 0; i < 2; ++i) {
+        held[i] = before * b->before_action[i] + (1.0f - before) * b->prev_action[i];
+    }
+    return span;
 }
 
 /* The Lamport label of a SENSE: never behind the previous label + 1 nor behind any tick heard. */
@@ -374,12 +399,14 @@ static size_t relay_shape(board_t *b, uint8_t *out, size_t cap)
 
 static size_t on_sense(board_t *b, const proto_sense_t *s, uint32_t now_ms, uint8_t *out, size_t cap)
 {
-    float node[POLICY_NODE_DIM], target[2];
+    float node[POLICY_NODE_DIM], target[2], held[2], span;
     placement_copy_t copies[BOARD_CACHE];
     int i;
     if (b->phase != BOARD_WAIT_SENSE) {
         return error(b, PROTO_E_ORDER, PROTO_T_SENSE, PROTO_SENSE_TICK_F, out, cap);
     }
+    span = held_since(b, now_ms, held);
+    b->sense_ms = now_ms;
     b->tick = label(b, s->tick);
     b->ticked = 1;
     memcpy(b->vel_body, s->vel_body, sizeof b->vel_body);
@@ -394,7 +421,7 @@ static size_t on_sense(board_t *b, const proto_sense_t *s, uint32_t now_ms, uint
         placement_switch(&b->placement, b->shape.incoming, (const float(*)[2])b->shape.pt);
         shape_switched(&b->shape, b->tick);
     }
-    placement_tick(&b->placement, b->tick, b->vel_body, b->prev_action, b->nbr, s->n_nbr, b->keep, b->k, copies,
+    placement_tick(&b->placement, b->tick, b->vel_body, held, span, b->nbr, s->n_nbr, b->keep, b->k, copies,
                placement_copies(b, b->tick, copies), target);
     obs_node(b->vel_body, b->prev_action, b->episode.z, target, b->nbr, b->keep, b->k, node);
     policy_node_in(node, b->node);
@@ -452,7 +479,7 @@ static size_t on_message(board_t *b, const proto_nbr_msg_t *m, uint32_t now_ms, 
         return finish_m0(b, now_ms, out, cap);
     }
     if (b->phase == BOARD_WAIT_M1 && layer_in(b, 1)) {
-        return finish_m1(b, out, cap);
+        return finish_m1(b, now_ms, out, cap);
     }
     return 0;
 }
@@ -493,5 +520,5 @@ size_t board_poll(board_t *b, uint32_t now_ms, uint8_t *out, size_t cap)
     if ((b->phase != BOARD_WAIT_M0 && b->phase != BOARD_WAIT_M1) || (int32_t)(now_ms - b->deadline_ms) < 0) {
         return 0;
     }
-    return b->phase == BOARD_WAIT_M0 ? finish_m0(b, now_ms, out, cap) : finish_m1(b, out, cap);
+    return b->phase == BOARD_WAIT_M0 ? finish_m0(b, now_ms, out, cap) : finish_m1(b, now_ms, out, cap);
 }

@@ -15,6 +15,16 @@
  * the action against this tick's SENSE before it goes out; the filtered one is the ACTION, and the
  * prev_action the next tick's features and odometry read.
  *
+ * The odometry: in lockstep (the world waits for every ACTION) the last ACTION held the whole
+ * period, one world step.  With the EPISODE's PROTO_EPISODE_FREE flag the board runs in the world's
+ * time: its ACTION applies from the moment it goes out, so over the period from the last SENSE (at
+ * sense_ms) to this one the motors held the ACTION before it until action_ms, and the last one
+ * after.  The odometry counts w as those two blended by the time each held, over the period's
+ * length, all read on the board's own clock (now_ms).  A layer that waited out its deadline delays
+ * the ACTION by up to two layer timeouts, and counting the new turn for the whole period turned
+ * the placement by what the robot never turned; a phase-locked team's period runs a few percent
+ * long (each board hears its neighbours a radio latency late and waits for them).
+ *
  * Before stage a, the placement (placement.h) takes this SENSE and the cached layer-0 copies: it moves the
  * board's estimate of where the shape sits, runs the slot-swap handshake and gives the target the
  * node features take; the layer-0 message carries the slot held, its point, the estimate and the
@@ -120,6 +130,9 @@ typedef struct {
     shape_t shape; /* the next shape, on its way (shape.h) */
     float vel_body[2];
     float prev_action[2];
+    float before_action[2]; /* the ACTION before prev_action (the free odometry's blend) */
+    uint32_t sense_ms;      /* when this tick's SENSE came in, board time */
+    uint32_t action_ms;     /* when the last ACTION went out, board time */
     obs_nbr_t nbr[PROTO_SENSE_MAX_COUNT];
     int n_nbr; /* neighbours the last SENSE listed (the safety layer reads them all) */
     uint8_t keep[POLICY_K_MAX];

@@ -55,12 +55,12 @@ static int find_id(const uint8_t *ids, int n, uint8_t id)
     return -1;
 }
 
-/* Into this tick's body frame: turned by the commanded w, moved by the measured v; the past ticks'
- * motion since grows by this step. */
-static void odometry(placement_t *f, const float vel_body[2], const float prev_action[2])
+/* Into this tick's body frame: turned by the commanded w held, moved by the measured v, over span
+ * world steps; the past ticks' motion since grows by this step. */
+static void odometry(placement_t *f, const float vel_body[2], const float held[2], float span)
 {
-    const float turn = clampf(prev_action[1], -1.0f, 1.0f) * POLICY_WORLD_DTHETA_MAX;
-    const float step[2] = {vel_body[0] * POLICY_WORLD_DT, vel_body[1] * POLICY_WORLD_DT};
+    const float turn = clampf(held[1], -1.0f, 1.0f) * POLICY_WORLD_DTHETA_MAX * span;
+    const float step[2] = {vel_body[0] * POLICY_WORLD_DT * span, vel_body[1] * POLICY_WORLD_DT * span};
     float back[2], v[2];
     int h;
     unit_of(-turn, back);
@@ -215,7 +215,7 @@ static void propose(placement_t *f, const obs_nbr_t *nbr, const uint8_t *keep, c
     }
 }
 
-void placement_tick(placement_t *f, uint32_t t, const float vel_body[2], const float prev_action[2],
+void placement_tick(placement_t *f, uint32_t t, const float vel_body[2], const float held[2], float span,
                 const obs_nbr_t *nbr, int n, const uint8_t *keep, int k, const placement_copy_t *copies,
                 int n_copies, float target[2])
 {
@@ -227,7 +227,7 @@ void placement_tick(placement_t *f, uint32_t t, const float vel_body[2], const f
         n_copies = PLACEMENT_COPIES_MAX;
     }
     if (f->started) {
-        odometry(f, vel_body, prev_action);
+        odometry(f, vel_body, held, span);
     }
     f->started = 1;
     now = &f->past[0];

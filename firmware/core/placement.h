@@ -85,8 +85,11 @@ typedef struct {
 void placement_init(placement_t *f, uint8_t id, const float q[2]);
 
 /* One tick at label t, before stage a: nbr[0..n) as sensed (keep[0..k) the kept ones), copies of
- * the neighbours heard; writes own target (metres, body frame). */
-void placement_tick(placement_t *f, uint32_t t, const float vel_body[2], const float prev_action[2],
+ * the neighbours heard; writes own target (metres, body frame).  held[1] is the turn command the
+ * motors held over the period since the last tick (in lockstep the last ACTION; on a free-running
+ * board the last two blended by how long each held: board.h), the turn the odometry counts, and
+ * span that period's length in world steps (1 in lockstep; a free-running board's own clock). */
+void placement_tick(placement_t *f, uint32_t t, const float vel_body[2], const float held[2], float span,
                 const obs_nbr_t *nbr, int n, const uint8_t *keep, int k, const placement_copy_t *copies,
                 int n_copies, float target[2]);
 

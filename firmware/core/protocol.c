@@ -109,7 +109,7 @@ static int check_ranges(const proto_frame_t *f, proto_status_t *st)
         if (f->u.episode.slot >= f->u.episode.team_size) {
             return fail(st, PROTO_E_RANGE, f->type, PROTO_EPISODE_SLOT_F);
         }
-        if (f->u.episode.flags & ~PROTO_EPISODE_SAFETY) {
+        if (f->u.episode.flags & ~PROTO_EPISODE_FLAGS) {
             return fail(st, PROTO_E_RANGE, f->type, PROTO_EPISODE_FLAGS_F);
         }
         break;

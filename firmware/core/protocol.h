@@ -25,7 +25,7 @@ typedef struct {
     uint8_t slot;
     float z[PROTO_LATENT_DIM];
     float q[2]; /* the starting slot's point of the shape, metres */
-    uint8_t flags; /* PROTO_EPISODE_SAFETY: the safety layer on */
+    uint8_t flags; /* PROTO_EPISODE_SAFETY: the safety layer on; PROTO_EPISODE_FREE: free-running */
 } proto_episode_t;
 
 typedef struct {

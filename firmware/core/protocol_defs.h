@@ -21,6 +21,8 @@
 #define PROTO_SHAPE_CHUNK 24  /* points per SHAPE frame (the last of a shape may hold fewer) */
 #define PROTO_CONSOLE 255  /* SHAPE sender id of a host or serial console (no robot has it) */
 #define PROTO_EPISODE_SAFETY 1  /* EPISODE flags bit: the board's safety layer filters its ACTIONs */
+#define PROTO_EPISODE_FREE 2  /* EPISODE flags bit: free-running, an ACTION applies from the moment it goes out */
+#define PROTO_EPISODE_FLAGS 3  /* every EPISODE flags bit defined */
 #define PROTO_NO_FIELD 0xFFFFu
 
 /* error codes (also the ERROR frame's code) */
@@ -73,7 +75,7 @@
 #define PROTO_EPISODE_Z_F 2
 #define PROTO_EPISODE_Q_OFF 18  /* fx2: the starting slot's point of the shape, metres (the shape's own frame) */
 #define PROTO_EPISODE_Q_F 3
-#define PROTO_EPISODE_FLAGS_OFF 26  /* Bx1: bit 0 (1): the safety layer filters every ACTION (firmware/core/safety.h); other bits 0 */
+#define PROTO_EPISODE_FLAGS_OFF 26  /* Bx1: bit 0 (1): the safety layer filters every ACTION (firmware/core/safety.h); bit 1 (2): free-running, an ACTION applies from the moment it goes out (the odometry counts each for the time it held: firmware/core/board.h); other bits 0 */
 #define PROTO_EPISODE_FLAGS_F 4
 #define PROTO_EPISODE_FIELD_NAMES "team_size", "slot", "z", "q", "flags"
 
