@@ -1,17 +1,15 @@
 """A board's crystal: the tick clock a free-running board runs on, drawn board-side.
 
 A rate off nominal by a drift uniform in [-max_drift, +max_drift] (+-2 %), drawn from (clock seed,
-board index), and a phase uniform in [0, 1) of a period, drawn per episode.  The Zenoh board
+board index), and a phase uniform in [0, 1) of a period, drawn per episode (hil_sim/free_clocks.py:
+the draw and the lock's reading, shared with the batched world's clocks).  The Zenoh board
 (runtime/board.py) reads it against the wall clock; the virtual-time team (runtime/free_local.py)
 against emulated time, so both runs draw the same crystals from the same seed.
 """
 
 from __future__ import annotations
 
-import numpy as np
-
-DRIFT = 0.02  # a board crystal's largest rate error in a free-running run: +-2 %
-_CLOCK_KEY = 0xC10C  # SeedSequence key of the boards' crystals
+from swarmform.hil_sim.free_clocks import DRIFT, crystal, wrap_offset
 
 
 class BoardClock:
@@ -29,8 +27,7 @@ class BoardClock:
     def __init__(self, seed: int, index: int, episode: int, max_drift: float = DRIFT, sync: float = 0.0):
         if not 0.0 <= sync <= 1.0:
             raise ValueError(f"clock sync gain {sync}: must be in [0, 1]")
-        self.drift = float(np.random.default_rng([seed, index, _CLOCK_KEY]).uniform(-max_drift, max_drift))
-        self.phase = float(np.random.default_rng([seed, index, episode, _CLOCK_KEY]).random())
+        self.drift, self.phase = crystal(seed, index, episode, max_drift)
         self.sync = sync
         self.start: float | None = None
         self.period = 0.1
@@ -51,8 +48,7 @@ class BoardClock:
     def heard(self, now: float) -> None:
         """A neighbour's layer-0 message came in at `now` (the phase lock's input)."""
         if self.sync and self.last is not None:
-            e = (now - self.last) % self.period
-            self._offsets.append(e - self.period if e > self.period / 2 else e)
+            self._offsets.append(float(wrap_offset(now - self.last, self.period)))
 
     def take(self, now: float) -> int | None:
         """The tick to run now, if one is due: the latest due one (earlier ones missed by a late

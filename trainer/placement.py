@@ -204,10 +204,17 @@ class SwarmPlacement:
 
     # ---- the parts --------------------------------------------------------------------------------
     def _odometry(self, world) -> None:
-        """Into this tick's body frame: turned by the commanded w, moved by the measured v."""
-        turn = world.last_action[..., 1] * world.cfg.dtheta_max
+        """Into this tick's body frame: turned by the commanded w, moved by the measured v.  In
+        free-running time (trainer/free_time.py) the world says what the motors held since the last
+        tick and for how many world steps (firmware/core/board.h, EPISODE_FREE): `held_action`,
+        `held_span` (E, N); in lockstep, the last action for one step."""
+        held = getattr(world, "held_action", world.last_action)
+        span = getattr(world, "held_span", 1.0)
+        turn = held[..., 1] * world.cfg.dtheta_max * span
         back = torch.stack([torch.cos(turn), -torch.sin(turn)], -1)  # R(-turn)
         step = body_velocity(world.heading, world.vel) * world.cfg.dt
+        if not isinstance(span, float):
+            step = step * span[..., None]
         self.c = rotate(back, self.c) - step
         self.o = rotate(back, self.o)
         # the motion since each earlier tick: this step after the motion up to the last tick
