@@ -72,6 +72,9 @@ class EvalSpec:
     cfg: WorldConfig = DEFAULT
     seed_base: int = EVAL_SEED_BASE  # trainers validate on other seeds than the benchmark's
     radio: RadioConfig | None = None  # None: every neighbour message arrives in its own tick
+    #: "free": boards on their own clocks, the policy's run_free runs each seed's episodes
+    #: (trainer/free_time.py); "world": every robot acts once per world step
+    clock: str = "world"
 
     def __post_init__(self):
         self.seeds = seeds_for(self.n) if self.seeds is None else self.seeds
@@ -87,6 +90,12 @@ def run_shape(policy: Policy, template: Template, proto: EvalSpec, progress: boo
                        disable=not progress)
     with torch.no_grad():
         for s in range(proto.seeds):
+            if proto.clock == "free":  # the policy runs its boards' own clocks (Policy.run_free)
+                final, coll = policy.run_free(template, proto.seed_base + s, proto)
+                finals.append(final)
+                collisions.append(coll)
+                bar.update(proto.horizon)
+                continue
             world.reset(template, seed=proto.seed_base + s, episodes=proto.episodes)
             policy.reset(world)
             for _ in range(proto.horizon):
@@ -129,6 +138,7 @@ def format_table(n: int, results: list[ShapeResult], proto: EvalSpec,
     """One row per shape (plus any `extra` rows, e.g. the teacher beside a model), the thesis row
     beside each, then the mean over the achiral templates (a chiral one is marked with *)."""
     radio = "" if proto.radio is None else f"; radio: {proto.radio.label()}"
+    radio += "; boards on free-running clocks" if proto.clock == "free" else ""
     extra = extra or {}
     w = max(18, 2 + max(len(x) for x in (label, "thesis", *extra)))  # the policy column
     lines = [f"N = {n}: {proto.seeds} seeds x {proto.episodes} episodes, horizon {proto.horizon}{radio}",

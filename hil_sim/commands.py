@@ -7,6 +7,7 @@ import sys
 
 import numpy as np
 
+from swarmform.spec.errors import InputError
 from swarmform.spec.world import SensorNoise
 
 from .benchmark import EvalSpec, ShapeResult, format_table, write_dump, write_json
@@ -27,8 +28,12 @@ def radio_from_args(args) -> RadioConfig | None:
 
 def spec_from_args(args) -> EvalSpec:
     noise = SensorNoise(*args.noise) if getattr(args, "noise", None) else None
+    clock = getattr(args, "clock", "world")
+    if clock == "free" and (noise is not None or getattr(args, "free_clocks", False)):
+        raise InputError("--clock free runs every board on its own crystal: it takes neither --noise nor "
+                         "--free-clocks (the radio's modelled phases)")
     return EvalSpec(args.n, seeds=args.seeds, episodes=args.episodes, horizon=args.horizon, noise=noise,
-                    radio=radio_from_args(args))
+                    radio=radio_from_args(args), clock=clock)
 
 
 def report(args, results: list[ShapeResult], spec: EvalSpec, label: str, extra=None) -> None:

@@ -37,18 +37,29 @@ class BoardClock:
         self.skipped = 0  # ticks a late wake-up missed (their numbers are not reused)
         self.unsensed = 0  # ticks before the world's first sensing came: nothing to sense yet
         self.last: float | None = None  # when the last tick ran
+        self.first_at: float | None = None  # the first tick, when a neighbour's message set it
         self._offsets: list[float] = []
 
     def begin(self, now: float, rate: float) -> None:
         self.start, self.period = now, 1.0 / (rate * (1.0 + self.drift))
 
     def due_at(self, k: int) -> float:
+        if k == 0 and self.first_at is not None:  # the first tick, taken from a neighbour's
+            return self.first_at
         return self.start + (self.phase + k) * self.period + self.shift
 
     def heard(self, now: float) -> None:
-        """A neighbour's layer-0 message came in at `now` (the phase lock's input)."""
-        if self.sync and self.last is not None:
-            self._offsets.append(float(wrap_offset(now - self.last, self.period)))
+        """A neighbour's layer-0 message came in at `now` (the phase lock's input).  Before its first
+        tick, a board with the lock starts in phase with it: its first tick is then (hil_sim/
+        free_clocks.py), so a team comes up in phase from the first board to tick outwards."""
+        if not self.sync:
+            return
+        if self.last is None:
+            if self.start is not None and self.next == 0 and now < self.due_at(0):
+                self.shift += now - self.due_at(0)
+                self.first_at = now
+            return
+        self._offsets.append(float(wrap_offset(now - self.last, self.period)))
 
     def take(self, now: float) -> int | None:
         """The tick to run now, if one is due: the latest due one (earlier ones missed by a late

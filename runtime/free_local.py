@@ -123,7 +123,11 @@ def run_free_local(server: EpisodeServer, engines: list, *, rate: float = 10.0, 
     def heard0(j: int, t: float, w: bytes) -> None:  # board j's phase lock hears a layer-0 message
         kind, _, layer = P.frame_head(w)
         if kind == _T_MSG and layer == 0:
-            crystals[j].heard(t)
+            c = crystals[j]
+            before = c.due_at(c.next)
+            c.heard(t)
+            if c.due_at(c.next) != before:  # its first tick moved to now (BoardClock.heard)
+                push(c.due_at(c.next), _TICK, j)
 
     def ms(t: float) -> int:
         return int(math.floor(t)) & 0xFFFFFFFF
@@ -174,6 +178,8 @@ def run_free_local(server: EpisodeServer, engines: list, *, rate: float = 10.0, 
         else:  # a tick of board i's crystal
             c = crystals[i]
             k = c.take(t)
+            if k is None:  # a tick the board's first-tick alignment moved earlier: it ran then
+                continue
             c.run += 1
             push(c.due_at(c.next), _TICK, i)
             if waiting[i]:  # the last tick still waits: end it past its deadlines, drop its output

@@ -11,9 +11,9 @@ checked on its own:
     in at the batched tick;
   - every ACTION is the float64 batched actor's to within the board's float32 rounding as its GRU
     carries it (batched_reference.action_bound).
-The team starts in phase (phases within 0.06 of a period, drifts up to 2 %): the batched form
-computes a round once its last board has sensed (trainer/free_time.py), which a team whose rounds
-overlap (random phases, before the lock pulls them together) breaks for its first ticks.
+The crystals are the boards' own draws (random phases, drifts up to 2 %) with the phase lock, whose
+first tick takes a neighbour's (the team comes up in phase): the batched form computes a round once
+its last board has sensed (trainer/free_time.py), which a team whose rounds overlap would break.
 """
 
 from __future__ import annotations
@@ -59,15 +59,13 @@ class _Recorded:
         return getattr(self.engine, name)
 
 
+@pytest.mark.parametrize("shape,episode", [("hexagonal", 1), ("circular", 3)])
 @pytest.mark.parametrize("loss", [0.0, 0.2], ids=["clean", "loss 0.2"])
-def test_the_batched_free_world_is_the_emulated_time_team(n10_export, loss):
+def test_the_batched_free_world_is_the_emulated_time_team(n10_export, shape, episode, loss):
     from batched_reference import action_bound
 
     model = n10_export("f32") / "model.pt"
-    tp, radio, episode = builtin("hexagonal", N), RadioConfig(loss=loss), 1
-    rng = np.random.default_rng(7)
-    clocks = [(float(d), float(p)) for d, p in zip(rng.uniform(-0.02, 0.02, N), rng.uniform(0.02, 0.08, N),
-                                                     strict=True)]
+    tp, radio = builtin(shape, N), RadioConfig(loss=loss)
     server = EpisodeServer(tp, 0, episode, TICKS, radio=radio, substeps=10)
     commands, step = [], server.step
 
@@ -77,7 +75,7 @@ def test_the_batched_free_world_is_the_emulated_time_team(n10_export, loss):
 
     server.step = recorded
     boards = [_Recorded(open_engine("torch", model, i, 25)) for i in range(N)]
-    res, st = run_free_local(server, boards, clocks=clocks, safety=False)
+    res, st = run_free_local(server, boards, safety=False)  # the crystals' own draws, phase lock on
     assert st["slots_ok"] and st["abandoned"] == 0 and (loss == 0) == (st["lost"] == 0)
 
     actor, _ = load_model(model)
@@ -89,7 +87,7 @@ def test_the_batched_free_world_is_the_emulated_time_team(n10_export, loss):
         return np.asarray(sent)[None]
 
     final, _, stats = run_free(actor.double(), tp, 0, 1, TICKS, radio=radio,
-                               free=FreeTime(clocks=tuple(clocks)), safety=False, first_episode=episode,
+                               free=FreeTime(), safety=False, first_episode=episode,
                                dtype=torch.float64,
                                forced=lambda s: torch.as_tensor(commands[s][None]), on_round=on_round)
     assert np.array_equal(final[0], res.final)  # the same commands, the same world: bit for bit
@@ -105,5 +103,6 @@ def test_the_batched_free_world_is_the_emulated_time_team(n10_export, loss):
             d = max(abs(u - act[i, 0]), abs(w - act[i, 1]))
             assert d <= action_bound(m), (m, i, d)
             worst = max(worst, d / action_bound(m))
-    # measured on an AMD EPYC (AVX2): 0.07 of the bound clean, 0.40 at loss 0.2
+    # measured on an AMD EPYC (AVX2), in action bounds: hexagonal 0.15 clean, 0.40 at loss 0.2;
+    # circular 0.11 and 0.09
     assert len(rounds) >= TICKS - 1 and worst > 0.0

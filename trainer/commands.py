@@ -92,8 +92,10 @@ def cmd_eval(args) -> int:
 
         policy, teacher, label = SafePolicy(policy), SafePolicy(teacher), "model+safety"
     model = run_protocol(policy, templates, spec, label=label)
-    ref = run_protocol(teacher, templates, spec, label=teacher.name)
-    extra = {teacher.name: [r.metrics for r in ref]}
+    extra = {}
+    if spec.clock != "free":  # the teacher has no boards: it reads the world every step
+        ref = run_protocol(teacher, templates, spec, label=teacher.name)
+        extra = {teacher.name: [r.metrics for r in ref]}
     report(args, model, spec, label, extra=extra)
     if args.card:
         write_card(args.card, args.model, meta, format_table(n, model, spec, label, extra))

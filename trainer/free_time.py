@@ -223,6 +223,11 @@ class _FreeTeam:
     def run(self, horizon: int) -> tuple[np.ndarray, np.ndarray, dict]:
         w, end, m = self.world, horizon * self.s_per, 0
         while w.t < end:
+            if m == 0:  # the boards' first ticks: in phase with the first message each hears
+                lost0 = np.stack([draws(self.radio, self.n, self.seed, self.first_episode + k, 0)[0][0]
+                                  for k in range(self.e)])  # [e, sender, receiver]
+                reach = in_range(w.positions(), self.cfg.r_comm) & ~lost0
+                self.first_order = self.clocks.start_in_phase(reach.transpose(0, 2, 1))
             tau = self.clocks.due(m)
             at = np.floor(tau / self.step_ms).astype(np.int64)  # the physics step each board senses
             taken = np.zeros((self.e, self.n), dtype=bool)  # ACTIONs of this round already landed
@@ -334,15 +339,16 @@ class _FreeTeam:
         self.h = h
         self.newest[0] = np.where(tm.hear0, m, self.newest[0])
         self.newest[1] = np.where(tm.hear1, m, self.newest[1])
-        # the phase lock: round m's layer-0 arrivals before each board's tick (an earlier index first
-        # at the same instant, as the emulated-time team's event order), then the rest after it
+        # the phase lock: round m's layer-0 arrivals before each board's tick (at one instant, as the
+        # emulated-time team's event queue orders ticks: the first ones as they ran, then by index),
+        # then the rest after it
         ti, tj = tau[:, :, None], tau[:, None, :]
-        idx = np.arange(self.n)
-        first = (tj < ti) | ((tj == ti) & (idx[None, None, :] < idx[None, :, None]))
+        order = self.first_order if m == 0 else np.broadcast_to(np.arange(self.n), tau.shape).copy()
+        first = (tj < ti) | ((tj == ti) & (order[:, None, :] < order[:, :, None]))
         arrival = np.broadcast_to(tj, tm.hear0.shape)
-        self.clocks.heard(arrival, tm.hear0 & first)
+        self.clocks.heard(arrival, tm.hear0 & first, order)
         self.clocks.ticked(tau)
-        self.clocks.heard(arrival, tm.hear0 & ~first)
+        self.clocks.heard(arrival, tm.hear0 & ~first, order)
         if self.on_round is not None:  # a test's: the ACTIONs the boards sent, if it gives them
             sent = self.on_round(m, tau, tm.c1, act)
             act = act if sent is None else torch.as_tensor(sent, dtype=act.dtype)

@@ -75,6 +75,11 @@ def add_eval_arguments(p) -> None:
                    help="on: the boards' safety layer filters every action of the model and of the "
                         "teacher (trainer/safety.py, the batched form of firmware/core/safety.c; `swarmform "
                         "run` has it on by default); off (the benchmark's default): the policy as trained")
+    p.add_argument("--clock", default="world", choices=["world", "free"],
+                   help="free: every board on its own crystal (+-2 %%, a random phase, the phase lock), the "
+                        "world in steps of a tenth of a tick, each action applied from the instant it "
+                        "lands (trainer/free_time.py, the batched form of `swarmform run --clock free`); "
+                        "the teacher row is then left out")
     add_radio_arguments(p)
 
 

@@ -26,6 +26,14 @@ class ActorPolicy:
         radio = getattr(world, "radio", None)
         self.history = None if radio is None else MessageHistory(world.episodes, world.n, self.actor.hidden)
 
+    def run_free(self, template, seed: int, proto, safety: bool = False):
+        """A seed's episodes in free-running time (trainer/free_time.py): (finals, onsets per tick)."""
+        from .free_time import run_free
+
+        final, onsets, _ = run_free(self.actor, template, seed, proto.episodes, proto.horizon, cfg=proto.cfg,
+                                    radio=proto.radio, safety=safety)
+        return final, onsets
+
     def act(self, world) -> torch.Tensor:
         obs = observe(world, history=self.history, max_age=self.max_age)
         mu, self.h = self.actor(obs.node, obs.edge, obs.mask, self.h, obs.copies)

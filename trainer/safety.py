@@ -120,3 +120,6 @@ class SafePolicy:
 
     def act(self, world) -> torch.Tensor:
         return apply(world, self.policy.act(world))
+
+    def run_free(self, template, seed: int, proto):
+        return self.policy.run_free(template, seed, proto, safety=True)
