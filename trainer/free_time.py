@@ -202,6 +202,7 @@ class _FreeTeam:
         self._touched = self._touched_before = None
         self.early = 0  # ACTIONs taken before their round's last tick (trial rounds)
         self.dtype, self.forced, self.on_round = torch.float32, None, None
+        self._lost: tuple = (-1, None)
 
     # ---- the world ---------------------------------------------------------------------------------
     def _keep_step(self) -> None:
@@ -274,7 +275,10 @@ class _FreeTeam:
         e, n, window = self.e, self.n, self.window
         snap = _compose(self.steps, at, self.fine)
         kept = keep_nearest(snap["sensing"].mask, snap["sensing"].range, K_MAX).numpy()
-        lost = np.stack([draws(self.radio, n, self.seed, self.first_episode + k, m)[0][:2] for k in range(e)])
+        if self._lost[0] != m:  # the radio's loss draws of label m, [e, layer, sender, receiver]
+            self._lost = (m, np.stack([draws(self.radio, n, self.seed, self.first_episode + k, m)[0][:2]
+                                       for k in range(e)]))
+        lost = self._lost[1]
         unknown = ~known[:, None, :]  # [e, receiver, sender]
         hear0 = ((_sender_rows(self.steps, at, self.cfg.r_comm) & ~lost[:, 0]).transpose(0, 2, 1)) | unknown
         # Same-instant order is the emulated-time team's: messages, then deadlines (by board index),
