@@ -25,7 +25,6 @@ the round is computed in, and is counted (`stats["late_landings"]`).
 
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -100,6 +99,22 @@ class _RoundView:
 
     def set_slots(self, slot) -> None:
         self._world.set_slots(slot)
+
+
+class _Episodes:
+    """A few episodes of the world, as a trial round's boards read it (their own slots kept here)."""
+
+    def __init__(self, world: World, idx: torch.Tensor):
+        self.episodes, self.n, self.dtype, self.device = len(idx), world.n, world.dtype, world.device
+        self.z, self.slot, self.shape_epoch = world.z[idx], world.slot[idx].clone(), world.shape_epoch
+        self.templates = [world.templates[i] for i in idx.tolist()]
+
+    def set_slots(self, slot) -> None:
+        self.slot = slot
+
+    @property
+    def d_pair(self):
+        raise AttributeError("a trial round reads its neighbours' points from their copies, not d_pair")
 
 
 class _Landing:
@@ -251,7 +266,9 @@ class _FreeTeam:
                     tm = self._timing(m, tau, np.minimum(at, s), known)
                     due = known & ~taken & (tm.c1 < (s + 1) * self.step_ms)
                     if due.any():
-                        act = self._compute(m, tau, np.minimum(at, s), tm, commit=False)
+                        eps = np.flatnonzero(due.any(-1))
+                        act = torch.zeros(self.e, self.n, 2, dtype=torch.float64)
+                        act[torch.from_numpy(eps)] = self._trial(m, tau, np.minimum(at, s), tm, eps)
                         self.land.add(tm.c1, act, due, s * self.step_ms)
                         taken |= due
                         self.early += int(due.sum())
@@ -259,7 +276,7 @@ class _FreeTeam:
             if w.t >= end:
                 break
             tm = self._timing(m, tau, at, np.ones_like(at, dtype=bool))
-            act = self._compute(m, tau, at, tm, commit=True)
+            act = self._compute(m, tau, at, tm)
             self.land.add(tm.c1, act, ~taken, w.t * self.step_ms)
             for s in [k for k in self.steps if k < w.t - 2 * self.s_per]:  # a later round may sense these
                 del self.steps[s]
@@ -312,33 +329,52 @@ class _FreeTeam:
         age1 = np.where(hear1 & by_c1, 0, m - self.newest[1])
         return _Timing(c0, c1, hear0, hear1, age0, age1)
 
-    def _compute(self, m: int, tau: np.ndarray, at: np.ndarray, tm: _Timing, commit: bool) -> torch.Tensor:
-        """The round's placement, observation, stages and safety layer for every board; `commit`
-        keeps what the boards remember (a trial round leaves it as it was)."""
-        w = self.world
-        snap = _compose(self.steps, at, self.fine)
+    def _act(self, m, tau, snap, tm, team, state, history, h, a_prev, a_before, newest0, last_sense,
+             last_action):
+        """One round of the boards `team` holds (the world, or a few of its episodes): (ACTIONs,
+        observation, GRU state, view)."""
         ms = np.floor(tau)  # the odometry's held command and span, on each board's clock (board.c)
-        if self.last_sense is None:
+        if last_sense is None:
             before, span = np.zeros_like(ms), np.ones_like(ms)
         else:
-            per = ms - self.last_sense
-            late = self.last_action - self.last_sense
+            per = ms - last_sense
+            late = last_action - last_sense
             before = np.where(per > 0, np.minimum(late / np.maximum(per, 1), 1.0), 0.0)
             span = np.where(per > 0, np.minimum(per / (1000.0 * self.cfg.dt), _SPAN_MAX), 1.0)
         b = torch.from_numpy(before).unsqueeze(-1)
-        state = w.robot_state if commit else copy.deepcopy(w.robot_state)
-        slots = w.slot.clone()
-        view = _RoundView(w, self.cfg, m, snap, self.a_prev, b * self.a_before + (1 - b) * self.a_prev,
-                          torch.from_numpy(span), self.newest[0],
+        view = _RoundView(team, self.cfg, m, snap, a_prev, b * a_before + (1 - b) * a_prev,
+                          torch.from_numpy(span), newest0,
                           (torch.from_numpy(tm.age0), torch.from_numpy(tm.age1)), state)
         with torch.no_grad():
-            obs = observe(view, dtype=self.dtype, history=self.history, max_age=A_MAX)
-            mu, h = self.actor(obs.node, obs.edge, obs.mask, self.h, obs.copies)
+            obs = observe(view, dtype=self.dtype, history=history, max_age=A_MAX)
+            mu, h = self.actor(obs.node, obs.edge, obs.mask, h, obs.copies)
             act = torch.tanh(mu).to(torch.float64)
             act = safety_filter(view, act) if self.safety else act.clamp(-1.0, 1.0)
-        if not commit:
-            w.set_slots(slots)
-            return act
+        return act, obs, h, view
+
+    def _trial(self, m: int, tau: np.ndarray, at: np.ndarray, tm: _Timing, eps: np.ndarray) -> torch.Tensor:
+        """A trial round of episodes `eps` only, on a copy of their boards' memory: the (len(eps), N, 2)
+        ACTIONs, of which those whose inputs are all in are the round's own."""
+        w, idx = self.world, torch.from_numpy(eps)
+        state = {k: v.select(idx) if k == "placement" else v.index_select(0, idx) if torch.is_tensor(v) else v
+                 for k, v in w.robot_state.items()}
+        team = _Episodes(w, idx)
+        history = self.history.select(idx)
+        snap = _compose(self.steps, at, self.fine, eps)
+        sub = _Timing(*(getattr(tm, f)[eps] for f in ("c0", "c1", "hear0", "hear1", "age0", "age1")))
+        pick = (lambda a: None if a is None else a[eps])
+        act, _, _, _ = self._act(m, tau[eps], snap, sub, team, state, history, self.h[idx], self.a_prev[idx],
+                                 self.a_before[idx], self.newest[0][eps], pick(self.last_sense),
+                                 pick(self.last_action))
+        return act
+
+    def _compute(self, m: int, tau: np.ndarray, at: np.ndarray, tm: _Timing) -> torch.Tensor:
+        """The round's placement, observation, stages and safety layer for every board, and what the
+        boards remember from it (a trial round, _trial, keeps nothing)."""
+        w = self.world
+        snap = _compose(self.steps, at, self.fine)
+        act, obs, h, view = self._act(m, tau, snap, tm, w, w.robot_state, self.history, self.h, self.a_prev,
+                                      self.a_before, self.newest[0], self.last_sense, self.last_action)
         self.history.push(obs.copies, body_velocity(view))
         self.h = h
         self.newest[0] = np.where(tm.hear0, m, self.newest[0])
@@ -357,11 +393,11 @@ class _FreeTeam:
             sent = self.on_round(m, tau, tm.c1, act)
             act = act if sent is None else torch.as_tensor(sent, dtype=act.dtype)
         self.a_before, self.a_prev = self.a_prev, act
-        self.last_sense, self.last_action = ms, np.floor(tm.c1)
+        self.last_sense, self.last_action = np.floor(tau), np.floor(tm.c1)
         return act
 
 
-def _compose(steps: dict, at: np.ndarray, cfg: WorldConfig) -> dict:
+def _compose(steps: dict, at: np.ndarray, cfg: WorldConfig, eps: np.ndarray | None = None) -> dict:
     """Each board's sensing, velocity and heading at the physics step it sensed (the step's sensing
     made once, when a board first senses it; without noise, as the world's own)."""
     for s in np.unique(at).tolist():
@@ -371,6 +407,10 @@ def _compose(steps: dict, at: np.ndarray, cfg: WorldConfig) -> dict:
     parts = {f: _rows({s: {f: getattr(v["sensing"], f)} for s, v in steps.items() if "sensing" in v}, at, f)
              for f in ("mask", "rel_pos", "rel_heading", "range")}
     out["sensing"] = Sensing(**parts)
+    if eps is not None:  # a trial round's episodes
+        idx = torch.from_numpy(eps)
+        out = {"vel": out["vel"][idx], "heading": out["heading"][idx],
+               "sensing": Sensing(**{f: getattr(out["sensing"], f)[idx] for f in parts})}
     return out
 
 

@@ -70,6 +70,12 @@ class MessageHistory:
         """(A_MAX + 1, E, N, 2): body velocities now and 1..A_MAX ticks ago."""
         return torch.cat([vel_now.unsqueeze(0), self.vel.to(vel_now.dtype)], 0)
 
+    def select(self, episodes: torch.Tensor) -> MessageHistory:
+        """A copy holding only `episodes` (trainer/free_time.py's trial rounds)."""
+        out = MessageHistory.__new__(MessageHistory)
+        out.m0, out.m1, out.vel = (x.index_select(1, episodes) for x in (self.m0, self.m1, self.vel))
+        return out
+
     def held(self, age0, age1, mask0, mask1) -> HeldCopies:
         return HeldCopies(age0, age1, mask0, mask1, self.m0, self.m1)
 

@@ -45,6 +45,8 @@ tick t - 1 from a robot then in range.
 
 from __future__ import annotations
 
+import copy
+
 import torch
 
 from swarmform.hil_sim.sensing import body_velocity
@@ -128,6 +130,18 @@ class SwarmPlacement:
         self.started = False
         self.swaps = 0  # swaps taken (each side counts), reverts counted apart
         self.reverts = 0
+
+    # what every robot sent or sensed the last ticks: (ticks, E, ...); every other tensor is (E, ...)
+    _HISTORY = frozenset({"sent_co", "sent_slot", "sent_q", "sent_prop", "sent_blocked", "seen", "odo_turn",
+                          "odo_shift"})
+
+    def select(self, episodes: torch.Tensor) -> SwarmPlacement:
+        """A copy holding only `episodes` (trainer/free_time.py's trial rounds)."""
+        out = copy.copy(self)
+        for k, v in vars(self).items():
+            if torch.is_tensor(v):
+                setattr(out, k, v.index_select(1 if k in self._HISTORY else 0, episodes))
+        return out
 
     # ---- one tick ---------------------------------------------------------------------------------
     def tick(self, world) -> torch.Tensor:
