@@ -29,9 +29,12 @@ def radio_from_args(args) -> RadioConfig | None:
 def spec_from_args(args) -> EvalSpec:
     noise = SensorNoise(*args.noise) if getattr(args, "noise", None) else None
     clock = getattr(args, "clock", "world")
-    if clock == "free" and (noise is not None or getattr(args, "free_clocks", False)):
-        raise InputError("--clock free runs every board on its own crystal: it takes neither --noise nor "
-                         "--free-clocks (the radio's modelled phases)")
+    if clock == "free" and getattr(args, "free_clocks", False):
+        raise InputError("--clock free runs every board on its own crystal: --free-clocks (the radio's "
+                         "modelled phases) would count them twice")
+    if clock == "free" and (getattr(args, "latency", None) or getattr(args, "jitter", None)):
+        raise InputError("--clock free: the batched free-running world has no radio latency or jitter "
+                         "(trainer/free_time.py); `swarmform run --clock free` has them")
     return EvalSpec(args.n, seeds=args.seeds, episodes=args.episodes, horizon=args.horizon, noise=noise,
                     radio=radio_from_args(args), clock=clock)
 

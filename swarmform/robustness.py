@@ -23,6 +23,10 @@ def add_robustness_arguments(p) -> None:
     p.add_argument("--seeds", type=int, default=5, help="seeds per shape")
     p.add_argument("--episodes", type=int, default=None, help="per seed (default: BENCHMARK's)")
     p.add_argument("--horizon", type=int, default=None, help="steps (default: BENCHMARK's)")
+    p.add_argument("--clock", default="world", choices=["world", "free"],
+                   help="free: every case with the boards on their own crystals (swarmform eval --clock "
+                        "free); the cases with the radio's modelled clocks, latency or jitter are then "
+                        "left out")
     p.add_argument("--json", default=None, help="write every row (and per-shape metrics) as JSON")
     p.add_argument("--runtime", default=None, metavar="EXPORT_DIR",
                    help="also run every case through `swarmform run` with native boards of this export")
@@ -45,6 +49,10 @@ def cmd_robustness(args) -> int:
     n = args.n or int(loaded[0][1]["n_train"])
     templates = resolve_many(args.shape, n)
     cases = CASES if not args.cases else [BY_NAME[c.strip()] for c in args.cases.split(",")]
+    clock = getattr(args, "clock", "world")
+    if clock == "free":  # the boards' own crystals already are the free clocks; the batched free
+        # world has no radio latency (trainer/free_time.py)
+        cases = [c for c in cases if not c.radio.phase and not c.radio.latency and not c.radio.jitter]
     names = [Path(p).stem if k == 0 else f"{Path(p).stem}#{k}" for k, p in enumerate(paths)]
     policies = [(name, actor, A_MAX) for name, (actor, _) in zip(names, loaded, strict=True)]
     if args.refuse_late:  # the same first model under the rule before contract v2
@@ -55,7 +63,7 @@ def cmd_robustness(args) -> int:
     spec = None
     for case in [] if args.runtime_only else cases:
         spec = EvalSpec(n, seeds=args.seeds, episodes=args.episodes, horizon=args.horizon,
-                        noise=case.noise, radio=case.radio)
+                        noise=case.noise, radio=case.radio, clock=clock)
         rows[case.name] = {}
         for name, actor, max_age in policies:
             res = run_protocol(ActorPolicy(actor, max_age=max_age), templates, spec,
@@ -70,7 +78,7 @@ def cmd_robustness(args) -> int:
     if rows:
         note = (f"{spec.seeds} seeds x {spec.episodes} episodes x {len(templates)} shapes "
                 f"({', '.join(t.name for t in templates)}), horizon {spec.horizon}; batched world, "
-                "hil_sim.radio")
+                "hil_sim.radio" + ("; boards on free-running clocks" if clock == "free" else ""))
         print(format_rows(rows, n, note))
     if args.runtime:
         print(_runtime_rows(args, cases, templates, n, doc))

@@ -160,15 +160,22 @@ def _rows(per_step: dict, idx: np.ndarray, key: str, axis_rows: int = 1):
 def run_free(actor, template: Template, seed: int, episodes: int, horizon: int, *,
              cfg: WorldConfig = DEFAULT, radio: RadioConfig | None = None, free: FreeTime = FreeTime(),
              safety: bool = True, first_episode: int = 0, dtype: torch.dtype = torch.float32,
-             forced=None, on_round=None) -> tuple[np.ndarray, np.ndarray, dict]:
+             noise=None, max_age: int = A_MAX, forced=None,
+             on_round=None) -> tuple[np.ndarray, np.ndarray, dict]:
     """Episodes first_episode.. of `seed` (swarmform eval's) in free-running time, the actor deciding
     (deterministic, a = tanh(mu)), the safety layer after it when `safety`: (final positions (E, N, 2),
     contact onsets per tick (E,), stats).  dtype: the actor's features and messages (an actor in
-    float64 for float64).  A test's teacher forcing: `forced(s)` gives physics step s's (E, N, 2)
-    command instead of the landed ACTIONs, and `on_round(m, tau, c1, action)` sees every round and
-    may return the (E, N, 2) ACTIONs the boards sent, which the boards' memory then holds."""
+    float64 for float64); noise: sensing noise (drawn when a board first senses a step); max_age:
+    the oldest copy a board uses (0: the rule before contract v2, as ActorPolicy).  A test's
+    teacher forcing: `forced(s)` gives physics step s's (E, N, 2) command instead of the landed
+    ACTIONs, and `on_round(m, tau, c1, action)` sees every round and may return the (E, N, 2)
+    ACTIONs the boards sent, which the boards' memory then holds."""
+    if radio is not None and (radio.latency or radio.jitter or radio.phase):
+        raise ValueError(f"radio {radio.label()}: the free-running world has no latency, jitter or "
+                         "modelled clock phases (the boards' own clocks are the phases)")
     team = _FreeTeam(actor, template, seed, episodes, cfg, radio or RadioConfig(), free, safety,
-                     first_episode)
+                     first_episode, noise)
+    team.max_age = max_age
     team.dtype, team.forced, team.on_round = dtype, forced, on_round
     team.history = MessageHistory(team.e, template.n, actor.hidden, dtype=dtype)
     team.h = team.h.to(dtype)
@@ -190,11 +197,12 @@ class _Timing:
 class _FreeTeam:
     """E x N boards in free-running time over one sub-stepped batched world (run_free)."""
 
-    def __init__(self, actor, template, seed, episodes, cfg, radio, free, safety, first_episode):
+    def __init__(self, actor, template, seed, episodes, cfg, radio, free, safety, first_episode,
+                 noise=None):
         n, self.s_per = template.n, free.substeps
         self.fine = replace(cfg, dt=cfg.dt / self.s_per, dtheta_max=cfg.dtheta_max / self.s_per)
-        # no sensing noise: a step's sensing is made when a board first reads it (steps below)
-        self.world = World(n, self.fine)
+        # a step's sensing is made when a board first reads it (steps below), its noise drawn then
+        self.world = World(n, self.fine, noise)
         self.world.load(sample_batch(n, seed, episodes, cfg, first_episode=first_episode), template,
                         noise_seed=seed * 1_000_003 + first_episode)
         e = self.world.episodes
@@ -218,6 +226,7 @@ class _FreeTeam:
         self.early = 0  # ACTIONs taken before their round's last tick (trial rounds)
         self.dtype, self.forced, self.on_round = torch.float32, None, None
         self._lost: tuple = (-1, None)
+        self.max_age = A_MAX
 
     # ---- the world ---------------------------------------------------------------------------------
     def _keep_step(self) -> None:
@@ -290,7 +299,7 @@ class _FreeTeam:
         """When each board's layers end (module docstring).  A board not known to have sensed yet
         counts as heard by everyone (it cannot end an earlier board's wait before its own tick)."""
         e, n, window = self.e, self.n, self.window
-        snap = _compose(self.steps, at, self.fine)
+        snap = _compose(self.steps, at, self.world)
         kept = keep_nearest(snap["sensing"].mask, snap["sensing"].range, K_MAX).numpy()
         if self._lost[0] != m:  # the radio's loss draws of label m, [e, layer, sender, receiver]
             self._lost = (m, np.stack([draws(self.radio, n, self.seed, self.first_episode + k, m)[0][:2]
@@ -346,7 +355,7 @@ class _FreeTeam:
                           torch.from_numpy(span), newest0,
                           (torch.from_numpy(tm.age0), torch.from_numpy(tm.age1)), state)
         with torch.no_grad():
-            obs = observe(view, dtype=self.dtype, history=history, max_age=A_MAX)
+            obs = observe(view, dtype=self.dtype, history=history, max_age=self.max_age)
             mu, h = self.actor(obs.node, obs.edge, obs.mask, h, obs.copies)
             act = torch.tanh(mu).to(torch.float64)
             act = safety_filter(view, act) if self.safety else act.clamp(-1.0, 1.0)
@@ -360,7 +369,7 @@ class _FreeTeam:
                  for k, v in w.robot_state.items()}
         team = _Episodes(w, idx)
         history = self.history.select(idx)
-        snap = _compose(self.steps, at, self.fine, eps)
+        snap = _compose(self.steps, at, self.world, eps)
         sub = _Timing(*(getattr(tm, f)[eps] for f in ("c0", "c1", "hear0", "hear1", "age0", "age1")))
         pick = (lambda a: None if a is None else a[eps])
         act, _, _, _ = self._act(m, tau[eps], snap, sub, team, state, history, self.h[idx], self.a_prev[idx],
@@ -372,7 +381,7 @@ class _FreeTeam:
         """The round's placement, observation, stages and safety layer for every board, and what the
         boards remember from it (a trial round, _trial, keeps nothing)."""
         w = self.world
-        snap = _compose(self.steps, at, self.fine)
+        snap = _compose(self.steps, at, self.world)
         act, obs, h, view = self._act(m, tau, snap, tm, w, w.robot_state, self.history, self.h, self.a_prev,
                                       self.a_before, self.newest[0], self.last_sense, self.last_action)
         self.history.push(obs.copies, body_velocity(view))
@@ -397,12 +406,13 @@ class _FreeTeam:
         return act
 
 
-def _compose(steps: dict, at: np.ndarray, cfg: WorldConfig, eps: np.ndarray | None = None) -> dict:
+def _compose(steps: dict, at: np.ndarray, world: World, eps: np.ndarray | None = None) -> dict:
     """Each board's sensing, velocity and heading at the physics step it sensed (the step's sensing
-    made once, when a board first senses it; without noise, as the world's own)."""
+    made once, when a board first senses it, with the world's noise and generator)."""
     for s in np.unique(at).tolist():
         if "sensing" not in steps[s]:
-            steps[s]["sensing"] = sense(steps[s]["pos_t"], steps[s]["heading"], cfg)
+            steps[s]["sensing"] = sense(steps[s]["pos_t"], steps[s]["heading"], world.cfg, world.noise,
+                                        world._gen)
     out = {"vel": _rows(steps, at, "vel"), "heading": _rows(steps, at, "heading")}
     parts = {f: _rows({s: {f: getattr(v["sensing"], f)} for s, v in steps.items() if "sensing" in v}, at, f)
              for f in ("mask", "rel_pos", "rel_heading", "range")}

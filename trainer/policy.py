@@ -30,8 +30,9 @@ class ActorPolicy:
         """A seed's episodes in free-running time (trainer/free_time.py): (finals, onsets per tick)."""
         from .free_time import run_free
 
-        final, onsets, _ = run_free(self.actor, template, seed, proto.episodes, proto.horizon, cfg=proto.cfg,
-                                    radio=proto.radio, safety=safety)
+        final, onsets, _ = run_free(self.actor, template, seed, proto.episodes, proto.horizon,
+                                    cfg=proto.cfg, radio=proto.radio, safety=safety, noise=proto.noise,
+                                    max_age=self.max_age)
         return final, onsets
 
     def act(self, world) -> torch.Tensor:
