@@ -18,6 +18,8 @@ its last board has sensed (trainer/free_time.py), which a team whose rounds over
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -32,6 +34,7 @@ from swarmform.trainer.checkpoint import load_model
 from swarmform.trainer.free_time import FreeTime, run_free
 
 N, TICKS = 10, 40
+REPO = Path(__file__).resolve().parent.parent
 
 
 class _Recorded:
@@ -106,3 +109,18 @@ def test_the_batched_free_world_is_the_emulated_time_team(n10_export, shape, epi
     # measured on an AMD EPYC (AVX2), in action bounds: hexagonal 0.15 clean, 0.40 at loss 0.2;
     # circular 0.11 and 0.09
     assert len(rounds) >= TICKS - 1 and worst > 0.0
+
+
+def test_eval_runs_the_free_running_world(capsys):
+    """`swarmform eval --clock free`: the model's table with its boards on their own crystals (no
+    teacher row: the teacher has no boards), and a radio the free world lacks is refused by name."""
+    from swarmform.cli import main
+
+    model = str(REPO / "models" / "n10.pt")
+    argv = ["eval", "--model", model, "--clock", "free", "--shape", "hexagonal", "--seeds", "1",
+            "--episodes", "2", "--horizon", "20"]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert "boards on free-running clocks" in out and "model" in out and "placement" not in out
+    assert main([*argv, "--latency", "1"]) == 2
+    assert "no radio latency" in capsys.readouterr().err
