@@ -62,6 +62,34 @@ def test_a_board_clock_ticks_at_its_drifted_rate_and_skips_what_it_slept_through
     assert c.take(c.due_at(9) + 1e-6) == 9 and c.skipped == 4  # a late wake-up: 5..8 not run
 
 
+def test_a_locked_board_takes_its_first_tick_from_the_first_neighbour_it_hears():
+    """Before its first tick a board with the phase lock ticks when a neighbour's layer-0 message
+    comes (the team comes up in phase), and its later ticks keep that phase; after its first tick,
+    or without the lock, a message only feeds the lock."""
+    import numpy as np
+
+    from swarmform.hil_sim.free_clocks import BatchedClocks
+
+    c = BoardClock(seed=7, index=3, episode=2, sync=0.7)
+    c.begin(0.0, 10.0)
+    own = c.due_at(0)
+    heard = own / 2
+    c.heard(heard)
+    assert c.due_at(0) == heard and c.take(heard) == 0
+    assert c.due_at(1) == pytest.approx(heard + c.period)
+    c.heard(heard + 0.01)  # after the first tick: an offset for the lock, no new first tick
+    assert c.take(own) is None and c.take(c.due_at(1)) == 1
+    free = BoardClock(seed=7, index=3, episode=2)
+    free.begin(0.0, 10.0)
+    free.heard(heard)
+    assert free.due_at(0) == own
+    # the batched clocks: board 1 hears board 0 (the earliest), board 2 hears board 1 only
+    clocks = BatchedClocks(1, 3, 0, 0, clocks=[(0.0, 0.5), (0.0, 0.2), (0.0, 0.9)], sync=0.7)
+    hears = np.array([[[False, False, False], [True, False, False], [False, True, False]]])
+    order = clocks.start_in_phase(hears)
+    assert clocks.due(0).tolist() == [[50.0, 20.0, 20.0]] and order.tolist() == [[2, 0, 1]]
+
+
 def test_free_run_settings_are_checked():
     model = "unused"
     spec = RunSpec(n=4, templates=[builtin(SHAPE, 4)], model=model, mode="free")
