@@ -84,7 +84,7 @@ class BatchedClocks:
                     break
                 first = new
             self.shift += first - own
-            self.first = np.where(first < own, first, own)
+            self.first = first  # exactly the tick heard (shift alone would round)
         return np.stack([_first_order(first[k], own[k], hears[k], bool(self.sync)) for k in range(len(own))])
 
     def heard(self, arrival: np.ndarray, got: np.ndarray, order: np.ndarray | None = None) -> None:

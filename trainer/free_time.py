@@ -146,7 +146,7 @@ class _Landing:
         return cmd
 
 
-def _rows(per_step: dict, idx: np.ndarray, key: str, axis_rows: int = 1):
+def _rows(per_step: dict, idx: np.ndarray, key: str):
     """Compose (E, N, ...) from per-step tensors: row [e, i] from the step idx[e, i]."""
     out = None
     for s in np.unique(idx).tolist():
@@ -174,11 +174,8 @@ def run_free(actor, template: Template, seed: int, episodes: int, horizon: int, 
         raise ValueError(f"radio {radio.label()}: the free-running world has no latency, jitter or "
                          "modelled clock phases (the boards' own clocks are the phases)")
     team = _FreeTeam(actor, template, seed, episodes, cfg, radio or RadioConfig(), free, safety,
-                     first_episode, noise)
-    team.max_age = max_age
-    team.dtype, team.forced, team.on_round = dtype, forced, on_round
-    team.history = MessageHistory(team.e, template.n, actor.hidden, dtype=dtype)
-    team.h = team.h.to(dtype)
+                     first_episode, noise, dtype, max_age)
+    team.forced, team.on_round = forced, on_round
     return team.run(horizon)
 
 
@@ -198,7 +195,7 @@ class _FreeTeam:
     """E x N boards in free-running time over one sub-stepped batched world (run_free)."""
 
     def __init__(self, actor, template, seed, episodes, cfg, radio, free, safety, first_episode,
-                 noise=None):
+                 noise=None, dtype: torch.dtype = torch.float32, max_age: int = A_MAX):
         n, self.s_per = template.n, free.substeps
         self.fine = replace(cfg, dt=cfg.dt / self.s_per, dtheta_max=cfg.dtheta_max / self.s_per)
         # a step's sensing is made when a board first reads it (steps below), its noise drawn then
@@ -214,8 +211,8 @@ class _FreeTeam:
         self.clocks = BatchedClocks(e, n, clock_seed, first_episode, free.rate, free.drift, free.sync,
                                     list(free.clocks) if free.clocks else None)
         self.land = _Landing(e, n, self.step_ms)
-        self.history = MessageHistory(e, n, actor.hidden)
-        self.h = actor.initial_state(e, n)
+        self.history = MessageHistory(e, n, actor.hidden, dtype=dtype)
+        self.h = actor.initial_state(e, n).to(dtype)
         self.a_prev = torch.zeros(e, n, 2, dtype=torch.float64)  # each board's last ACTION
         self.a_before = torch.zeros_like(self.a_prev)  # ... and the one before it
         self.newest = np.full((2, e, n, n), _NEVER, dtype=np.int64)  # [layer, e, i, j]: round held
@@ -224,9 +221,8 @@ class _FreeTeam:
         self.onsets = torch.zeros(e, dtype=torch.long)
         self._touched = self._touched_before = None
         self.early = 0  # ACTIONs taken before their round's last tick (trial rounds)
-        self.dtype, self.forced, self.on_round = torch.float32, None, None
+        self.dtype, self.max_age, self.forced, self.on_round = dtype, max_age, None, None
         self._lost: tuple = (-1, None)
-        self.max_age = A_MAX
 
     # ---- the world ---------------------------------------------------------------------------------
     def _keep_step(self) -> None:
