@@ -299,7 +299,7 @@ def _scene(team: int, seed: int = 0):
     for i in range(team):
         nbr = [{"id": j, "rel_pos": body(i, pos[j] - pos[i]), "rel_heading": float(th[j] - th[i])}
                for j in range(team) if j != i]
-        out.append(({"team_size": team, "slot": i, "z": z[i].tolist(), "q": q[i].tolist()},
+        out.append(({"team_size": team, "id": i, "z": z[i].tolist(), "q": q[i].tolist()},
                     {"vel_body": body(i, vel[i]), "nbr": nbr}))
     return out
 

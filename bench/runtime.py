@@ -282,7 +282,7 @@ def local_run(export: Path, n: int, ticks: int, seed: int = 0) -> dict:
 
     server.step = timed_step
     c0 = time.process_time()
-    res, _ = run_local(server, engines, handshake=False)
+    res, _ = run_local(server, engines)
     cpu = time.process_time() - c0
     return {"n": n, "ticks": res.ticks, "tps": (len(stamps) - 1) / (stamps[-1] - stamps[0]),
             "cpu_ms": 1e3 * cpu / res.ticks}

@@ -1,40 +1,73 @@
-"""The slot flood (runtime/slots.py) under radio loss: how often every robot claims the right slot,
-and in how many rounds, with no one to correct a claim.
+"""The slot handshake on the boards (firmware/core/handshake.c) under radio loss: how often every robot
+claims the right slot, and in how many rounds, with no one to correct a claim.
 
 For each team size and loss, episodes 0..K-1 of seed 0 (the starts `swarmform eval` and `run` use):
-the boards' start graph, their codes, and the world's radio (hil_sim.radio, each transmission its
-own loss draw, a finished board's answers and repeats included) drive `slots.run_lossy`, every
-board's round ending together as if each waited for its timeout (0.5 s in `swarmform run`).
-"right" counts the episodes where every claim is the rank the world computes; "duplicates" those
-where two robots claim one slot; "provisional" those where some board passed max_rounds (2N + 2)
-short of codes and claimed on what it knew; "conflicts" the messages in which a board heard its own
-(provisional) claim from another robot; "revisions" the times a claim changed once made.  Rounds:
-until every board's claim is final (a board finishes with every code).
+N native boards (the board core's host build) get their EPISODE and shape and run the handshake on
+the episode's radio (hil_sim.radio.handshake_lost: each chunk its own loss draw, a finished board's
+answers included), carried by runtime/handshake_relay.py in steps of 10 ms (a round times out after
+HANDSHAKE_ROUND_MS = 200 ms, 20 steps).  "right" counts the episodes where every claim is the rank
+the world computes; "duplicates" those where two robots claim one slot; "provisional" those where
+some board claimed on a table short of codes; "conflicts" the chunks in which a board heard its own
+claim from another robot; "revisions" the times a claim changed once made.  Rounds: the highest
+round a board reached (a board's round ends when every neighbour it has heard sent again, or at
+its timeout); time: until every board's claim was final.  "twin" says whether trainer/handshake.py,
+the batched twin the batched world runs, gave every board the same slot, round and final.
 
-    python bench/slots.py [--n 10,21] [--loss 0,0.2,0.5,0.9] [--episodes 100]
+    python bench/slots.py [--n 10,21] [--loss 0,0.2,0.5,0.9] [--episodes 100] [--export DIR]
 """
 
 from __future__ import annotations
 
 import argparse
+import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
-from swarmform.hil_sim.server import EpisodeServer, RadioConfig
+from swarmform.hil_sim.radio import RadioConfig, handshake_lost
+from swarmform.hil_sim.server import EpisodeServer
 from swarmform.hil_sim.templates import builtin
-from swarmform.runtime.slots import run_lossy
+from swarmform.runtime.handshake_relay import STEP_MS, relay_handshake, start_frames
+from swarmform.toolchain.board_lib import Board, native_lib
+from swarmform.trainer.handshake import run_handshake
+
+REPO = Path(__file__).resolve().parents[1]
+ROUND_STEPS = 200 // STEP_MS  # HANDSHAKE_ROUND_MS in steps
+MAX_STEPS = 20_000  # 200 s of handshake: far past any row's worst
 
 
-def flood(n: int, loss: float, episode: int) -> tuple[bool, bool, int, dict]:
-    """(every claim right, some slot claimed twice, rounds, counts) of one episode's flood."""
-    srv = EpisodeServer(builtin("hexagonal", n), 0, episode, 1, radio=RadioConfig(loss=loss))
-    neighbours = [srv.start_neighbours(i) for i in range(n)]
-    z0 = [srv.latent(i)[0] for i in range(n)]
-    slots, rounds, counts = run_lossy(z0, neighbours,
-                                      lambda i, k: [j for j, _ in srv.radio.route(i, 2, tick=-1 - k)])
-    return slots == srv.slots.tolist(), len(set(slots)) < n, rounds, counts
+def episode(lib, n: int, loss: float, e: int) -> dict:
+    """One episode's handshake on the C boards, and the twin's on the same draws."""
+    cfg = RadioConfig(loss=loss)
+    srv = EpisodeServer(builtin("hexagonal", n), 0, e, 1, radio=cfg)
+    boards = [Board(lib, i, 50) for i in range(n)]
+    for i, b in enumerate(boards):
+        for w in start_frames(n, i, srv.latent(i), srv.shape_points(), 0):
+            b.feed(w, 0)
+    lost = None if loss <= 0 else (lambda k: handshake_lost(cfg, n, 0, e, k))
+    run = relay_handshake(boards, srv.radio.in_range, lost, max_steps=MAX_STEPS)
+    twin = run_handshake(np.asarray([[srv.latent(i)[0] for i in range(n)]], dtype=np.float32),
+                         srv.radio.in_range[None], None if lost is None else (lambda _e, k: lost(k)),
+                         ROUND_STEPS, MAX_STEPS)
+    r = run.reports
+    same = (twin.slot[0].tolist() == run.claims and twin.final[0].tolist() == [x["finished"] for x in r]
+            and twin.rounds[0].tolist() == [x["round"] for x in r])
+    got = [c for c in run.claims if c is not None]
+    return {"right": run.claims == srv.slots.tolist(), "dup": len(got) - len(set(got)) > 0,
+            "prov": any(x["provisional"] for x in r), "conflicts": sum(x["conflicts"] for x in r),
+            "revisions": sum(x["revisions"] for x in r), "rounds": run.rounds,
+            "s": run.steps * STEP_MS / 1000, "frames": run.frames, "twin": same}
+
+
+def build_export(model: Path) -> Path:
+    out = Path(tempfile.mkdtemp(prefix="bench_slots_export_")) / "f32"
+    subprocess.run([sys.executable, "-m", "swarmform.cli", "export", "--model", str(model), "--quant", "f32",
+                    "--out", str(out), "--target", "host", "--calib", "4"], check=True, cwd=REPO,
+                   stdout=subprocess.DEVNULL)
+    return out
 
 
 def main(argv=None) -> int:
@@ -42,21 +75,27 @@ def main(argv=None) -> int:
     ap.add_argument("--n", default="10,21", help="team sizes")
     ap.add_argument("--loss", default="0,0.2,0.5,0.9", help="radio loss probabilities")
     ap.add_argument("--episodes", type=int, default=100)
+    ap.add_argument("--export", type=Path, default=None,
+                    help="an export folder (default: the f32 export of models/n10.pt)")
     args = ap.parse_args(argv)
-    print(f"slot flood, {args.episodes} episodes per row, seed 0; rounds end together (each its timeout)\n")
+    lib = native_lib(args.export or build_export(REPO / "models" / "n10.pt"))
+    print(f"slot handshake on the boards' C, {args.episodes} episodes per row, seed 0; "
+          f"steps of {STEP_MS} ms, "
+          f"a round's timeout {ROUND_STEPS * STEP_MS} ms\n")
     print("| N | loss | right | duplicates | provisional | conflicts | revisions | rounds mean | rounds max "
-          "| wall s |")
-    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|", flush=True)
+          "| time mean s | time max s | chunks mean | twin equal | wall s |")
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|", flush=True)
     for n in (int(x) for x in args.n.split(",")):
         for loss in (float(x) for x in args.loss.split(",")):
             t0 = time.perf_counter()
-            rows = [flood(n, loss, e) for e in range(args.episodes)]
-            right, dup, rounds = (np.array(c) for c in list(zip(*rows, strict=True))[:3])
-            counts = [r[3] for r in rows]
-            prov = sum(c["provisional"] > 0 for c in counts)
-            conflicts, revisions = (sum(c[k] for c in counts) for k in ("conflicts", "revisions"))
-            print(f"| {n} | {loss:g} | {int(right.sum())}/{len(rows)} | {int(dup.sum())} | {prov} | "
-                  f"{conflicts} | {revisions} | {rounds.mean():.2f} | {rounds.max()} | "
+            rows = [episode(lib, n, loss, e) for e in range(args.episodes)]
+            col = {k: np.array([r[k] for r in rows]) for k in rows[0]}
+            print(f"| {n} | {loss:g} | {int(col['right'].sum())}/{len(rows)} | {int(col['dup'].sum())} | "
+                  f"{int(col['prov'].sum())} | {int(col['conflicts'].sum())} | "
+                  f"{int(col['revisions'].sum())} | "
+                  f"{col['rounds'].mean():.2f} | {col['rounds'].max()} | {col['s'].mean():.2f} | "
+                  f"{col['s'].max():.2f} | {col['frames'].mean():.0f} | "
+                  f"{int(col['twin'].sum())}/{len(rows)} | "
                   f"{time.perf_counter() - t0:.1f} |", flush=True)
     return 0
 

@@ -101,6 +101,15 @@ def draws(cfg: RadioConfig, n: int, seed: int, episode: int, tick: int) -> tuple
     return lost, delay
 
 
+def handshake_lost(cfg: RadioConfig, n: int, seed: int, episode: int, k: int) -> np.ndarray:
+    """(N, N) [sender, receiver] bool: lost, of every board's k-th HANDSHAKE transmission (each chunk
+    is one) in episode `episode` of `seed`: the draws of tick -1 - k, layer 2.  The one radio of
+    the slot handshake: the runtime's world, the in-process relay and trainer/handshake.py read it."""
+    if cfg.loss <= 0:
+        return np.zeros((n, n), dtype=bool)
+    return draws(cfg, n, seed, episode, -1 - k)[0][2]
+
+
 class Radio:
     """One episode's radio, one broadcast at a time: receivers inside r_comm of the sender at this
     tick, minus losses, each with its delay.  The draws of a tick cover the whole (layer, sender,

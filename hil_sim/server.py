@@ -89,13 +89,8 @@ class EpisodeServer:
         return self.world.z[0, i].tolist()
 
     def shape_points(self) -> np.ndarray:
-        """(N, 2) the shape's points by slot, metres: what the SHAPE a team is given says (a board
-        is told its starting slot's point; it learns others' from their messages)."""
+        """(N, 2) the shape's points by slot, metres: what the SHAPE frames a team is given say."""
         return np.asarray(self.template.points, dtype=np.float64)
-
-    def start_neighbours(self, i: int) -> list[int]:
-        """Indices robot i senses at its start position (the handshake's first audience)."""
-        return [int(j) for j in np.flatnonzero(self.radio.in_range[i])]
 
     def switch_shape(self, template: Template) -> None:
         """From this tick on the episode scores `template` (a formation switch).  The boards learn

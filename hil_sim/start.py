@@ -25,8 +25,9 @@ class EpisodeStart:
 
 
 def slots_from_latents(z: np.ndarray) -> np.ndarray:
-    """rho_i = 0-based rank of z_i[0] among the team (ties, of probability zero, by index)."""
-    order = np.argsort(z[..., 0], axis=-1, kind="stable")
+    """rho_i = 0-based rank of z_i[0] among the team, as the float32 a board is told it (EPISODE)
+    and ranks in its handshake (firmware/core/handshake.c); ties by index."""
+    order = np.argsort(np.asarray(z[..., 0], dtype=np.float32), axis=-1, kind="stable")
     return np.argsort(order, axis=-1, kind="stable")
 
 

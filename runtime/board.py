@@ -3,9 +3,10 @@
 The engine is anything with the board's frame interface (runtime/engine.py: native, onnx, torch;
 runtime/bridge.py: a real or emulated board on a serial line).  This file only moves frames:
   gateway/<g>/down: SENSE, RX -> engine i      engine i's NEIGHBOUR_MSG, ACTION, ERROR -> gateway/<g>/up
-(records tagged with the board's index, runtime/gateway_batch.py), and runs each board's side of the slot
-handshake (runtime/slots.py) on radio/<i>/flood_*, after which it hands the engine its EPISODE frame
-(team size, own slot, z, the slot's point).
+(records tagged with the board's index, runtime/gateway_batch.py).  At an episode's start it gives
+the engine what the operator gives a robot (runtime/handshake_relay.start_frames: an EPISODE with
+the handshake flag, the shape as SHAPE frames) and polls it often while the board runs its slot
+handshake (firmware/core/handshake.h); the board's HANDSHAKE chunks go up like any broadcast.
 
 A lockstep CLOSE record (runtime/world.py) makes the engine go on past the layer it is waiting
 for, as if its deadline had passed.  All the boards of a gateway share one thread and one session
@@ -42,9 +43,9 @@ from swarmform.spec.keys import Keys
 from swarmform.spec.link_timing import CLOCK_SYNC
 
 from . import gateway_batch as H
-from . import slots as S
 from .board_clock import DRIFT, BoardClock
 from .events import waiting_events
+from .handshake_relay import start_frames
 from .session_config import config
 from .wire_packing import restamp_sense
 
@@ -75,10 +76,10 @@ class Gateway:
 
 class BoardPeer:
     def __init__(self, session: zenoh.Session, keys: Keys, gateway: Gateway, index: int, engine,
-                 events: queue.Queue, layer_timeout_ms: int, flood_round_s: float = 0.5,
+                 events: queue.Queue, layer_timeout_ms: int,
                  clock_seed: int = 0, max_drift: float = DRIFT, clock_sync: float = CLOCK_SYNC):
         self.s, self.k, self.gateway, self.i, self.engine = session, keys, gateway, index, engine
-        self.layer_timeout_ms, self.flood_round_s = layer_timeout_ms, flood_round_s
+        self.layer_timeout_ms = layer_timeout_ms
         self.clock_seed, self.max_drift, self.clock_sync = clock_seed, max_drift, clock_sync
         self.clock: BoardClock | None = None  # free-running: this episode's clock
         self.rate = 10.0  # free-running: the nominal tick rate (the world's `start` says)
@@ -86,9 +87,7 @@ class BoardPeer:
         self.stopped = False
         self.waiting: tuple[int, int] | None = None  # (tick, layer) the engine waits for
         self.episode: dict | None = None
-        self.flood: S.SlotFlood | None = None
-        self.claim: tuple[int, bool] | None = None  # (slot, final) last announced this episode
-        self.flood_t = 0.0
+        self.handshaking = False  # the board runs its slot handshake: poll it often
         self.mode = "lockstep"
         self.frames_in = self.frames_out = self.abandoned = 0
         self.ignored_before = 0  # the engine's ignored count when the episode began
@@ -97,11 +96,9 @@ class BoardPeer:
         # timeout to it, so the engine's deadline for that layer (and every later one) has passed.
         self.skew = 0
         put = events.put
-        kinds = {"ctl": keys.ctl(index), "flood": keys.flood_rx(index)}
-        self._subs = [session.declare_subscriber(key, lambda s, k=kind: put((self, k, s.payload.to_bytes())))
-                      for kind, key in kinds.items()]
+        self._subs = [session.declare_subscriber(keys.ctl(index),
+                                                 lambda s: put((self, "ctl", s.payload.to_bytes())))]
         opts = dict(reliability=zenoh.Reliability.RELIABLE, congestion_control=zenoh.CongestionControl.BLOCK)
-        self._flood_tx = session.declare_publisher(keys.flood_tx(index), **opts)
         self._status = session.declare_publisher(keys.status(index), **opts)
         self._token = session.liveliness().declare_token(keys.alive(index))
         self.announce()
@@ -143,8 +140,10 @@ class BoardPeer:
     def handle(self, kind: str, payload: bytes) -> None:
         self.frames_in += 1
         if kind == "sense":
-            self.flood = None  # the episode runs: the claim stands as it is (its robot is named by it)
+            self.handshaking = False  # the go: the board's claim stands as it is
         if kind == "sense" and self.mode == "free":
+            if self.clock.start is None:  # the crystal starts with the first sensing after the handshake
+                self.clock.begin(time.monotonic(), self.rate)
             self.sensed = payload  # read at this board's next tick
         elif kind == "sense":
             if self.waiting is not None:
@@ -170,8 +169,6 @@ class BoardPeer:
             else:
                 for w in P.split_frames(payload):
                     self.dispatch(self.engine.feed(w, self.now()))
-        elif kind == "flood":
-            self._on_flood(payload)
         elif kind == "frames":  # an engine that answers on its own thread (a serial board)
             self.dispatch([payload])
         elif kind == "ctl":
@@ -206,13 +203,14 @@ class BoardPeer:
                 self.clock = BoardClock(self.clock_seed, self.i, int(msg.get("episode", 0)), self.max_drift,
                                         self.clock_sync)
                 self.rate = float(msg.get("rate", 10.0))
-            if "slot" in msg:  # the world's direct assignment
-                self._begin(int(msg["slot"]), rounds=0)
-            else:
-                self.flood, self.claim = S.SlotFlood(self.i, msg["z"][0], msg["n"], msg["neighbours"]), None
-                self._flood_send()
+            # free-running (a crystal of its own): each ACTION applies from when it goes out
+            flags = ((P.EPISODE_SAFETY if msg.get("safety") else 0)
+                     | (0 if self.clock is None else P.EPISODE_FREE))
+            for w in start_frames(msg["n"], self.i, msg["z"], np.asarray(msg["points"]), flags):
+                self.dispatch(self.engine.feed(w, self.now()))
+            self.handshaking = True
         elif t == "end":
-            self.episode, self.flood, self.waiting = None, None, None
+            self.episode, self.waiting, self.handshaking = None, None, False
             counts = {"type": "counts", "episode": msg.get("episode"),
                       "ignored": self._ignored_this_episode(),
                       "filtered": getattr(self.engine, "filtered", None)}  # the safety layer's, this episode
@@ -235,72 +233,18 @@ class BoardPeer:
         n = self._ignored()
         return None if n is None else n - self.ignored_before
 
-    def _begin(self, slot: int, rounds: int, final: bool = True) -> None:
-        """The slot this board starts with (its id in every frame): EPISODE to the engine, and the
-        claim to the world, which records it and names the robot by it (no one corrects it).  A
-        provisional claim (the flood still short of codes) is announced the same way, and again
-        with a new EPISODE each time it is revised, until the first SENSE."""
-        e = self.episode
-        q = [float(x) for x in np.asarray(e["points"], dtype=np.float64)[slot]]
-        # free-running (a crystal of its own): each ACTION applies from when it goes out
-        flags = (P.EPISODE_SAFETY if e.get("safety") else 0) | (0 if self.clock is None else P.EPISODE_FREE)
-        frame = P.encode("EPISODE", {"team_size": e["n"], "slot": slot, "z": e["z"], "q": q, "flags": flags})
-        self.dispatch(self.engine.feed(frame, self.now()))
-        if self.clock is not None and self.clock.start is None:  # free-running: the crystal starts
-            self.clock.begin(time.monotonic(), self.rate)
-        self._status.put(json.dumps({"type": "slot", "episode": e["episode"], "slot": slot,
-                                     "rounds": rounds, "final": final}).encode())
-
-    # ---- the slot handshake ---------------------------------------------------------------------
-    def _flood_send(self) -> None:
-        f = self.flood
-        self._flood_tx.put(f.outgoing())
-        self.flood_t = time.monotonic()
-        self._claim_news()
-
-    def _claim_news(self) -> None:
-        """Announce a claim the flood made or changed: the first (final or provisional), a revision
-        of a provisional one, and its turning final."""
-        f = self.flood
-        if f.claimed and self.claim != (f.slot, f.finished):
-            self.claim = (f.slot, f.finished)
-            self._begin(f.slot, rounds=f.round + 1, final=f.finished)
-
-    def _on_flood(self, payload: bytes) -> None:
-        f = self.flood
-        if f is None:
-            return
-        try:
-            reply = f.receive(payload)
-        except S.SlotError:
-            return
-        if reply is not None:
-            self._flood_tx.put(reply)
-        elif f.provisional and f.complete:  # the codes it lacked came: its claim is final now
-            self._flood_send()
-        elif f.provisional:
-            self._claim_news()  # a conflict repaired by the codes that came, or a better guess
-        elif not f.finished and f.round_complete():
-            f.advance()
-            self._flood_send()
-
     def timers(self) -> None:
-        """Deadlines that pass without a frame: realtime and free-running layer deadlines, flood
-        round timeouts (past max_rounds the only way a round ends), a finished board's repeats, and
-        a free-running board's own ticks."""
+        """Deadlines that pass without a frame: realtime and free-running layer deadlines, the
+        handshake's sends (its rounds' timeouts, its answers: the board decides at a poll), and a
+        free-running board's own ticks."""
         timed = self.mode in ("realtime", "free")
-        if self.waiting is not None and timed and time.monotonic() >= self.poll_at:
+        if self.handshaking:
+            while frames := self.engine.poll(self.now()):  # a table of many chunks may take a few calls
+                self.dispatch(frames)
+        elif self.waiting is not None and timed and time.monotonic() >= self.poll_at:
             self.dispatch(self.engine.poll(self.now()))
-        if self.clock is not None and self.episode is not None:
+        if self.clock is not None and self.episode is not None and self.clock.start is not None:
             self._free_tick()
-        f = self.flood
-        if f is not None and time.monotonic() - self.flood_t > self.flood_round_s:
-            if not f.finished:
-                f.advance()
-                self._flood_send()
-            elif (again := f.repeat()) is not None:
-                self._flood_tx.put(again)
-                self.flood_t = time.monotonic()
 
     def _free_tick(self) -> None:
         """A tick of this board's own clock, if one is due: the latest sensing, labelled with the

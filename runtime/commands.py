@@ -65,7 +65,7 @@ def spec_from_args(args):
                    backend=args.backend, mode=mode, rate=args.rate, radio=radio,
                    noise=_noise(args.noise),
                    episodes=args.episodes, seed=args.seed, horizon=args.horizon, connect=args.connect,
-                   listen=args.listen, external=external, workers=args.workers, slots=args.slots,
+                   listen=args.listen, external=external, workers=args.workers,
                    emulate=_emulate(getattr(args, "emulate", None)),
                    deadline_s=args.deadline, run=args.run, join_timeout_s=args.join_timeout,
                    switches=switches, safety=getattr(args, "safety", "on") == "on",
@@ -141,7 +141,7 @@ def _faults(spec, sensing: str, slots: list, died: list, eps: list) -> str:
     return (f"radio loss {spec.radio.loss}, latency {spec.radio.latency}, jitter {spec.radio.jitter}; "
             f"{sensing}; "
             + (f"slot handshake correct in {sum(slots)}/{len(slots)} episodes{repaired}" if slots
-               else "slots by the world")
+               else "no slot handshake ran")
             + (f"; boards lost mid-episode {died}" if died else ""))
 
 
@@ -308,7 +308,6 @@ def add_run_arguments(p) -> None:
                         "in rp2040js; rp2040: over UART0 at 921600 baud in emulated time, rp2040-usb: "
                         "over USB CDC, full-speed packet timing (runtime/emulated.py)")
     p.add_argument("--workers", type=int, default=None, help="board worker processes (default: cores)")
-    p.add_argument("--slots", default="handshake", choices=["handshake", "world"])
     p.add_argument("--safety", default="on", choices=["on", "off"],
                    help="the boards' safety layer (firmware/core/safety.h): every ACTION filtered so a robot "
                         "does not drive into a neighbour it senses; off: the policy's raw command")

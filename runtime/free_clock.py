@@ -36,7 +36,7 @@ if TYPE_CHECKING:
     from .world import WorldPeer
 
 
-def free_episode(peer: WorldPeer, server: EpisodeServer, team: set[int], slot_of: np.ndarray,
+def free_episode(peer: WorldPeer, server: EpisodeServer, team: set[int],
                  stats: dict) -> tuple[EpisodeResult, dict]:
     """The world on its own clock: `server.substeps` physics steps a period, each applying every
     robot its ACTIONs weighted by how long each held in the step, then every robot's sensing
@@ -49,7 +49,7 @@ def free_episode(peer: WorldPeer, server: EpisodeServer, team: set[int], slot_of
     stats.update(actions={i: 0 for i in sorted(team)}, overruns=0)
     log = []
     peer._switch_tick(server.tick, router.alive)
-    publish_sensing(peer, server, router.alive, slot_of)
+    publish_sensing(peer, server, router.alive)
     t_next = time.monotonic() + step_s
     while not server.done:
         first = server.world.t % server.substeps == 0
@@ -74,7 +74,7 @@ def free_episode(peer: WorldPeer, server: EpisodeServer, team: set[int], slot_of
                                          "alive": len(router.alive), "misses": misses, "onsets": onsets,
                                          "stale": 0, "delivered": router.delivered, "late": router.late,
                                          "lost": router.lost})
-        publish_sensing(peer, server, router.alive, slot_of)
+        publish_sensing(peer, server, router.alive)
         t_next += step_s
         if t_next < time.monotonic() - period:  # more than a period behind (a loaded machine):
             stats["overruns"] += 1  # the next step comes at once, not a burst of them
@@ -117,12 +117,12 @@ class _Landing:
         return out
 
 
-def publish_sensing(peer: WorldPeer, server: EpisodeServer, alive: set[int], slot_of: np.ndarray) -> None:
+def publish_sensing(peer: WorldPeer, server: EpisodeServer, alive: set[int]) -> None:
     """Every live robot's sensing now, as a SENSE frame whose tick is the world's step (a
     free-running board relabels it with its own tick when it senses)."""
     senses = server.sense_all()
     for i in sorted(alive):
-        peer._send(i, H.SENSE, sense_frame(server.tick, senses[i], slot_of))
+        peer._send(i, H.SENSE, sense_frame(server.tick, senses[i]))
     peer._flush()
 
 
@@ -142,7 +142,9 @@ def _collect(peer: WorldPeer, router: FreeRouter, land: _Landing, fresh: set[int
         batch = waiting_events(peer.q, 0.0 if due else wait)
         now = time.monotonic()
         for kind, i, payload in peer._events(batch, stats):
-            if kind == "tx" and i in router.alive:
+            if kind == "tx" and P.frame_head(payload)[0] == P.T_HANDSHAKE:
+                stats["handshake_late"] = stats.get("handshake_late", 0) + 1  # before its first tick
+            elif kind == "tx" and i in router.alive:
                 try:
                     peer._deliver(router.broadcast(i, payload, now), payload)
                 except P.ProtocolError:

@@ -39,7 +39,7 @@ from swarmform.spec import protocol as P
 from swarmform.spec.link_timing import CLOCK_SYNC, free_layer_timeout_ms
 
 from .board_clock import DRIFT, BoardClock
-from .local import start_team
+from .local import handshake_stats, start_team
 from .radio_relay import FreeRouter
 from .wire_packing import restamp_sense, sense_frame
 
@@ -59,7 +59,7 @@ def phase_spread(last_ticks: list[float], period: float) -> float:
 
 def run_free_local(server: EpisodeServer, engines: list, *, rate: float = 10.0, drift: float = DRIFT,
                    clock_seed: int = 0, layer_timeout_ms: int | None = None, compute_ms: float = 0.0,
-                   handshake: bool = True, safety: bool = True,
+                   safety: bool = True,
                    clocks: list[tuple[float, float]] | None = None,
                    sync: float = CLOCK_SYNC, actuation: str = "landed") -> tuple[EpisodeResult, dict]:
     """One free-running episode in emulated time; engines[i] drives robot i (module docstring).
@@ -73,8 +73,7 @@ def run_free_local(server: EpisodeServer, engines: list, *, rate: float = 10.0, 
     period = 1000.0 / rate  # ms
     step_ms = period / server.substeps
     timeout = free_layer_timeout_ms(rate) if layer_timeout_ms is None else layer_timeout_ms
-    slots, rounds = start_team(server, engines, handshake, safety, free=True)
-    slot_of = np.asarray(slots)
+    hs = start_team(server, engines, safety, free=True)
     crystals = [BoardClock(clock_seed, i, server.episode, drift, sync) for i in range(n)]
     for i, c in enumerate(crystals):
         if clocks is not None:
@@ -117,7 +116,7 @@ def run_free_local(server: EpisodeServer, engines: list, *, rate: float = 10.0, 
         at = server.world.t
         if at not in sensed:
             sensed.clear()
-            sensed[at] = [sense_frame(server.tick, s, slot_of) for s in server.sense_all()]
+            sensed[at] = [sense_frame(server.tick, s) for s in server.sense_all()]
         return sensed[at][i]
 
     def heard0(j: int, t: float, w: bytes) -> None:  # board j's phase lock hears a layer-0 message
@@ -198,8 +197,8 @@ def run_free_local(server: EpisodeServer, engines: list, *, rate: float = 10.0, 
     filtered = sum(getattr(e, "filtered", 0) for e in engines)
     stats["phase_spread"] = phase_spread([c.last for c in crystals], period)
     stats["ticks"] = [c.run for c in crystals]
-    return server.result(0, log), {"slots_ok": slots == server.slots.tolist(), "flood_rounds": rounds,
-                                   "errors": errors, "ignored": ignored, "filtered": filtered,
+    return server.result(0, log), {**handshake_stats(server, hs), "errors": errors, "ignored": ignored,
+                                   "filtered": filtered,
                                    "clocks": [c.summary() for c in crystals], **stats, **router.counts()}
 
 

@@ -13,47 +13,51 @@ from collections import deque
 
 import numpy as np
 
+from swarmform.hil_sim.radio import handshake_lost
 from swarmform.hil_sim.server import EpisodeResult, EpisodeServer
 from swarmform.spec import protocol as P
 
+from .handshake_relay import HandshakeRun, relay_handshake, start_frames
 from .radio_relay import TickRouter
-from .slots import run_in_process
 from .switching import Switcher
 from .wire_packing import sense_frame
 
 _T_MSG, _T_ACTION = P.BY_NAME["NEIGHBOUR_MSG"].code, P.BY_NAME["ACTION"].code
 
 
-def start_team(server: EpisodeServer, engines: list, handshake: bool, safety: bool,
-               free: bool = False) -> tuple[list[int], int]:
-    """The slot handshake (the flood on the start graph, in process; or the true ranks without it)
-    and every engine's EPISODE: (slots, flood rounds).  free: the boards run in the world's time
-    (EPISODE_FREE: each ACTION applies from when it goes out)."""
+def start_team(server: EpisodeServer, engines: list, safety: bool, free: bool = False) -> HandshakeRun:
+    """Every engine's start (EPISODE with the handshake flag, the shape as SHAPE frames of epoch 0)
+    and the boards' slot handshake over the episode's radio, in process (runtime/handshake_relay.py);
+    the first SENSE after it is the go.  free: the boards run in the world's time (EPISODE_FREE:
+    each ACTION applies from when it goes out)."""
     n = server.n
-    if handshake:
-        slots, rounds = run_in_process([server.latent(i)[0] for i in range(n)],
-                                       [server.start_neighbours(i) for i in range(n)])
-    else:
-        slots, rounds = server.slots.tolist(), 0
+    flags = (P.EPISODE_SAFETY if safety else 0) | (P.EPISODE_FREE if free else 0)
     points = server.shape_points()
     for i, eng in enumerate(engines):
-        eng.feed(P.encode("EPISODE", {"team_size": n, "slot": slots[i], "z": server.latent(i),
-                                      "q": [float(x) for x in points[slots[i]]],
-                                      "flags": (P.EPISODE_SAFETY if safety else 0)
-                                      | (P.EPISODE_FREE if free else 0)}), 0)
-    return slots, rounds
+        for w in start_frames(n, i, server.latent(i), points, flags):
+            eng.feed(w, 0)
+    cfg = server.radio.cfg
+    lost = None if cfg.loss <= 0 else (lambda k: handshake_lost(cfg, n, server.seed, server.episode, k))
+    return relay_handshake(engines, server.radio.in_range, lost)
 
 
-def run_local(server: EpisodeServer, engines: list, handshake: bool = True,
-              layer_timeout_ms: int = 5000, switches: list | None = None,
+def handshake_stats(server: EpisodeServer, run: HandshakeRun) -> dict:
+    """How the boards' claims compare with the rank the world computes (recorded, never corrected)."""
+    claims = run.claims
+    got = [c for c in claims if c is not None]
+    return {"slots_ok": claims == server.slots.tolist(), "flood_rounds": run.rounds,
+            "slot_duplicates": len(got) - len(set(got)), "handshake_frames": run.frames}
+
+
+def run_local(server: EpisodeServer, engines: list, layer_timeout_ms: int = 5000,
+              switches: list | None = None,
               safety: bool = True, lead: int | None = None) -> tuple[EpisodeResult, dict]:
     """One lockstep episode; engines[i] drives robot i (its layer timeout: layer_timeout_ms);
     `switches` (runtime/switching.py) go into robot 0 as the Zenoh world hands them in, `lead` ticks
     ahead (default lead_for(N)); `safety`: the boards' safety layer (EPISODE flags), on as in
     `swarmform run`."""
     n = server.n
-    slots, rounds = start_team(server, engines, handshake, safety)
-    slot_of = np.asarray(slots)
+    hs = start_team(server, engines, safety)
     sw = Switcher(server, list(switches or []), entry=0, lead=lead)
     router = TickRouter(server, set(range(n)))
     actions = np.zeros((n, 2))
@@ -87,7 +91,7 @@ def run_local(server: EpisodeServer, engines: list, handshake: bool = True,
         for w in sw.commands(tick):
             take(sw.entry, engines[sw.entry].feed(w, clock[sw.entry]))
         for i, s in enumerate(server.sense_all()):
-            take(i, engines[i].feed(sense_frame(tick, s, slot_of), clock[i]))
+            take(i, engines[i].feed(sense_frame(tick, s), clock[i]))
         while True:
             while work:
                 i, w = work.popleft()
@@ -112,7 +116,7 @@ def run_local(server: EpisodeServer, engines: list, handshake: bool = True,
     errors = sum(getattr(e, "errors", 0) for e in engines)
     ignored = sum(getattr(e, "ignored", 0) for e in engines)
     filtered = sum(getattr(e, "filtered", 0) for e in engines)
-    return server.result(0, log), {"slots_ok": slots == server.slots.tolist(), "flood_rounds": rounds,
-                                   "errors": errors, "ignored": ignored, "filtered": filtered,
+    return server.result(0, log), {**handshake_stats(server, hs), "errors": errors, "ignored": ignored,
+                                   "filtered": filtered,
                                    "switches": sw.finish(n),
                                    **router.counts()}

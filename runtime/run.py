@@ -87,10 +87,9 @@ class RunSpec:
     emulate: tuple[int, ...] = ()  # boards run here as emulated RP2040s (runtime/emulated.py)
     workers: int | None = None
     layer_timeout_ms: int | None = None
-    slots: str = "handshake"
     deadline_s: float = 10.0
-    #: how long the world relays the slot flood for final claims (0.5 s a round on the boards; at 90 %
-    #: loss a team of 10 needed up to 42 rounds, bench/slots.py)
+    #: how long the world relays the boards' slot handshake for final claims (a round times out after
+    #: HANDSHAKE_ROUND_MS = 0.2 s on a board; bench/slots.py has the rounds it takes under loss)
     flood_timeout_s: float = 30.0
     join_timeout_s: float = 60.0
     rejoin_s: float = 15.0  # before each later episode, how long to wait for a missing board
@@ -351,7 +350,7 @@ def run(spec: RunSpec, log_path: str | None = None) -> RunResult:
     keys = Keys(spec.run)
     status = StatusLine(spec.status, spec.on_tick)
     world = WorldPeer(session, keys, spec.n, spec.mode, spec.rate, spec.deadline_s, spec.flood_timeout_s,
-                      slots=spec.slots, on_tick=status, switches=spec.switches, safety=spec.safety)
+                      on_tick=status, switches=spec.switches, safety=spec.safety)
     workers: Workers | None = None
     emulated = None
     log = open(log_path, "w") if log_path else None

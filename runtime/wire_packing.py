@@ -21,11 +21,12 @@ _SENSE_REC = P.record_dtype("SENSE")  # id, rel_pos, rel_heading: packed, 13 byt
 _T_SENSE = P.BY_NAME["SENSE"].code
 
 
-def sense_frame(tick: int, s: Sensed, slot_of: np.ndarray) -> bytes:
-    """The SENSE wire frame of one robot: what protocol.encode("SENSE", ...) gives, byte for byte
-    (tested), packed with numpy because the world builds N of them every tick."""
+def sense_frame(tick: int, s: Sensed) -> bytes:
+    """The SENSE wire frame of one robot (neighbours by robot id, the world's index): what
+    protocol.encode("SENSE", ...) gives, byte for byte (tested), packed with numpy because the world
+    builds N of them every tick."""
     rec = np.empty(len(s.ids), dtype=_SENSE_REC)
-    rec["id"] = slot_of[s.ids]
+    rec["id"] = s.ids
     rec["rel_pos"], rec["rel_heading"] = s.rel_pos, s.rel_heading
     body = (bytes((P.VERSION, _T_SENSE)) + _SENSE_FIXED.pack(tick, float(s.vel_body[0]), float(s.vel_body[1]),
                                                             len(s.ids)) + rec.tobytes())

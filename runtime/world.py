@@ -1,15 +1,16 @@
 """The world server on Zenoh: one hil_sim episode at a time, served to boards, with the radio.
 
 Per episode (hil_sim.server.EpisodeServer holds the world, the radio model and the score):
-  1. `ctl` start to every live board: team size, own latent z_i, the shape's distance matrix, the
-     robots it senses at its start position, the mode, and (only with slots="world") its slot.
-  2. The slot handshake (runtime/slots.py): boards flood their codes over `flood_tx`; the radio
-     delivers each transmission to the boards inside r_comm, losses drawn per transmission.  Every
-     board claims a slot on `status` (provisional when it passed the flood's last round short of
-     codes, and claimed again each time the codes that come revise it); the world waits for every
-     claim to be final or its flood timeout, records the claims against the rank of the latents
-     and corrects none: a robot is named by its last claim in every SENSE.
-  3. Each tick: a SENSE frame to every live board (neighbours named by slot), then every
+  1. `ctl` start to every live board: team size, own latent z_i, the shape's points, the mode (the
+     operator's setup; its gateway gives the board an EPISODE with the handshake flag and the shape
+     as SHAPE frames of epoch 0).  No slot, no neighbour list: the world knows both, the boards not.
+  2. The slot handshake (firmware/core/handshake.h), run by the boards: their HANDSHAKE chunks come
+     in as any broadcast, and the radio delivers each to the boards inside r_comm, losses drawn per
+     transmission (the k-th of board i draws as hil_sim.radio.handshake_lost(..., k)).  The world
+     reads each chunk's header for its report only (the claim, done) and waits until every board has
+     sent a done chunk, or its flood timeout: then the operator's go, the first SENSE.  The claims are
+     recorded against the rank of the latents and corrected by no one.
+  3. Each tick: a SENSE frame to every live board (neighbours named by robot id), then every
      NEIGHBOUR_MSG a board broadcasts goes, through the radio (range, loss, latency, jitter), to the
      boards that can hear it; ACTION frames come back and the world steps.
 
@@ -49,12 +50,12 @@ from collections import defaultdict
 import numpy as np
 import zenoh
 
+from swarmform.hil_sim.radio import handshake_lost
 from swarmform.hil_sim.server import EpisodeResult, EpisodeServer
 from swarmform.spec import protocol as P
 from swarmform.spec.keys import Keys
 
 from . import gateway_batch as H
-from . import slots as S
 from .events import waiting_events
 from .free_clock import free_episode
 from .radio_relay import TickRouter
@@ -67,13 +68,11 @@ class WorldPeer:
 
     def __init__(self, session: zenoh.Session, keys: Keys, n: int, mode: str = "lockstep",
                  rate: float = 10.0, deadline_s: float = 10.0, flood_timeout_s: float = 10.0,
-                 slots: str = "handshake", on_tick=None, switches: list | None = None, safety: bool = True):
+                 on_tick=None, switches: list | None = None, safety: bool = True):
         if mode not in ("lockstep", "realtime", "free"):
             raise ValueError(f"mode {mode!r}: lockstep, realtime or free")
-        if slots not in ("handshake", "world"):
-            raise ValueError(f"slots {slots!r}: handshake or world")
         self.s, self.k, self.n, self.mode, self.rate = session, keys, n, mode, rate
-        self.deadline_s, self.flood_timeout_s, self.slots_mode = deadline_s, flood_timeout_s, slots
+        self.deadline_s, self.flood_timeout_s = deadline_s, flood_timeout_s
         self.on_tick = on_tick
         self.switches = list(switches or [])  # runtime/switching.py: every episode's formation switches
         self.safety = safety  # the boards' safety layer (EPISODE flags; firmware/core/safety.h)
@@ -92,8 +91,7 @@ class WorldPeer:
         def queue_as(kind):
             return lambda s: self.q.put((kind, keys.index_of(s.key_expr), s.payload.to_bytes()))
 
-        self._subs = [session.declare_subscriber(key, queue_as(kind)) for kind, key in
-                      (("flood", keys.all_flood_tx), ("status", keys.all_status))]
+        self._subs = [session.declare_subscriber(keys.all_status, queue_as("status"))]
         self._subs.append(session.declare_subscriber(
             keys.all_up, lambda s: self.q.put(("up", keys.gateway_of(s.key_expr), s.payload.to_bytes()))))
         self._subs.append(session.liveliness().declare_subscriber(keys.all_alive, self._on_alive,
@@ -216,26 +214,21 @@ class WorldPeer:
         stats = {"episode": server.episode, "shape": server.template.name, "boards": len(team),
                  "misses": 0, "stale": 0, "errors": 0, "rejected": defaultdict(int), "died": [],
                  "slots_ok": None, "flood_s": 0.0}
-        truth = server.slots
         points = server.shape_points().tolist()
         self._index_hosts(team)
         for i in sorted(team):
             msg = {"type": "start", "episode": server.episode, "n": self.n, "z": server.latent(i),
-                   "points": points, "neighbours": server.start_neighbours(i), "mode": self.mode,
-                   "safety": self.safety}
+                   "points": points, "mode": self.mode, "safety": self.safety}
             if self.mode == "free":
                 msg["rate"] = self.rate  # the boards' nominal tick rate (each board's crystal is its own)
-            if self.slots_mode == "world":
-                msg["slot"] = int(truth[i])
             self._ctl(i, msg)
-        slot_of = self._handshake(server, team, truth, stats)
+        self._handshake(server, team, stats)
         self._sw = Switcher(server, self.switches, entry=min(team) if team else 0)
         if self.mode == "free":
-            return free_episode(self, server, team, slot_of, stats)
-        return self._tick_episode(server, team, slot_of, stats)
+            return free_episode(self, server, team, stats)
+        return self._tick_episode(server, team, stats)
 
-    def _tick_episode(self, server: EpisodeServer, team: set[int], slot_of: np.ndarray,
-                      stats: dict) -> tuple[EpisodeResult, dict]:
+    def _tick_episode(self, server: EpisodeServer, team: set[int], stats: dict) -> tuple[EpisodeResult, dict]:
         """The world's clock (lockstep, realtime): each tick SENSE out, broadcasts relayed, ACTIONs
         in (module docstring), then a physics step."""
         log = []
@@ -254,7 +247,7 @@ class WorldPeer:
             self._switch_tick(tick, router.alive)
             senses = server.sense_all()
             for i in sorted(router.alive):
-                self._send(i, H.SENSE, sense_frame(tick, senses[i], slot_of))
+                self._send(i, H.SENSE, sense_frame(tick, senses[i]))
             self._flush()
             if t_after is not None:
                 work = 0.8 * work + 0.2 * (time.monotonic() - t_after)
@@ -342,61 +335,56 @@ class WorldPeer:
         known = team <= set(ignored) and all(isinstance(k, int) for k in ignored.values())
         return sum(ignored.values()) if known else None
 
-    def _handshake(self, server: EpisodeServer, team: set[int], truth: np.ndarray, stats: dict) -> np.ndarray:
-        """Relay the flood until every board of the team has a final claim (or the timeout: then
-        a board's last claim, provisional or not, stands; one that claimed nothing keeps the world's
-        rank as a placeholder)."""
+    def _handshake(self, server: EpisodeServer, team: set[int], stats: dict) -> None:
+        """Relay the boards' HANDSHAKE chunks until every board of the team has sent one marked done
+        (its claim final) or the flood timeout; a board's last claim stands either way."""
         claims: dict[int, int] = {}
         final: set[int] = set()
-        revised = 0  # claims announced again with another slot (a provisional one repaired)
-        sent: dict[int, int] = defaultdict(int)  # each board's flood transmissions so far
+        rounds = revised = 0  # revised: claims sent again with another slot (a provisional one repaired)
+        sent: dict[int, int] = defaultdict(int)  # each board's chunks so far: the k of its loss draw
+        members = np.zeros(self.n, dtype=bool)
+        members[sorted(team)] = True
+        cfg = server.radio.cfg
         t0 = time.monotonic()
         end = t0 + self.flood_timeout_s
-        rounds = 0
         while not team <= (final | (team - self.alive)) and time.monotonic() < end:
-            try:
-                kind, i, payload = self.q.get(timeout=max(0.0, min(0.2, end - time.monotonic())))
-            except queue.Empty:
-                continue
-            st = self._membership(kind, i, payload)
-            if st is not None and st.get("type") == "slot" and st.get("episode") == server.episode:
-                slot = int(st["slot"])
-                revised += i in claims and claims[i] != slot
-                claims[i] = slot
-                if st.get("final", True):
-                    final.add(i)
-                rounds = max(rounds, int(st.get("rounds", 0)))
-            elif kind == "flood":
+            batch = waiting_events(self.q, max(0.0, min(0.2, end - time.monotonic())))
+            for kind, i, payload in self._events(batch, stats):
+                if kind == "out":
+                    self._board_frame(i, payload, stats)
+                    continue
+                if kind != "tx":
+                    self._membership(kind, i, payload)
+                    continue
                 try:
-                    S.decode(payload)
-                except S.SlotError:
+                    name, v = P.decode(payload)
+                except P.ProtocolError:
                     stats["errors"] += 1
                     continue
-                # Each transmission draws its own losses (the k-th of board i draws as tick -1 - k): a
-                # finished board's repeated answer is a new transmission, not the lost one again.
+                if name != "HANDSHAKE" or i not in team:
+                    continue
+                if v["claim"] != P.NO_CLAIM:
+                    revised += i in claims and claims[i] != v["claim"]
+                    claims[i] = v["claim"]
+                if v["flags"] & P.HANDSHAKE_DONE:
+                    final.add(i)
+                rounds = max(rounds, v["round"])
                 k, sent[i] = sent[i], sent[i] + 1
-                for j, _ in server.radio.route(i, 2, tick=-1 - k):
-                    if j in team:
-                        self._put(self.k.flood_rx(j), payload)
+                lost = handshake_lost(cfg, self.n, server.seed, server.episode, k)[i]
+                reach = server.radio.in_range[i] & ~lost & members
+                if reach.any():
+                    self._deliver(np.flatnonzero(reach), payload)
+            self._flush()
+        truth = server.slots
         stats["flood_s"] = time.monotonic() - t0
         stats["flood_rounds"] = rounds
         stats["slot_revisions"] = revised
         stats["slots_provisional"] = len((set(claims) - final) & team)  # claims the timeout left provisional
-        ok = all(claims.get(i) == int(truth[i]) for i in team) and len(team) == self.n
-        stats["slots_ok"] = ok
-        if self.slots_mode == "world":
-            stats["slots_ok"] = None  # nothing to check: the world assigned them
-            return truth
-        if not ok:  # recorded, not corrected: a real swarm has no one to correct it
+        stats["slots_ok"] = all(claims.get(i) == int(truth[i]) for i in team) and len(team) == self.n
+        if not stats["slots_ok"]:  # recorded, not corrected: a real swarm has no one to correct it
             stats["slot_mismatch"] = {i: [claims.get(i), int(truth[i])] for i in sorted(team)
                                       if claims.get(i) != int(truth[i])}
-        # A robot is named by the id it claimed (what its own messages carry and a neighbour's
-        # sensor reads); one that claimed nothing keeps the world's rank as a placeholder.
-        named = truth.copy()
-        for i, c in claims.items():
-            named[i] = c
         stats["slot_duplicates"] = len(claims) - len(set(claims.values()))
-        return named
 
     def _collect(self, router: TickRouter, tick: int, actions: np.ndarray, stats: dict,
                  deadline: float) -> set[int]:
@@ -422,7 +410,9 @@ class WorldPeer:
         return got
 
     def _event(self, router, tick, actions, stats, got, kind, i, payload) -> None:
-        if kind == "tx" and i in router.alive:
+        if kind == "tx" and P.frame_head(payload)[0] == P.T_HANDSHAKE:
+            stats["handshake_late"] = stats.get("handshake_late", 0) + 1  # sent before the go reached it
+        elif kind == "tx" and i in router.alive:
             try:
                 layer = router.broadcast(i, payload)
             except P.ProtocolError:

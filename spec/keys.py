@@ -1,10 +1,11 @@
 """The Zenoh key expressions of a run, defined once (documented in runtime/README.md).
 
 Every key starts with `swarmform/<run>/`, so several runs can share one router.  `<i>` is the
-board's robot index 0..N-1 (its name on Zenoh; on the wire, inside frames, robots are named by
-slot).  `<gateway>` names a Zenoh session that serves boards (its zid): a tick's frames travel per
-gateway, batched (runtime/gateway_batch.py).  `ctl` and `status` are JSON; `flood` payloads are the
-handshake's (runtime/slots.py).
+board's robot index 0..N-1: its name on Zenoh and its robot id inside frames (the EPISODE's id; the
+slot it holds is the handshake's and the trades', carried in its messages).  `<gateway>` names a
+Zenoh session that serves boards (its zid): a tick's frames travel per gateway, batched
+(runtime/gateway_batch.py), the slot handshake's HANDSHAKE chunks among them.  `ctl` and `status`
+are JSON.
 """
 
 from __future__ import annotations
@@ -18,18 +19,12 @@ class Keys:
             raise ValueError(f"run name {run!r}: use letters, digits, '-' or '_'")
         self.base = f"{ROOT}/{run}"
 
-    # world -> board i (rare: episode control and the slot handshake)
+    # world -> board i (rare: episode control)
     def ctl(self, i: int) -> str:  # JSON: episode start / end / stop
         return f"{self.base}/world/{i}/ctl"
 
-    def flood_rx(self, i: int) -> str:  # handshake broadcasts delivered to i
-        return f"{self.base}/radio/{i}/flood_rx"
-
     # board i -> world
-    def flood_tx(self, i: int) -> str:
-        return f"{self.base}/radio/{i}/flood_tx"
-
-    def status(self, i: int) -> str:  # JSON: ready (with HELLO fields and the board's gateway), slot claim
+    def status(self, i: int) -> str:  # JSON: ready (with HELLO fields and the board's gateway), counts
         return f"{self.base}/board/{i}/status"
 
     def alive(self, i: int) -> str:  # liveliness token
@@ -46,10 +41,6 @@ class Keys:
     @property
     def all_up(self) -> str:
         return f"{self.base}/gateway/*/up"
-
-    @property
-    def all_flood_tx(self) -> str:
-        return f"{self.base}/radio/*/flood_tx"
 
     @property
     def all_status(self) -> str:

@@ -26,16 +26,24 @@ from swarmform.spec.limits import LATENT_DIM, SENSE_MAX, TEAM_MAX
 # (trainer/placement.py)
 # 3: SHAPE (formation switching, firmware/core/shape.h); a layer-0 message carries the shape epoch
 # 4: ERROR CONFLICT: a board heard a message carrying its own robot id (a slot claimed twice)
-VERSION = 4
+# 5: HANDSHAKE (the slot handshake on the board, firmware/core/handshake.h); EPISODE names the robot
+# by `id`, its number in the team, and with the HANDSHAKE flag the board claims its slot itself;
+# ERROR TABLE
+VERSION = 5
 ESPNOW_MAX = 250  # one ESP-NOW frame
 MSG_MAX_ELEMS = 44  # message vector length limit: keeps a whole layer-0 frame under ESPNOW_MAX
 MODEL_HASH_BYTES = 8  # the first 16 hex digits of the model hash
 EPISODE_SAFETY = 0x01  # EPISODE flags bit: the board's safety layer is on
 EPISODE_FREE = 0x02  # EPISODE flags bit: the board runs in the world's time (free-running)
-EPISODE_FLAGS = EPISODE_SAFETY | EPISODE_FREE
+EPISODE_HANDSHAKE = 0x04  # EPISODE flags bit: the board claims its slot by the handshake (HANDSHAKE)
+EPISODE_FLAGS = EPISODE_SAFETY | EPISODE_FREE | EPISODE_HANDSHAKE
 SHAPE_CHUNK = 24  # points of a shape per SHAPE frame: a frame stays under ESPNOW_MAX
 SHAPE_LAYER = 2  # the radio layer a SHAPE broadcast draws its losses from (hil_sim/radio.py)
 CONSOLE = 0xFF  # SHAPE sender: a host or a serial console, not a robot
+HANDSHAKE_CHUNK = 47  # (id, z0) records per HANDSHAKE frame: a whole wire frame stays under ESPNOW_MAX
+HANDSHAKE_LAYER = 2  # the radio layer a HANDSHAKE broadcast draws its losses from (hil_sim/radio.py)
+HANDSHAKE_DONE = 0x01  # HANDSHAKE flags bit: the sender's table is complete and its claim final
+NO_CLAIM = 0xFF  # HANDSHAKE claim: the sender has claimed no slot yet
 
 
 class ProtocolError(ValueError):
@@ -52,7 +60,7 @@ class Field:
     fmt: str  # struct code: B (u8), H (u16), I (u32), f (f32)
     count: int = 1
     doc: str = ""
-    default: int | None = None  # what an encoder writes when the value is not given (None: required)
+    default: int | tuple | None = None  # what an encoder writes when the value is not given (None: required)
 
     @property
     def size(self) -> int:
@@ -94,13 +102,18 @@ FRAMES: tuple[Frame, ...] = (
     ), "board -> host at start-up and on request"),
     Frame("EPISODE", 0x02, (
         Field("team_size", "B", doc=f"N, robots in the team (1..{TEAM_MAX})"),
-        Field("slot", "B", doc="own robot id, and the slot rho_i it starts with (< team_size)"),
+        Field("id", "B", doc="own robot id (< team_size): the robot's number, its name in every frame; "
+              "without the HANDSHAKE flag also the slot it starts with"),
         Field("z", "f", LATENT_DIM, "own latent code z_i"),
-        Field("q", "f", 2, "the starting slot's point of the shape, metres (the shape's own frame)"),
+        Field("q", "f", 2, "without the HANDSHAKE flag, the starting slot's point of the shape, metres "
+              "(the shape's own frame); with it unused (0): the point comes from the SHAPE of epoch 0",
+              default=(0.0, 0.0)),
         Field("flags", "B", doc=f"bit 0 ({EPISODE_SAFETY}): the safety layer filters every ACTION "
               f"(firmware/core/safety.h); bit 1 ({EPISODE_FREE}): free-running, an ACTION applies from "
               "the moment it goes out (the odometry counts each for the time it held: "
-              "firmware/core/board.h); other bits 0", default=0),
+              f"firmware/core/board.h); bit 2 ({EPISODE_HANDSHAKE}): the board claims its slot by the "
+              "slot handshake before its first tick (firmware/core/handshake.h), the shape's points "
+              "coming as SHAPE frames of epoch 0; other bits 0", default=0),
     ), "host -> board at episode start"),
     Frame("SENSE", 0x03, (
         Field("tick", "I", doc="control tick"),
@@ -139,6 +152,20 @@ FRAMES: tuple[Frame, ...] = (
     ), "host/console/radio -> board, board -> radio: one chunk of the next shape (formation switch)",
         (Field("q", "f", 2, "point of slot first + k, metres (the shape's own frame)"),), "pt", "n_pts",
         SHAPE_CHUNK),
+    Frame("HANDSHAKE", 0x08, (
+        Field("round", "H", doc="the sender's handshake round"),
+        Field("sender", "B", doc="sender's robot id"),
+        Field("team_size", "B", doc="N: the team the table is of"),
+        Field("flags", "B",
+              doc=f"bit 0 ({HANDSHAKE_DONE}): the sender knows every code and its claim is final"),
+        Field("claim", "B", doc=f"the slot the sender claims; {NO_CLAIM} (0xFF): none yet"),
+        Field("first", "B", doc=f"first robot id this chunk covers, a multiple of {HANDSHAKE_CHUNK}"),
+        Field("n_codes", "B", doc=f"records here (<= {HANDSHAKE_CHUNK}): the codes the sender knows of "
+              f"ids first .. first + {HANDSHAKE_CHUNK - 1}"),
+    ), "board -> radio: one chunk of the sender's code table (the slot handshake, handshake.h)",
+        (Field("id", "B", doc="robot id, ascending, inside the chunk and the team"),
+         Field("z0", "f", doc="that robot's z[0]: its slot is the rank of it")), "code", "n_codes",
+        HANDSHAKE_CHUNK),
 )
 BY_NAME = {f.name: f for f in FRAMES}
 BY_CODE = {f.code: f for f in FRAMES}
@@ -186,8 +213,10 @@ ERRORS: tuple[tuple[str, str], ...] = (
               "SENSE while a tick runs, a frame only a board sends; a late, early, repeated or "
               "out-of-order NEIGHBOUR_MSG is not one (the board caches it)"),
     ("MODEL", "(board) a neighbour message whose encoding, fraction bits or length is not this model's"),
-    ("CONFLICT", "(board) a neighbour message carrying this board's own robot id: two robots claim one "
-                 "slot (field: sender); sent once an episode, every such message ignored"),
+    ("CONFLICT", "(board) a neighbour message or handshake chunk carrying this board's own robot id: two "
+                 "robots with one id (field: sender); sent once an episode, every such frame ignored"),
+    ("TABLE", "a HANDSHAKE chunk whose code table contradicts itself (ids not ascending, outside the chunk "
+              "or the team) or the board's (another code for an id it knows); refused whole"),
 )
 ERROR_CODE = {name: i for i, (name, _) in enumerate(ERRORS)}
 
@@ -292,11 +321,11 @@ def _ranges(fr: Frame, v: dict):
     if fr.name == "EPISODE":
         if not 1 <= v["team_size"] <= TEAM_MAX:
             raise ProtocolError("RANGE", fr.name, "team_size", f"{v['team_size']} not in 1..{TEAM_MAX}")
-        if v["slot"] >= v["team_size"]:
-            raise ProtocolError("RANGE", fr.name, "slot", f"{v['slot']} >= team_size {v['team_size']}")
+        if v["id"] >= v["team_size"]:
+            raise ProtocolError("RANGE", fr.name, "id", f"{v['id']} >= team_size {v['team_size']}")
         if v.get("flags", 0) & ~EPISODE_FLAGS:
-            raise ProtocolError("RANGE", fr.name, "flags",
-                                f"0x{v['flags']:02x}: only bits 0 (safety) and 1 (free) are defined")
+            raise ProtocolError("RANGE", fr.name, "flags", f"0x{v['flags']:02x}: only bits 0 (safety), "
+                                "1 (free) and 2 (handshake) are defined")
     if fr.name == "NEIGHBOUR_MSG" and v["layer"] > 1:
         raise ProtocolError("RANGE", fr.name, "layer", f"{v['layer']} is not 0 or 1")
     if fr.name == "SHAPE":
@@ -309,8 +338,39 @@ def _ranges(fr: Frame, v: dict):
         if v["n_pts"] != min(SHAPE_CHUNK, left):
             raise ProtocolError("RANGE", fr.name, "n_pts", f"{v['n_pts']}: the chunk at {v['first']} of "
                                 f"{v['team_size']} points has {min(SHAPE_CHUNK, left)}")
+    if fr.name == "HANDSHAKE":
+        _handshake_ranges(v)
     if fr.name == "ERROR" and v["code"] >= len(ERRORS):
         raise ProtocolError("RANGE", fr.name, "code", f"{v['code']} is not an error code")
+
+
+def _handshake_ranges(v: dict) -> None:
+    """A HANDSHAKE chunk's header against its team (RANGE) and, once its records are read, its
+    records against the chunk (TABLE); firmware/core/protocol.c checks the same."""
+    n = v["team_size"]
+    if not 1 <= n <= TEAM_MAX:
+        raise ProtocolError("RANGE", "HANDSHAKE", "team_size", f"{n} not in 1..{TEAM_MAX}")
+    if v["sender"] >= n:
+        raise ProtocolError("RANGE", "HANDSHAKE", "sender", f"{v['sender']} >= team_size {n}")
+    if v["claim"] != NO_CLAIM and v["claim"] >= n:
+        raise ProtocolError("RANGE", "HANDSHAKE", "claim", f"{v['claim']} >= team_size {n}")
+    if v["flags"] & ~HANDSHAKE_DONE:
+        raise ProtocolError("RANGE", "HANDSHAKE", "flags",
+                            f"0x{v['flags']:02x}: only bit 0 (done) is defined")
+    if v["first"] % HANDSHAKE_CHUNK or v["first"] >= n:
+        raise ProtocolError("RANGE", "HANDSHAKE", "first",
+                            f"{v['first']}: not a multiple of {HANDSHAKE_CHUNK} "
+                            f"below team_size {n}")
+    codes = v.get("code")
+    if codes is None:  # decode: the records are checked once read
+        return
+    last = v["first"] - 1
+    for r in codes:
+        i = r["id"] if isinstance(r, dict) else r
+        if not last < i < min(n, v["first"] + HANDSHAKE_CHUNK):
+            raise ProtocolError("TABLE", "HANDSHAKE", "code.id", f"id {i} after {last}: ids ascend inside "
+                                f"{v['first']}..{min(n, v['first'] + HANDSHAKE_CHUNK) - 1}")
+        last = i
 
 
 def encode_body(name: str, values: dict) -> bytes:
@@ -372,6 +432,8 @@ def decode_body(body: bytes) -> tuple[str, dict]:
             r, off = _unpack(fr.record, payload, off)
             recs.append(r if len(fr.record) > 1 else r[fr.record[0].name])
         v[fr.record_name] = recs
+        if fr.name == "HANDSHAKE":
+            _handshake_ranges(v)
     return fr.name, v
 
 
@@ -397,15 +459,19 @@ assert BY_NAME["NEIGHBOUR_MSG"].fields[1].name == "layer"
 assert BY_NAME["SHAPE"].fields[0].name == "tick" and BY_NAME["SHAPE"].fields[1].name == "sender"
 T_SHAPE = BY_NAME["SHAPE"].code
 #: the frames a board broadcasts over the radio (the rest go to its host)
-RADIO_TYPES = frozenset({BY_NAME["NEIGHBOUR_MSG"].code, T_SHAPE})
+T_HANDSHAKE = BY_NAME["HANDSHAKE"].code
+RADIO_TYPES = frozenset({BY_NAME["NEIGHBOUR_MSG"].code, T_SHAPE, T_HANDSHAKE})
+assert wire_len_max(HEADER_LEN + BY_NAME["HANDSHAKE"].max_len + CRC_LEN) <= ESPNOW_MAX, \
+    "a HANDSHAKE frame must fit one ESP-NOW frame"
 _TICK_LAYER = struct.Struct("<IB")
 
 
 def frame_head(wire: bytes) -> tuple[int, int, int]:
     """(type, tick, layer) of a frame from its first body bytes, COBS-decoded only that far and not
     checked (no CRC): for relays handling frames that a codec checks at the end.  tick is -1 for a
-    frame too short to have one; layer is the radio layer of a broadcast (a NEIGHBOUR_MSG's, or
-    SHAPE_LAYER for a SHAPE), -1 for a frame that is not one."""
+    frame too short to have one (a HANDSHAKE's round); layer is the radio layer of a broadcast (a
+    NEIGHBOUR_MSG's, SHAPE_LAYER for a SHAPE, HANDSHAKE_LAYER for a HANDSHAKE), -1 for a frame that
+    is not one."""
     try:
         b = cobs_decode(wire[:-1] if wire.endswith(b"\x00") else wire, limit=HEADER_LEN + 5)
     except ProtocolError:
@@ -413,6 +479,8 @@ def frame_head(wire: bytes) -> tuple[int, int, int]:
     if len(b) < HEADER_LEN + 4:
         return (b[1] if len(b) > 1 else -1), -1, -1
     tick, layer = _TICK_LAYER.unpack_from(b + b"\x00", HEADER_LEN)
+    if b[1] == T_HANDSHAKE:  # no tick: its round
+        return b[1], tick & 0xFFFF, HANDSHAKE_LAYER
     layer = layer if b[1] == BY_NAME["NEIGHBOUR_MSG"].code else SHAPE_LAYER if b[1] == T_SHAPE else -1
     return b[1], tick, layer
 

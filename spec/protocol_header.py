@@ -33,7 +33,12 @@ LIMITS: tuple[tuple[str, int, str], ...] = (
      "EPISODE flags bit: the board's safety layer filters its ACTIONs"),
     ("PROTO_EPISODE_FREE", P.EPISODE_FREE,
      "EPISODE flags bit: free-running, an ACTION applies from the moment it goes out"),
+    ("PROTO_EPISODE_HANDSHAKE", P.EPISODE_HANDSHAKE,
+     "EPISODE flags bit: the board claims its slot by the slot handshake (HANDSHAKE frames)"),
     ("PROTO_EPISODE_FLAGS", P.EPISODE_FLAGS, "every EPISODE flags bit defined"),
+    ("PROTO_HANDSHAKE_CHUNK", P.HANDSHAKE_CHUNK, "(id, z0) records per HANDSHAKE frame: one fits ESP-NOW"),
+    ("PROTO_HANDSHAKE_DONE", P.HANDSHAKE_DONE, "HANDSHAKE flags bit: the table is complete, the claim final"),
+    ("PROTO_NO_CLAIM", P.NO_CLAIM, "HANDSHAKE claim of a board that has claimed no slot yet"),
 )
 
 

@@ -71,7 +71,7 @@ def scene(seed: int = 0, team: int = 3):
 
 
 def episode(r) -> dict:
-    return {"team_size": r["team_size"], "slot": r["slot"], "z": r["z"].tolist(), "q": r["q"].tolist()}
+    return {"team_size": r["team_size"], "id": r["slot"], "z": r["z"].tolist(), "q": r["q"].tolist()}
 
 
 def sense(r, tick: int) -> dict:

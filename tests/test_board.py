@@ -85,7 +85,7 @@ def _scene(seed: int, n: int):
 
 
 def _episode(r, team):
-    return {"team_size": team, "slot": r["slot"], "z": r["z"].tolist(), "q": r["q"].tolist()}
+    return {"team_size": team, "id": r["slot"], "z": r["z"].tolist(), "q": r["q"].tolist()}
 
 
 def _sense(r, tick):

@@ -80,7 +80,7 @@ class Rig:
         self.d_row = [0.0] + [0.2 + 0.05 * j for j in range(1, team)]
         self.vel = [0.03, -0.01]
         # own point at the origin, sender j's at (d_row[j], 0): the desired distance is d_row[j]
-        assert self.feed("EPISODE", {"team_size": team, "slot": 0, "z": [0.5, -0.5, 0.25, 0.0],
+        assert self.feed("EPISODE", {"team_size": team, "id": 0, "z": [0.5, -0.5, 0.25, 0.0],
                                      "q": [0.0, 0.0]}) == []
 
     def pose(self, sender: int):

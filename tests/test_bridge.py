@@ -93,7 +93,7 @@ def test_serial_engine_talks_to_the_host_firmware(serial_mod, host_exe):
         assert name == "HELLO" and hello["board_id"] == 0x0B0A
         assert eng.backend == "serial" and eng.poll(0) == []
         got: queue.Queue = queue.Queue()
-        assert eng.feed(P.encode("EPISODE", {"team_size": 3, "slot": 0, "z": [0.1, 0.2, 0.3, 0.4],
+        assert eng.feed(P.encode("EPISODE", {"team_size": 3, "id": 0, "z": [0.1, 0.2, 0.3, 0.4],
                                              "q": [0.0, 0.3]}), 0) == []
         eng.feed(P.encode("SENSE", {"tick": 7, "vel_body": [0.0, 0.0], "nbr": [
             {"id": 1, "rel_pos": [0.1, 0.0], "rel_heading": 0.0},

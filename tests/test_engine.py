@@ -59,7 +59,7 @@ def _frames(world, tick, e=0):
     out = []
     for i in range(world.n):
         ids = torch.nonzero(s.mask[e, i]).flatten().tolist()
-        ep = P.encode("EPISODE", {"team_size": world.n, "slot": slot[i], "z": world.z[e, i].tolist(),
+        ep = P.encode("EPISODE", {"team_size": world.n, "id": slot[i], "z": world.z[e, i].tolist(),
                                   "q": world.templates[e].points[slot[i]].tolist()})
         se = P.encode("SENSE", {"tick": tick, "vel_body": vb[i].tolist(), "nbr": [
             {"id": slot[j], "rel_pos": s.rel_pos[e, i, j].tolist(),
@@ -219,7 +219,7 @@ def _body(type_code, payload, version=P.VERSION, crc_xor=0):
 
 def _bad_inputs():
     z = [0.1, -0.2, 0.3, 0.4]
-    ep = P.encode("EPISODE", {"team_size": 6, "slot": 2, "z": z, "q": [0.5, 0.0]})
+    ep = P.encode("EPISODE", {"team_size": 6, "id": 2, "z": z, "q": [0.5, 0.0]})
     nbr = [{"id": i, "rel_pos": [0.1 * i, -0.05 * i], "rel_heading": 0.2 * i} for i in (0, 1, 3, 4)]
     sense = P.encode("SENSE", {"tick": 9, "vel_body": [0.01, 0.0], "nbr": nbr})
 
@@ -376,7 +376,7 @@ def test_there_is_one_board_state_machine():
 def test_a_team_beyond_the_role_code_runs_alike(exports, gcc):
     """A slot past the contract's ROLE_SLOTS: an all-zero role, the same with Python and C stages."""
     team = min(P.TEAM_MAX, 40)
-    ep = P.encode("EPISODE", {"team_size": team, "slot": team - 1, "z": [0.3, -0.1, 0.2, 0.0],
+    ep = P.encode("EPISODE", {"team_size": team, "id": team - 1, "z": [0.3, -0.1, 0.2, 0.0],
                               "q": [0.4, 0.0]})
     se = P.encode("SENSE", {"tick": 4, "vel_body": [0.05, 0.01], "nbr": [
         {"id": 2, "rel_pos": [0.3, 0.1], "rel_heading": 0.5},

@@ -118,7 +118,7 @@ def _lone_board_axes(export, flags: int, timeout: int = 30, period: int = 104, t
     from swarmform.spec import protocol as P
 
     eng = open_engine("native", export, 0, timeout)
-    eng.feed(P.encode("EPISODE", {"team_size": 2, "slot": 0, "z": [0.1, -0.2, 0.3, 0.4], "q": [0.0, 0.0],
+    eng.feed(P.encode("EPISODE", {"team_size": 2, "id": 0, "z": [0.1, -0.2, 0.3, 0.4], "q": [0.0, 0.0],
                                   "flags": flags}), 0)
     axes, turns = [], []
     for m in range(ticks):

@@ -42,8 +42,7 @@ def test_a_restamped_sense_is_the_frame_of_the_boards_tick():
     server = EpisodeServer(builtin("hexagonal", 7), 4, 1, 10)
     server.step(np.full((7, 2), 0.5))
     for s in server.sense_all():
-        assert restamp_sense(sense_frame(server.tick, s, server.slots), 123456) == \
-            sense_frame(123456, s, server.slots)
+        assert restamp_sense(sense_frame(server.tick, s), 123456) == sense_frame(123456, s)
     with pytest.raises(P.ProtocolError):
         restamp_sense(P.encode("ACTION", {"tick": 1, "u": 0.0, "w": 0.0}), 2)
 

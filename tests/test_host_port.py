@@ -172,7 +172,7 @@ def test_a_shape_command_over_the_serial_link_is_relayed_and_switches_the_board(
             assert (relay["tick"], relay["epoch"], relay["at"], relay["team_size"]) == (tick, 1, 12, n)
             m0 = P.decode_message(0, bytes(out[1][1]["payload"]))
             assert m0["shape"] == epoch
-        slot = ep["slot"]
+        slot = ep["id"]
         assert m0["q"] == pytest.approx(new.points[slot].tolist(), abs=1e-6)
     finally:
         stop_processes(procs)

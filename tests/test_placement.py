@@ -152,7 +152,7 @@ def test_the_board_runs_the_batched_placement(n10_export, radio):
         sent, actions = {}, torch.zeros(1, n, 2)
         for i, eng in enumerate(engines):
             if t == 0:
-                ep = {"team_size": n, "slot": ids[i], "z": world.z[0, i].tolist(),
+                ep = {"team_size": n, "id": ids[i], "z": world.z[0, i].tolist(),
                       "q": points[ids[i]].tolist()}
                 assert eng.feed(P.encode("EPISODE", ep), 0) == []
             for j in range(n):  # the newest copy of each sender this board holds as the tick begins

@@ -130,7 +130,7 @@ def test_only_a_valid_neighbour_message_is_taken_from_the_air(lib):
 
     assert ok(msg(0)) == 1 and ok(msg(1, q16=True)) == 1 and ok(msg(1)[:-1]) == 1  # delimiter optional
     assert ok(SHAPE) == 1  # a formation switch's relay
-    for w in (SENSE, P.encode("EPISODE", dict(team_size=2, slot=0, z=[0.0] * 4, q=[0.0, 0.5])),
+    for w in (SENSE, P.encode("EPISODE", dict(team_size=2, id=0, z=[0.0] * 4, q=[0.0, 0.5])),
               ACTION, HELLO, b"", b"\x00"):
         assert ok(w) == 0
     bad = bytearray(msg(0))
@@ -194,7 +194,7 @@ def frames(raw: bytes) -> list[bytes]:
 
 def test_radio_messages_reach_the_board_and_its_own_go_by_air(loop_lib):
     lib = loop_lib
-    episode = P.encode("EPISODE", dict(team_size=3, slot=0, z=[0.1, -0.2, 0.3, 0.0], q=[0.0, 0.05]))
+    episode = P.encode("EPISODE", dict(team_size=3, id=0, z=[0.1, -0.2, 0.3, 0.0], q=[0.0, 0.05]))
     sense = P.encode("SENSE", dict(tick=1, vel_body=[0.01, 0.0], nbr=[
         dict(id=1, rel_pos=[0.05, 0.01], rel_heading=0.1),
         dict(id=2, rel_pos=[-0.02, 0.06], rel_heading=-0.3)]))

@@ -69,7 +69,7 @@ U8, U16, U32 = (st.integers(0, 2**b - 1) for b in (8, 16, 32))
 
 
 def _episode(n):
-    return st.fixed_dictionaries({"team_size": st.just(n), "slot": st.integers(0, n - 1),
+    return st.fixed_dictionaries({"team_size": st.just(n), "id": st.integers(0, n - 1),
                                   "z": st.lists(F32, min_size=4, max_size=4),
                                   "q": st.lists(F32, min_size=2, max_size=2),
                                   "flags": st.sampled_from([0, P.EPISODE_SAFETY])})
@@ -357,7 +357,7 @@ def _recrc(body: bytes) -> bytes:
 
 
 ACTION = {"tick": 7, "u": 0.5, "w": -0.25}
-EPISODE = {"team_size": 3, "slot": 1, "z": [0.0] * 4, "q": [0.5, -0.25]}
+EPISODE = {"team_size": 3, "id": 1, "z": [0.0] * 4, "q": [0.5, -0.25]}
 EPISODE_BODY = P.encode_body("EPISODE", EPISODE)
 SHAPE = {"tick": 1, "sender": 2, "epoch": 1, "at": 9, "team_size": 40, "first": 0,
          "pt": [[0.01 * k, 0.0] for k in range(P.SHAPE_CHUNK)]}
@@ -382,8 +382,8 @@ CASES = {
     "zero inside cobs": (b"\x05\x01\x00\x03", "COBS", "?", "framing"),
     "count past its maximum": (_set(EPISODE_BODY, 2, P.TEAM_MAX + 1), "RANGE", "EPISODE", "team_size"),
     "no team": (_set(EPISODE_BODY, 2, 0x00), "RANGE", "EPISODE", "team_size"),
-    "slot outside the team": (_set(EPISODE_BODY, 3, 0x03), "RANGE", "EPISODE", "slot"),
-    "an undefined episode flag": (_set(EPISODE_BODY, 28, 0x04), "RANGE", "EPISODE", "flags"),
+    "id outside the team": (_set(EPISODE_BODY, 3, 0x03), "RANGE", "EPISODE", "id"),
+    "an undefined episode flag": (_set(EPISODE_BODY, 28, 0x08), "RANGE", "EPISODE", "flags"),
     # SHAPE body: version, type, tick u32, sender, epoch, at u32, team_size (byte 12), first, n_pts
     "a shape chunk off the chunk grid": (_set(SHAPE_BODY, 13, 3), "RANGE", "SHAPE", "first"),
     "a shape chunk past the team": (_set(SHAPE_BODY, 13, 2 * P.SHAPE_CHUNK), "RANGE", "SHAPE", "first"),
@@ -410,7 +410,7 @@ def test_corrupt_input_names_frame_and_field(clib, case):
 
 
 def test_encoder_refuses_out_of_range_fields():
-    bad = [("EPISODE", {**EPISODE, "slot": 3}, "slot"), ("EPISODE", {**EPISODE, "q": [0.0]}, "q"),
+    bad = [("EPISODE", {**EPISODE, "id": 3}, "id"), ("EPISODE", {**EPISODE, "q": [0.0]}, "q"),
            ("EPISODE", {**EPISODE, "team_size": 0}, "team_size"),
            ("NEIGHBOUR_MSG", {"tick": 0, "layer": 2, "sender": 0, "payload": []}, "layer"),
            ("NEIGHBOUR_MSG", {"tick": 0, "layer": 0, "sender": 0, "payload": [0] * 251}, "payload_len"),

@@ -161,7 +161,7 @@ def test_emulated_board_flies_an_episode_like_the_host(built, tmp_path):
             assert name == "HELLO" and (b > 0 or v["board_id"] == 0x00E3), (b, name, v)
         for b, link in enumerate(links):
             r = robot[b]
-            link.send("EPISODE", {"team_size": N, "slot": slot[r], "z": world.z[0, r].tolist(),
+            link.send("EPISODE", {"team_size": N, "id": slot[r], "z": world.z[0, r].tolist(),
                                   "q": world.templates[0].points[slot[r]].tolist()})
         got, shadow, worst, start = [], [], 0.0, time.monotonic()
         slowest = 0.0

@@ -91,7 +91,7 @@ def test_one_emulated_board_says_hello_and_answers(rp2040_image, link, n10_expor
         assert eng.backend == "rp2040js"
         got: queue.Queue = queue.Queue()
         eng.attach(got.put)
-        eng.feed(P.encode("EPISODE", {"team_size": 3, "slot": 0, "z": [0.1, 0.2, 0.3, 0.4],
+        eng.feed(P.encode("EPISODE", {"team_size": 3, "id": 0, "z": [0.1, 0.2, 0.3, 0.4],
                                       "q": [0.0, 0.3]}), 0)
         eng.feed(P.encode("SENSE", {"tick": 7, "vel_body": [0.0, 0.0], "nbr": [
             {"id": 1, "rel_pos": [0.1, 0.0], "rel_heading": 0.0},
@@ -194,7 +194,7 @@ def _ring(team: int, seed: int = 3):
         c, s = np.cos(th[i]), np.sin(th[i])
         return [float(c * v[0] + s * v[1]), float(-s * v[0] + c * v[1])]
 
-    return [({"team_size": team, "slot": i, "z": z[i].tolist(), "q": q[i].tolist()},
+    return [({"team_size": team, "id": i, "z": z[i].tolist(), "q": q[i].tolist()},
              {"vel_body": [0.0, 0.0], "nbr": [{"id": j, "rel_pos": body(i, pos[j] - pos[i]),
                                               "rel_heading": float(th[j] - th[i])}
                                              for j in range(team) if j != i]}) for i in range(team)]

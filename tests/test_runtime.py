@@ -202,7 +202,7 @@ def test_the_world_packs_sense_frames_as_the_codec_does():
         ref = P.encode("SENSE", {"tick": 9, "vel_body": [float(v) for v in s.vel_body], "nbr": [
             {"id": int(server.slots[j]), "rel_pos": [float(x) for x in s.rel_pos[r]],
              "rel_heading": float(s.rel_heading[r])} for r, j in enumerate(s.ids)]})
-        assert sense_frame(9, s, server.slots) == ref
+        assert sense_frame(9, s) == ref
 
 
 # ---- boards over Zenoh ------------------------------------------------------------------------

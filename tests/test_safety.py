@@ -110,7 +110,7 @@ def _board(lib, flags: int):
     from swarmform.toolchain.board_lib import CallbackBoard
 
     board = CallbackBoard(lib, Record(), 7, TIMEOUT)  # Record's stage c: (0.125, -0.5)
-    board.feed(P.encode("EPISODE", {"team_size": 4, "slot": 0, "z": [0.0] * 4, "q": [0.0, 0.0],
+    board.feed(P.encode("EPISODE", {"team_size": 4, "id": 0, "z": [0.0] * 4, "q": [0.0, 0.0],
                                     "flags": flags}), 0)
     return board
 
@@ -193,7 +193,7 @@ def test_a_board_boxed_in_says_it_is_blocked(lib):
             for k, a in enumerate(np.linspace(0, 2 * np.pi, 6, endpoint=False))]
     for flags in (0, P.EPISODE_SAFETY):
         board = CallbackBoard(lib, Record(), 7, TIMEOUT)  # Record's stage c drives on: (0.125, -0.5)
-        board.feed(P.encode("EPISODE", {"team_size": 8, "slot": 0, "z": [0.0] * 4, "q": [0.3, 0.0],
+        board.feed(P.encode("EPISODE", {"team_size": 8, "id": 0, "z": [0.0] * 4, "q": [0.3, 0.0],
                                         "flags": flags}), 0)
         sent = []
         for t in range(8):

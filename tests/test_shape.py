@@ -45,7 +45,7 @@ class Alone:
 
         self.board = CallbackBoard(lib, Record(), 7, TIMEOUT)
         self.n, self.slot = n, slot
-        episode = {"team_size": n, "slot": slot, "z": [0.0] * 4, "q": list(q)}
+        episode = {"team_size": n, "id": slot, "z": [0.0] * 4, "q": list(q)}
         assert self.feed(P.encode("EPISODE", episode)) == []
 
     def feed(self, wire: bytes) -> list[tuple[str, dict]]:

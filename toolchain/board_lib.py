@@ -39,7 +39,7 @@ def _bind(lib: ctypes.CDLL) -> ctypes.CDLL:
            "board_lib_on_frames": (sz, [vp, u8p, sz, u32, vp, sz, ctypes.POINTER(sz)]),
            "board_lib_poll": (sz, [vp, u32, vp, sz]), "board_lib_errors": (u32, [vp]),
            "board_lib_ignored": (u32, [vp]), "board_lib_filtered": (u32, [vp]),
-           "board_lib_phase": (ctypes.c_int, [vp])}
+           "board_lib_phase": (ctypes.c_int, [vp]), "board_lib_handshake": (None, [vp, vp])}
     for name, (res, args) in sig.items():
         fn = getattr(lib, name)
         fn.restype, fn.argtypes = res, args
@@ -205,6 +205,18 @@ class Board:
     @property
     def phase(self) -> int:
         return self.lib.board_lib_phase(self._p)
+
+    @property
+    def handshake(self) -> dict:
+        """The slot handshake (firmware/core/handshake.h) as it stands before the go, as it ended
+        after it: round, conflicts, revisions, sends, claim (None: none yet), finished, provisional."""
+        out = (ctypes.c_uint32 * 7)()
+        self.lib.board_lib_handshake(self._p, out)
+        r = dict(zip(("round", "conflicts", "revisions", "sends", "claim", "finished", "provisional"), out,
+                     strict=True))
+        r["claim"] = None if r["claim"] == 0xFF else r["claim"]
+        r["finished"], r["provisional"] = bool(r["finished"]), bool(r["provisional"])
+        return r
 
     @property
     def fw_version(self) -> int:

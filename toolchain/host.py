@@ -131,8 +131,8 @@ def pack_int8(w: np.ndarray, blocks: int = 1) -> np.ndarray:
 
 
 # ---- the ports (firmware/ports/): whole programs over the board core ---------------------------
-BOARD_CORE = ("board.c", "obs.c", "placement.c", "shape.c", "safety.c", "protocol.c", "cobs.c", "crc16.c",
-              "policy_io.c", "policy.c")
+BOARD_CORE = ("board.c", "obs.c", "placement.c", "shape.c", "handshake.c", "safety.c", "protocol.c", "cobs.c",
+              "crc16.c", "policy_io.c", "policy.c")
 
 
 def board_sources(export_dir: Path) -> list[Path]:

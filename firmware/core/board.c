@@ -91,7 +91,7 @@ static size_t send_msg(board_t *b, int layer, const policy_msg_t *m, uint8_t *ou
     f.type = PROTO_T_NEIGHBOUR_MSG;
     f.u.nbr_msg.tick = b->tick;
     f.u.nbr_msg.layer = (uint8_t)layer;
-    f.u.nbr_msg.sender = b->episode.slot;
+    f.u.nbr_msg.sender = b->episode.id;
     f.u.nbr_msg.payload_len =
         (uint8_t)proto_msg_encode(layer, &msg, f.u.nbr_msg.payload, sizeof f.u.nbr_msg.payload, &st);
     return emit(&f, out, cap);
@@ -102,8 +102,8 @@ static board_entry_t *find(board_t *b, unsigned sender)
 {
     int i;
     for (i = 0; i < BOARD_CACHE; ++i) {
-        if (b->cache[i].have && b->cache[i].sender == sender) {
-            return &b->cache[i];
+        if (b->mem.cache[i].have && b->mem.cache[i].sender == sender) {
+            return &b->mem.cache[i];
         }
     }
     return NULL;
@@ -140,7 +140,7 @@ static board_entry_t *victim(board_t *b)
     board_entry_t *v = NULL;
     int i;
     for (i = 0; i < BOARD_CACHE; ++i) {
-        board_entry_t *e = &b->cache[i];
+        board_entry_t *e = &b->mem.cache[i];
         if (!e->have) {
             return e;
         }
@@ -317,23 +317,70 @@ static size_t finish_m0(board_t *b, uint32_t now_ms, uint8_t *out, size_t cap)
 /* ---- frames ----------------------------------------------------------------------------------- */
 static size_t on_episode(board_t *b, const proto_episode_t *e, uint8_t *out, size_t cap)
 {
-    if (e->team_size > PROTO_TEAM_MAX) {
+    const int handshake = (e->flags & PROTO_EPISODE_HANDSHAKE) != 0;
+    if (e->team_size > PROTO_TEAM_MAX || (handshake && (e->team_size > HANDSHAKE_TEAM_MAX || e->team_size > SHAPE_MAX))) {
         return error(b, PROTO_E_RANGE, PROTO_T_EPISODE, PROTO_EPISODE_TEAM_SIZE_F, out, cap);
     }
     b->episode = *e;
-    placement_init(&b->placement, e->slot, e->q);
+    placement_init(&b->placement, e->id, e->q); /* with the handshake, again at the go */
     shape_init(&b->shape, e->team_size);
     memset(b->h, 0, sizeof b->h);
     memset(b->prev_action, 0, sizeof b->prev_action);
     memset(b->before_action, 0, sizeof b->before_action);
     b->sense_ms = b->action_ms = 0;
-    memset(b->cache, 0, sizeof b->cache); /* another episode: other slots, other clocks */
+    memset(b->mem.cache, 0, sizeof b->mem.cache); /* another episode: other slots, other clocks */
     b->tick = b->heard_max = 0;
     b->filtered = 0;
     b->ticked = 0;
     b->conflict = 0;
+    memset(&b->report, 0, sizeof b->report);
     b->phase = BOARD_WAIT_SENSE;
+    if (handshake) {
+        handshake_start(&b->mem.handshake, e->team_size, e->id, e->z[0]);
+        b->phase = BOARD_HANDSHAKE;
+    }
     return 0;
+}
+
+/* The operator's go (the first SENSE of a handshake episode): the claim becomes the slot the
+ * placement starts with, at its point of the start shape, and the cache takes the handshake's bytes. */
+static void go(board_t *b)
+{
+    const uint8_t slot = handshake_slot(&b->mem.handshake);
+    handshake_report(&b->mem.handshake, &b->report);
+    b->report.claim = slot;
+    memset(b->mem.cache, 0, sizeof b->mem.cache);
+    placement_init(&b->placement, slot, b->shape.pt[slot]);
+    b->phase = BOARD_WAIT_SENSE;
+}
+
+/* A HANDSHAKE chunk heard during the handshake: merged, or refused and answered (handshake.h). */
+static size_t on_handshake(board_t *b, const proto_handshake_t *m, uint8_t *out, size_t cap)
+{
+    switch (handshake_take(&b->mem.handshake, m)) {
+    case HANDSHAKE_OWN_ID:
+        ++b->ignored;
+        if (b->conflict) {
+            return 0;
+        }
+        b->conflict = 1;
+        return error(b, PROTO_E_CONFLICT, PROTO_T_HANDSHAKE, PROTO_HANDSHAKE_SENDER_F, out, cap);
+    case HANDSHAKE_BAD_TEAM: return error(b, PROTO_E_RANGE, PROTO_T_HANDSHAKE, PROTO_HANDSHAKE_TEAM_SIZE_F, out, cap);
+    case HANDSHAKE_BAD_TABLE: return error(b, PROTO_E_TABLE, PROTO_T_HANDSHAKE, PROTO_HANDSHAKE_R_Z0_F, out, cap);
+    default: return 0;
+    }
+}
+
+/* The handshake's chunks due now, as many as fit out (the caller polls again for the rest). */
+static size_t poll_handshake(board_t *b, uint32_t now_ms, uint8_t *out, size_t cap)
+{
+    proto_frame_t f;
+    size_t n = 0;
+    f.type = PROTO_T_HANDSHAKE;
+    while (cap - n >= WIRE_OF(PROTO_HANDSHAKE_MAX_LEN) && handshake_poll(&b->mem.handshake, now_ms, &f.u.handshake)) {
+        n += emit(&f, out + n, cap - n);
+    }
+    return n;
 }
 
 /* The command the motors held since the last SENSE and for how many world steps (board.h): in
@@ -372,7 +419,7 @@ static int placement_copies(const board_t *b, uint32_t t, placement_copy_t *copi
 {
     int i, h, n = 0;
     for (i = 0; i < BOARD_CACHE && n < PLACEMENT_COPIES_MAX; ++i) {
-        const board_entry_t *e = &b->cache[i];
+        const board_entry_t *e = &b->mem.cache[i];
         if (!(e->have & HAVE(0))) {
             continue;
         }
@@ -391,7 +438,7 @@ static size_t relay_shape(board_t *b, uint8_t *out, size_t cap)
 {
     proto_frame_t f;
     f.type = PROTO_T_SHAPE;
-    if (!shape_relay(&b->shape, b->tick, b->episode.slot, &f.u.shape)) {
+    if (!shape_relay(&b->shape, b->tick, b->episode.id, &f.u.shape)) {
         return 0;
     }
     return emit(&f, out, cap);
@@ -402,6 +449,12 @@ static size_t on_sense(board_t *b, const proto_sense_t *s, uint32_t now_ms, uint
     float node[POLICY_NODE_DIM], target[2], held[2], span;
     placement_copy_t copies[BOARD_CACHE];
     int i;
+    if (b->phase == BOARD_HANDSHAKE) {
+        if (!shape_whole(&b->shape)) { /* no point to drive to yet */
+            return error(b, PROTO_E_ORDER, PROTO_T_SHAPE, PROTO_SHAPE_N_PTS_F, out, cap);
+        }
+        go(b);
+    }
     if (b->phase != BOARD_WAIT_SENSE) {
         return error(b, PROTO_E_ORDER, PROTO_T_SENSE, PROTO_SENSE_TICK_F, out, cap);
     }
@@ -437,10 +490,11 @@ static size_t on_sense(board_t *b, const proto_sense_t *s, uint32_t now_ms, uint
 }
 
 /* A SHAPE chunk, from a neighbour's relay, a host or a console, in any phase of an episode: held for
- * the switch; one of another team size is answered ERROR (RANGE, team_size). */
+ * the switch (before the go: epoch 0, the start shape); one of another team size is answered ERROR
+ * (RANGE, team_size). */
 static size_t on_shape(board_t *b, const proto_shape_t *m, uint8_t *out, size_t cap)
 {
-    switch (shape_take(&b->shape, m)) {
+    switch (b->phase == BOARD_HANDSHAKE ? shape_take_start(&b->shape, m) : shape_take(&b->shape, m)) {
     case SHAPE_BAD_TEAM: return error(b, PROTO_E_RANGE, PROTO_T_SHAPE, PROTO_SHAPE_TEAM_SIZE_F, out, cap);
     default: return 0; /* taken, or a repeat or an older shape: nothing to answer */
     }
@@ -455,13 +509,17 @@ static size_t on_message(board_t *b, const proto_nbr_msg_t *m, uint32_t now_ms, 
     proto_status_t st;
     policy_msg_t v[H];
     board_entry_t *e;
+    if (b->phase == BOARD_HANDSHAKE) { /* nothing to tick with yet, and the cache's bytes are in use */
+        ++b->ignored;
+        return 0;
+    }
     if (proto_msg_decode(m->layer, m->payload, m->payload_len, &msg, &st) != PROTO_E_OK) {
         return error(b, st.code, PROTO_T_NEIGHBOUR_MSG, PROTO_NEIGHBOUR_MSG_R_BYTE_F, out, cap);
     }
     if (policy_msg_in(m->layer, &msg, v) != PROTO_E_OK) {
         return error(b, PROTO_E_MODEL, PROTO_T_NEIGHBOUR_MSG, PROTO_NEIGHBOUR_MSG_R_BYTE_F, out, cap);
     }
-    if (m->sender == b->episode.slot) { /* another robot with this board's id: a slot claimed twice */
+    if (m->sender == b->episode.id) { /* another robot with this board's id: a slot claimed twice */
         ++b->ignored;
         if (b->conflict) {
             return 0;
@@ -505,6 +563,12 @@ size_t board_on_frame(board_t *b, const uint8_t *wire, size_t len, uint32_t now_
     case PROTO_T_SENSE: return on_sense(b, &f.u.sense, now_ms, out, cap);
     case PROTO_T_NEIGHBOUR_MSG: return on_message(b, &f.u.nbr_msg, now_ms, out, cap);
     case PROTO_T_SHAPE: return on_shape(b, &f.u.shape, out, cap);
+    case PROTO_T_HANDSHAKE:
+        if (b->phase == BOARD_HANDSHAKE) {
+            return on_handshake(b, &f.u.handshake, out, cap);
+        }
+        ++b->ignored; /* a late chunk: the go has come */
+        return 0;
     default: return error(b, PROTO_E_ORDER, f.type, PROTO_NO_FIELD, out, cap); /* a board's own frames */
     }
 }
@@ -516,9 +580,33 @@ size_t board_reject(board_t *b, int code, int about, unsigned field, uint8_t *ou
 
 size_t board_poll(board_t *b, uint32_t now_ms, uint8_t *out, size_t cap)
 {
+    if (b->phase == BOARD_HANDSHAKE) {
+        return poll_handshake(b, now_ms, out, cap);
+    }
     /* wrap-safe: the signed difference, so a millisecond counter may roll over */
     if ((b->phase != BOARD_WAIT_M0 && b->phase != BOARD_WAIT_M1) || (int32_t)(now_ms - b->deadline_ms) < 0) {
         return 0;
     }
     return b->phase == BOARD_WAIT_M0 ? finish_m0(b, now_ms, out, cap) : finish_m1(b, now_ms, out, cap);
+}
+
+uint32_t board_wait_ms(const board_t *b, uint32_t now_ms, uint32_t most)
+{
+    uint32_t deadline;
+    int32_t left;
+    if (b->phase == BOARD_HANDSHAKE) {
+        if (b->mem.handshake.sending != HANDSHAKE_NO_SEND || b->mem.handshake.owe || !b->mem.handshake.started) {
+            return 0;
+        }
+        deadline = b->mem.handshake.deadline_ms;
+    } else if (b->phase == BOARD_WAIT_M0 || b->phase == BOARD_WAIT_M1) {
+        deadline = b->deadline_ms;
+    } else {
+        return most;
+    }
+    left = (int32_t)(deadline - now_ms);
+    if (left <= 0) {
+        return 0;
+    }
+    return (uint32_t)left < most ? (uint32_t)left : most;
 }

@@ -1,6 +1,7 @@
 /*
  * board.h - one board's control tick as a state machine over protocol frames.
  *
+ *   NO_EPISODE --EPISODE with PROTO_EPISODE_HANDSHAKE--> HANDSHAKE --SENSE (the go)--> as below
  *   NO_EPISODE --EPISODE--> WAIT_SENSE --SENSE--> (label, node features, stage a, send m0) WAIT_M0
  *   WAIT_M0 --every kept neighbour's fresh m0, or the deadline--> (edges, stage b, send m1) WAIT_M1
  *   WAIT_M1 --every used neighbour's fresh m1, or the deadline--> (stage c, send ACTION) WAIT_SENSE
@@ -24,6 +25,16 @@
  * the ACTION by up to two layer timeouts, and counting the new turn for the whole period turned
  * the placement by what the robot never turned; a phase-locked team's period runs a few percent
  * long (each board hears its neighbours a radio latency late and waits for them).
+ *
+ * The slot handshake (handshake.h): with the EPISODE's PROTO_EPISODE_HANDSHAKE flag the board
+ * claims its slot itself.  It takes the shape's points from SHAPE frames of epoch 0 (the
+ * operator's, from its host or console), floods its code table in HANDSHAKE frames from its polls
+ * and merges the neighbours' as they come, and the first SENSE (the operator's go) starts the
+ * episode with its claim: the placement starts at that slot and its point.  A SENSE before the
+ * shape is whole is refused (ORDER, field n_pts of SHAPE): a board must not drive to a point it
+ * does not have.  Neighbour messages before the go are ignored (the handshake's table lives in
+ * the cache's bytes), HANDSHAKE frames after it too, both counted in `ignored`.  Without the flag
+ * the EPISODE's id is the slot and q its point, and the board ticks at once.
  *
  * Before stage a, the placement (placement.h) takes this SENSE and the cached layer-0 copies: it moves the
  * board's estimate of where the shape sits, runs the slot-swap handshake and gives the target the
@@ -76,6 +87,7 @@
 #include <stddef.h>
 #include <stdint.h>
 
+#include "handshake.h"
 #include "placement.h"
 #include "obs.h"
 #include "policy.h"
@@ -98,7 +110,7 @@
 #define BOARD_CACHE (POLICY_K_MAX + 4)
 #endif
 
-typedef enum { BOARD_NO_EPISODE, BOARD_WAIT_SENSE, BOARD_WAIT_M0, BOARD_WAIT_M1 } board_phase_t;
+typedef enum { BOARD_NO_EPISODE, BOARD_WAIT_SENSE, BOARD_WAIT_M0, BOARD_WAIT_M1, BOARD_HANDSHAKE } board_phase_t;
 
 /* One sender's latest message of each layer (have bit l: layer l cached; have 0: a free entry). */
 typedef struct {
@@ -125,6 +137,7 @@ typedef struct {
     uint32_t filtered;  /* ACTIONs the safety layer changed this episode (safety.h) */
     uint8_t ticked;     /* a SENSE ran this episode: the label moves on from tick */
     uint8_t conflict;   /* ERROR CONFLICT sent this episode (a message carried own id) */
+    handshake_report_t report; /* how this episode's handshake went (at the go; handshake.h) */
     proto_episode_t episode;
     placement_t placement; /* the shape's placement and the slot held (placement.h) */
     shape_t shape; /* the next shape, on its way (shape.h) */
@@ -145,7 +158,10 @@ typedef struct {
     /* the running stage's neighbour messages, gathered from the cache into the K_MAX rows the
      * policy takes (stage b's m0, then stage c's m1: one buffer serves both) */
     policy_msg_t m_nbr[POLICY_K_MAX * POLICY_HIDDEN];
-    board_entry_t cache[BOARD_CACHE];
+    union { /* the handshake ends at the first tick, before the cache holds anything */
+        board_entry_t cache[BOARD_CACHE];
+        handshake_t handshake;
+    } mem;
     policy_state_t h[POLICY_HIDDEN];
     policy_work_t work;
 } board_t;
@@ -164,7 +180,11 @@ size_t board_on_frame(board_t *b, const uint8_t *wire, size_t len, uint32_t now_
  * rejected itself (a frame dropped by proto_rx_push for its size), counted like the board's own. */
 size_t board_reject(board_t *b, int code, int about, unsigned field, uint8_t *out, size_t cap);
 
-/* Call often: past the deadline, a waiting layer goes on with what the cache holds. */
+/* How long a port may wait for input before it must call board_poll (at most `most` ms). */
+uint32_t board_wait_ms(const board_t *b, uint32_t now_ms, uint32_t most);
+
+/* Call often: past the deadline, a waiting layer goes on with what the cache holds; during the
+ * handshake, its sends (call until it writes nothing: a table of many chunks may not fit one out). */
 size_t board_poll(board_t *b, uint32_t now_ms, uint8_t *out, size_t cap);
 
 #endif /* BOARD_H */

@@ -71,6 +71,7 @@ const char *proto_frame_name(int type)
     case PROTO_T_ACTION: return "ACTION";
     case PROTO_T_ERROR: return "ERROR";
     case PROTO_T_SHAPE: return "SHAPE";
+    case PROTO_T_HANDSHAKE: return "HANDSHAKE";
     default: return "?";
     }
 }
@@ -91,11 +92,44 @@ const char *proto_field_name(int type, int field)
     case PROTO_T_ACTION: PICK(PROTO_ACTION_FIELD_NAMES);
     case PROTO_T_ERROR: PICK(PROTO_ERROR_FIELD_NAMES);
     case PROTO_T_SHAPE: PICK(PROTO_SHAPE_FIELD_NAMES);
+    case PROTO_T_HANDSHAKE: PICK(PROTO_HANDSHAKE_FIELD_NAMES);
     default: return "-";
     }
 }
 
 /* ---- semantic ranges (spec/protocol.py _ranges) ------------------------------------------- */
+/* A HANDSHAKE chunk: its header against its team (RANGE), its records against the chunk (TABLE:
+ * ids ascending, inside first .. first + CHUNK - 1 and the team). */
+static int check_handshake(const proto_handshake_t *h, proto_status_t *st)
+{
+    const int t = PROTO_T_HANDSHAKE;
+    unsigned k, end = (unsigned)h->first + PROTO_HANDSHAKE_CHUNK;
+    int last = (int)h->first - 1;
+    if (h->team_size < 1 || h->team_size > PROTO_TEAM_MAX) {
+        return fail(st, PROTO_E_RANGE, t, PROTO_HANDSHAKE_TEAM_SIZE_F);
+    }
+    if (h->sender >= h->team_size) {
+        return fail(st, PROTO_E_RANGE, t, PROTO_HANDSHAKE_SENDER_F);
+    }
+    if (h->claim != PROTO_NO_CLAIM && h->claim >= h->team_size) {
+        return fail(st, PROTO_E_RANGE, t, PROTO_HANDSHAKE_CLAIM_F);
+    }
+    if (h->flags & ~PROTO_HANDSHAKE_DONE) {
+        return fail(st, PROTO_E_RANGE, t, PROTO_HANDSHAKE_FLAGS_F);
+    }
+    if (h->first % PROTO_HANDSHAKE_CHUNK != 0 || h->first >= h->team_size) {
+        return fail(st, PROTO_E_RANGE, t, PROTO_HANDSHAKE_FIRST_F);
+    }
+    end = end < h->team_size ? end : h->team_size;
+    for (k = 0; k < h->n_codes; ++k) {
+        if ((int)h->id[k] <= last || h->id[k] >= end) {
+            return fail(st, PROTO_E_TABLE, t, PROTO_HANDSHAKE_R_ID_F);
+        }
+        last = h->id[k];
+    }
+    return fail(st, PROTO_E_OK, t, PROTO_NO_FIELD);
+}
+
 static int check_ranges(const proto_frame_t *f, proto_status_t *st)
 {
     switch (f->type) {
@@ -106,8 +140,8 @@ static int check_ranges(const proto_frame_t *f, proto_status_t *st)
         if (f->u.episode.team_size < 1) {
             return fail(st, PROTO_E_RANGE, f->type, PROTO_EPISODE_TEAM_SIZE_F);
         }
-        if (f->u.episode.slot >= f->u.episode.team_size) {
-            return fail(st, PROTO_E_RANGE, f->type, PROTO_EPISODE_SLOT_F);
+        if (f->u.episode.id >= f->u.episode.team_size) {
+            return fail(st, PROTO_E_RANGE, f->type, PROTO_EPISODE_ID_F);
         }
         if (f->u.episode.flags & ~PROTO_EPISODE_FLAGS) {
             return fail(st, PROTO_E_RANGE, f->type, PROTO_EPISODE_FLAGS_F);
@@ -146,6 +180,7 @@ static int check_ranges(const proto_frame_t *f, proto_status_t *st)
         }
         break;
     }
+    case PROTO_T_HANDSHAKE: return check_handshake(&f->u.handshake, st);
     default:
         break;
     }
@@ -169,7 +204,7 @@ static size_t put_payload(const proto_frame_t *f, uint8_t *p)
     case PROTO_T_EPISODE: {
         const proto_episode_t *e = &f->u.episode;
         p[PROTO_EPISODE_TEAM_SIZE_OFF] = e->team_size;
-        p[PROTO_EPISODE_SLOT_OFF] = e->slot;
+        p[PROTO_EPISODE_ID_OFF] = e->id;
         for (k = 0; k < PROTO_LATENT_DIM; ++k) {
             put_f32(p + PROTO_EPISODE_Z_OFF + 4 * k, e->z[k]);
         }
@@ -228,6 +263,22 @@ static size_t put_payload(const proto_frame_t *f, uint8_t *p)
             put_f32(r + PROTO_SHAPE_R_Q_OFF + 4, sh->pt[k][1]);
         }
         return PROTO_SHAPE_FIXED_LEN + PROTO_SHAPE_REC_LEN * (size_t)sh->n_pts;
+    }
+    case PROTO_T_HANDSHAKE: {
+        const proto_handshake_t *h = &f->u.handshake;
+        put_u16(p + PROTO_HANDSHAKE_ROUND_OFF, h->round);
+        p[PROTO_HANDSHAKE_SENDER_OFF] = h->sender;
+        p[PROTO_HANDSHAKE_TEAM_SIZE_OFF] = h->team_size;
+        p[PROTO_HANDSHAKE_FLAGS_OFF] = h->flags;
+        p[PROTO_HANDSHAKE_CLAIM_OFF] = h->claim;
+        p[PROTO_HANDSHAKE_FIRST_OFF] = h->first;
+        p[PROTO_HANDSHAKE_N_CODES_OFF] = h->n_codes;
+        for (k = 0; k < h->n_codes; ++k) {
+            uint8_t *r = p + PROTO_HANDSHAKE_FIXED_LEN + PROTO_HANDSHAKE_REC_LEN * k;
+            r[PROTO_HANDSHAKE_R_ID_OFF] = h->id[k];
+            put_f32(r + PROTO_HANDSHAKE_R_Z0_OFF, h->z0[k]);
+        }
+        return PROTO_HANDSHAKE_FIXED_LEN + PROTO_HANDSHAKE_REC_LEN * (size_t)h->n_codes;
     }
     default:
         break;
@@ -301,6 +352,12 @@ static void get_payload(proto_frame_t *f, const uint8_t *p)
         }
         break;
     }
+    case PROTO_T_HANDSHAKE:
+        for (k = 0; k < f->u.handshake.n_codes; ++k) {
+            f->u.handshake.z0[k] = get_f32(p + PROTO_HANDSHAKE_FIXED_LEN + PROTO_HANDSHAKE_REC_LEN * k +
+                                           PROTO_HANDSHAKE_R_Z0_OFF);
+        }
+        break;
     default:
         break;
     }
@@ -342,6 +399,13 @@ static int layout_of(int type, layout_t *l)
         l->count_off = PROTO_SHAPE_N_PTS_OFF;
         l->count_field = PROTO_SHAPE_N_PTS_F;
         l->max_count = PROTO_SHAPE_MAX_COUNT;
+        return 1;
+    case PROTO_T_HANDSHAKE:
+        l->fixed = PROTO_HANDSHAKE_FIXED_LEN;
+        l->rec = PROTO_HANDSHAKE_REC_LEN;
+        l->count_off = PROTO_HANDSHAKE_N_CODES_OFF;
+        l->count_field = PROTO_HANDSHAKE_N_CODES_F;
+        l->max_count = PROTO_HANDSHAKE_MAX_COUNT;
         return 1;
     default: return 0;
     }
@@ -428,7 +492,7 @@ int proto_decode(const uint8_t *wire, size_t len, proto_frame_t *f, proto_status
     switch (type) {
     case PROTO_T_EPISODE:
         f->u.episode.team_size = p[PROTO_EPISODE_TEAM_SIZE_OFF];
-        f->u.episode.slot = p[PROTO_EPISODE_SLOT_OFF];
+        f->u.episode.id = p[PROTO_EPISODE_ID_OFF];
         f->u.episode.flags = p[PROTO_EPISODE_FLAGS_OFF];
         break;
     case PROTO_T_SENSE: f->u.sense.n_nbr = (uint8_t)count; break;
@@ -442,6 +506,21 @@ int proto_decode(const uint8_t *wire, size_t len, proto_frame_t *f, proto_status
         f->u.shape.team_size = p[PROTO_SHAPE_TEAM_SIZE_OFF];
         f->u.shape.first = p[PROTO_SHAPE_FIRST_OFF];
         break;
+    case PROTO_T_HANDSHAKE: { /* the header and the ids: every range check reads them */
+        proto_handshake_t *h = &f->u.handshake;
+        size_t k;
+        h->n_codes = (uint8_t)count;
+        h->round = get_u16(p + PROTO_HANDSHAKE_ROUND_OFF);
+        h->sender = p[PROTO_HANDSHAKE_SENDER_OFF];
+        h->team_size = p[PROTO_HANDSHAKE_TEAM_SIZE_OFF];
+        h->flags = p[PROTO_HANDSHAKE_FLAGS_OFF];
+        h->claim = p[PROTO_HANDSHAKE_CLAIM_OFF];
+        h->first = p[PROTO_HANDSHAKE_FIRST_OFF];
+        for (k = 0; k < count; ++k) {
+            h->id[k] = p[PROTO_HANDSHAKE_FIXED_LEN + PROTO_HANDSHAKE_REC_LEN * k + PROTO_HANDSHAKE_R_ID_OFF];
+        }
+        break;
+    }
     default: break;
     }
     if (check_ranges(f, st) != PROTO_E_OK) {

@@ -22,10 +22,11 @@ typedef struct {
 
 typedef struct {
     uint8_t team_size;
-    uint8_t slot;
+    uint8_t id; /* the robot's number in the team; without PROTO_EPISODE_HANDSHAKE also its slot */
     float z[PROTO_LATENT_DIM];
-    float q[2]; /* the starting slot's point of the shape, metres */
-    uint8_t flags; /* PROTO_EPISODE_SAFETY: the safety layer on; PROTO_EPISODE_FREE: free-running */
+    float q[2]; /* the starting slot's point of the shape, metres (not with PROTO_EPISODE_HANDSHAKE) */
+    uint8_t flags; /* PROTO_EPISODE_SAFETY: the safety layer on; PROTO_EPISODE_FREE: free-running;
+                    * PROTO_EPISODE_HANDSHAKE: the board claims its slot (handshake.h) */
 } proto_episode_t;
 
 typedef struct {
@@ -74,6 +75,19 @@ typedef struct {
     float pt[PROTO_SHAPE_MAX_COUNT][2];
 } proto_shape_t;
 
+/* One chunk of a board's code table (the slot handshake, handshake.h). */
+typedef struct {
+    uint16_t round;
+    uint8_t sender;
+    uint8_t team_size;
+    uint8_t flags;   /* PROTO_HANDSHAKE_DONE: the table is complete, the claim final */
+    uint8_t claim;   /* PROTO_NO_CLAIM: none yet */
+    uint8_t first;   /* the first id this chunk covers: a multiple of PROTO_HANDSHAKE_CHUNK */
+    uint8_t n_codes;
+    uint8_t id[PROTO_HANDSHAKE_MAX_COUNT]; /* ascending, inside the chunk and the team */
+    float z0[PROTO_HANDSHAKE_MAX_COUNT];
+} proto_handshake_t;
+
 typedef struct {
     uint8_t type; /* PROTO_T_* */
     union {
@@ -84,6 +98,7 @@ typedef struct {
         proto_action_t action;
         proto_error_frame_t error;
         proto_shape_t shape;
+        proto_handshake_t handshake;
     } u;
 } proto_frame_t;
 

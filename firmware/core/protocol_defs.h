@@ -9,7 +9,7 @@
 
 #define PROTO_HEADER_LEN 2
 #define PROTO_CRC_LEN 2
-#define PROTO_VERSION 4  /* protocol version: a frame of another version is rejected (VERSION) */
+#define PROTO_VERSION 5  /* protocol version: a frame of another version is rejected (VERSION) */
 #define PROTO_BODY_MAX 433  /* largest body in bytes: version, type, the largest payload, CRC */
 #define PROTO_WIRE_MAX 436  /* largest frame on the wire, COBS overhead and delimiter included */
 #define PROTO_TEAM_MAX 254  /* largest team: an EPISODE's team_size (ids and slots are u8) */
@@ -22,7 +22,11 @@
 #define PROTO_CONSOLE 255  /* SHAPE sender id of a host or serial console (no robot has it) */
 #define PROTO_EPISODE_SAFETY 1  /* EPISODE flags bit: the board's safety layer filters its ACTIONs */
 #define PROTO_EPISODE_FREE 2  /* EPISODE flags bit: free-running, an ACTION applies from the moment it goes out */
-#define PROTO_EPISODE_FLAGS 3  /* every EPISODE flags bit defined */
+#define PROTO_EPISODE_HANDSHAKE 4  /* EPISODE flags bit: the board claims its slot by the slot handshake (HANDSHAKE frames) */
+#define PROTO_EPISODE_FLAGS 7  /* every EPISODE flags bit defined */
+#define PROTO_HANDSHAKE_CHUNK 47  /* (id, z0) records per HANDSHAKE frame: one fits ESP-NOW */
+#define PROTO_HANDSHAKE_DONE 1  /* HANDSHAKE flags bit: the table is complete, the claim final */
+#define PROTO_NO_CLAIM 255  /* HANDSHAKE claim of a board that has claimed no slot yet */
 #define PROTO_NO_FIELD 0xFFFFu
 
 /* error codes (also the ERROR frame's code) */
@@ -31,16 +35,17 @@
 #define PROTO_E_OVERSIZE 2  /* more than PROTO_WIRE_MAX wire bytes, or a payload longer than its type's largest */
 #define PROTO_E_SHORT 3  /* a body shorter than version + type + CRC, or a payload shorter than its fixed part */
 #define PROTO_E_CRC 4  /* CRC mismatch (checked before version and type, so noise never reads as a bad type) */
-#define PROTO_E_VERSION 5  /* a protocol version this codec does not speak (not 4) */
+#define PROTO_E_VERSION 5  /* a protocol version this codec does not speak (not 5) */
 #define PROTO_E_TYPE 6  /* unknown frame type */
 #define PROTO_E_LENGTH 7  /* the payload length is not fixed part + count x record (field: the count) */
 #define PROTO_E_RANGE 8  /* a count above its maximum; EPISODE team_size 0 or above 254, slot >= team_size, an undefined flag; SHAPE off its chunk grid or of another length; NEIGHBOUR_MSG layer > 1; ERROR code unknown */
 #define PROTO_E_NOSPACE 9  /* (encoder only) the output buffer is too small */
 #define PROTO_E_ORDER 10  /* (board) a valid frame out of order: nothing but EPISODE (or HELLO) before an episode, SENSE while a tick runs, a frame only a board sends; a late, early, repeated or out-of-order NEIGHBOUR_MSG is not one (the board caches it) */
 #define PROTO_E_MODEL 11  /* (board) a neighbour message whose encoding, fraction bits or length is not this model's */
-#define PROTO_E_CONFLICT 12  /* (board) a neighbour message carrying this board's own robot id: two robots claim one slot (field: sender); sent once an episode, every such message ignored */
-#define PROTO_E_COUNT 13
-#define PROTO_ERROR_NAMES "OK", "COBS", "OVERSIZE", "SHORT", "CRC", "VERSION", "TYPE", "LENGTH", "RANGE", "NOSPACE", "ORDER", "MODEL", "CONFLICT"
+#define PROTO_E_CONFLICT 12  /* (board) a neighbour message or handshake chunk carrying this board's own robot id: two robots with one id (field: sender); sent once an episode, every such frame ignored */
+#define PROTO_E_TABLE 13  /* a HANDSHAKE chunk whose code table contradicts itself (ids not ascending, outside the chunk or the team) or the board's (another code for an id it knows); refused whole */
+#define PROTO_E_COUNT 14
+#define PROTO_ERROR_NAMES "OK", "COBS", "OVERSIZE", "SHORT", "CRC", "VERSION", "TYPE", "LENGTH", "RANGE", "NOSPACE", "ORDER", "MODEL", "CONFLICT", "TABLE"
 
 /* frame types */
 #define PROTO_T_HELLO 0x01
@@ -50,6 +55,7 @@
 #define PROTO_T_ACTION 0x05
 #define PROTO_T_ERROR 0x06
 #define PROTO_T_SHAPE 0x07
+#define PROTO_T_HANDSHAKE 0x08
 
 /* HELLO: board -> host at start-up and on request */
 #define PROTO_HELLO_FIXED_LEN 18
@@ -69,15 +75,15 @@
 #define PROTO_EPISODE_MAX_LEN 27
 #define PROTO_EPISODE_TEAM_SIZE_OFF 0  /* Bx1: N, robots in the team (1..254) */
 #define PROTO_EPISODE_TEAM_SIZE_F 0
-#define PROTO_EPISODE_SLOT_OFF 1  /* Bx1: own robot id, and the slot rho_i it starts with (< team_size) */
-#define PROTO_EPISODE_SLOT_F 1
+#define PROTO_EPISODE_ID_OFF 1  /* Bx1: own robot id (< team_size): the robot's number, its name in every frame; without the HANDSHAKE flag also the slot it starts with */
+#define PROTO_EPISODE_ID_F 1
 #define PROTO_EPISODE_Z_OFF 2  /* fx4: own latent code z_i */
 #define PROTO_EPISODE_Z_F 2
-#define PROTO_EPISODE_Q_OFF 18  /* fx2: the starting slot's point of the shape, metres (the shape's own frame) */
+#define PROTO_EPISODE_Q_OFF 18  /* fx2: without the HANDSHAKE flag, the starting slot's point of the shape, metres (the shape's own frame); with it unused (0): the point comes from the SHAPE of epoch 0 */
 #define PROTO_EPISODE_Q_F 3
-#define PROTO_EPISODE_FLAGS_OFF 26  /* Bx1: bit 0 (1): the safety layer filters every ACTION (firmware/core/safety.h); bit 1 (2): free-running, an ACTION applies from the moment it goes out (the odometry counts each for the time it held: firmware/core/board.h); other bits 0 */
+#define PROTO_EPISODE_FLAGS_OFF 26  /* Bx1: bit 0 (1): the safety layer filters every ACTION (firmware/core/safety.h); bit 1 (2): free-running, an ACTION applies from the moment it goes out (the odometry counts each for the time it held: firmware/core/board.h); bit 2 (4): the board claims its slot by the slot handshake before its first tick (firmware/core/handshake.h), the shape's points coming as SHAPE frames of epoch 0; other bits 0 */
 #define PROTO_EPISODE_FLAGS_F 4
-#define PROTO_EPISODE_FIELD_NAMES "team_size", "slot", "z", "q", "flags"
+#define PROTO_EPISODE_FIELD_NAMES "team_size", "id", "z", "q", "flags"
 
 /* SENSE: host -> board each tick: what the robot's sensors report */
 #define PROTO_SENSE_FIXED_LEN 13
@@ -164,6 +170,32 @@
 #define PROTO_SHAPE_R_Q_OFF 0  /* fx2: point of slot first + k, metres (the shape's own frame) */
 #define PROTO_SHAPE_R_Q_F 7
 #define PROTO_SHAPE_FIELD_NAMES "tick", "sender", "epoch", "at", "team_size", "first", "n_pts", "pt.q"
+
+/* HANDSHAKE: board -> radio: one chunk of the sender's code table (the slot handshake, handshake.h) */
+#define PROTO_HANDSHAKE_FIXED_LEN 8
+#define PROTO_HANDSHAKE_MAX_LEN 243
+#define PROTO_HANDSHAKE_ROUND_OFF 0  /* Hx1: the sender's handshake round */
+#define PROTO_HANDSHAKE_ROUND_F 0
+#define PROTO_HANDSHAKE_SENDER_OFF 2  /* Bx1: sender's robot id */
+#define PROTO_HANDSHAKE_SENDER_F 1
+#define PROTO_HANDSHAKE_TEAM_SIZE_OFF 3  /* Bx1: N: the team the table is of */
+#define PROTO_HANDSHAKE_TEAM_SIZE_F 2
+#define PROTO_HANDSHAKE_FLAGS_OFF 4  /* Bx1: bit 0 (1): the sender knows every code and its claim is final */
+#define PROTO_HANDSHAKE_FLAGS_F 3
+#define PROTO_HANDSHAKE_CLAIM_OFF 5  /* Bx1: the slot the sender claims; 255 (0xFF): none yet */
+#define PROTO_HANDSHAKE_CLAIM_F 4
+#define PROTO_HANDSHAKE_FIRST_OFF 6  /* Bx1: first robot id this chunk covers, a multiple of 47 */
+#define PROTO_HANDSHAKE_FIRST_F 5
+#define PROTO_HANDSHAKE_N_CODES_OFF 7  /* Bx1: records here (<= 47): the codes the sender knows of ids first .. first + 46 */
+#define PROTO_HANDSHAKE_N_CODES_F 6
+/* then n_codes records 'code' */
+#define PROTO_HANDSHAKE_REC_LEN 5
+#define PROTO_HANDSHAKE_MAX_COUNT 47
+#define PROTO_HANDSHAKE_R_ID_OFF 0  /* Bx1: robot id, ascending, inside the chunk and the team */
+#define PROTO_HANDSHAKE_R_ID_F 7
+#define PROTO_HANDSHAKE_R_Z0_OFF 1  /* fx1: that robot's z[0]: its slot is the rank of it */
+#define PROTO_HANDSHAKE_R_Z0_F 8
+#define PROTO_HANDSHAKE_FIELD_NAMES "round", "sender", "team_size", "flags", "claim", "first", "n_codes", "code.id", "code.z0"
 
 /* NEIGHBOUR_MSG payload: head, count elements (f32 or int16), then (layer 0) the extra */
 #define PROTO_MSG_ENC_F32 1

@@ -49,6 +49,22 @@ shape_take_t shape_take(shape_t *s, const proto_shape_t *m)
     return SHAPE_TAKEN;
 }
 
+shape_take_t shape_take_start(shape_t *s, const proto_shape_t *m)
+{
+    const unsigned c = m->first / PROTO_SHAPE_CHUNK;
+    if (m->team_size != s->n || m->team_size > SHAPE_MAX) {
+        return SHAPE_BAD_TEAM;
+    }
+    if (m->epoch != 0 || (s->have & (1u << c))) {
+        return SHAPE_IGNORED;
+    }
+    memcpy(s->pt[m->first], m->pt, sizeof(float) * 2u * m->n_pts);
+    s->have |= 1u << c;
+    return SHAPE_TAKEN;
+}
+
+int shape_whole(const shape_t *s) { return s->have == all_chunks(s); }
+
 int shape_due(const shape_t *s, uint32_t t)
 {
     return s->incoming != s->epoch && s->have == all_chunks(s) && (int32_t)(t - s->at) >= 0;

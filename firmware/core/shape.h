@@ -57,6 +57,13 @@ void shape_init(shape_t *s, uint8_t team_size);
  * shape or a chunk not held yet, SHAPE_BAD_TEAM for another team size (or one above SHAPE_MAX). */
 shape_take_t shape_take(shape_t *s, const proto_shape_t *m);
 
+/* Before the go of a handshake episode (board.h): a chunk of the start shape (epoch 0, from the
+ * operator), held in pt like an incoming one; SHAPE_IGNORED for another epoch or a chunk held. */
+shape_take_t shape_take_start(shape_t *s, const proto_shape_t *m);
+
+/* Whether every chunk of the shape in pt is held. */
+int shape_whole(const shape_t *s);
+
 /* At label t, before the placement's tick: whether the incoming shape is complete and due (then the
  * caller switches the placement to s->pt, and calls shape_switched). */
 int shape_due(const shape_t *s, uint32_t t);

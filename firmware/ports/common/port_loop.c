@@ -1,19 +1,6 @@
 /* port_loop.c - see port_loop.h. */
 #include "port_loop.h"
 
-static uint32_t wait_for(const board_t *b, uint32_t now)
-{
-    int32_t left;
-    if (b->phase != BOARD_WAIT_M0 && b->phase != BOARD_WAIT_M1) {
-        return PORT_IDLE_WAIT_MS;
-    }
-    left = (int32_t)(b->deadline_ms - now);
-    if (left <= 0) {
-        return 0;
-    }
-    return (uint32_t)left < PORT_IDLE_WAIT_MS ? (uint32_t)left : PORT_IDLE_WAIT_MS;
-}
-
 void port_loop(board_t *b, proto_rx_t *rx, const port_io_t *io)
 {
     uint8_t out[BOARD_OUT_MAX];
@@ -22,7 +9,7 @@ void port_loop(board_t *b, proto_rx_t *rx, const port_io_t *io)
     size_t n = board_hello(b, out, sizeof out);
     io->write(io->ctx, out, n);
     for (;;) {
-        int got = io->read(io->ctx, in, sizeof in, wait_for(b, io->now_ms(io->ctx)));
+        int got = io->read(io->ctx, in, sizeof in, board_wait_ms(b, io->now_ms(io->ctx), PORT_IDLE_WAIT_MS));
         int i;
         if (got < 0) {
             return;

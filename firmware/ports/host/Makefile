@@ -4,7 +4,7 @@ POLICY ?= $(error set POLICY to a `swarmform export` folder (policy_contract.h, 
 OUT ?= ../../../build/firmware-host
 CORE := ../../core
 CFLAGS := -std=c99 -Wall -Wextra -Werror -pedantic -O2
-SRC := main.c ../common/port_loop.c $(addprefix $(CORE)/,board.c obs.c placement.c shape.c safety.c protocol.c cobs.c crc16.c policy_io.c policy.c) \
+SRC := main.c ../common/port_loop.c $(addprefix $(CORE)/,board.c obs.c placement.c shape.c handshake.c safety.c protocol.c cobs.c crc16.c policy_io.c policy.c) \
        $(wildcard $(CORE)/nn/*.c) $(POLICY)/policy_model.c
 
 $(OUT)/swarmform-board: $(SRC)

@@ -55,4 +55,21 @@ uint32_t board_lib_errors(const board_t *b) { return b->errors; }
 uint32_t board_lib_ignored(const board_t *b) { return b->ignored; }
 uint32_t board_lib_filtered(const board_t *b) { return b->filtered; }
 int board_lib_phase(const board_t *b) { return (int)b->phase; }
+
+/* The handshake as it stands (live before the go, as it ended after it): round, conflicts,
+ * revisions, sends, claim (PROTO_NO_CLAIM: none yet), finished, provisional. */
+void board_lib_handshake(const board_t *b, uint32_t out[7])
+{
+    handshake_report_t r = b->report;
+    if (b->phase == BOARD_HANDSHAKE) {
+        handshake_report(&b->mem.handshake, &r);
+    }
+    out[0] = r.round;
+    out[1] = r.conflicts;
+    out[2] = r.revisions;
+    out[3] = r.sends;
+    out[4] = r.claim;
+    out[5] = r.finished;
+    out[6] = r.provisional;
+}
 uint32_t board_lib_fw_version(void) { return BOARD_FW_VERSION; }

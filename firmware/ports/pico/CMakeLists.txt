@@ -42,7 +42,7 @@ file(GLOB NN_SRC ${FW}/core/nn/*.c)
 add_executable(swarmform_pico
   main.c
   ${FW}/ports/common/port_loop.c ${FW}/ports/common/frame_route.c ${FW}/ports/common/drive.c
-  ${FW}/core/board.c ${FW}/core/obs.c ${FW}/core/placement.c ${FW}/core/shape.c ${FW}/core/safety.c ${FW}/core/protocol.c ${FW}/core/cobs.c ${FW}/core/crc16.c
+  ${FW}/core/board.c ${FW}/core/obs.c ${FW}/core/placement.c ${FW}/core/shape.c ${FW}/core/handshake.c ${FW}/core/safety.c ${FW}/core/protocol.c ${FW}/core/cobs.c ${FW}/core/crc16.c
   ${FW}/core/policy_io.c ${FW}/core/policy.c ${FW}/core/mixer.c ${NN_SRC}
   ${SWARMFORM_POLICY}/policy_model.c)
 target_include_directories(swarmform_pico PRIVATE ${CMAKE_CURRENT_LIST_DIR} ${FW}/core ${FW}/ports/common

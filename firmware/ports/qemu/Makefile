@@ -9,7 +9,7 @@ CFLAGS := -mcpu=cortex-m3 -mthumb -mfloat-abi=soft -O2 -ffunction-sections -fdat
           -std=c99 -Wall -Wextra -Werror -pedantic
 LDFLAGS := -nostartfiles --specs=nano.specs -Tmps2_an385.ld -Wl,--gc-sections
 SRC := main.c startup.c uart.c ../common/port_loop.c \
-       $(addprefix $(CORE)/,board.c obs.c placement.c shape.c safety.c protocol.c cobs.c crc16.c policy_io.c policy.c) \
+       $(addprefix $(CORE)/,board.c obs.c placement.c shape.c handshake.c safety.c protocol.c cobs.c crc16.c policy_io.c policy.c) \
        $(wildcard $(CORE)/nn/*.c) $(POLICY)/policy_model.c
 
 $(OUT)/image.elf: $(SRC) mps2_an385.ld

@@ -15,7 +15,7 @@ else()
 endif()
 file(GLOB NN_SRC ${FW}/core/nn/*.c)
 idf_component_register(
-  SRCS ${FW}/core/board.c ${FW}/core/obs.c ${FW}/core/placement.c ${FW}/core/shape.c ${FW}/core/safety.c ${FW}/core/protocol.c ${FW}/core/cobs.c ${FW}/core/crc16.c
+  SRCS ${FW}/core/board.c ${FW}/core/obs.c ${FW}/core/placement.c ${FW}/core/shape.c ${FW}/core/handshake.c ${FW}/core/safety.c ${FW}/core/protocol.c ${FW}/core/cobs.c ${FW}/core/crc16.c
        ${FW}/core/policy_io.c ${FW}/core/policy.c ${FW}/core/mixer.c ${NN_SRC} ${SWARMFORM_POLICY}/policy_model.c
        ${FW}/ports/common/port_loop.c ${FW}/ports/common/frame_route.c ${FW}/ports/common/drive.c
   INCLUDE_DIRS ${FW}/core ${FW}/ports/common ${SWARMFORM_POLICY})
