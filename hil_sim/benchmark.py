@@ -19,6 +19,7 @@ from swarmform.spec.world import DEFAULT, SensorNoise, WorldConfig, episodes_for
 from .progress import progress as progress_bar
 from .radio import RadioConfig
 from .scoring import METRICS, EpisodeScore, is_achiral, mean_row, score_episode, summarize
+from .start import sample_batch, slots_from_latents
 from .templates import Template
 from .world import World
 
@@ -60,6 +61,8 @@ class ShapeResult:
     metrics: dict[str, float]
     finals: np.ndarray  # (episodes, N, 2)
     scores: list[EpisodeScore] = field(repr=False)
+    #: the boards' slot handshake over the episodes (handshake_summary); None: a policy without one
+    handshake: dict | None = None
 
 
 @dataclass
@@ -85,15 +88,17 @@ class EvalSpec:
 def run_shape(policy: Policy, template: Template, proto: EvalSpec, progress: bool = True,
               desc: str = "") -> ShapeResult:
     world = World(proto.n, proto.cfg, proto.noise, radio=proto.radio)
-    finals, collisions = [], []
+    finals, collisions, handshakes = [], [], []
     bar = progress_bar(total=proto.seeds * proto.horizon, desc=desc or template.label, unit="step",
                        disable=not progress)
     with torch.no_grad():
         for s in range(proto.seeds):
             if proto.clock == "free":  # the policy runs its boards' own clocks (Policy.run_free)
-                final, coll = policy.run_free(template, proto.seed_base + s, proto)
+                final, coll, hs = policy.run_free(template, proto.seed_base + s, proto)
                 finals.append(final)
                 collisions.append(coll)
+                z = sample_batch(proto.n, proto.seed_base + s, proto.episodes, proto.cfg).z
+                handshakes.append((hs, z))
                 bar.update(proto.horizon)
                 continue
             world.reset(template, seed=proto.seed_base + s, episodes=proto.episodes)
@@ -103,11 +108,26 @@ def run_shape(policy: Policy, template: Template, proto: EvalSpec, progress: boo
                 bar.update(1)
             finals.append(world.positions())
             collisions.append(world.collisions.cpu().numpy())
+            handshakes.append((world.robot_state.get("handshake"), world.z.cpu().numpy()))
     bar.close()
     finals = np.concatenate(finals)
     scores = [score_episode(f, template.points, proto.cfg.d) for f in finals]
     metrics = summarize(scores, np.concatenate(collisions), proto.n)
-    return ShapeResult(template, metrics, finals, scores)
+    return ShapeResult(template, metrics, finals, scores, handshake_summary(handshakes))
+
+
+def handshake_summary(runs: list) -> dict | None:
+    """Over (outcome, z) per seed (outcome: trainer/handshake.py's HandshakeOutcome, the boards'
+    handshake at each episode's start; z the episodes' latents): episodes whose every claim was the
+    rank of the latents, episodes with a slot claimed twice, rounds (the highest a board reached)
+    mean and max.  None when the policy ran no handshake (the teacher)."""
+    if not runs or any(hs is None for hs, _ in runs):
+        return None
+    right = sum(int(hs.right(slots_from_latents(z)).sum()) for hs, z in runs)
+    twice = sum(int(hs.duplicates().sum()) for hs, _ in runs)
+    rounds = np.concatenate([hs.rounds.max(-1) for hs, _ in runs])
+    return {"episodes": int(len(rounds)), "right": right, "claimed_twice": twice,
+            "rounds_mean": float(rounds.mean()), "rounds_max": int(rounds.max())}
 
 
 def run_protocol(policy: Policy, templates: list[Template], proto: EvalSpec,
@@ -170,7 +190,8 @@ def write_json(path: str | Path, n: int, results: list[ShapeResult]) -> None:
 
     keep = in_mean(results)
     pairs = list(zip(results, keep, strict=True))
-    rows = [{"shape": r.template.label, **clean(r.metrics), "in_mean": k} for r, k in pairs]
+    rows = [{"shape": r.template.label, **clean(r.metrics), "in_mean": k,
+             **({"handshake": r.handshake} if r.handshake is not None else {})} for r, k in pairs]
     doc = {"n": n, "rows": rows, "mean": clean(mean_row([r.metrics for r, k in pairs if k]))}
     Path(path).write_text(json.dumps(doc, indent=2) + "\n")
 

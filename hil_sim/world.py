@@ -60,6 +60,7 @@ class World:
         self.episodes = e
         t = lambda a: torch.as_tensor(np.asarray(a), dtype=self.dtype, device=self.device)  # noqa: E731
         self.pos = t(start.pos)
+        self.start_pos = np.asarray(start.pos)  # where the boards' handshake ran (trainer/handshake.py)
         self.heading = t(start.heading)
         self.z = t(start.z)
         self.slot = torch.as_tensor(np.asarray(start.slot), dtype=torch.long, device=self.device)

@@ -98,6 +98,10 @@ CLOCK_SYNC = 0.7
 # 10 with the phase lock (match_d 0.011 and 0.012 d), 1 far worse; 10 costs about 3x one step a
 # period in emulation time.
 FREE_SUBSTEPS = 10
+#: the slot handshake's step in the in-process relay and its batched twin (runtime/handshake_relay.py,
+#: trainer/handshake.py): one radio hop, each step's chunks delivered at the next; well above a
+#: chunk's airtime on ESP-NOW (about 2.5 ms for 249 B at 1 Mbit/s)
+HANDSHAKE_STEP_MS = 10
 
 
 def free_layer_timeout_ms(rate: float) -> int:

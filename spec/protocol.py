@@ -44,6 +44,7 @@ HANDSHAKE_CHUNK = 47  # (id, z0) records per HANDSHAKE frame: a whole wire frame
 HANDSHAKE_LAYER = 2  # the radio layer a HANDSHAKE broadcast draws its losses from (hil_sim/radio.py)
 HANDSHAKE_DONE = 0x01  # HANDSHAKE flags bit: the sender's table is complete and its claim final
 NO_CLAIM = 0xFF  # HANDSHAKE claim: the sender has claimed no slot yet
+HANDSHAKE_ROUND_MS = 200  # a board's handshake round ends this long after its last send, at the latest
 
 
 class ProtocolError(ValueError):

@@ -39,6 +39,8 @@ LIMITS: tuple[tuple[str, int, str], ...] = (
     ("PROTO_HANDSHAKE_CHUNK", P.HANDSHAKE_CHUNK, "(id, z0) records per HANDSHAKE frame: one fits ESP-NOW"),
     ("PROTO_HANDSHAKE_DONE", P.HANDSHAKE_DONE, "HANDSHAKE flags bit: the table is complete, the claim final"),
     ("PROTO_NO_CLAIM", P.NO_CLAIM, "HANDSHAKE claim of a board that has claimed no slot yet"),
+    ("PROTO_HANDSHAKE_ROUND_MS", P.HANDSHAKE_ROUND_MS,
+     "a handshake round ends this long after the board's last send, at the latest (handshake.h)"),
 )
 
 

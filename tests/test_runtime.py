@@ -1,4 +1,4 @@
-"""The runtime (issue 6): the world server and its radio, the slot flood, boards over Zenoh in
+"""The runtime (issue 6): the world server and its radio, the boards' slot handshake, boards over Zenoh in
 lockstep and realtime, faults, and the commands.  Everything runs on loopback (a router inside the
 test process on a free port) and every wait is bounded."""
 
@@ -18,7 +18,6 @@ from tools import HANG_GUARD_S
 from swarmform.hil_sim.server import EpisodeServer, Radio, RadioConfig
 from swarmform.hil_sim.start import sample_episode, slots_from_latents
 from swarmform.hil_sim.templates import builtin
-from swarmform.runtime import slots as S
 from swarmform.runtime.engine import open_engine
 from swarmform.runtime.local import run_local
 from swarmform.runtime.run import RunSpec, free_port, run
@@ -35,140 +34,55 @@ def _graph(pos: np.ndarray) -> np.ndarray:
     return adj
 
 
-# ---- slots without an oracle ------------------------------------------------------------------
+# ---- slots without an oracle: the boards' own handshake ------------------------------------------
+@pytest.fixture(scope="module")
+def board_lib_f32(n10_export):
+    from swarmform.toolchain.board_lib import native_lib
+
+    return native_lib(n10_export("f32"))
+
+
+def _boards(lib, n: int, z0: list[float]):
+    from swarmform.runtime.handshake_relay import start_frames
+    from swarmform.toolchain.board_lib import Board
+
+    boards = [Board(lib, i, 50) for i in range(n)]
+    for i, b in enumerate(boards):
+        for w in start_frames(n, i, [z0[i], 0.0, 0.0, 0.0], np.zeros((n, 2)), 0):
+            b.feed(w, 0)
+    return boards
+
+
 @pytest.mark.parametrize("n", [10, 28, 64])
-def test_flood_ranks_latents_within_diameter_plus_one_rounds(n):
-    for e in range(4):
+def test_the_boards_rank_latents_within_diameter_plus_one_rounds(board_lib_f32, n):
+    """No loss: every board's C claims the rank of its code, final, within the start graph's
+    diameter + 1 rounds and without one round timeout (every round ends when its neighbours sent)."""
+    from swarmform.runtime.handshake_relay import relay_handshake
+
+    for e in range(3):
         st = sample_episode(n, 11, e)
         adj = _graph(st.pos)
-        nbrs = [np.flatnonzero(adj[i]).tolist() for i in range(n)]
-        slots, rounds = S.run_in_process(st.z[:, 0].tolist(), nbrs)
-        assert slots == slots_from_latents(st.z).tolist()
-        assert rounds <= int(shortest_path(adj, unweighted=True).max()) + 1
+        run_ = relay_handshake(_boards(board_lib_f32, n, st.z[:, 0].tolist()), adj)
+        diameter = int(shortest_path(adj, unweighted=True).max())
+        assert run_.claims == slots_from_latents(st.z).tolist() and run_.finished
+        assert run_.rounds <= diameter + 1 and run_.steps <= diameter + 2
 
 
-def test_flood_repairs_a_lost_final_broadcast():
-    # a path 0 - 1 - 2: board 1 finishes first; its done message to 2 is lost, 2 asks again
-    z = [0.3, -1.0, 2.0]
-    b = [S.SlotFlood(i, z[i], 3, nb) for i, nb in enumerate([[1], [0, 2], [1]])]
-    m = [x.outgoing() for x in b]
-    b[1].receive(m[0])
-    b[1].receive(m[2])
-    b[0].receive(m[1])
-    b[2].receive(m[1])
-    for x in b:
-        x.advance()
-    done1 = b[1].outgoing()  # 1 knows all three: done
-    assert b[1].finished and S.decode(done1)[2]
-    b[0].receive(done1)  # ... and the copy to 2 is lost
-    assert b[2].round_complete() is False
-    reply = b[1].receive(b[2].outgoing())  # 2's next round reaches 1, which answers
-    assert reply is not None
-    b[2].receive(reply)
-    assert len(b[2].known) == 3 and b[2].slot == 2
-
-
-def test_a_provisional_claim_detects_its_conflict_and_repairs_it():
-    """Every message lost until the boards pass max_rounds: each knows only its own code and claims
-    slot 0, provisionally.  Then the radio comes back: each hears its own claim from a neighbour (a
-    conflict detected), merges the codes that came with it, re-ranks, and ends final and right."""
-    z = [0.3, -1.0, 2.0, 0.9, -0.2]
-    nbrs = [[1], [0, 2], [1, 3], [2, 4], [3]]  # a path: the codes need 4 hops
-    boards = [S.SlotFlood(i, z[i], 5, nb, max_rounds=2) for i, nb in enumerate(nbrs)]
-    for _ in range(3):  # rounds 0..2 lost: at round 2 every board claims its rank among itself
-        for b in boards:
-            b.outgoing()
-            b.advance()
-    assert all(b.provisional and b.slot == 0 for b in boards)
-    for _ in range(10):  # the radio is back
-        air = [(i, b.outgoing() if not b.finished else b.repeat()) for i, b in enumerate(boards)]
-        for i, m in air:
-            for j in nbrs[i] if m is not None else ():
-                reply = boards[j].receive(m)
-                if reply is not None:
-                    for k in nbrs[j]:
-                        boards[k].receive(reply)
-        for b in boards:
-            b.advance()
-        if all(b.finished for b in boards):
-            break
-    assert all(b.finished for b in boards)
-    assert [b.slot for b in boards] == [2, 0, 4, 3, 1]  # the ranks of z
-    assert sum(b.conflicts for b in boards) >= 4 and sum(b.revisions for b in boards) >= 4
-    assert [b.revisions > 0 for b in boards] == [True, False, True, True, True]
-
-
-def test_a_team_short_of_a_robot_still_claims_distinct_slots():
+def test_a_team_short_of_a_robot_still_claims_distinct_slots(board_lib_f32):
     """Robot 3 of 5 never comes: no table ever completes, every board claims provisionally at
-    max_rounds, and as the codes of the four present spread they rank the same four, so the claims
-    are distinct (0..3) though none is final."""
+    round 2N + 2, and as the codes of the four present spread they rank the same four, so the
+    claims are distinct (0..3) though none is final."""
+    from swarmform.runtime.handshake_relay import relay_handshake
+
     z = [0.3, -1.0, 2.0, 0.9, -0.2]
-    nbrs = [[1, 4], [0, 2], [1, 4], [], [0, 2]]
-    present = [0, 1, 2, 4]
-    slots, rounds, counts = S.run_lossy(z, nbrs, lambda i, k: [] if i == 3 else nbrs[i], give_up=30)
-    assert rounds == 30 and counts["unfinished"] == 5  # robot 3's board too: it ran alone
-    assert sorted(slots[i] for i in present) == [0, 1, 2, 3] and counts["provisional"] == 5
-
-
-def test_a_finished_board_repeats_only_while_a_neighbour_is_not_done_and_boundedly():
-    b = S.SlotFlood(0, 0.1, 2, [1], max_rounds=3)
-    b.receive(S.encode(0, 1, False, {1: 0.5}))
-    assert b.outgoing() and b.finished and b.repeat() is None  # no one heard not done since
-    b.receive(S.encode(1, 1, False, {1: 0.5}))  # 1 did not get the done table
-    assert [b.repeat() is not None for _ in range(4)] == [True, True, True, False]
-    b.receive(S.encode(2, 1, True, {0: 0.1, 1: 0.5}))
-    c = S.SlotFlood(0, 0.1, 2, [1])
-    c.receive(S.encode(0, 1, False, {1: 0.5}))
-    c.outgoing()
-    c.receive(S.encode(1, 1, False, {1: 0.5}))
-    c.receive(S.encode(1, 1, True, {0: 0.1, 1: 0.5}))  # 1 is done: nothing to repeat
-    assert c.repeat() is None
-
-
-class _Pub(list):
-    put = list.append
-
-
-def _flood_board(i, z0, n, nbrs, max_rounds):
-    """runtime/board.py's BoardPeer around its SlotFlood, with its publishers and engine replaced
-    by lists (no Zenoh): what it broadcasts, announces to the world, and feeds its engine."""
-    from swarmform.runtime.board import BoardPeer
-
-    b = BoardPeer.__new__(BoardPeer)
-    b._flood_tx, b._status, fed = _Pub(), _Pub(), []
-    b.engine = type("E", (), {"feed": lambda self, w, now: fed.append(P.decode(w)) if w else []})()
-    b.dispatch = lambda frames: None
-    b.skew, b.clock, b.flood_round_s, b.mode, b.waiting, b.frames_in = 0, None, 0.0, "lockstep", None, 0
-    b.episode = {"episode": 0, "n": n, "z": [z0, 0.0, 0.0, 0.0], "points": [[k, 0.0] for k in range(n)]}
-    b.flood, b.claim = S.SlotFlood(i, z0, n, nbrs, max_rounds), None
-    b._flood_send()
-    claims = lambda: [(m["slot"], m["final"]) for m in map(json.loads, b._status)]  # noqa: E731
-    return b, claims, fed
-
-
-def test_a_board_announces_a_provisional_claim_each_revision_and_the_final_one():
-    """The board's side over the world's keys: the provisional claim at max_rounds (an EPISODE to
-    the engine and a status), again with a new EPISODE when arriving codes revise it, then final;
-    its first SENSE ends the flood."""
-    b, claims, fed = _flood_board(1, 0.5, 3, [0, 2], max_rounds=1)
-    assert claims() == []  # round 0: nothing claimed yet
-    b.timers()  # round 0's timeout: round 1, past max_rounds, claims slot 0 on its own code alone
-    assert claims() == [(0, False)] and fed[-1][1]["slot"] == 0
-    b._on_flood(S.encode(3, 0, False, {0: 0.1}, claim=0))  # robot 0 claims 0 too: a conflict
-    assert b.flood.conflicts == 1 and claims()[-1] == (1, False) and fed[-1][1]["q"] == [1.0, 0.0]
-    b._on_flood(S.encode(3, 2, True, {0: 0.1, 1: 0.5, 2: 0.9}, claim=2))  # a complete table
-    assert claims()[-1] == (1, True) and b.flood.finished and S.decode(b._flood_tx[-1])[2]
-    assert len(claims()) == 3 and len(fed) == 3
-    b.handle("sense", b"")  # (the stub engine takes an empty frame)
-    assert b.flood is None  # the episode runs: later flood messages change nothing
-    b._on_flood(S.encode(9, 0, False, {0: 0.7}, claim=0))
-    assert len(claims()) == 3
-
-
-def test_flood_rejects_a_truncated_message():
-    msg = S.encode(0, 1, False, {1: 0.5, 2: -0.1})
-    with pytest.raises(S.SlotError, match="from 1"):
-        S.decode(msg[:-3])
+    hear = np.zeros((5, 5), dtype=bool)
+    for a, b in ((0, 1), (1, 2), (2, 4), (4, 0)):
+        hear[a, b] = hear[b, a] = True
+    boards = _boards(board_lib_f32, 5, z)
+    run_ = relay_handshake(boards[:3] + [boards[4]], hear[np.ix_([0, 1, 2, 4], [0, 1, 2, 4])], max_steps=600)
+    claims = run_.claims
+    assert sorted(claims) == [0, 1, 2, 3] and not any(r["finished"] for r in run_.reports)
+    assert all(r["provisional"] for r in run_.reports)
 
 
 # ---- the radio --------------------------------------------------------------------------------
@@ -194,13 +108,12 @@ def test_radio_reaches_only_robots_in_range_and_loses_reproducibly():
 
 def test_the_world_packs_sense_frames_as_the_codec_does():
     from swarmform.runtime.wire_packing import sense_frame
-    from swarmform.spec import protocol as P
 
     server = EpisodeServer(builtin("hexagonal", 28), 4, 1, 10)
     server.step(np.full((28, 2), 0.5))
     for s in server.sense_all():
         ref = P.encode("SENSE", {"tick": 9, "vel_body": [float(v) for v in s.vel_body], "nbr": [
-            {"id": int(server.slots[j]), "rel_pos": [float(x) for x in s.rel_pos[r]],
+            {"id": int(j), "rel_pos": [float(x) for x in s.rel_pos[r]],
              "rel_heading": float(s.rel_heading[r])} for r, j in enumerate(s.ids)]})
         assert sense_frame(9, s) == ref
 
@@ -263,7 +176,6 @@ def test_torch_boards_reproduce_the_batched_world(n10_export):
 def test_a_listening_board_never_hears_a_robot_out_of_range(f32, tmp_path):
     """Listen on every gateway's down key as its boards do, then check each delivery the radio made to
     a board against the positions the world routed at (its log)."""
-    import json
 
     import zenoh
 
@@ -301,12 +213,13 @@ def test_a_listening_board_never_hears_a_robot_out_of_range(f32, tmp_path):
     assert "rr" in box
     rows = [json.loads(x) for x in open(tmp_path / "log.jsonl")]
     pos = {r["tick"]: np.asarray(r["pos"]) for r in rows if "tick" in r}
-    slot_of = slots_from_latents(sample_episode(N, 0, 0).z)
-    robot_of_slot = np.argsort(slot_of)
     checked = 0
     for j, wire in heard:
-        _, v = P.decode(wire)
-        i = robot_of_slot[v["sender"]]
+        name, v = P.decode(wire)
+        i = v["sender"]  # a robot's id on the wire is its index
+        if name == "HANDSHAKE":  # before the first tick: the robots stand at their start
+            assert np.linalg.norm(pos[0][i] - pos[0][j]) < DEFAULT.r_comm
+            continue
         p = pos[v["tick"]]
         assert np.linalg.norm(p[i] - p[j]) < DEFAULT.r_comm, (v["tick"], i, j)
         checked += 1
@@ -375,7 +288,6 @@ def test_run_command_errors_name_the_input(tmp_path):
 def test_run_command_writes_eval_formats(f32, tmp_path):
     """`swarmform run` end to end: the table, --json and --dump-final as `swarmform eval` writes them
     (the dump re-scores with `swarmform score`), --plot, and --record's per-tick log."""
-    import json
 
     out = {k: tmp_path / f"o.{k}" for k in ("json", "jsonl", "png", "log")}
     r = subprocess.run([sys.executable, "-m", "swarmform.cli", "run", "--boards", "6", "--shape", "hexagonal",
@@ -395,25 +307,10 @@ def test_run_command_writes_eval_formats(f32, tmp_path):
     assert [r["tick"] for r in rows if "tick" in r] == list(range(20))
 
 
-def test_the_flood_is_right_under_half_loss_and_its_losses_are_drawn_per_transmission():
-    """bench/slots.py's flood on the world's radio: every claim right at loss 0.5 (20 episodes), and
-    a lost answer is not lost again by construction (the k-th transmission draws as tick -1 - k)."""
-    from swarmform.runtime.slots import run_lossy
-
-    for e in range(20):
-        srv = EpisodeServer(builtin("hexagonal", N), 0, e, 1, radio=RadioConfig(loss=0.5))
-        nbrs = [srv.start_neighbours(i) for i in range(N)]
-        hears = lambda i, k, srv=srv: [j for j, _ in srv.radio.route(i, 2, tick=-1 - k)]  # noqa: E731
-        slots, rounds, counts = run_lossy([srv.latent(i)[0] for i in range(N)], nbrs, hears)
-        assert slots == srv.slots.tolist() and rounds <= 2 * N + 2 and counts["provisional"] == 0
-    srv = EpisodeServer(builtin("hexagonal", N), 0, 0, 1, radio=RadioConfig(loss=0.5))
-    assert len({tuple(j for j, _ in srv.radio.route(0, 2, tick=-1 - k)) for k in range(12)}) > 1
-
-
 def test_a_wrong_claim_is_kept_not_corrected(f32):
-    """With every handshake message lost, each board knows only its own code and claims slot 0,
-    provisionally (round 2N + 2 = 8, 4 s), and floods on: the world waits for final claims until its
-    flood timeout (12 s: three times the claims' 4 s, so a slow machine still sees them), then
+    """With every handshake chunk lost, each board knows only its own code and claims slot 0,
+    provisionally (round 2N + 2 = 8, 1.6 s of 0.2 s round timeouts), and floods on: the world waits
+    for final claims until its flood timeout (12 s, so a slow machine still sees them), then
     records the mismatch, the duplicates and the provisional claims, corrects nothing, and runs the
     episode."""
     spec = RunSpec(n=3, templates=[builtin("triangular", 3)], model=f32, status=False, horizon=5,

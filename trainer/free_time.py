@@ -74,6 +74,7 @@ class _RoundView:
     def __init__(self, world: World, cfg: WorldConfig, t: int, snap: dict, last_action, held_action,
                  held_span, held_before: np.ndarray, ages, robot_state: dict):
         self._world, self.cfg, self.t = world, cfg, t
+        self.base_world = world  # the boards' handshake reads the world's start (trainer/handshake.py)
         self.episodes, self.n, self.dtype, self.device = world.episodes, world.n, world.dtype, world.device
         self._sensed = snap["sensing"]
         self.vel, self.heading = snap["vel"], snap["heading"]
@@ -287,6 +288,7 @@ class _FreeTeam:
                 del self.steps[s]
             m += 1
         stats = {"rounds": m, "late_landings": self.land.late, "early_landings": self.early,
+                 "handshake": w.robot_state.get("handshake"),
                  "phase_spread": _spread(self.clocks.last, self.period)}
         return w.positions(), self.onsets.numpy(), stats
 

@@ -13,7 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from swarmform.spec.protocol import HANDSHAKE_CHUNK, NO_CLAIM
+from swarmform.hil_sim.radio import handshake_lost, in_range
+from swarmform.spec.link_timing import HANDSHAKE_STEP_MS
+from swarmform.spec.protocol import HANDSHAKE_CHUNK, HANDSHAKE_ROUND_MS, NO_CLAIM
 
 #: lost(e, k) -> (N, N) bool [sender, receiver]: every board's k-th chunk transmission of episode e
 LostFn = Callable[[int, int], np.ndarray]
@@ -232,3 +234,25 @@ def run_handshake(z0: np.ndarray, hear: np.ndarray, lost: LostFn | None, round_s
         slot=np.where(b.claim != NO_CLAIM, b.claim, b.rank()), final=b.finished.copy(), rounds=b.round.copy(),
         steps=steps, conflicts=b.conflicts.sum(-1), revisions=b.revisions.sum(-1),
         provisional=b.provisional.sum(-1), frames=b.sent.sum(-1))
+
+
+#: a round's timeout in steps of the relay (HANDSHAKE_ROUND_MS over HANDSHAKE_STEP_MS, rounded up as
+#: the board's `now - deadline >= 0` rounds it)
+ROUND_STEPS = -(-HANDSHAKE_ROUND_MS // HANDSHAKE_STEP_MS)
+#: the Zenoh world's flood timeout (runtime/run.py RunSpec.flood_timeout_s, 30 s) in steps: after it
+#: the go comes whatever the claims
+MAX_STEPS = 30_000 // HANDSHAKE_STEP_MS
+
+
+def world_handshake(world) -> HandshakeOutcome:
+    """The handshake of a batched world's boards at its episodes' start (hil_sim.world.World after
+    reset, or a view of one that names it `base_world`): their codes, who hears whom at the start
+    positions, the world's radio (a lossy one's draws as the runtime's, hil_sim.radio.handshake_lost)."""
+    world = getattr(world, "base_world", world)
+    z0 = world.z[..., 0].detach().cpu().numpy().astype(np.float32)
+    hear = in_range(world.start_pos, world.cfg.r_comm)
+    radio, lost = world.radio, None
+    if radio is not None and any(c.loss > 0 for c in radio.cfgs):
+        def lost(e: int, k: int) -> np.ndarray:
+            return handshake_lost(radio.cfgs[e], world.n, radio.seed, radio.episode0 + e, k)
+    return run_handshake(z0, hear, lost, ROUND_STEPS, MAX_STEPS)

@@ -53,6 +53,7 @@ from swarmform.hil_sim.sensing import body_velocity
 from swarmform.spec.features import A_MAX, K_MAX
 
 from .contract import keep_nearest
+from .handshake import world_handshake
 
 SWAP_MARGIN = 0.05  # gain (in d^2) a swap must bring: no swapping back and forth over noise
 SWAP_DECIDED = A_MAX + 2  # ticks after the proposals by which the partner has had every usable copy
@@ -101,7 +102,12 @@ class SwarmPlacement:
         self.c = torch.zeros(e, n, 2, dtype=dt)  # the template's origin, in each robot's body frame
         self.o = torch.zeros(e, n, 2, dtype=dt)
         self.o[..., 0] = 1.0  # ... and its x-axis: at first along the robot's heading
-        self.slot = world.slot.clone()
+        # the slots the boards claim in their handshake (trainer/handshake.py, the C's twin), not
+        # the world's ranks: a wrong, late or provisional claim is what the team starts with
+        hs = world_handshake(world)
+        world.robot_state["handshake"] = hs
+        self.slot = torch.as_tensor(hs.slot, dtype=torch.long, device=world.slot.device)
+        world.set_slots(self.slot)
         # formation switches (World.switch_shape): a copy sent before the last one carries the old
         # shape's point, so no swap is judged on it (the boards compare the shape epoch they send)
         self.epoch = world.shape_epoch

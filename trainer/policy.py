@@ -27,13 +27,14 @@ class ActorPolicy:
         self.history = None if radio is None else MessageHistory(world.episodes, world.n, self.actor.hidden)
 
     def run_free(self, template, seed: int, proto, safety: bool = False):
-        """A seed's episodes in free-running time (trainer/free_time.py): (finals, onsets per tick)."""
+        """A seed's episodes in free-running time (trainer/free_time.py): (finals, onsets per tick, the
+        boards' handshake outcome)."""
         from .free_time import run_free
 
-        final, onsets, _ = run_free(self.actor, template, seed, proto.episodes, proto.horizon,
+        final, onsets, stats = run_free(self.actor, template, seed, proto.episodes, proto.horizon,
                                     cfg=proto.cfg, radio=proto.radio, safety=safety, noise=proto.noise,
                                     max_age=self.max_age)
-        return final, onsets
+        return final, onsets, stats.get("handshake")
 
     def act(self, world) -> torch.Tensor:
         obs = observe(world, history=self.history, max_age=self.max_age)

@@ -322,7 +322,7 @@ static size_t on_episode(board_t *b, const proto_episode_t *e, uint8_t *out, siz
         return error(b, PROTO_E_RANGE, PROTO_T_EPISODE, PROTO_EPISODE_TEAM_SIZE_F, out, cap);
     }
     b->episode = *e;
-    placement_init(&b->placement, e->id, e->q); /* with the handshake, again at the go */
+    placement_init(&b->placement, e->id, e->id, e->q); /* with the handshake, again at the go */
     shape_init(&b->shape, e->team_size);
     memset(b->h, 0, sizeof b->h);
     memset(b->prev_action, 0, sizeof b->prev_action);
@@ -350,7 +350,7 @@ static void go(board_t *b)
     handshake_report(&b->mem.handshake, &b->report);
     b->report.claim = slot;
     memset(b->mem.cache, 0, sizeof b->mem.cache);
-    placement_init(&b->placement, slot, b->shape.pt[slot]);
+    placement_init(&b->placement, b->episode.id, slot, b->shape.pt[slot]);
     b->phase = BOARD_WAIT_SENSE;
 }
 

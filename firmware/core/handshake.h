@@ -51,9 +51,7 @@
 
 #include "protocol.h"
 
-#ifndef HANDSHAKE_ROUND_MS
-#define HANDSHAKE_ROUND_MS 200u /* a round ends this long after the board's last send, at the latest */
-#endif
+#define HANDSHAKE_ROUND_MS PROTO_HANDSHAKE_ROUND_MS /* spec/protocol.py: the twin's too */
 #ifndef HANDSHAKE_TEAM_MAX
 #define HANDSHAKE_TEAM_MAX PROTO_TEAM_MAX /* the largest team this board can claim in; -D overrides */
 #endif

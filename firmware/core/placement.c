@@ -23,11 +23,12 @@ static void unit_of(float angle, float u[2])
     obs_sincos(angle, &u[1], &u[0]);
 }
 
-void placement_init(placement_t *f, uint8_t id, const float q[2])
+void placement_init(placement_t *f, uint8_t id, uint8_t slot, const float q[2])
 {
     memset(f, 0, sizeof *f);
     f->o[0] = 1.0f; /* the shape sits on me, along my heading */
-    f->id = f->slot = id;
+    f->id = id;
+    f->slot = slot;
     f->q[0] = q[0];
     f->q[1] = q[1];
     f->prop = f->pend = PLACEMENT_NONE;

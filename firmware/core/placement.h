@@ -82,7 +82,7 @@ typedef struct {
     uint8_t blocked; /* the sender was blocked when it sent it */
 } placement_copy_t;
 
-void placement_init(placement_t *f, uint8_t id, const float q[2]);
+void placement_init(placement_t *f, uint8_t id, uint8_t slot, const float q[2]);
 
 /* One tick at label t, before stage a: nbr[0..n) as sensed (keep[0..k) the kept ones), copies of
  * the neighbours heard; writes own target (metres, body frame).  held[1] is the turn command the

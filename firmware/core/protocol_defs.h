@@ -27,6 +27,7 @@
 #define PROTO_HANDSHAKE_CHUNK 47  /* (id, z0) records per HANDSHAKE frame: one fits ESP-NOW */
 #define PROTO_HANDSHAKE_DONE 1  /* HANDSHAKE flags bit: the table is complete, the claim final */
 #define PROTO_NO_CLAIM 255  /* HANDSHAKE claim of a board that has claimed no slot yet */
+#define PROTO_HANDSHAKE_ROUND_MS 200  /* a handshake round ends this long after the board's last send, at the latest (handshake.h) */
 #define PROTO_NO_FIELD 0xFFFFu
 
 /* error codes (also the ERROR frame's code) */
