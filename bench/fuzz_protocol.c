@@ -3,7 +3,7 @@
  * (bench/fuzz_protocol.py builds it with ASan + UBSan and runs it; never built for a board).
  *
  * Each input is one of: a valid frame of a small scene (so the state machine walks through
- * whole ticks), a valid frame with bytes flipped, inserted, deleted or cut and the CRC made
+ * whole ticks, and through a slot handshake: its EPISODE, start shape and code chunks), a valid frame with bytes flipped, inserted, deleted or cut and the CRC made
  * valid again half the time (so the checks after the CRC are reached), or random bytes.  Every
  * input goes through the stream splitter into board_on_frame; board_poll runs at a clock that
  * moves on by 0-15 ms per input.  A crash, an out-of-bounds access or undefined behaviour stops
@@ -17,7 +17,7 @@
 #include "cobs.h"
 #include "crc16.h"
 
-#define N_SEEDS 16
+#define N_SEEDS 24
 
 static uint32_t rng_state = 0x9E3779B9u;
 static uint32_t rnd(void) /* xorshift32: deterministic for a given seed */
@@ -55,10 +55,40 @@ static int make_seeds(seed_t *s)
     memset(&f, 0, sizeof f);
     f.type = PROTO_T_EPISODE;
     f.u.episode.team_size = 6;
-    f.u.episode.slot = 0;
+    f.u.episode.id = 0;
     f.u.episode.q[0] = 0.1f;
     f.u.episode.q[1] = -0.2f;
     add(s, &n, &f);
+    /* a handshake episode: its EPISODE, the start shape, and the neighbours' code chunks */
+    f.u.episode.flags = PROTO_EPISODE_HANDSHAKE;
+    f.u.episode.z[0] = 0.3f;
+    add(s, &n, &f);
+    memset(&f, 0, sizeof f);
+    f.type = PROTO_T_SHAPE;
+    f.u.shape.sender = PROTO_CONSOLE;
+    f.u.shape.team_size = 6;
+    f.u.shape.n_pts = 6;
+    for (i = 0; i < 6; ++i) {
+        f.u.shape.pt[i][0] = 0.1f * (float)i;
+    }
+    add(s, &n, &f);
+    for (i = 1; i <= 5; ++i) {
+        int k;
+        memset(&f, 0, sizeof f);
+        f.type = PROTO_T_HANDSHAKE;
+        f.u.handshake.round = (uint16_t)(i % 3);
+        f.u.handshake.sender = (uint8_t)i;
+        f.u.handshake.team_size = 6;
+        f.u.handshake.claim = i == 5 ? (uint8_t)2 : PROTO_NO_CLAIM;
+        f.u.handshake.flags = i == 5 ? PROTO_HANDSHAKE_DONE : 0u;
+        for (k = 0; k < (i == 5 ? 6 : 2); ++k) { /* its own code and a neighbour's; the last a whole table */
+            const int id = i == 5 ? k : (k == 0 ? i - 1 : i);
+            f.u.handshake.id[k] = (uint8_t)id;
+            f.u.handshake.z0[k] = id == 0 ? 0.3f : 0.1f * (float)id - 0.25f;
+        }
+        f.u.handshake.n_codes = (uint8_t)k;
+        add(s, &n, &f);
+    }
     memset(&f, 0, sizeof f);
     f.type = PROTO_T_SENSE;
     f.u.sense.tick = 1;
@@ -154,8 +184,9 @@ int main(int argc, char **argv)
     static uint8_t input[2 * PROTO_WIRE_MAX], out[BOARD_OUT_MAX];
     proto_rx_t rx;
     unsigned long iters = argc > 1 ? strtoul(argv[1], NULL, 10) : 1000000UL, i, frames = 0, ticks = 0;
+    unsigned long handshake_polls = 0;
     uint32_t now = 0;
-    int n_seeds, phases[4] = {0, 0, 0, 0};
+    int n_seeds, phases[5] = {0, 0, 0, 0, 0};
     size_t k, len;
     rng_state ^= argc > 2 ? (uint32_t)strtoul(argv[2], NULL, 10) : 0u;
     n_seeds = make_seeds(seeds);
@@ -169,19 +200,22 @@ int main(int argc, char **argv)
                 board_phase_t before = board.phase;
                 board_on_frame(&board, rx.buf, (size_t)r, now, out, sizeof out);
                 ++frames;
-                ticks += before >= BOARD_WAIT_M0 && board.phase == BOARD_WAIT_SENSE;
+                ticks += (before == BOARD_WAIT_M0 || before == BOARD_WAIT_M1) && board.phase == BOARD_WAIT_SENSE;
             }
         }
         now += rnd() % 16;
-        if (board.phase >= BOARD_WAIT_M0) {
+        if (board.phase == BOARD_WAIT_M0 || board.phase == BOARD_WAIT_M1) {
             board_poll(&board, now, out, sizeof out);
             ticks += board.phase == BOARD_WAIT_SENSE;
+        } else if (board.phase == BOARD_HANDSHAKE) {
+            board_poll(&board, now, out, sizeof out);
+            ++handshake_polls;
         }
         ++phases[board.phase];
     }
     printf("{\"inputs\": %lu, \"frames\": %lu, \"errors\": %lu, \"ignored\": %lu, \"ticks\": %lu, "
-           "\"phases\": [%d, %d, %d, %d]}\n",
-           iters, frames, (unsigned long)board.errors, (unsigned long)board.ignored, ticks, phases[0],
-           phases[1], phases[2], phases[3]);
+           "\"handshake_polls\": %lu, \"phases\": [%d, %d, %d, %d, %d]}\n",
+           iters, frames, (unsigned long)board.errors, (unsigned long)board.ignored, ticks, handshake_polls,
+           phases[0], phases[1], phases[2], phases[3], phases[4]);
     return 0;
 }

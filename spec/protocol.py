@@ -121,7 +121,7 @@ FRAMES: tuple[Frame, ...] = (
         Field("vel_body", "f", 2, "own velocity over the last step, body frame, m/s"),
         Field("n_nbr", "B", doc="neighbours listed"),
     ), "host -> board each tick: what the robot's sensors report",
-        (Field("id", "B", doc="neighbour's robot id (its slot)"),
+        (Field("id", "B", doc="neighbour's robot id"),
          Field("rel_pos", "f", 2, "p_j - p_i in the body frame, metres"),
          Field("rel_heading", "f", doc="theta_j - theta_i, radians")), "nbr", "n_nbr", SENSE_MAX),
     Frame("NEIGHBOUR_MSG", 0x04, (
@@ -206,9 +206,10 @@ ERRORS: tuple[tuple[str, str], ...] = (
     ("VERSION", f"a protocol version this codec does not speak (not {VERSION})"),
     ("TYPE", "unknown frame type"),
     ("LENGTH", "the payload length is not fixed part + count x record (field: the count)"),
-    ("RANGE", f"a count above its maximum; EPISODE team_size 0 or above {TEAM_MAX}, slot >= team_size, "
-              "an undefined flag; SHAPE off its chunk grid or of another length; "
-              "NEIGHBOUR_MSG layer > 1; ERROR code unknown"),
+    ("RANGE", f"a count above its maximum; EPISODE team_size 0 or above {TEAM_MAX} (or above what a "
+              "board holds, with the handshake flag), id >= team_size, an undefined flag; SHAPE off its "
+              "chunk grid or of another length; HANDSHAKE of another team size, off its chunk grid, sender "
+              "or claim outside the team; NEIGHBOUR_MSG layer > 1; ERROR code unknown"),
     ("NOSPACE", "(encoder only) the output buffer is too small"),
     ("ORDER", "(board) a valid frame out of order: nothing but EPISODE (or HELLO) before an episode, "
               "SENSE while a tick runs, a frame only a board sends; a late, early, repeated or "

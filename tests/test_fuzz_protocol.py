@@ -28,4 +28,5 @@ def test_short_sanitized_fuzz_run(n10_export, scheme):
     out = _fuzz().run(n10_export(scheme), inputs=30_000, seed=1)
     assert out["inputs"] == 30_000 and out["frames"] > 20_000
     assert out["errors"] > 1_000 and out["ticks"] > 10  # rejections and whole ticks both happen
-    assert all(n > 0 for n in out["phases"][1:])  # every waiting phase was visited
+    assert all(n > 0 for n in out["phases"][1:])  # every waiting phase was visited, the handshake too
+    assert out["handshake_polls"] > 100  # ... and it ran there (its sends, its chunks taken)

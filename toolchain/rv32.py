@@ -24,7 +24,7 @@ SIFIVE = PORTS / "sifive"
 # Likewise it holds an incoming shape of 8 points (64 B; firmware/core/shape.h), not 254: formation
 # switching on this image takes teams of up to 8 (the DTIM is full: 24 B to spare).
 SIFIVE_FLAGS = [*TARGETS["esp32c3"].flags, "-ffunction-sections", "-fdata-sections", *STRICT,
-                "-DBOARD_CACHE=17", "-DSHAPE_MAX=8", "-DHANDSHAKE_TEAM_MAX=8"]
+                "-DBOARD_CACHE=17", "-DSHAPE_MAX=24", "-DHANDSHAKE_TEAM_MAX=24"]
 SIFIVE_LINK = ("--crt0=minimal", f"-T{SIFIVE / 'sifive_e.ld'}", "-Wl,--gc-sections", "-lm")
 
 

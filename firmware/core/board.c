@@ -234,45 +234,44 @@ static int layer_in(board_t *b, int layer)
 }
 
 /* ---- the stages ----------------------------------------------------------------------------- */
-/* Stage b's inputs from the cache: edge rows, mask, msg_age (layer 0's) and the gathered m0. */
+/* Stage b's inputs from the cache: edge rows (built in float, one row at a time, then in the
+ * policy's form), mask, msg_age (layer 0's) and the gathered m0. */
 static void gather0(board_t *b)
 {
-    uint8_t a[K];
     int r;
-    memset(b->scratch, 0, sizeof b->scratch);
     memset(b->mask, 0, sizeof b->mask);
     memset(b->m_nbr, 0, sizeof b->m_nbr); /* absent rows are zero, as the contract pads them */
-    memset(a, 0, sizeof a);
-    for (r = 0; r < b->k; ++r) {
-        const board_entry_t *e = usable(b, r, 0, &a[r]);
+    for (r = 0; r < K; ++r) {
+        float row[POLICY_EDGE_DIM];
+        uint8_t a = 0;
+        const board_entry_t *e = r < b->k ? usable(b, r, 0, &a) : NULL;
+        memset(row, 0, sizeof row);
         if (e && obs_edge(b->vel_body, &b->nbr[b->keep[r]], &e->msg0, b->placement.q,
-                          b->episode.team_size, b->scratch + r * POLICY_EDGE_DIM)) {
+                          b->episode.team_size, row)) {
             b->mask[r] = 1;
             memcpy(b->m_nbr + r * H, e->m[0], sizeof e->m[0]);
         }
+        row[POLICY_EDGE_MSG_AGE_OFFSET] = obs_age(a, b->mask[r]);
+        policy_edge_row_in(row, b->edge + r * POLICY_EDGE_DIM);
     }
-    obs_set_age(b->scratch, a, b->mask);
-    policy_edges_in(b->scratch, b->edge);
 }
 
 /* Stage c's: mask1 (in layer 0 and a usable m1), stage b's edges with layer 1's msg_age (that column
- * quantized again through the door, so every scheme sees it in its own form), the gathered m1. */
+ * put again through the door, so every scheme sees it in its own form), the gathered m1. */
 static void gather1(board_t *b, uint8_t mask1[K])
 {
-    uint8_t a[K];
     int r;
     memset(mask1, 0, K);
     memset(b->m_nbr, 0, sizeof b->m_nbr);
-    memset(a, 0, sizeof a);
-    for (r = 0; r < b->k; ++r) {
-        const board_entry_t *e = b->mask[r] ? usable(b, r, 1, &a[r]) : NULL;
+    for (r = 0; r < K; ++r) {
+        uint8_t a = 0;
+        const board_entry_t *e = r < b->k && b->mask[r] ? usable(b, r, 1, &a) : NULL;
         if (e) {
             mask1[r] = 1;
             memcpy(b->m_nbr + r * H, e->m[1], sizeof e->m[1]);
         }
+        policy_edge_age_in(obs_age(a, mask1[r]), b->edge + r * POLICY_EDGE_DIM);
     }
-    obs_set_age(b->scratch, a, mask1);
-    policy_edge_ages_in(b->scratch, b->edge);
 }
 
 static size_t finish_m1(board_t *b, uint32_t now_ms, uint8_t *out, size_t cap)

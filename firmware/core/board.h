@@ -75,11 +75,14 @@
  *
  * RAM, measured for the RP2040 (n10 int8 export, K_MAX 16, hidden 32; arm-none-eabi-gcc
  * -mcpu=cortex-m0plus -mthumb -O2, a probe file of `char x[sizeof(board_t)]` arrays read with
- * arm-none-eabi-nm -S; firmware/README.md has the command): sizeof(board_t) = 13,056 B under
- * contract v3 and protocol v4 (as under v3), of which the cache is 4,960 B (BOARD_CACHE 20 x 248 B an entry, the
- * placement's copies of the last two layer-0 messages included), the placement 1,196 B (placement.h) and the
- * incoming shape 2,052 B (shape.h; 12,048 B in all with -DSHAPE_MAX=128); before formation
- * switching and the safety layer it was 10,828 B, and contract v2's 11,080 B (45 node features).
+ * arm-none-eabi-nm -S; firmware/README.md has the command): sizeof(board_t) = 11,804 B under
+ * protocol v5, of which the cache is 4,960 B (BOARD_CACHE 20 x 248 B an entry, the placement's
+ * copies of the last two layer-0 messages included) and shares its bytes with the slot handshake's
+ * table (handshake_t, 1,712 B at TEAM_MAX), the placement 1,196 B (placement.h) and the incoming
+ * shape 2,052 B (shape.h); 13,072 B under v4, before the edge rows were built a row at a time (the
+ * float table of 1,280 B is gone) and the handshake came to the board.  The Pico SDK app
+ * (`swarmform firmware build --target pico --link uart --core 0`) holds 17,608 B of static RAM with
+ * the UART ring (4,096 B): over the 16 KB budget (firmware/README.md says what would close it).
  */
 #ifndef BOARD_H
 #define BOARD_H
@@ -153,7 +156,6 @@ typedef struct {
     uint8_t mask[POLICY_K_MAX]; /* stage b: kept, a usable m0 cached, sender in the team */
     policy_feat_t node[POLICY_NODE_DIM];
     policy_edge_t edge[POLICY_K_MAX * POLICY_EDGE_DIM];
-    float scratch[POLICY_K_MAX * POLICY_EDGE_DIM]; /* float features, kept for stage c's msg_age */
     policy_msg_t m0_own[POLICY_MSG0_LEN], m1_own[POLICY_MSG1_LEN];
     /* the running stage's neighbour messages, gathered from the cache into the K_MAX rows the
      * policy takes (stage b's m0, then stage c's m1: one buffer serves both) */

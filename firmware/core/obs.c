@@ -169,14 +169,18 @@ int obs_edge(const float vel_body[2], const obs_nbr_t *n, const obs_msg0_t *m, c
     return 1;
 }
 
+float obs_age(uint8_t age, uint8_t mask)
+{
+    /* as with_age: (age / A_MAX) * mask, in float, so a masked row's age is exactly 0 */
+    return mask ? (float)age / POLICY_EDGE_MSG_AGE_SCALE : 0.0f;
+}
+
 void obs_set_age(float edge[POLICY_K_MAX * POLICY_EDGE_DIM], const uint8_t age[POLICY_K_MAX],
                  const uint8_t mask[POLICY_K_MAX])
 {
     int r;
     for (r = 0; r < POLICY_K_MAX; ++r) {
-        /* as with_age: (age / A_MAX) * mask, in float, so a masked row's age is exactly 0 */
-        edge[r * POLICY_EDGE_DIM + POLICY_EDGE_MSG_AGE_OFFSET] =
-            mask[r] ? (float)age[r] / POLICY_EDGE_MSG_AGE_SCALE : 0.0f;
+        edge[r * POLICY_EDGE_DIM + POLICY_EDGE_MSG_AGE_OFFSET] = obs_age(age[r], mask[r]);
     }
 }
 

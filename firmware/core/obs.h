@@ -55,8 +55,10 @@ void obs_node(const float vel_body[2], const float prev_action[2], const float z
 int obs_edge(const float vel_body[2], const obs_nbr_t *n, const obs_msg0_t *m, const float own_q[2],
              int team_size, float *e);
 
-/* Every row's msg_age: age[r] ticks / POLICY_EDGE_MSG_AGE_SCALE where mask[r], 0 elsewhere
- * (trainer.contract.with_age); the other features are untouched. */
+/* One row's msg_age: age ticks / POLICY_EDGE_MSG_AGE_SCALE if mask, else 0 (trainer.contract.with_age). */
+float obs_age(uint8_t age, uint8_t mask);
+
+/* Every row's msg_age (obs_age); the other features are untouched. */
 void obs_set_age(float edge[POLICY_K_MAX * POLICY_EDGE_DIM], const uint8_t age[POLICY_K_MAX],
                  const uint8_t mask[POLICY_K_MAX]);
 

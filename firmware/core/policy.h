@@ -71,11 +71,11 @@ void policy_stage_c(const policy_msg_t m1_own[POLICY_MSG1_LEN],
  * cross to and from the wire's proto_msg_t in the encoding the scheme sends (f32, or Q16 at the
  * layer's POLICY_Q_MSG* format). */
 void policy_node_in(const float x[POLICY_NODE_DIM], policy_feat_t node[POLICY_NODE_DIM]);
-void policy_edges_in(const float x[POLICY_K_MAX * POLICY_EDGE_DIM],
-                     policy_edge_t edge[POLICY_K_MAX * POLICY_EDGE_DIM]);
-/* policy_edges_in for the msg_age column only: stage c's edges are stage b's with the layer-1 ages */
-void policy_edge_ages_in(const float x[POLICY_K_MAX * POLICY_EDGE_DIM],
-                         policy_edge_t edge[POLICY_K_MAX * POLICY_EDGE_DIM]);
+/* One edge row, row by row so the float features need no table of their own (board_t holds only the
+ * policy's form: 1,280 B less static RAM at K_MAX 16). */
+void policy_edge_row_in(const float x[POLICY_EDGE_DIM], policy_edge_t row[POLICY_EDGE_DIM]);
+/* A row's msg_age feature (obs_age) into its column: stage c's edges are stage b's with the layer-1 ages */
+void policy_edge_age_in(float age, policy_edge_t row[POLICY_EDGE_DIM]);
 void policy_action_out(const policy_act_t action[POLICY_ACT_DIM], float out[POLICY_ACT_DIM]);
 
 /* Own layer message m into msg's encoding, frac, count and elements (z, v_body, slot untouched). */

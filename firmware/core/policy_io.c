@@ -26,28 +26,22 @@ void policy_node_in(const float x[POLICY_NODE_DIM], policy_feat_t node[POLICY_NO
 #endif
 }
 
-void policy_edges_in(const float x[POLICY_K_MAX * POLICY_EDGE_DIM],
-                     policy_edge_t edge[POLICY_K_MAX * POLICY_EDGE_DIM])
+void policy_edge_row_in(const float x[POLICY_EDGE_DIM], policy_edge_t row[POLICY_EDGE_DIM])
 {
 #if POLICY_SCHEME == POLICY_SCHEME_INT8
-    obs_quantize_edge(x, POLICY_K_MAX * POLICY_EDGE_DIM, POLICY_Q_EDGE, edge);
+    obs_quantize_edge(x, POLICY_EDGE_DIM, POLICY_Q_EDGE, row);
 #else
-    memcpy(edge, x, sizeof(float) * POLICY_K_MAX * POLICY_EDGE_DIM);
+    memcpy(row, x, sizeof(float) * POLICY_EDGE_DIM);
 #endif
 }
 
-void policy_edge_ages_in(const float x[POLICY_K_MAX * POLICY_EDGE_DIM],
-                         policy_edge_t edge[POLICY_K_MAX * POLICY_EDGE_DIM])
+void policy_edge_age_in(float age, policy_edge_t row[POLICY_EDGE_DIM])
 {
-    int r;
-    for (r = 0; r < POLICY_K_MAX; ++r) {
-        const int i = r * POLICY_EDGE_DIM + POLICY_EDGE_MSG_AGE_OFFSET;
 #if POLICY_SCHEME == POLICY_SCHEME_INT8
-        obs_quantize_edge(x + i, 1, POLICY_Q_EDGE, edge + i);
+    obs_quantize_edge(&age, 1, POLICY_Q_EDGE, row + POLICY_EDGE_MSG_AGE_OFFSET);
 #else
-        edge[i] = x[i];
+    row[POLICY_EDGE_MSG_AGE_OFFSET] = age;
 #endif
-    }
 }
 
 void policy_action_out(const policy_act_t action[POLICY_ACT_DIM], float out[POLICY_ACT_DIM])

@@ -39,7 +39,7 @@
 #define PROTO_E_VERSION 5  /* a protocol version this codec does not speak (not 5) */
 #define PROTO_E_TYPE 6  /* unknown frame type */
 #define PROTO_E_LENGTH 7  /* the payload length is not fixed part + count x record (field: the count) */
-#define PROTO_E_RANGE 8  /* a count above its maximum; EPISODE team_size 0 or above 254, slot >= team_size, an undefined flag; SHAPE off its chunk grid or of another length; NEIGHBOUR_MSG layer > 1; ERROR code unknown */
+#define PROTO_E_RANGE 8  /* a count above its maximum; EPISODE team_size 0 or above 254 (or above what a board holds, with the handshake flag), id >= team_size, an undefined flag; SHAPE off its chunk grid or of another length; HANDSHAKE of another team size, off its chunk grid, sender or claim outside the team; NEIGHBOUR_MSG layer > 1; ERROR code unknown */
 #define PROTO_E_NOSPACE 9  /* (encoder only) the output buffer is too small */
 #define PROTO_E_ORDER 10  /* (board) a valid frame out of order: nothing but EPISODE (or HELLO) before an episode, SENSE while a tick runs, a frame only a board sends; a late, early, repeated or out-of-order NEIGHBOUR_MSG is not one (the board caches it) */
 #define PROTO_E_MODEL 11  /* (board) a neighbour message whose encoding, fraction bits or length is not this model's */
@@ -98,7 +98,7 @@
 /* then n_nbr records 'nbr' */
 #define PROTO_SENSE_REC_LEN 13
 #define PROTO_SENSE_MAX_COUNT 32
-#define PROTO_SENSE_R_ID_OFF 0  /* Bx1: neighbour's robot id (its slot) */
+#define PROTO_SENSE_R_ID_OFF 0  /* Bx1: neighbour's robot id */
 #define PROTO_SENSE_R_ID_F 3
 #define PROTO_SENSE_R_REL_POS_OFF 1  /* fx2: p_j - p_i in the body frame, metres */
 #define PROTO_SENSE_R_REL_POS_F 4

@@ -20,7 +20,7 @@
  * What a board holds: the incoming shape's points, 8 B each, never the N x N distance matrix
  * (64 KB of float at N = 128).  sizeof(shape_t) on the RP2040 (arm-none-eabi-gcc -mcpu=cortex-m0plus
  * -O2, the probe of board.h): 2,052 B at the default SHAPE_MAX = PROTO_TEAM_MAX (254), 1,044 B
- * with -DSHAPE_MAX=128; the FE310 image (16 KB of RAM, full) builds -DSHAPE_MAX=8.  At the switch, the placement (placement.h) takes the point of the slot it
+ * with -DSHAPE_MAX=128; the FE310 image (16 KB of RAM, full) builds -DSHAPE_MAX=24.  At the switch, the placement (placement.h) takes the point of the slot it
  * holds (and of the one a pending swap would revert to); afterwards it learns the points of slots it
  * trades into from the partner's message, as before.
  */

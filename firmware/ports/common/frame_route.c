@@ -25,7 +25,8 @@ void route_write(route_out_t *r, const uint8_t *wire, size_t len)
         if (n > 1 && proto_decode(wire + start, n, &f, &st) == PROTO_E_OK) {
             if (f.type == PROTO_T_ACTION && r->action != NULL) {
                 r->action(r->ctx, f.u.action.tick, f.u.action.u, f.u.action.w);
-            } else if ((f.type == PROTO_T_NEIGHBOUR_MSG || f.type == PROTO_T_SHAPE) && r->radio != NULL) {
+            } else if ((f.type == PROTO_T_NEIGHBOUR_MSG || f.type == PROTO_T_SHAPE || f.type == PROTO_T_HANDSHAKE) &&
+                       r->radio != NULL) {
                 flush(r, run, wire + start);
                 run = wire + i + 1;
                 if (n <= PROTO_ESPNOW_MAX) {
@@ -86,5 +87,5 @@ int route_radio_check(const uint8_t *wire, size_t len)
         return 0;
     }
     return proto_decode(wire, len, &f, &st) == PROTO_E_OK &&
-           (f.type == PROTO_T_NEIGHBOUR_MSG || f.type == PROTO_T_SHAPE);
+           (f.type == PROTO_T_NEIGHBOUR_MSG || f.type == PROTO_T_SHAPE || f.type == PROTO_T_HANDSHAKE);
 }

@@ -3,15 +3,16 @@
  * the queue for frames a radio delivers.  Portable C99, no static state, no malloc.
  *
  * Out: route_write() takes what the board wrote (whole wire frames, each ending in 0x00, as
- * port_loop always writes them) and sends NEIGHBOUR_MSG and SHAPE frames (a formation switch's relay)
- * to the radio, one whole wire frame (COBS + 0x00) per radio frame, and everything else (HELLO,
+ * port_loop always writes them) and sends NEIGHBOUR_MSG, SHAPE (a formation switch's relay) and
+ * HANDSHAKE frames (the slot handshake's chunks, handshake.h) to the radio, one whole wire frame (COBS + 0x00) per radio frame, and everything else (HELLO,
  * ACTION, ERROR) to serial; it hands
  * each ACTION's (tick, u, w) to the motor callback.  With no radio, every byte goes to serial
  * unchanged.  A NEIGHBOUR_MSG longer than one radio frame (PROTO_ESPNOW_MAX) is dropped and
  * counted; at hidden <= 44 (PROTO_MSG_MAX_ELEMS) none is (firmware/PROTOCOL.md).
  *
  * In: a radio callback (another task) pushes each received frame into a route_rxq_t; the main
- * loop pops them and keeps only those route_radio_check() accepts: a valid NEIGHBOUR_MSG or SHAPE.
+ * loop pops them and keeps only those route_radio_check() accepts: a valid NEIGHBOUR_MSG, SHAPE or
+ * HANDSHAKE.
  * A radio hears anyone, so an EPISODE or SENSE arriving by air is never handed to the board; a SHAPE
  * from the serial console comes in by the serial link like any host frame.  The
  * queue itself takes no lock: a port with two threads serialises push and pop (a spinlock).
@@ -55,7 +56,8 @@ int route_rxq_push(route_rxq_t *q, const uint8_t *data, size_t len);
 /* The oldest frame into out (cap >= PROTO_ESPNOW_MAX): its length, or 0 when the queue is empty. */
 size_t route_rxq_pop(route_rxq_t *q, uint8_t *out, size_t cap);
 
-/* 1 when a radio frame is a valid NEIGHBOUR_MSG or SHAPE (the only frames a board takes from the air). */
+/* 1 when a radio frame is a valid NEIGHBOUR_MSG, SHAPE or HANDSHAKE (the only frames a board takes
+ * from the air). */
 int route_radio_check(const uint8_t *wire, size_t len);
 
 #endif /* FRAME_ROUTE_H */

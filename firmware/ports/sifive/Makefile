@@ -7,7 +7,7 @@ OUT ?= ../../../build/firmware-sifive
 CC := riscv64-unknown-elf-gcc
 CORE := ../../core
 CFLAGS := --specs=picolibc.specs -march=rv32imc -mabi=ilp32 -Os -ffunction-sections -fdata-sections \
-          -std=c99 -Wall -Wextra -Werror -pedantic -DBOARD_CACHE=17 -DSHAPE_MAX=8 -DHANDSHAKE_TEAM_MAX=8
+          -std=c99 -Wall -Wextra -Werror -pedantic -DBOARD_CACHE=17 -DSHAPE_MAX=24 -DHANDSHAKE_TEAM_MAX=24
 LDFLAGS := --crt0=minimal -Tsifive_e.ld -Wl,--gc-sections
 SRC := main.c uart.c ../common/port_loop.c \
        $(addprefix $(CORE)/,board.c obs.c placement.c shape.c handshake.c safety.c protocol.c cobs.c crc16.c policy_io.c policy.c) \

@@ -2,7 +2,8 @@
  * esp32/main.c - the board core on an ESP32 or ESP32-C3 (ESP-IDF 5.x): the shared port loop over
  * UART0 or USB-Serial-JTAG (menuconfig), a millisecond clock from esp_timer, each ACTION to two
  * LEDC PWM outputs through core/mixer, and, with CONFIG_SWARMFORM_ESPNOW, neighbour messages by
- * ESP-NOW broadcast: the board's NEIGHBOUR_MSG frames go out whole (COBS + 0x00, at most 250
+ * ESP-NOW broadcast: the board's NEIGHBOUR_MSG, SHAPE and HANDSHAKE frames (the slot handshake's
+ * chunks: the board claims its slot over ESP-NOW alone) go out whole (COBS + 0x00, at most 250
  * bytes) as one broadcast each, and frames heard are queued and handed to the board by the loop
  * (ports/common/frame_route.h does the routing and the queue).
  */
@@ -156,7 +157,7 @@ static int radio_frame_in(void *ctx, uint8_t *buf, size_t cap)
         if (n == 0) {
             return 0;
         }
-        if (route_radio_check(buf, n)) { /* only NEIGHBOUR_MSG is taken from the air */
+        if (route_radio_check(buf, n)) { /* only radio frames (route_radio_check) are taken from the air */
             return (int)n;
         }
     }
