@@ -206,7 +206,7 @@ def test_mixed_team_flies_like_the_emulated_one(scheme, serial_mod, n10_export, 
         assert stats["slots_ok"] is True and ref_stats["slots_ok"] is True
         for e in engines:  # each serial board sent its two messages and its ACTION every tick
             assert e.frames_in >= 3 * TICKS + 1 and e.failure is None, (e.port, e.frames_in, e.failure)
-        assert stats["errors"] == ref_stats["errors"]
+        assert stats["errors"] == ref_stats["errors"], stats["rejected"]
         moved = float(np.abs(ref.final - EpisodeServer(template, EVAL_SEED_BASE, 0, TICKS).positions()).max())
         assert moved > 0.05, moved  # the team does fly: the comparison is not between two starts
         if scheme == "int8":

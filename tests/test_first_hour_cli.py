@@ -303,7 +303,7 @@ def test_every_option_with_a_default_shows_it():
                 missing.append(f"swarmform {name} {action.option_strings[0]}: {block.strip()}")
     assert not missing, "\n".join(missing)
     run = _option_blocks(dict(_parsers())["run"].format_help())  # the runtime room's own parser
-    assert "(default: 60.0)" in run["--join-timeout"] and "(default: handshake)" in run["--slots"]
+    assert "(default: 60.0)" in run["--join-timeout"] and "--slots" not in run  # the boards claim their slots
 
 
 def test_every_subcommand_shows_an_example():

@@ -203,3 +203,30 @@ def test_the_go_starts_the_episode_at_the_claimed_slot_and_point(lib):
     ignored = b.ignored
     assert b.feed(_chunk(sender=2, code=[{"id": 2, "z0": 0.9}]), 6) == [] and b.ignored == ignored + 1
     assert b.handshake["claim"] == 1 and b.handshake["finished"]
+
+
+def test_a_chunk_before_any_episode_is_ignored_not_refused(lib):
+    """A radio hears anyone: a faster neighbour's chunk before this board's EPISODE is no error."""
+    b = Board(lib, 0, 50)
+    before = b.ignored
+    assert b.feed(_chunk(sender=1), 0) == [] and b.ignored == before + 1 and b.errors == 0
+
+
+def test_a_neighbours_message_before_the_own_sense_is_the_go_and_is_kept(lib, n10_export):
+    """On free-running clocks a neighbour can tick first: its layer-0 message starts this board's
+    episode (the go has come) and is cached, so the board's first tick uses it without waiting."""
+    from wire_messages import encode_message
+
+    b = _board_in_handshake(lib)
+    b.feed(_chunk(sender=1, code=[{"id": 1, "z0": -0.5}]), 1)
+    b.feed(_chunk(sender=2, code=[{"id": 2, "z0": 0.9}]), 1)
+    while b.poll(2):
+        pass
+    msg = P.encode("NEIGHBOUR_MSG", {"tick": 0, "layer": 0, "sender": 1, "payload": list(encode_message(
+        0, [0.0] * 32, z=[-0.5, 0, 0, 0], v_body=[0.0, 0.0], slot=0, q=[0.1, 0.0], placement=[0, 0, 1, 0],
+        prop=255))})
+    assert b.feed(msg, 3) == [] and b.phase != PHASE_HANDSHAKE and b.handshake["claim"] == 1
+    sense = P.encode("SENSE", {"tick": 0, "vel_body": [0.0, 0.0], "nbr": [
+        {"id": 1, "rel_pos": [0.05, 0.0], "rel_heading": 0.0}]})
+    out = [P.decode(w)[0] for w in b.feed(sense, 4)]
+    assert out == ["NEIGHBOUR_MSG", "NEIGHBOUR_MSG"]  # m0, then m1 at once: neighbour 1's m0 was in

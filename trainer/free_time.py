@@ -41,8 +41,10 @@ from swarmform.spec.link_timing import CLOCK_SYNC, FREE_SUBSTEPS, free_layer_tim
 from swarmform.spec.world import DEFAULT, WorldConfig
 
 from .contract import keep_nearest
+from .handshake import world_handshake
 from .held_copies import MessageHistory
 from .observe import body_velocity, observe
+from .placement import SwarmPlacement
 from .safety import apply as safety_filter
 
 _NEVER = -(1 << 40)  # no copy yet (hil_sim.radio.NEVER)
@@ -74,7 +76,6 @@ class _RoundView:
     def __init__(self, world: World, cfg: WorldConfig, t: int, snap: dict, last_action, held_action,
                  held_span, held_before: np.ndarray, ages, robot_state: dict):
         self._world, self.cfg, self.t = world, cfg, t
-        self.base_world = world  # the boards' handshake reads the world's start (trainer/handshake.py)
         self.episodes, self.n, self.dtype, self.device = world.episodes, world.n, world.dtype, world.device
         self._sensed = snap["sensing"]
         self.vel, self.heading = snap["vel"], snap["heading"]
@@ -224,6 +225,9 @@ class _FreeTeam:
         self.early = 0  # ACTIONs taken before their round's last tick (trial rounds)
         self.dtype, self.max_age, self.forced, self.on_round = dtype, max_age, None, None
         self._lost: tuple = (-1, None)
+        # the boards' slot handshake on the run's radio, before the first round (trial rounds copy it)
+        hs = world_handshake(self.world, radio, seed, first_episode)
+        self.world.robot_state["placement"] = SwarmPlacement(self.world, handshake=hs)
 
     # ---- the world ---------------------------------------------------------------------------------
     def _keep_step(self) -> None:

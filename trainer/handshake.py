@@ -244,15 +244,21 @@ ROUND_STEPS = -(-HANDSHAKE_ROUND_MS // HANDSHAKE_STEP_MS)
 MAX_STEPS = 30_000 // HANDSHAKE_STEP_MS
 
 
-def world_handshake(world) -> HandshakeOutcome:
+def world_handshake(world, radio=None, seed: int = 0, first_episode: int = 0) -> HandshakeOutcome:
     """The handshake of a batched world's boards at its episodes' start (hil_sim.world.World after
-    reset, or a view of one that names it `base_world`): their codes, who hears whom at the start
-    positions, the world's radio (a lossy one's draws as the runtime's, hil_sim.radio.handshake_lost)."""
-    world = getattr(world, "base_world", world)
+    reset or load): their codes, who hears whom at the start positions, and the world's radio (a
+    lossy one's draws as the runtime's, hil_sim.radio.handshake_lost), or `radio` (a RadioConfig)
+    for episodes first_episode.. of `seed` when the world carries none of its own (trainer/free_time.py)."""
     z0 = world.z[..., 0].detach().cpu().numpy().astype(np.float32)
     hear = in_range(world.start_pos, world.cfg.r_comm)
-    radio, lost = world.radio, None
-    if radio is not None and any(c.loss > 0 for c in radio.cfgs):
+    if radio is not None:
+        cfgs, episode0 = [radio] * world.episodes, first_episode
+    elif world.radio is not None:
+        cfgs, seed, episode0 = world.radio.cfgs, world.radio.seed, world.radio.episode0
+    else:
+        cfgs, episode0 = [], 0
+    lost = None
+    if any(c.loss > 0 for c in cfgs):
         def lost(e: int, k: int) -> np.ndarray:
-            return handshake_lost(radio.cfgs[e], world.n, radio.seed, radio.episode0 + e, k)
+            return handshake_lost(cfgs[e], world.n, seed, episode0 + e, k)
     return run_handshake(z0, hear, lost, ROUND_STEPS, MAX_STEPS)

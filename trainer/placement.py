@@ -95,7 +95,7 @@ class SwarmPlacement:
     robot's estimate and slot (writing the slots into the world: they are what each robot knows of
     itself) and returns the (E, N, 2) targets in each robot's body frame, in metres."""
 
-    def __init__(self, world, margin: float = SWAP_MARGIN, swaps: bool = True):
+    def __init__(self, world, margin: float = SWAP_MARGIN, swaps: bool = True, handshake=None):
         e, n, dt = world.episodes, world.n, world.dtype
         self.margin, self.swaps_on = margin * world.cfg.d ** 2, swaps
         self.q = torch.stack([torch.as_tensor(t.points, dtype=dt) for t in world.templates])  # (E, N, 2)
@@ -104,7 +104,7 @@ class SwarmPlacement:
         self.o[..., 0] = 1.0  # ... and its x-axis: at first along the robot's heading
         # the slots the boards claim in their handshake (trainer/handshake.py, the C's twin), not
         # the world's ranks: a wrong, late or provisional claim is what the team starts with
-        hs = world_handshake(world)
+        hs = world_handshake(world) if handshake is None else handshake
         world.robot_state["handshake"] = hs
         self.slot = torch.as_tensor(hs.slot, dtype=torch.long, device=world.slot.device)
         world.set_slots(self.slot)

@@ -508,9 +508,12 @@ static size_t on_message(board_t *b, const proto_nbr_msg_t *m, uint32_t now_ms, 
     proto_status_t st;
     policy_msg_t v[H];
     board_entry_t *e;
-    if (b->phase == BOARD_HANDSHAKE) { /* nothing to tick with yet, and the cache's bytes are in use */
-        ++b->ignored;
-        return 0;
+    if (b->phase == BOARD_HANDSHAKE) {
+        if (!shape_whole(&b->shape)) { /* nothing to tick with yet, and the cache's bytes are in use */
+            ++b->ignored;
+            return 0;
+        }
+        go(b); /* a neighbour ticks already: the go has come, this board's SENSE is on its way */
     }
     if (proto_msg_decode(m->layer, m->payload, m->payload_len, &msg, &st) != PROTO_E_OK) {
         return error(b, st.code, PROTO_T_NEIGHBOUR_MSG, PROTO_NEIGHBOUR_MSG_R_BYTE_F, out, cap);
@@ -554,6 +557,10 @@ size_t board_on_frame(board_t *b, const uint8_t *wire, size_t len, uint32_t now_
     }
     if (f.type == PROTO_T_HELLO) { /* a host that missed the start-up HELLO asks again, any phase */
         return board_hello(b, out, cap);
+    }
+    if (b->phase == BOARD_NO_EPISODE && f.type == PROTO_T_HANDSHAKE) {
+        ++b->ignored; /* a faster neighbour's chunk, heard before this board's EPISODE: no error */
+        return 0;
     }
     if (b->phase == BOARD_NO_EPISODE) {
         return error(b, PROTO_E_ORDER, f.type, PROTO_NO_FIELD, out, cap);

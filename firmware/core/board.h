@@ -29,11 +29,13 @@
  * The slot handshake (handshake.h): with the EPISODE's PROTO_EPISODE_HANDSHAKE flag the board
  * claims its slot itself.  It takes the shape's points from SHAPE frames of epoch 0 (the
  * operator's, from its host or console), floods its code table in HANDSHAKE frames from its polls
- * and merges the neighbours' as they come, and the first SENSE (the operator's go) starts the
- * episode with its claim: the placement starts at that slot and its point.  A SENSE before the
- * shape is whole is refused (ORDER, field n_pts of SHAPE): a board must not drive to a point it
- * does not have.  Neighbour messages before the go are ignored (the handshake's table lives in
- * the cache's bytes), HANDSHAKE frames after it too, both counted in `ignored`.  Without the flag
+ * and merges the neighbours' as they come, and the go starts the episode with its claim: the
+ * placement starts at that slot and its point.  The go is the first SENSE (the operator's), or a
+ * neighbour's message that comes first (that robot has had its go: its SENSE came sooner, as on
+ * free-running clocks), which is then cached as any.  A SENSE before the shape is whole is refused
+ * (ORDER, field n_pts of SHAPE), and a neighbour message then ignored: a board must not drive to a
+ * point it does not have.  HANDSHAKE frames after the go, or before any EPISODE (a faster
+ * neighbour's), are ignored, counted in `ignored`.  Without the flag
  * the EPISODE's id is the slot and q its point, and the board ticks at once.
  *
  * Before stage a, the placement (placement.h) takes this SENSE and the cached layer-0 copies: it moves the
