@@ -68,6 +68,7 @@ def relay_handshake(engines: list, hear: np.ndarray, lost=None, max_steps: int =
     air: list[tuple[int, bytes, int]] = []  # (sender, wire, its transmission index)
     frames, step = 0, 0
     tables: dict[int, np.ndarray] = {}
+    per_send = -(-n // P.HANDSHAKE_CHUNK)
     for step in range(max_steps):
         now = t0_ms + step * step_ms
         for i, wire, k in air:
@@ -80,7 +81,12 @@ def relay_handshake(engines: list, hear: np.ndarray, lost=None, max_steps: int =
                 engines[j].feed(wire, now)
         air = []
         for i, eng in enumerate(engines):
+            step_sent = 0
             while chunks := eng.poll(now):
+                step_sent += len(chunks)
+                if step_sent > per_send:  # a board sends one table a step at most (handshake.h)
+                    raise RuntimeError(f"board {i} sent {step_sent} chunks in one step at {now} ms: more "
+                                       f"than one table of {per_send}")
                 for w in chunks:
                     air.append((i, w, sent[i]))
                     sent[i] += 1

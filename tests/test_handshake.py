@@ -33,11 +33,12 @@ def _team(lib, srv: EpisodeServer) -> list[Board]:
 
 
 @pytest.mark.parametrize("n, loss, episodes", [(10, 0.0, 3), (10, 0.5, 4), (10, 0.9, 3), (21, 0.5, 2),
-                                               (100, 0.2, 1)])
+                                               (100, 0.2, 1), (100, 0.5, 2)])
 def test_the_boards_equal_their_batched_twin_on_the_same_draws(lib, n, loss, episodes):
     """Claims, finals, rounds, conflicts, revisions and chunks sent: the C boards on the in-process
     relay and the batched twin, episode by episode, on hil_sim.radio.handshake_lost's draws; and the
-    claims are the world's ranks (the twin batches the episodes together)."""
+    claims are the world's ranks (the twin batches the episodes together).  N = 100 at loss 0.5: a
+    done table of three chunks heard in part (the relay refuses a board that sends twice a step)."""
     cfg = RadioConfig(loss=loss)
     servers = [EpisodeServer(builtin("hexagonal", n), 0, e, 1, radio=cfg) for e in range(episodes)]
     z0 = np.array([[s.latent(i)[0] for i in range(n)] for s in servers], dtype=np.float32)

@@ -146,9 +146,9 @@ class _Board:
     def poll(self, now: int, n: int, round_steps: int) -> list:
         most, complete = 2 * n + 2, len(self.known) == n
         round_complete = bool(self.nbr) and all(
-            j in self.done or (j in self.fresh and self.round_of[j] >= self.round) for j in self.nbr)
+            j in self.fresh and (j in self.done or self.round_of[j] >= self.round) for j in self.nbr)
         if not self.finished:
-            if self.started and now - self.deadline < 0 and not round_complete:
+            if self.started and now - self.deadline < 0 and not round_complete and not complete:
                 return []
             self.round += self.started
             self.started = True

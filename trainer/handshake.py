@@ -157,12 +157,12 @@ def _poll(b: _Boards, now: int, round_steps: int, polled: np.ndarray) -> np.ndar
     n = b.known.shape[1]
     most = 2 * n + 2  # rounds before a provisional claim, and timed answers of a finished board
     complete = b.known.sum(-1) == n
-    heard_all = (b.done | (b.fresh & (b.round_of >= b.round[:, :, None])) | ~b.nbr).all(-1)
+    heard_all = ((b.fresh & (b.done | (b.round_of >= b.round[:, :, None]))) | ~b.nbr).all(-1)
     round_complete = b.nbr.any(-1) & heard_all
     timed_out = now - b.deadline >= 0
     was_finished = b.finished.copy()
 
-    due = polled[:, None] & ~was_finished & (~b.started | timed_out | round_complete)
+    due = polled[:, None] & ~was_finished & (~b.started | timed_out | round_complete | complete)
     b.round += due & b.started
     b.started |= due
     claims = due & (complete | (b.round >= most))

@@ -105,7 +105,9 @@ handshake_take_t handshake_take(handshake_t *h, const proto_handshake_t *m)
     return HANDSHAKE_TAKEN;
 }
 
-/* Every neighbour heard is done, or was heard since the last send at this round or later. */
+/* Every neighbour heard was heard again since the last send, done or at this round or later.  A
+ * done neighbour counts only once heard again too: a done table of several chunks may have come in
+ * part (the rest lost), and only the neighbour's answer to this board's next send completes it. */
 static int round_complete(const handshake_t *h)
 {
     unsigned j;
@@ -113,7 +115,7 @@ static int round_complete(const handshake_t *h)
         return 0;
     }
     for (j = 0; j < h->n; ++j) {
-        if (has(h->nbr, j) && !has(h->done, j) && !(has(h->fresh, j) && h->round_of[j] >= h->round)) {
+        if (has(h->nbr, j) && !(has(h->fresh, j) && (has(h->done, j) || h->round_of[j] >= h->round))) {
             return 0;
         }
     }
@@ -177,8 +179,8 @@ int handshake_poll(handshake_t *h, uint32_t now_ms, proto_handshake_t *out)
         return next_chunk(h, out);
     }
     if (!h->finished) {
-        if (h->started && !timed_out && !round_complete(h)) {
-            return 0;
+        if (h->started && !timed_out && !round_complete(h) && !complete(h)) {
+            return 0; /* (a board that came to know every code says so at once) */
         }
         h->round = (uint16_t)(h->round + h->started);
         h->started = 1;

@@ -13,9 +13,11 @@
  *   a send  every chunk of the table, one after another (board_poll emits what fits; call it
  *          until it has nothing more).
  *   rounds  the first send at the board's first poll after EPISODE (round 0).  The next round
- *          (round + 1, another send) starts at a poll where every neighbour is done or has been
- *          heard since this board's last send at this round or later (it has nothing newer to
- *          learn from them) - it has heard at least one - or HANDSHAKE_ROUND_MS after the last send.
+ *          (round + 1, another send) starts at a poll where every neighbour has been heard since
+ *          this board's last send, done or at this round or later (it has nothing newer to learn
+ *          from them) - it has heard at least one - or HANDSHAKE_ROUND_MS after the last send, or
+ *          as soon as it knows every code.  So a board sends at most once per neighbour's send: no
+ *          round can follow another without a frame heard in between.
  *   claim  at a send, a board that knows all N codes claims the rank of its own among them, sends
  *          marked done, and is finished: the claim is final.  A board at round >= 2N + 2 still
  *          short of codes claims its rank among those it knows (provisional: the team may be short
