@@ -7,7 +7,7 @@ client session (runtime.board.serve).  The bench assembles run() from the same p
 (runtime.run.start_workers' layout) so that it can time the phases apart:
 
   join       worker spawn until every board is alive and ready (imports, engines, sessions);
-  handshake  the slot flood of the episode (runtime/slots.py), from the episode's stats;
+  handshake  the boards' slot handshake of the episode (firmware/core/handshake.c), from the episode's stats;
   ticks      from the world's on_tick of the first tick to that of the last: ticks/s over
              (ticks - 1) intervals, the handshake and start-up excluded.
 

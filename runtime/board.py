@@ -142,7 +142,8 @@ class BoardPeer:
         if kind == "sense":
             self.handshaking = False  # the go: the board's claim stands as it is
         if kind == "sense" and self.mode == "free":
-            if self.clock.start is None:  # the crystal starts with the first sensing after the handshake
+            # the crystal starts with the first sensing after the handshake (none after the episode's end)
+            if self.clock is not None and self.clock.start is None:
                 self.clock.begin(time.monotonic(), self.rate)
             self.sensed = payload  # read at this board's next tick
         elif kind == "sense":

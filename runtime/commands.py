@@ -136,7 +136,7 @@ def _safety(spec, episodes: list[dict]) -> str:
 def _faults(spec, sensing: str, slots: list, died: list, eps: list) -> str:
     """Both summaries' end: the fault settings, the slot handshake, the boards lost."""
     revised, provisional = (sum(e.get(k, 0) for e in eps) for k in ("slot_revisions", "slots_provisional"))
-    repaired = (f" ({revised} claims revised by the flood, {provisional} left provisional)"
+    repaired = (f" ({revised} claims revised by the handshake, {provisional} left provisional)"
                 if revised or provisional else "")
     return (f"radio loss {spec.radio.loss}, latency {spec.radio.latency}, jitter {spec.radio.jitter}; "
             f"{sensing}; "
