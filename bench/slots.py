@@ -19,7 +19,6 @@ the batched twin the batched world runs, gave every board the same slot, round a
 from __future__ import annotations
 
 import argparse
-import subprocess
 import sys
 import tempfile
 import time
@@ -30,12 +29,12 @@ import numpy as np
 from swarmform.hil_sim.radio import RadioConfig, handshake_lost
 from swarmform.hil_sim.server import EpisodeServer
 from swarmform.hil_sim.templates import builtin
-from swarmform.runtime.handshake_relay import STEP_MS, relay_handshake, start_frames
+from swarmform.runtime.handshake_relay import relay_handshake, start_frames
+from swarmform.spec.link_timing import HANDSHAKE_STEP_MS as STEP_MS
 from swarmform.toolchain.board_lib import Board, native_lib
-from swarmform.trainer.handshake import run_handshake
+from swarmform.trainer.handshake import ROUND_STEPS, run_handshake
 
 REPO = Path(__file__).resolve().parents[1]
-ROUND_STEPS = 200 // STEP_MS  # HANDSHAKE_ROUND_MS in steps
 MAX_STEPS = 20_000  # 200 s of handshake: far past any row's worst
 
 
@@ -63,10 +62,11 @@ def episode(lib, n: int, loss: float, e: int) -> dict:
 
 
 def build_export(model: Path) -> Path:
+    """The f32 export of `model` in a temporary folder (the boards' policy; the handshake does not use it)."""
+    from swarmform.export.commands import export
+
     out = Path(tempfile.mkdtemp(prefix="bench_slots_export_")) / "f32"
-    subprocess.run([sys.executable, "-m", "swarmform.cli", "export", "--model", str(model), "--quant", "f32",
-                    "--out", str(out), "--target", "host", "--calib", "4"], check=True, cwd=REPO,
-                   stdout=subprocess.DEVNULL)
+    export(model, "f32", out, "host", 4, False, log=lambda *_: None)
     return out
 
 

@@ -16,8 +16,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from swarmform.spec import protocol as P
+from swarmform.spec.link_timing import HANDSHAKE_STEP_MS
 
-STEP_MS = 10  # one radio hop: a chunk is on the air for well under this (ESP-NOW, spec/link_timing.py)
+from .switching import points_frames
 
 
 @dataclass
@@ -46,20 +47,11 @@ def start_frames(n: int, i: int, z: list[float], points: np.ndarray, flags: int)
     EPISODE_HANDSHAKE) and the shape's points as SHAPE frames of epoch 0."""
     frames = [P.encode("EPISODE", {"team_size": n, "id": i, "z": [float(x) for x in z],
                                    "flags": flags | P.EPISODE_HANDSHAKE})]
-    return frames + shape_frames(points, epoch=0, at=0)
-
-
-def shape_frames(points: np.ndarray, epoch: int, at: int) -> list[bytes]:
-    """A shape as SHAPE frames from the console, SHAPE_CHUNK points each."""
-    pts = np.asarray(points, dtype=np.float64)
-    n = len(pts)
-    return [P.encode("SHAPE", {"tick": 0, "sender": P.CONSOLE, "epoch": epoch % 256, "at": at, "team_size": n,
-                               "first": f, "pt": pts[f:f + P.SHAPE_CHUNK].tolist()})
-            for f in range(0, n, P.SHAPE_CHUNK)]
+    return frames + points_frames(points, epoch=0, at=0, tick=0)
 
 
 def relay_handshake(engines: list, hear: np.ndarray, lost=None, max_steps: int = 20_000,
-                    t0_ms: int = 0, step_ms: int = STEP_MS) -> HandshakeRun:
+                    t0_ms: int = 0, step_ms: int = HANDSHAKE_STEP_MS) -> HandshakeRun:
     """Run the handshake of `engines` (each fed its start frames already) until every board is
     finished or `max_steps`.  hear (N, N) [sender, receiver]: in radio range; lost(k) -> (N, N)
     [sender, receiver] or None (no loss).  A board's answer to a chunk (an ERROR) is dropped here."""

@@ -82,7 +82,13 @@ def parse_switch(spec: str, n: int, lead: int | None = None) -> tuple[Template, 
 
 def shape_frames(template: Template, epoch: int, at: int, tick: int) -> list[bytes]:
     """The SHAPE frames of `template` (PROTO_SHAPE_CHUNK points each), from a console at `tick`."""
-    pts = np.asarray(template.points, dtype=np.float64)
+    return points_frames(template.points, epoch, at, tick)
+
+
+def points_frames(points, epoch: int, at: int, tick: int) -> list[bytes]:
+    """The SHAPE frames of a shape's (N, 2) points by slot, from a console at `tick` (the start
+    shape of a handshake episode is epoch 0, runtime/handshake_relay.py)."""
+    pts = np.asarray(points, dtype=np.float64)
     n = len(pts)
     return [P.encode("SHAPE", {"tick": tick, "sender": P.CONSOLE, "epoch": epoch & 0xFF, "at": at,
                                "team_size": n, "first": first,

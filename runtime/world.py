@@ -342,6 +342,7 @@ class WorldPeer:
         final: set[int] = set()
         rounds = revised = 0  # revised: claims sent again with another slot (a provisional one repaired)
         sent: dict[int, int] = defaultdict(int)  # each board's chunks so far: the k of its loss draw
+        lost: dict[int, np.ndarray] = {}  # every board's k-th chunk draws from one table: drawn once
         members = np.zeros(self.n, dtype=bool)
         members[sorted(team)] = True
         cfg = server.radio.cfg
@@ -370,8 +371,9 @@ class WorldPeer:
                     final.add(i)
                 rounds = max(rounds, v["round"])
                 k, sent[i] = sent[i], sent[i] + 1
-                lost = handshake_lost(cfg, self.n, server.seed, server.episode, k)[i]
-                reach = server.radio.in_range[i] & ~lost & members
+                if k not in lost:
+                    lost[k] = handshake_lost(cfg, self.n, server.seed, server.episode, k)
+                reach = server.radio.in_range[i] & ~lost[k][i] & members
                 if reach.any():
                     self._deliver(np.flatnonzero(reach), payload)
             self._flush()

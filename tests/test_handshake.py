@@ -10,12 +10,12 @@ import pytest
 from swarmform.hil_sim.radio import RadioConfig, handshake_lost
 from swarmform.hil_sim.server import EpisodeServer
 from swarmform.hil_sim.templates import builtin
-from swarmform.runtime.handshake_relay import STEP_MS, relay_handshake, shape_frames, start_frames
+from swarmform.runtime.handshake_relay import relay_handshake, start_frames
+from swarmform.runtime.switching import points_frames
 from swarmform.spec import protocol as P
 from swarmform.toolchain.board_lib import Board, native_lib
-from swarmform.trainer.handshake import run_handshake
+from swarmform.trainer.handshake import ROUND_STEPS, run_handshake
 
-ROUND_STEPS = 200 // STEP_MS  # HANDSHAKE_ROUND_MS (handshake.h) in the relay's steps
 PHASE_HANDSHAKE = 4  # board_phase_t's BOARD_HANDSHAKE
 
 
@@ -190,7 +190,7 @@ def test_the_go_starts_the_episode_at_the_claimed_slot_and_point(lib):
     assert _error(b.feed(sense, 1)) == ("ORDER", P.T_SHAPE, P.BY_NAME["SHAPE"].fields.index(
         next(f for f in P.BY_NAME["SHAPE"].fields if f.name == "n_pts")))
     pts = np.array([[0.1, 0.0], [0.2, 0.0], [0.3, 0.0]])
-    for w in shape_frames(pts, epoch=0, at=0):
+    for w in points_frames(pts, epoch=0, at=0, tick=0):
         assert b.feed(w, 2) == []
     b.feed(_chunk(sender=1, code=[{"id": 1, "z0": -0.5}]), 3)
     b.feed(_chunk(sender=2, code=[{"id": 2, "z0": 0.9}]), 3)
