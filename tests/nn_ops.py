@@ -152,7 +152,9 @@ class NNLib:
         h = np.zeros(hid, dt)
         ebar = np.zeros(edge.shape[-1], et)
         score = np.zeros(k, et)
-        fn(ctypes.byref(params), _p(m_own), _p(m_nbr), _p(edge), _p(mask), k, _p(h), _p(ebar), _p(score))
+        # the kernels take one pointer per neighbour row (a board points into its cache)
+        rows = (ctypes.c_void_p * k)(*(m_nbr.ctypes.data + j * m_nbr.strides[0] for j in range(k)))
+        fn(ctypes.byref(params), _p(m_own), rows, _p(edge), _p(mask), k, _p(h), _p(ebar), _p(score))
         return h
 
     # GRU

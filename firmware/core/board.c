@@ -13,7 +13,7 @@
 #define K POLICY_K_MAX
 #define HAVE(layer) (1u << (layer)) /* board_entry_t.have's bit for a layer */
 
-/* One gather buffer serves both layers' messages, and every kept neighbour can have an entry. */
+/* Both layers' messages are H long (one row-pointer array serves both), and every kept neighbour can have an entry. */
 typedef char board_require_sizes[POLICY_MSG0_LEN == H && POLICY_MSG1_LEN == H && BOARD_CACHE > K ? 1 : -1];
 
 /* The wire bytes of a frame of `payload` bytes at most (COBS adds one per 254, then the 0x00). */
@@ -235,12 +235,11 @@ static int layer_in(board_t *b, int layer)
 
 /* ---- the stages ----------------------------------------------------------------------------- */
 /* Stage b's inputs from the cache: edge rows (built in float, one row at a time, then in the
- * policy's form), mask, msg_age (layer 0's) and the gathered m0. */
+ * policy's form), mask, msg_age (layer 0's) and m0's rows (pointers into the cache). */
 static void gather0(board_t *b)
 {
     int r;
     memset(b->mask, 0, sizeof b->mask);
-    memset(b->m_nbr, 0, sizeof b->m_nbr); /* absent rows are zero, as the contract pads them */
     for (r = 0; r < K; ++r) {
         float row[POLICY_EDGE_DIM];
         uint8_t a = 0;
@@ -249,7 +248,7 @@ static void gather0(board_t *b)
         if (e && obs_edge(b->vel_body, &b->nbr[b->keep[r]], &e->msg0, b->placement.q,
                           b->episode.team_size, row)) {
             b->mask[r] = 1;
-            memcpy(b->m_nbr + r * H, e->m[0], sizeof e->m[0]);
+            b->m_nbr[r] = e->m[0];
         }
         row[POLICY_EDGE_MSG_AGE_OFFSET] = obs_age(a, b->mask[r]);
         policy_edge_row_in(row, b->edge + r * POLICY_EDGE_DIM);
@@ -257,18 +256,17 @@ static void gather0(board_t *b)
 }
 
 /* Stage c's: mask1 (in layer 0 and a usable m1), stage b's edges with layer 1's msg_age (that column
- * put again through the door, so every scheme sees it in its own form), the gathered m1. */
+ * put again through the door, so every scheme sees it in its own form), m1's rows. */
 static void gather1(board_t *b, uint8_t mask1[K])
 {
     int r;
     memset(mask1, 0, K);
-    memset(b->m_nbr, 0, sizeof b->m_nbr);
     for (r = 0; r < K; ++r) {
         uint8_t a = 0;
         const board_entry_t *e = r < b->k && b->mask[r] ? usable(b, r, 1, &a) : NULL;
         if (e) {
             mask1[r] = 1;
-            memcpy(b->m_nbr + r * H, e->m[1], sizeof e->m[1]);
+            b->m_nbr[r] = e->m[1];
         }
         policy_edge_age_in(obs_age(a, mask1[r]), b->edge + r * POLICY_EDGE_DIM);
     }

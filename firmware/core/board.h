@@ -77,14 +77,15 @@
  *
  * RAM, measured for the RP2040 (n10 int8 export, K_MAX 16, hidden 32; arm-none-eabi-gcc
  * -mcpu=cortex-m0plus -mthumb -O2, a probe file of `char x[sizeof(board_t)]` arrays read with
- * arm-none-eabi-nm -S; firmware/README.md has the command): sizeof(board_t) = 11,804 B under
+ * arm-none-eabi-nm -S; firmware/README.md has the command): sizeof(board_t) = 10,844 B under
  * protocol v5, of which the cache is 4,960 B (BOARD_CACHE 20 x 248 B an entry, the placement's
  * copies of the last two layer-0 messages included) and shares its bytes with the slot handshake's
  * table (handshake_t, 1,712 B at TEAM_MAX), the placement 1,196 B (placement.h) and the incoming
  * shape 2,052 B (shape.h); 13,072 B under v4, before the edge rows were built a row at a time (the
- * float table of 1,280 B is gone) and the handshake came to the board.  The Pico SDK app
- * (`swarmform firmware build --target pico --link uart --core 0`) holds 17,608 B of static RAM with
- * the UART ring (4,096 B): over the 16 KB budget (firmware/README.md says what would close it).
+ * float table of 1,280 B is gone), the handshake came to the board, and the stages read the cache
+ * through row pointers (the 1,024 B gathered copy is gone).  The Pico SDK app (`swarmform firmware
+ * build --target pico --link uart --core 0`) holds 16,240 B of static RAM with the UART ring
+ * (4,096 B): within the 16 KB budget, by 144 B.
  */
 #ifndef BOARD_H
 #define BOARD_H
@@ -159,9 +160,10 @@ typedef struct {
     policy_feat_t node[POLICY_NODE_DIM];
     policy_edge_t edge[POLICY_K_MAX * POLICY_EDGE_DIM];
     policy_msg_t m0_own[POLICY_MSG0_LEN], m1_own[POLICY_MSG1_LEN];
-    /* the running stage's neighbour messages, gathered from the cache into the K_MAX rows the
-     * policy takes (stage b's m0, then stage c's m1: one buffer serves both) */
-    policy_msg_t m_nbr[POLICY_K_MAX * POLICY_HIDDEN];
+    /* the running stage's neighbour messages: row r points at kept neighbour r's cached m0 (stage
+     * b), then m1 (stage c); read only where masked.  Pointers, not a gathered copy: 64 B, not
+     * K_MAX x H messages (1,024 B at int8).  The cache does not change during a stage call. */
+    const policy_msg_t *m_nbr[POLICY_K_MAX];
     union { /* the handshake ends at the first tick, before the cache holds anything */
         board_entry_t cache[BOARD_CACHE];
         handshake_t handshake;

@@ -33,7 +33,7 @@ void policy_stage_a(const policy_feat_t node[POLICY_NODE_DIM], policy_msg_t m0[P
 }
 
 void policy_stage_b(const policy_msg_t m0_own[POLICY_MSG0_LEN],
-                    const policy_msg_t m0_nbr[POLICY_K_MAX * POLICY_MSG0_LEN],
+                    const policy_msg_t *const m0_nbr[POLICY_K_MAX],
                     const policy_edge_t edge[POLICY_K_MAX * POLICY_EDGE_DIM],
                     const uint8_t mask[POLICY_K_MAX], policy_msg_t m1[POLICY_MSG1_LEN],
                     policy_work_t *work)
@@ -43,7 +43,7 @@ void policy_stage_b(const policy_msg_t m0_own[POLICY_MSG0_LEN],
 }
 
 void policy_stage_c(const policy_msg_t m1_own[POLICY_MSG1_LEN],
-                    const policy_msg_t m1_nbr[POLICY_K_MAX * POLICY_MSG1_LEN],
+                    const policy_msg_t *const m1_nbr[POLICY_K_MAX],
                     const policy_edge_t edge[POLICY_K_MAX * POLICY_EDGE_DIM],
                     const uint8_t mask[POLICY_K_MAX], policy_state_t h[POLICY_HIDDEN],
                     policy_act_t action[POLICY_ACT_DIM], policy_work_t *work)
@@ -79,7 +79,7 @@ void policy_stage_a(const policy_feat_t node[POLICY_NODE_DIM], policy_msg_t m0[P
 }
 
 void policy_stage_b(const policy_msg_t m0_own[POLICY_MSG0_LEN],
-                    const policy_msg_t m0_nbr[POLICY_K_MAX * POLICY_MSG0_LEN],
+                    const policy_msg_t *const m0_nbr[POLICY_K_MAX],
                     const policy_edge_t edge[POLICY_K_MAX * POLICY_EDGE_DIM],
                     const uint8_t mask[POLICY_K_MAX], policy_msg_t m1[POLICY_MSG1_LEN],
                     policy_work_t *work)
@@ -89,7 +89,7 @@ void policy_stage_b(const policy_msg_t m0_own[POLICY_MSG0_LEN],
 }
 
 void policy_stage_c(const policy_msg_t m1_own[POLICY_MSG1_LEN],
-                    const policy_msg_t m1_nbr[POLICY_K_MAX * POLICY_MSG1_LEN],
+                    const policy_msg_t *const m1_nbr[POLICY_K_MAX],
                     const policy_edge_t edge[POLICY_K_MAX * POLICY_EDGE_DIM],
                     const uint8_t mask[POLICY_K_MAX], policy_state_t h[POLICY_HIDDEN],
                     policy_act_t action[POLICY_ACT_DIM], policy_work_t *work)
@@ -159,7 +159,7 @@ void policy_stage_a(const policy_feat_t node[POLICY_NODE_DIM], policy_msg_t m0[P
 }
 
 void policy_stage_b(const policy_msg_t m0_own[POLICY_MSG0_LEN],
-                    const policy_msg_t m0_nbr[POLICY_K_MAX * POLICY_MSG0_LEN],
+                    const policy_msg_t *const m0_nbr[POLICY_K_MAX],
                     const policy_edge_t edge[POLICY_K_MAX * POLICY_EDGE_DIM],
                     const uint8_t mask[POLICY_K_MAX], policy_msg_t m1[POLICY_MSG1_LEN],
                     policy_work_t *work)
@@ -171,7 +171,7 @@ void policy_stage_b(const policy_msg_t m0_own[POLICY_MSG0_LEN],
 }
 
 void policy_stage_c(const policy_msg_t m1_own[POLICY_MSG1_LEN],
-                    const policy_msg_t m1_nbr[POLICY_K_MAX * POLICY_MSG1_LEN],
+                    const policy_msg_t *const m1_nbr[POLICY_K_MAX],
                     const policy_edge_t edge[POLICY_K_MAX * POLICY_EDGE_DIM],
                     const uint8_t mask[POLICY_K_MAX], policy_state_t h[POLICY_HIDDEN],
                     policy_act_t action[POLICY_ACT_DIM], policy_work_t *work)

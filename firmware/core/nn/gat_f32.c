@@ -18,7 +18,7 @@ static float dot_f32(const float *a, const float *b, int n)
     return acc;
 }
 
-void nn_gat_receive_f32(const nn_gat_f32_params *p, const float *m_own, const float *m_nbr,
+void nn_gat_receive_f32(const nn_gat_f32_params *p, const float *m_own, const float *const *m_nbr,
                         const float *edge, const uint8_t *mask, int k_max, float *h,
                         float *ebar, float *score_buf)
 {
@@ -32,7 +32,7 @@ void nn_gat_receive_f32(const nn_gat_f32_params *p, const float *m_own, const fl
             score_buf[j] = 0.0f;
             continue;
         }
-        s = s_dst + dot_f32(p->a_src, m_nbr + (long)j * H, H) + dot_f32(p->u_a, edge + (long)j * E, E);
+        s = s_dst + dot_f32(p->a_src, m_nbr[j], H) + dot_f32(p->u_a, edge + (long)j * E, E);
         score_buf[j] = s >= 0.0f ? s : NN_LEAKY_SLOPE_F32 * s; /* leaky_relu */
     }
     nn_softmax_masked_f32(score_buf, mask, k_max);
@@ -44,7 +44,7 @@ void nn_gat_receive_f32(const nn_gat_f32_params *p, const float *m_own, const fl
     for (c = 0; c < H; ++c) {
         h[c] += m_own[c];
     }
-    nn_weighted_sum_f32(score_buf, mask, k_max, m_nbr, H, h);
+    nn_weighted_rows_f32(score_buf, mask, k_max, m_nbr, H, h);
     nn_elu_f32(h, H);
 }
 
@@ -55,6 +55,19 @@ void nn_weighted_sum_f32(const float *alpha, const uint8_t *mask, int k, const f
         if (mask[j]) {
             for (c = 0; c < n; ++c) {
                 acc[c] += alpha[j] * rows[(long)j * n + c];
+            }
+        }
+    }
+}
+
+void nn_weighted_rows_f32(const float *alpha, const uint8_t *mask, int k, const float *const *rows, int n,
+                          float *acc)
+{
+    int j, c;
+    for (j = 0; j < k; ++j) {
+        if (mask[j]) {
+            for (c = 0; c < n; ++c) {
+                acc[c] += alpha[j] * rows[j][c];
             }
         }
     }

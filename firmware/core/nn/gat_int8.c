@@ -307,15 +307,16 @@ static int32_t round_q15_split(int32_t hi, int32_t lo)
     return (hi >> 7) + ((((hi & 127) << 8) + lo + ((int32_t)1 << 14)) >> 15);
 }
 
-/* terms: the neighbours j < k_end with alpha_j != 0, row = base + j stride, closed by a 0 */
-static void make_terms(nn_term *terms, const int32_t *alpha, int k_end, const void *base,
-                       long stride_bytes)
+/* terms: the neighbours j < k_end with alpha_j != 0, row = rows[j] (the messages, by pointer) or,
+ * rows NULL, base + j stride (the edges, one array); closed by a 0 */
+static void make_terms(nn_term *terms, const int32_t *alpha, int k_end, const int16_t *const *rows,
+                       const void *base, long stride_bytes)
 {
     int j;
     for (j = 0; j < k_end; ++j) {
         if (alpha[j] != 0) {
             terms->coef = alpha[j];
-            terms->row = (const char *)base + j * stride_bytes;
+            terms->row = rows ? (const void *)rows[j] : (const void *)((const char *)base + j * stride_bytes);
             ++terms;
         }
     }
@@ -342,7 +343,7 @@ static void scores(const nn_gat_int8_params *p, int32_t s_dst, const int16_t *mr
     }
 }
 
-void nn_gat_receive_int8(const nn_gat_int8_params *p, const int16_t *m_own, const int16_t *m_nbr,
+void nn_gat_receive_int8(const nn_gat_int8_params *p, const int16_t *m_own, const int16_t *const *m_nbr,
                          const int32_t *edge, const uint8_t *mask, int k_max, int16_t *h,
                          int32_t *ebar, int32_t *alpha)
 {
@@ -363,7 +364,7 @@ void nn_gat_receive_int8(const nn_gat_int8_params *p, const int16_t *m_own, cons
         alpha[j] = 0;
         if (mask[j]) {
             k_end = j + 1;
-            mrow[n] = m_nbr + (long)j * H;
+            mrow[n] = m_nbr[j];
             erow[n] = edge + (long)j * E;
             jrow[n++] = j;
             if (n == 4) {
@@ -379,7 +380,7 @@ void nn_gat_receive_int8(const nn_gat_int8_params *p, const int16_t *m_own, cons
     nn_softmax_masked_q15(alpha, mask, k_max, p->score_frac, alpha);
 
     /* ebar = round(sum_j alpha_j e_j / 2^15), four columns a pass */
-    make_terms(terms, alpha, k_end, edge, (long)E * (long)sizeof(int32_t));
+    make_terms(terms, alpha, k_end, (const int16_t *const *)0, edge, (long)E * (long)sizeof(int32_t));
     for (c = 0; c < E; c += 4) {
         int r;
         if (c + 4 <= E) {
@@ -404,7 +405,7 @@ void nn_gat_receive_int8(const nn_gat_int8_params *p, const int16_t *m_own, cons
 
     /* h = elu(m_own + U ebar + round(sum_j alpha_j m_j / 2^15)): a packed group of U's rows (U
      * ebar requantized, no bias) and the same 8 columns of the weighted sum at a time */
-    make_terms(terms, alpha, k_end, m_nbr, (long)H * (long)sizeof(int16_t));
+    make_terms(terms, alpha, k_end, m_nbr, (const void *)0, 0);
     q.corr = nn_corr32(ebar, E);
     q.bias = (const int32_t *)0;
     q.y = uq;

@@ -15,7 +15,7 @@ static float dot_w8(const int8_t *a, float scale, const float *x, int n)
     return scale * acc;
 }
 
-void nn_gat_receive_w8a32(const nn_gat_w8a32_params *p, const float *m_own, const float *m_nbr,
+void nn_gat_receive_w8a32(const nn_gat_w8a32_params *p, const float *m_own, const float *const *m_nbr,
                           const float *edge, const uint8_t *mask, int k_max, float *h,
                           float *ebar, float *score_buf)
 {
@@ -28,7 +28,7 @@ void nn_gat_receive_w8a32(const nn_gat_w8a32_params *p, const float *m_own, cons
             score_buf[j] = 0.0f;
             continue;
         }
-        s = s_dst + dot_w8(p->a_src, p->a_scale[1], m_nbr + (long)j * H, H)
+        s = s_dst + dot_w8(p->a_src, p->a_scale[1], m_nbr[j], H)
             + dot_w8(p->u_a, p->a_scale[2], edge + (long)j * E, E);
         score_buf[j] = s >= 0.0f ? s : NN_LEAKY_SLOPE_F32 * s; /* leaky_relu */
     }
@@ -41,6 +41,6 @@ void nn_gat_receive_w8a32(const nn_gat_w8a32_params *p, const float *m_own, cons
     for (c = 0; c < H; ++c) {
         h[c] += m_own[c];
     }
-    nn_weighted_sum_f32(score_buf, mask, k_max, m_nbr, H, h);
+    nn_weighted_rows_f32(score_buf, mask, k_max, m_nbr, H, h);
     nn_elu_f32(h, H);
 }

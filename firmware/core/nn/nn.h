@@ -71,8 +71,9 @@ void nn_dense_int8(const uint32_t *w, const int32_t *b, const int32_t *mult, con
  * slope NN_LEAKY_SLOPE_F32 below zero (NN_LEAKY_SLOPE_Q15 in the int8 scheme).
  * This is trainer/actor.py's EdgeGAT folded at export: sum_j alpha_j U e_j = U ebar (one H x E
  * projection per layer instead of one per neighbour) and a_edge.(U e_j) = u_a.e_j, u_a = U^T a_edge.
- * m_nbr is [k_max][hidden], edge is [k_max][edge_dim]; ebar ([edge_dim]) and score_buf ([k_max])
- * are scratch.  The int8 op takes k_max <= NN_GAT_K_MAX (it lists the neighbours on its stack). */
+ * m_nbr holds k_max row pointers, m_nbr[j] neighbour j's message ([hidden]), read only where mask[j]
+ * (a board points them into its message cache: no gathered copy); edge is [k_max][edge_dim]; ebar
+ * ([edge_dim]) and score_buf ([k_max]) are scratch.  The int8 op takes k_max <= NN_GAT_K_MAX (it lists the neighbours on its stack). */
 #define NN_GAT_K_MAX 16 /* the contract's K_MAX; policy.c checks it */
 typedef struct {
     int hidden, edge_dim;
@@ -105,13 +106,16 @@ typedef struct {
 /* acc[c] += sum over masked j < k of alpha[j] rows[j][c] (c < n), in j order: the attention-weighted
  * sums of the float schemes' GAT (gat_f32.c) */
 void nn_weighted_sum_f32(const float *alpha, const uint8_t *mask, int k, const float *rows, int n, float *acc);
-void nn_gat_receive_f32(const nn_gat_f32_params *p, const float *m_own, const float *m_nbr,
+/* the same over row pointers: acc[c] += sum over masked j < k of alpha[j] rows[j][c] */
+void nn_weighted_rows_f32(const float *alpha, const uint8_t *mask, int k, const float *const *rows, int n,
+                          float *acc);
+void nn_gat_receive_f32(const nn_gat_f32_params *p, const float *m_own, const float *const *m_nbr,
                         const float *edge, const uint8_t *mask, int k_max, float *h,
                         float *ebar, float *score_buf);
-void nn_gat_receive_w8a32(const nn_gat_w8a32_params *p, const float *m_own, const float *m_nbr,
+void nn_gat_receive_w8a32(const nn_gat_w8a32_params *p, const float *m_own, const float *const *m_nbr,
                           const float *edge, const uint8_t *mask, int k_max, float *h,
                           float *ebar, float *score_buf);
-void nn_gat_receive_int8(const nn_gat_int8_params *p, const int16_t *m_own, const int16_t *m_nbr,
+void nn_gat_receive_int8(const nn_gat_int8_params *p, const int16_t *m_own, const int16_t *const *m_nbr,
                          const int32_t *edge, const uint8_t *mask, int k_max, int16_t *h,
                          int32_t *ebar, int32_t *score_buf);
 

@@ -10,6 +10,7 @@
  * that board's board_on_frame or board_poll).
  */
 #include <stddef.h>
+#include <string.h>
 
 #include "policy.h"
 
@@ -29,6 +30,20 @@ static policy_cb_c_t cb_c;
 
 const char policy_model_hash[] = POLICY_MODEL_HASH;
 
+/* The host's network takes the padded [K_MAX][H] block the contract defines (absent rows zero):
+ * gathered here from the board's row pointers, on the stack (a host build has RAM to spare). */
+static void gather(const policy_msg_t *const rows[POLICY_K_MAX], const uint8_t mask[POLICY_K_MAX],
+                   policy_msg_t block[POLICY_K_MAX * POLICY_HIDDEN])
+{
+    int j;
+    memset(block, 0, sizeof(policy_msg_t) * POLICY_K_MAX * POLICY_HIDDEN);
+    for (j = 0; j < POLICY_K_MAX; ++j) {
+        if (mask[j]) {
+            memcpy(block + j * POLICY_HIDDEN, rows[j], sizeof(policy_msg_t) * POLICY_HIDDEN);
+        }
+    }
+}
+
 void policy_callback_set(policy_cb_a_t a, policy_cb_b_t b, policy_cb_c_t c)
 {
     cb_a = a;
@@ -44,21 +59,25 @@ void policy_stage_a(const policy_feat_t node[POLICY_NODE_DIM], policy_msg_t m0[P
 }
 
 void policy_stage_b(const policy_msg_t m0_own[POLICY_MSG0_LEN],
-                    const policy_msg_t m0_nbr[POLICY_K_MAX * POLICY_MSG0_LEN],
+                    const policy_msg_t *const m0_nbr[POLICY_K_MAX],
                     const policy_edge_t edge[POLICY_K_MAX * POLICY_EDGE_DIM],
                     const uint8_t mask[POLICY_K_MAX], policy_msg_t m1[POLICY_MSG1_LEN],
                     policy_work_t *work)
 {
+    policy_msg_t block[POLICY_K_MAX * POLICY_HIDDEN];
     (void)work;
-    cb_b(m0_own, m0_nbr, edge, mask, m1);
+    gather(m0_nbr, mask, block);
+    cb_b(m0_own, block, edge, mask, m1);
 }
 
 void policy_stage_c(const policy_msg_t m1_own[POLICY_MSG1_LEN],
-                    const policy_msg_t m1_nbr[POLICY_K_MAX * POLICY_MSG1_LEN],
+                    const policy_msg_t *const m1_nbr[POLICY_K_MAX],
                     const policy_edge_t edge[POLICY_K_MAX * POLICY_EDGE_DIM],
                     const uint8_t mask[POLICY_K_MAX], policy_state_t h[POLICY_HIDDEN],
                     policy_act_t action[POLICY_ACT_DIM], policy_work_t *work)
 {
+    policy_msg_t block[POLICY_K_MAX * POLICY_HIDDEN];
     (void)work;
-    cb_c(m1_own, m1_nbr, edge, mask, h, action);
+    gather(m1_nbr, mask, block);
+    cb_c(m1_own, block, edge, mask, h, action);
 }

@@ -67,6 +67,10 @@ endif()
 if(SWARMFORM_LINK STREQUAL "uart")
   # UART0 carries the protocol, so stdio must stay off it (and off USB: nothing prints).
   target_compile_definitions(swarmform_pico PRIVATE SWARMFORM_LINK_UART=1)
+  # Nothing in a UART image needs a timer callback: the loop polls the clock (link_read spins on
+  # UARTFR and the deadline), so the SDK's default alarm pool (384 B of static RAM) goes, and
+  # sleep_ms busy-waits.  The USB image keeps it: stdio_usb runs its task from an alarm.
+  target_compile_definitions(swarmform_pico PRIVATE PICO_TIME_DEFAULT_ALARM_POOL_DISABLED=1)
   pico_enable_stdio_uart(swarmform_pico 0)
   pico_enable_stdio_usb(swarmform_pico 0)
 elseif(SWARMFORM_LINK STREQUAL "usb")
