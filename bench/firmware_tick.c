@@ -33,12 +33,25 @@ void bench_stage_c(void);
 
 void bench_stage_a(void) { policy_stage_a(bench_node, bench_m0, &bench_work); }
 
+/* the stages read neighbour rows through pointers (a board points them into its cache) */
+static void rows_of(const policy_msg_t *block, int len, const policy_msg_t *rows[POLICY_K_MAX])
+{
+    int j;
+    for (j = 0; j < POLICY_K_MAX; ++j) {
+        rows[j] = block + j * len;
+    }
+}
+
 void bench_stage_b(void)
 {
-    policy_stage_b(bench_m0, bench_m0_nbr, bench_edge, bench_mask, bench_m1, &bench_work);
+    const policy_msg_t *rows[POLICY_K_MAX];
+    rows_of(bench_m0_nbr, POLICY_MSG0_LEN, rows);
+    policy_stage_b(bench_m0, rows, bench_edge, bench_mask, bench_m1, &bench_work);
 }
 
 void bench_stage_c(void)
 {
-    policy_stage_c(bench_m1, bench_m1_nbr, bench_edge, bench_mask, bench_h, bench_action, &bench_work);
+    const policy_msg_t *rows[POLICY_K_MAX];
+    rows_of(bench_m1_nbr, POLICY_MSG1_LEN, rows);
+    policy_stage_c(bench_m1, rows, bench_edge, bench_mask, bench_h, bench_action, &bench_work);
 }

@@ -177,6 +177,9 @@ class BatchedRadio:
         self.arriving = np.full((self.ring, e, 2, n, n), NEVER, dtype=np.int64)
         self.tick = -1
         self.counts = {"delivered": 0, "late": 0, "lost": 0}
+        #: this tick's layer-2 draws per episode, (lost, delay) (N, N) [sender, receiver], None for
+        #: a clean radio: what a SHAPE relay of the tick meets (trainer/shape_flood.py)
+        self.layer2: list[tuple[np.ndarray, np.ndarray] | None] = [None] * e
 
     def step(self, tick: int, pos: np.ndarray) -> np.ndarray:
         """Route every broadcast of `tick` (robots at true positions `pos` (E, N, 2)); returns the
@@ -193,11 +196,13 @@ class BatchedRadio:
         hear = in_range(np.asarray(pos), self.r_comm)  # (E, N, N), symmetric
         for k, cfg in enumerate(self.cfgs):
             if cfg.ideal:
+                self.layer2[k] = None
                 now = hear[k][None, :, :]
                 self.newest[k] = np.where(now, tick, self.newest[k])
                 self.counts["delivered"] += 2 * int(hear[k].sum())
                 continue
             lost, delay = draws(cfg, self.n, self.seed, self.episode0 + k, tick)
+            self.layer2[k] = (lost[2], delay[2])
             # draws are [layer, sender, receiver]; the state is [layer, receiver, sender]
             got = hear[k][None] & ~lost[:2].transpose(0, 2, 1)
             d = delay[:2].transpose(0, 2, 1)

@@ -98,7 +98,7 @@ class EpisodeServer:
         if template.n != self.n:
             raise ValueError(f"shape {template.name!r} has {template.n} points but the team has N={self.n}")
         self.template = template
-        self.world.switch_shape(template)
+        self.world.score_shape(template)
 
     # ---- one tick -------------------------------------------------------------------------------
     @property

@@ -9,6 +9,7 @@ and the per-robot fields documented below.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -20,6 +21,19 @@ from .radio import BatchedRadio, RadioConfig
 from .sensing import Sensing, sense
 from .start import EpisodeStart, sample_batch
 from .templates import Template
+
+
+@dataclass(frozen=True)
+class ShapeCommand:
+    """A formation switch as the world hands it to the team: at tick `tick` the entry robot gets the
+    new shape's SHAPE frames (as from a serial console) naming the label `at` the team holds it
+    from.  The boards' flood (trainer/shape_flood.py, firmware/core/shape.c) does the rest."""
+
+    tick: int
+    epoch: int  # 1 for the first switch of the episode, then 2, ...
+    points: torch.Tensor  # (E, N, 2) the new shape's points by slot, metres
+    at: int
+    entry: int = 0
 
 
 class World:
@@ -65,8 +79,11 @@ class World:
         self.z = t(start.z)
         self.slot = torch.as_tensor(np.asarray(start.slot), dtype=torch.long, device=self.device)
         self._set_shape(templates)
-        #: how many shape switches this episode has had (switch_shape); the boards' placements follow it
+        #: the formation switches commanded this episode (command_shape), for the boards' flood;
+        #: shape_epoch counts them
+        self.shape_commands: list[ShapeCommand] = []
         self.shape_epoch = 0
+        self._scored_from: dict[int, list[Template]] = {}  # tick -> the shapes scored from then
         self.set_slots(self.slot)
         self.vel = torch.zeros_like(self.pos)  # world-frame displacement of the last step / dt
         self.last_action = torch.zeros_like(self.pos)
@@ -92,18 +109,44 @@ class World:
         self.d_slot = torch.stack([torch.as_tensor(tp.distances, dtype=self.dtype, device=self.device)
                                    for tp in templates])
 
-    def switch_shape(self, templates: Template | Sequence[Template]) -> None:
-        """A formation switch at this tick: every board takes the new shape before it next acts (the
-        scorer scores it from now on).  The boards' own SHAPE flood (firmware/core/shape.c) decides
-        that tick on a real swarm; here every board has heard the command by the stated tick, which
-        the runtime's boards measure rather than assume."""
+    def command_shape(self, templates: Template | Sequence[Template], at: int,
+                      entry: int = 0) -> ShapeCommand:
+        """A formation switch, commanded now: the entry robot gets the new shape (one per episode)
+        and the label `at` (>= this tick) from which the team holds it.  Which tick each board
+        switches at is the boards' flood's business (trainer/placement.py reads it); the world only
+        scores the new shape from `at` on (templates, d_slot)."""
+        if isinstance(templates, Template):
+            templates = [templates] * self.episodes
+        if len(templates) != self.episodes:
+            raise ValueError(f"{len(templates)} templates for {self.episodes} episodes")
+        for tp in templates:
+            if tp.n != self.n:
+                raise ValueError(f"shape {tp.name!r} has {tp.n} points but the team has N={self.n}")
+        if at < self.t or not 0 <= entry < self.n:
+            raise ValueError(f"shape command at tick {self.t}: switch label {at} is past, or entry robot "
+                             f"{entry} is not one of N={self.n}")
+        self.shape_epoch += 1
+        points = torch.stack([torch.as_tensor(tp.points, dtype=self.dtype) for tp in templates])
+        cmd = ShapeCommand(self.t, self.shape_epoch, points, at, entry)
+        self.shape_commands.append(cmd)
+        self._scored_from[at] = list(templates)
+        self._score_due()
+        return cmd
+
+    def score_shape(self, templates: Template | Sequence[Template]) -> None:
+        """From this tick the world scores `templates` (its own knowledge: the boards learn of a
+        switch only from the SHAPE frames of a command)."""
         if isinstance(templates, Template):
             templates = [templates] * self.episodes
         if len(templates) != self.episodes:
             raise ValueError(f"{len(templates)} templates for {self.episodes} episodes")
         self._set_shape(templates)
-        self.shape_epoch += 1
         self.set_slots(self.slot)
+
+    def _score_due(self) -> None:
+        templates = self._scored_from.pop(self.t, None)
+        if templates is not None:
+            self.score_shape(templates)
 
     def set_slots(self, slot: torch.Tensor) -> None:
         """The slots the robots hold now (they may trade them: trainer.placement), and d_pair with them."""
@@ -154,6 +197,7 @@ class World:
         self.t += 1
         self._sensed = None
         self._ages = None
+        self._score_due()
         return onsets
 
     # ---- read-outs ------------------------------------------------------------------------------

@@ -16,22 +16,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from swarmform.hil_sim.scoring import SUCCESS_D, score_episode
+from swarmform.hil_sim.switching import lead_for
 from swarmform.hil_sim.templates import ShapeError, Template, resolve
 from swarmform.spec import protocol as P
 from swarmform.spec.errors import InputError
 
-LEAD = 20  # ticks between handing a one-chunk command to the entry board and the switch
 CHECK_EVERY = 10  # ticks between the world's scorings after a switch, until succ@0.25d
 WATCH_TICKS = 60  # ticks after a switch the world reads boards' epochs for (a late board included)
-
-
-def lead_for(n: int) -> int:
-    """Default ticks between the command and the switch for a team of n: 20 for a shape of one
-    SHAPE frame (N <= 24), 10 more per further frame, since a board relays one frame a tick (measured
-    with runtime/local.py, command into board 0, the last board complete after: N = 21 2 ticks at
-    loss 0 and 0.5; N = 100, 5 frames, 7 ticks at loss 0, 38 at loss 0.5)."""
-    chunks = -(-n // P.SHAPE_CHUNK)
-    return LEAD + 10 * (chunks - 1)
 
 
 class SwitchSpecError(InputError):

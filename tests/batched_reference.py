@@ -69,7 +69,8 @@ def action_bound(tick: int) -> float:
 
 def follow_batched(model, shape, actions, after, switch=None, radio=None, seed: int = 0) -> float:
     """Step a batched World of `shape` (episode 0 of `seed`) with the boards' `actions` (one (N, 2)
-    array a tick), switching to switch[1] at tick switch[0]; at every tick assert that the float64
+    array a tick), told to hold switch[1] from tick switch[0] (the command into robot 0 lead_for(N)
+    ticks ahead, as the boards' run; the batched flood carries it); at every tick assert that the float64
     batched actor's action on that state is within action_bound(tick) of the boards' and that the
     world then lands on after[t] (the run's positions after tick t) bit for bit.  `radio`: the
     batched radio (hil_sim.radio) the boards' run had, whose copies and ages the actor then uses
@@ -77,6 +78,7 @@ def follow_batched(model, shape, actions, after, switch=None, radio=None, seed: 
     the largest action difference measured in units of action_bound(tick)."""
     import torch
 
+    from swarmform.hil_sim.switching import lead_for
     from swarmform.hil_sim.world import World
     from swarmform.trainer.checkpoint import load_model
     from swarmform.trainer.held_copies import MessageHistory
@@ -92,8 +94,8 @@ def follow_batched(model, shape, actions, after, switch=None, radio=None, seed: 
     worst = 0.0
     with torch.no_grad():
         for t, (got, pos) in enumerate(zip(actions, after, strict=True)):
-            if switch is not None and t == switch[0]:
-                w.switch_shape(switch[1])
+            if switch is not None and t == max(0, switch[0] - lead_for(n)):  # as runtime/switching.py
+                w.command_shape(switch[1], at=switch[0])
             obs = observe(w, dtype=torch.float64, history=history)
             mu, h = actor(obs.node, obs.edge, obs.mask, h, obs.copies)
             if history is not None:

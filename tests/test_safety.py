@@ -167,7 +167,7 @@ def test_a_blocked_board_proposes_a_swap_a_free_one_would_not():
     d = DEFAULT.d
     # i = 0 sees j = 1 33 mm ahead; i's point is 50 mm away, 40 mm to the left of j; j's where j stands
     sensed = sensing_of(np.array([[0.0, 0.0], [0.033, 0.0], [0.0, 0.3]]))
-    placement.q[0, placement.slot[0, 0]] = torch.tensor([0.030, 0.040], dtype=torch.float64)
+    placement.shapes[0][0, placement.slot[0, 0]] = torch.tensor([0.030, 0.040], dtype=torch.float64)
     q_j = torch.zeros(1, 3, 3, 2, dtype=torch.float64)
     q_j[0, 0, 1] = torch.tensor([0.033, 0.0])
     slot_j = placement.slot[:, None, :].expand(1, 3, 3).clone()

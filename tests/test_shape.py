@@ -4,8 +4,9 @@ A board takes a SHAPE command's chunks, relays one a tick, switches at the state
 once it holds every chunk, ignores older epochs and repeats, lets a newer epoch replace an
 incomplete one, refuses another team size, and stops relaying after the switch; its layer-0
 message carries the shape epoch and, from the switch on, its slot's point of the new shape.  The
-batched world's switch (World.switch_shape, trainer/placement.py) and a team of C boards switched by
-the SHAPE flood (runtime/local.py) agree, and no trade is judged across a switch."""
+batched world's flood (World.command_shape, trainer/shape_flood.py inside trainer/placement.py) and
+a team of C boards switched by the SHAPE flood (runtime/local.py) switch each board at the same
+tick, late ones included, and no trade is judged across a switch."""
 
 from __future__ import annotations
 
@@ -159,19 +160,26 @@ def test_switch_specs_parse_and_bad_ones_name_the_item(tmp_path):
             parse_switch(spec, 10)
 
 
-def test_the_batched_frame_switches_every_board_and_judges_no_trade_across_it():
-    """World.switch_shape: from that tick every target is the new shape's point of the slot held;
-    copies sent before it (the old shape's points) start no trade."""
+def test_the_batched_flood_switches_at_the_label_and_judges_no_trade_across_it():
+    """World.command_shape into robot 0: on a clean radio the flood reaches every board before the
+    label, so from that tick every target is the new shape's point of the slot held, and copies
+    sent before it (the old shape's points) start no trade; the world scores the new shape from the
+    label on, not before."""
     world = World(10)
     world.reset(builtin("hexagonal", 10), seed=2, episodes=4)
     placement = SwarmPlacement(world)
     world.robot_state["placement"] = placement
-    for _ in range(60):
+    new, at = builtin("circular", 10), 60
+    for t in range(at):
+        if t == at - 5:
+            world.command_shape(new, at=at)
+        assert world.templates[0].name == "hexagonal"
         world.step(placement_action(placement.tick(world), world.sense(), world.cfg))
-    new = builtin("circular", 10)
-    world.switch_shape(new)
+        assert bool((placement.flood.epoch == 0).all())
+    assert bool(placement.flood.have.all()) and placement.flood.relays > 0
     proposals_before = placement.prop.clone()
     targets = placement.tick(world)
+    assert bool((placement.flood.switched_at == at).all())
     q = torch.as_tensor(new.points)[placement.slot]
     assert torch.allclose(placement.own_q(), q)
     assert torch.allclose(targets, placement.c + torch.stack([
@@ -179,6 +187,50 @@ def test_the_batched_frame_switches_every_board_and_judges_no_trade_across_it():
         placement.o[..., 1] * q[..., 0] + placement.o[..., 0] * q[..., 1]], -1))
     assert bool((placement.prop < 0).all()), proposals_before  # this tick's copies are all the old shape's
     assert world.templates[0] is new and torch.allclose(world.d_slot[0], torch.as_tensor(new.distances))
+
+
+def test_the_flood_twin_takes_chunks_as_a_board_does():
+    """shape_take's rules, batched: a newer epoch replaces an incomplete one, an older one and the
+    shape in use are ignored, a board switches only when whole and due, and relays one held chunk a
+    tick, round robin, until SHAPE_RELAY_TICKS after its switch."""
+    from types import SimpleNamespace
+
+    from swarmform.trainer.shape_flood import SHAPE_RELAY_TICKS, ShapeFlood
+
+    assert SHAPE_RELAY_TICKS == RELAY_TICKS
+    n = 30  # two chunks
+    f = ShapeFlood(1, n)
+    cmd = lambda tick, epoch, at: SimpleNamespace(tick=tick, epoch=epoch, at=at, entry=0)  # noqa: E731
+    one = lambda r, epoch, chunk: tuple(torch.tensor([v]) for v in (0, r, epoch, chunk))  # noqa: E731
+    f._at = torch.tensor([0, 5, 9])
+    f._take(*one(1, 1, 1))
+    assert f.incoming[0, 1] == 1 and f.have[0, 1].tolist() == [False, True] and f.at[0, 1] == 5
+    f._take(*one(1, 2, 0))  # newer: what was held of epoch 1 goes
+    assert f.incoming[0, 1] == 2 and f.have[0, 1].tolist() == [True, False] and f.at[0, 1] == 9
+    f._take(*one(1, 1, 1))  # older: ignored
+    assert f.have[0, 1].tolist() == [True, False]
+    f._take(*one(1, 2, 1))
+    assert not bool(f.begin(8)[0, 1]) and bool(f.begin(9)[0, 1])  # whole, and due at its label
+    f._take(*one(1, 2, 0))  # the shape in use: ignored, nothing changes
+    assert f.epoch[0, 1] == 2 and f.switched_at[0, 1] == 9
+    world = SimpleNamespace(pos=torch.zeros(1, n, 2), cfg=SimpleNamespace(r_comm=1.0), radio=None)
+    sent = []
+    for t in range(10, 10 + SHAPE_RELAY_TICKS + 2):
+        before = f.relays
+        f.relay(t, world)
+        if f.relays > before:
+            sent.append(t)
+    assert sent == list(range(10, 9 + SHAPE_RELAY_TICKS))  # until 30 ticks after the switch at 9
+    g = ShapeFlood(1, n)
+    g.begin(0, [cmd(0, 1, 3)])  # the entry board has the whole command at once
+    assert g.have[0, 0].all() and not g.have[0, 1:].any()
+    chunks = []
+    for t in range(3):
+        g.relay(t, world)
+        (parts,) = g._due[t + 1]
+        chunks.append(int(parts[3][0]))
+        g.begin(t + 1)
+    assert chunks == [0, 1, 0] and bool(g.have.all())  # round robin, heard by all in range
 
 
 def test_c_boards_switched_by_the_flood_follow_the_batched_world(n10_export):
@@ -207,3 +259,43 @@ def test_c_boards_switched_by_the_flood_follow_the_batched_world(n10_export):
     assert rep["boards_switched"] == n and set(rep["switched"].values()) == {at}
     assert len(actions) == ticks and np.array_equal(after[-1], res.final)
     follow_batched(model, a, actions, after, switch=(at, b))
+
+
+def test_the_batched_flood_switches_each_board_when_the_c_boards_do(n10_export):
+    """Thirty torch boards (board.c, two SHAPE chunks) on a radio that loses half the frames and
+    delays some by a tick, the command into board 0 only 4 ticks ahead: some boards complete the
+    shape after the label.  The batched world, stepped with the boards' actions (so its robots stand
+    where the boards' did) and its flood on the same radio draws, switches every board at the tick
+    the board's own layer-0 message says it did, late ones and ones that never did included."""
+    from batched_reference import record_steps
+
+    from swarmform.hil_sim.radio import RadioConfig
+    from swarmform.hil_sim.server import EpisodeServer
+    from swarmform.runtime.engine import open_engine
+    from swarmform.runtime.local import run_local
+
+    n, at, lead, ticks, seed = 30, 8, 4, 20, 3
+    radio = RadioConfig(loss=0.5, jitter=1)
+    a, b = builtin("circular", n), builtin("triangular", n)
+    model = n10_export("f32") / "model.pt"
+    engines = [open_engine("torch", model, i, 5000) for i in range(n)]
+    server = EpisodeServer(a, seed, 0, ticks, radio=radio)
+    actions, after = record_steps(server)
+    _, st = run_local(server, engines, switches=[Switch(at, b)], safety=False, lead=lead)
+    (rep,) = st["switches"]
+    boards = np.full(n, -1)
+    for i, tick in rep["switched"].items():
+        boards[int(i)] = tick
+    world = World(n, radio=radio)
+    world.reset(a, seed=seed, episodes=1)
+    placement = SwarmPlacement(world)
+    world.robot_state["placement"] = placement
+    for t, (act, pos) in enumerate(zip(actions, after, strict=True)):
+        if t == at - lead:
+            world.command_shape(b, at=at)
+        placement.tick(world)
+        world.step(torch.as_tensor(np.asarray(act, dtype=np.float64))[None])
+        assert np.array_equal(world.positions()[0], np.asarray(pos)), t
+    twin = placement.flood.switched_at[0].numpy()
+    assert (boards > at).any() and (boards == at).any(), boards  # the case is one of late boards
+    assert np.array_equal(twin, boards), (twin, boards)

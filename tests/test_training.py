@@ -292,7 +292,7 @@ def test_cli_plot_missing_history(tmp_path, capsys):
 
 def test_a_rollout_switches_shapes_halfway_and_executes_filtered_actions(monkeypatch):
     """BCConfig(random_shapes, switch, safety): the last half of the episodes on random achiral
-    shapes, every episode told another shape at half the horizon, and what the world executes is the
+    shapes, every episode told another shape to hold from half the horizon, and what the world executes is the
     safety layer's filtered action (the labels stay the teacher's)."""
     from swarmform.hil_sim.world import World
     from swarmform.trainer import dagger
@@ -301,22 +301,22 @@ def test_a_rollout_switches_shapes_halfway_and_executes_filtered_actions(monkeyp
     cfg = BCConfig(envs=4, horizon=10, random_shapes=0.5, switch=True, safety=True)
     world = World(N)
     switched, filtered = [], []
-    real_switch, real_apply = World.switch_shape, dagger.safety.apply
+    real_switch, real_apply = World.command_shape, dagger.safety.apply
 
-    def spy_switch(self, templates):
-        switched.append((self.t, [t.name for t in templates]))
-        return real_switch(self, templates)
+    def spy_switch(self, templates, at, entry=0):
+        switched.append((self.t, at, [t.name for t in templates]))
+        return real_switch(self, templates, at, entry)
 
     def spy_apply(w, action):
         filtered.append(action.shape)
         return real_apply(w, action)
 
-    monkeypatch.setattr(World, "switch_shape", spy_switch)
+    monkeypatch.setattr(World, "command_shape", spy_switch)
     monkeypatch.setattr(dagger.safety, "apply", spy_apply)
     roll = dagger.collect(Actor(), world, _templates(), cfg, it=0, beta=1.0)
     assert roll["target"].shape[:2] == (10, 4) and len(filtered) == 10
-    ((t, names),) = switched
-    assert t == 5 and names[:2] == ["circular", "triangular"]  # the templates, shifted by one
+    ((t, at, names),) = switched
+    assert (t, at) == (0, 5) and names[:2] == ["circular", "triangular"]  # the templates, shifted by one
     assert all(name.startswith("random-") for name in names[2:])
     start = dagger.episode_shapes(_templates(), N, 4, 0.5, dagger.TRAIN_SEED_BASE)
     assert [s.name for s in start[:2]] == ["triangular", "circular"] and start[2].name != names[2]

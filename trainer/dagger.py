@@ -25,6 +25,7 @@ from pathlib import Path
 import torch
 
 from swarmform.hil_sim.progress import progress
+from swarmform.hil_sim.switching import lead_for
 from swarmform.hil_sim.templates import Template, random_shapes
 from swarmform.hil_sim.world import World
 from swarmform.spec.features import A_MAX
@@ -83,8 +84,9 @@ def episode_shapes(templates: list[Template], n: int, envs: int, random_frac: fl
 def collect(actor: Actor, world: World, templates: list[Template], cfg: BCConfig, it: int,
             beta: float) -> dict[str, torch.Tensor]:
     """One rollout of the mixed policy; returns time-major tensors (T, E, N, ...).  With cfg.switch
-    every episode is told another shape halfway through (World.switch_shape); with cfg.safety the
-    world executes the safety layer's filtered actions, while the label stays the teacher's own."""
+    every episode is told another shape to hold from halfway through (World.command_shape, into
+    robot 0 lead_for(N) ticks ahead: the boards' flood carries it); with cfg.safety the world
+    executes the safety layer's filtered actions, while the label stays the teacher's own."""
     horizon = cfg.horizon or horizon_for(world.n)
     seed = TRAIN_SEED_BASE + it
     radios = sample_radios(cfg.envs, seed) if cfg.radio == "random" else None
@@ -96,9 +98,9 @@ def collect(actor: Actor, world: World, templates: list[Template], cfg: BCConfig
     keys = ("node", "edge", "mask", "h", "target") + (("age0", "age1", "mask1", "m0", "m1") if radios else ())
     rec = {k: [] for k in keys}
     for t in range(horizon):
-        if cfg.switch and t == horizon // 2:
-            world.switch_shape(episode_shapes(templates, world.n, cfg.envs, cfg.random_shapes,
-                                              seed + (1 << 20), shift=1))
+        if cfg.switch and t == max(0, horizon // 2 - lead_for(world.n)):  # held from horizon // 2
+            world.command_shape(episode_shapes(templates, world.n, cfg.envs, cfg.random_shapes,
+                                               seed + (1 << 20), shift=1), at=horizon // 2)
         obs = observe(world, history=hist)
         target = teacher_action(world, cfg.teacher).float()
         rec["node"].append(obs.node)

@@ -54,6 +54,7 @@ from swarmform.spec.features import A_MAX, K_MAX
 
 from .contract import keep_nearest
 from .handshake import world_handshake
+from .shape_flood import ShapeFlood
 
 SWAP_MARGIN = 0.05  # gain (in d^2) a swap must bring: no swapping back and forth over noise
 SWAP_DECIDED = A_MAX + 2  # ticks after the proposals by which the partner has had every usable copy
@@ -98,7 +99,10 @@ class SwarmPlacement:
     def __init__(self, world, margin: float = SWAP_MARGIN, swaps: bool = True, handshake=None):
         e, n, dt = world.episodes, world.n, world.dtype
         self.margin, self.swaps_on = margin * world.cfg.d ** 2, swaps
-        self.q = torch.stack([torch.as_tensor(t.points, dtype=dt) for t in world.templates])  # (E, N, 2)
+        # the shapes the boards have been told, by epoch: [0] the start shape, then each command's
+        # (World.command_shape), each (E, N, 2) by slot; which one a board holds is its own
+        self.shapes = [torch.stack([torch.as_tensor(t.points, dtype=dt) for t in world.templates])]
+        self.flood = ShapeFlood(e, n)  # the boards' SHAPE flood (firmware/core/shape.c)
         self.c = torch.zeros(e, n, 2, dtype=dt)  # the template's origin, in each robot's body frame
         self.o = torch.zeros(e, n, 2, dtype=dt)
         self.o[..., 0] = 1.0  # ... and its x-axis: at first along the robot's heading
@@ -108,14 +112,11 @@ class SwarmPlacement:
         world.robot_state["handshake"] = hs
         self.slot = torch.as_tensor(hs.slot, dtype=torch.long, device=world.slot.device)
         world.set_slots(self.slot)
-        # formation switches (World.switch_shape): a copy sent before the last one carries the old
-        # shape's point, so no swap is judged on it (the boards compare the shape epoch they send)
-        self.epoch = world.shape_epoch
-        self.switch_t = -(1 << 30)
         # what every robot sent 0..A_MAX + 1 ticks ago (index 0: this tick, filled by tick())
         self.sent_co = torch.zeros(_L, e, n, 4, dtype=dt)
         self.sent_slot = self.slot.expand(_L, -1, -1).clone()
         self.sent_q = self.own_q().expand(_L, -1, -1, -1).clone()  # the point of that slot, then
+        self.sent_epoch = torch.zeros((_L, e, n), dtype=torch.long)  # the shape each message was sent in
         self.sent_prop = torch.full((_L, e, n), -1, dtype=torch.long)
         self.sent_blocked = torch.zeros((_L, e, n), dtype=torch.bool)  # the blocked flag of each message
         self.far = torch.zeros((e, n), dtype=torch.bool)  # the last tick's target >= BLOCKED_FAR away
@@ -138,8 +139,8 @@ class SwarmPlacement:
         self.reverts = 0
 
     # what every robot sent or sensed the last ticks: (ticks, E, ...); every other tensor is (E, ...)
-    _HISTORY = frozenset({"sent_co", "sent_slot", "sent_q", "sent_prop", "sent_blocked", "seen", "odo_turn",
-                          "odo_shift"})
+    _HISTORY = frozenset({"sent_co", "sent_slot", "sent_q", "sent_epoch", "sent_prop", "sent_blocked", "seen",
+                          "odo_turn", "odo_shift"})
 
     def select(self, episodes: torch.Tensor) -> SwarmPlacement:
         """A copy holding only `episodes` (trainer/free_time.py's trial rounds)."""
@@ -147,6 +148,8 @@ class SwarmPlacement:
         for k, v in vars(self).items():
             if torch.is_tensor(v):
                 setattr(out, k, v.index_select(1 if k in self._HISTORY else 0, episodes))
+        out.shapes = [q.index_select(0, episodes) for q in self.shapes]
+        out.flood = self.flood.select(episodes)
         return out
 
     # ---- one tick ---------------------------------------------------------------------------------
@@ -161,13 +164,21 @@ class SwarmPlacement:
             self.sent_co = self.sent_co.roll(1, 0)
             self.sent_slot = self.sent_slot.roll(1, 0)
             self.sent_q = self.sent_q.roll(1, 0)
+            self.sent_epoch = self.sent_epoch.roll(1, 0)
             self.sent_prop = self.sent_prop.roll(1, 0)
             self.sent_blocked = self.sent_blocked.roll(1, 0)
             self.seen = self.seen.roll(1, 0)
         self.t, self.started = world.t, True
-        if world.shape_epoch != self.epoch:  # a switch: every slot's point is the new shape's from now
-            self.q = torch.stack([torch.as_tensor(t.points, dtype=self.q.dtype) for t in world.templates])
-            self.epoch, self.switch_t = world.shape_epoch, world.t
+        # a formation switch (shape.c, as board.c runs it at a SENSE): the chunks heard, a command
+        # handed in now, and the boards that hold a whole new shape at its label switch to it
+        commands = getattr(world, "shape_commands", ())
+        for c in commands:
+            if c.tick == world.t:
+                if c.epoch != len(self.shapes):
+                    raise ValueError(f"shape command of epoch {c.epoch} after {len(self.shapes) - 1} "
+                                     "switches")
+                self.shapes.append(torch.as_tensor(c.points, dtype=self.shapes[0].dtype))
+        self.flood.begin(world.t, commands)
         kept = keep_nearest(sensed.mask, sensed.range, K_MAX)
         self.seen[0] = torch.cat([sensed.rel_pos, sensed.rel_heading[..., None],
                                   kept[..., None].to(self.seen.dtype)], -1)
@@ -197,8 +208,8 @@ class SwarmPlacement:
         if self.swaps_on:
             # the handshake reads every robot in range whose copy it holds, not only the K_MAX
             # nearest the policy processes: a board keeps its partner's handshake fields apart;
-            # a trade is judged only on copies of the shape it holds (sent since the last switch)
-            same = (self.t - age) >= self.switch_t
+            # a trade is judged only on copies sent in the shape it holds (the epoch each carries)
+            same = self.sent_epoch[age, ei, jj] == self.flood.epoch[..., None]
             self._settle(heard, age, slot_j)
             self._commit(heard & same, age, slot_j, prop_j)
             self._propose(sensed, usable & same, slot_j, q_j, relaxed)
@@ -207,17 +218,21 @@ class SwarmPlacement:
         self.sent_co[0] = torch.cat([self.c, self.o], -1)
         self.sent_slot[0] = self.slot
         self.sent_q[0] = self.own_q()
+        self.sent_epoch[0] = self.flood.epoch
         self.sent_prop[0] = torch.where(self.pend >= 0, torch.full_like(self.prop, -1), self.prop)
         self.sent_blocked[0] = self.blocked
         self.in_range_last = sensed.mask
         world.set_slots(self.slot)
+        self.flood.relay(self.t, world)  # beside the layer-0 message: one chunk of a newer shape
         out = self.targets()
         self.far = out.norm(dim=-1) >= self.blocked_far
         return out
 
     def own_q(self) -> torch.Tensor:
         """(E, N, 2) the point of the slot each robot holds, in the shape it holds."""
-        return torch.gather(self.q, 1, self.slot[..., None].expand(-1, -1, 2))
+        shapes = torch.stack(self.shapes)  # (epochs, E, N, 2)
+        ei = torch.arange(self.slot.shape[0])[:, None]
+        return shapes[self.flood.epoch, ei, self.slot]
 
     def targets(self) -> torch.Tensor:
         return self.c + rotate(self.o, self.own_q())
