@@ -23,6 +23,8 @@ from .start import sample_batch, slots_from_latents
 from .templates import Template
 from .world import World
 
+_TICK_US = DEFAULT.dt * 1e6
+
 # Tables 4.2-4.4 of the thesis: (succ@0.4d, succ@0.25d, agent match, match_d, coll/N)
 THESIS = {
     (10, "triangular"): (0.997, 0.997, 0.972, 0.092, 0.871),
@@ -63,6 +65,8 @@ class ShapeResult:
     scores: list[EpisodeScore] = field(repr=False)
     #: the boards' slot handshake over the episodes (handshake_summary); None: a policy without one
     handshake: dict | None = None
+    #: what the shared channel did (channel_summary); None: no shared channel
+    channel: dict | None = None
 
 
 @dataclass
@@ -88,7 +92,7 @@ class EvalSpec:
 def run_shape(policy: Policy, template: Template, proto: EvalSpec, progress: bool = True,
               desc: str = "") -> ShapeResult:
     world = World(proto.n, proto.cfg, proto.noise, radio=proto.radio)
-    finals, collisions, handshakes = [], [], []
+    finals, collisions, handshakes, channels = [], [], [], []
     bar = progress_bar(total=proto.seeds * proto.horizon, desc=desc or template.label, unit="step",
                        disable=not progress)
     with torch.no_grad():
@@ -109,11 +113,29 @@ def run_shape(policy: Policy, template: Template, proto: EvalSpec, progress: boo
             finals.append(world.positions())
             collisions.append(world.collisions.cpu().numpy())
             handshakes.append((world.robot_state.get("handshake"), world.z.cpu().numpy()))
+            if world.radio is not None:
+                channels += world.radio.channel
     bar.close()
     finals = np.concatenate(finals)
     scores = [score_episode(f, template.points, proto.cfg.d) for f in finals]
     metrics = summarize(scores, np.concatenate(collisions), proto.n)
-    return ShapeResult(template, metrics, finals, scores, handshake_summary(handshakes))
+    return ShapeResult(template, metrics, finals, scores, handshake_summary(handshakes),
+                       channel_summary(channels, proto.n))
+
+
+def channel_summary(counts: list[dict], n: int) -> dict | None:
+    """Over every episode's shared-channel counts (hil_sim/radio.shared_channel): the channel's
+    utilisation (% of the ticks' time on the air), and per robot and tick the frames that collided,
+    never got on the air, came in late (per receiver in range) or were dropped at a full receive
+    queue (per receiver).  None without a shared channel."""
+    counts = [c for c in counts if c]
+    if not counts:
+        return None
+    ticks = sum(c["ticks"] for c in counts)
+    per = lambda key: sum(c[key] for c in counts) / (ticks * n)  # noqa: E731
+    return {"utilisation": 100.0 * sum(c["busy_us"] for c in counts) / (ticks * _TICK_US),
+            "collided": per("collided"), "unsent": per("unsent"), "late": per("late"),
+            "queue_dropped": per("queue_dropped")}
 
 
 def handshake_summary(runs: list) -> dict | None:
@@ -191,7 +213,8 @@ def write_json(path: str | Path, n: int, results: list[ShapeResult]) -> None:
     keep = in_mean(results)
     pairs = list(zip(results, keep, strict=True))
     rows = [{"shape": r.template.label, **clean(r.metrics), "in_mean": k,
-             **({"handshake": r.handshake} if r.handshake is not None else {})} for r, k in pairs]
+             **({"handshake": r.handshake} if r.handshake is not None else {}),
+             **({"channel": r.channel} if r.channel is not None else {})} for r, k in pairs]
     doc = {"n": n, "rows": rows, "mean": clean(mean_row([r.metrics for r, k in pairs if k]))}
     Path(path).write_text(json.dumps(doc, indent=2) + "\n")
 

@@ -19,11 +19,12 @@ from .templates import ShapeError, Template, builtin, validate_points
 def radio_from_args(args) -> RadioConfig | None:
     """eval's radio flags: None when none is given (every message in its own tick, no cache)."""
     flags = [getattr(args, f, None) for f in ("loss", "latency", "jitter")]
-    if all(f is None for f in flags) and not getattr(args, "free_clocks", False):
+    channel = getattr(args, "channel", "ideal") or "ideal"
+    if all(f is None for f in flags) and not getattr(args, "free_clocks", False) and channel == "ideal":
         return None
     loss, latency, jitter = (f or 0 for f in flags)
     phase = bool(getattr(args, "free_clocks", False))
-    return RadioConfig(loss=loss, latency=latency, jitter=jitter, phase=phase)
+    return RadioConfig(loss=loss, latency=latency, jitter=jitter, phase=phase, channel=channel)
 
 
 def spec_from_args(args) -> EvalSpec:
@@ -32,6 +33,10 @@ def spec_from_args(args) -> EvalSpec:
     if clock == "free" and getattr(args, "free_clocks", False):
         raise InputError("--clock free runs every board on its own crystal: --free-clocks (the radio's "
                          "modelled phases) would count them twice")
+    channel = getattr(args, "channel", "ideal") or "ideal"
+    if channel != "ideal" and (clock == "free" or getattr(args, "free_clocks", False)):
+        raise InputError(f"--channel {channel}: the shared channel is modelled for boards that tick together "
+                         "(lockstep); --clock free and --free-clocks put them on their own clocks")
     if clock == "free" and (getattr(args, "latency", None) or getattr(args, "jitter", None)):
         raise InputError("--clock free: the batched free-running world has no radio latency or jitter "
                          "(trainer/free_time.py); `swarmform run --clock free` has them")

@@ -23,6 +23,15 @@ def add_protocol_arguments(p, n_default: int | None = 10) -> None:
     p.add_argument("--dump-final", default=None, help="write final positions, one JSON line per shape")
 
 
+def add_channel_argument(p) -> None:
+    from swarmform.spec.channel import PRESETS
+
+    p.add_argument("--channel", default="ideal", choices=PRESETS,
+                   help="the radio channel: ideal (every broadcast in range arrives in its tick), or one "
+                        "shared ESP-NOW channel at 1, 6 or 24 Mbit/s: airtime, carrier sense, backoff, "
+                        "collisions, layer windows, receive queues (docs/radio.md)")
+
+
 def add_radio_arguments(p) -> None:
     p.add_argument("--loss", type=float, default=None,
                    help="radio: loss probability per message and receiver (any radio flag turns the "
@@ -31,6 +40,7 @@ def add_radio_arguments(p) -> None:
     p.add_argument("--jitter", type=int, default=None, help="radio: extra latency uniform in 0..JITTER ticks")
     p.add_argument("--free-clocks", action="store_true",
                    help="radio: boards on free-running clocks (random phase, +-2%% drift)")
+    add_channel_argument(p)
 
 
 def add_score_arguments(p) -> None:

@@ -14,6 +14,11 @@ A receiver keeps, per sender and layer, the copy with the highest sender tick th
 copy that arrives after a newer one is out of order and changes nothing.  Its age at tick t is t
 minus that copy's tick (firmware/core/board.c keeps the same cache).
 
+A shared channel (`channel`, a preset of spec/channel.py; "ideal" is none): hil_sim/channel.py
+simulates each tick's contention, collisions and windows from the draws of SeedSequence([seed,
+episode, tick + 2**20, 2**22]) (each frame's backoff) and adds its losses and its late frames
+(delay 1) to the ones above, identically in both forms.
+
 Free-running clocks in the batched world.  Every robot still acts once per world step; what the
 phases (and their drift, up to `drift` per tick) change is which neighbour messages are in before a
 layer closes.  The runtime's `--clock free` runs the real thing (each board on its own clock).
@@ -26,16 +31,25 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from swarmform.spec import link_timing as _link
+from swarmform.spec.channel import channel as _preset
+
+from . import channel as _channel
+
 LAYERS = 3  # layer 0, layer 1, slot handshake
 NEVER = -(1 << 40)  # "no copy yet": its age is larger than any A_MAX
 _PHASE_KEY = 1 << 21  # SeedSequence key of an episode's clock phases (ticks are keyed by tick + 2**20)
+_CHANNEL_KEY = 1 << 22  # ... and of a tick's channel backoffs
+#: the design point's frames (hidden 32, Q16 messages): what a channel preset puts on the air
+DESIGN_WIRE_BYTES = (_link.message_wire_bytes(0), _link.message_wire_bytes(1))
 
 
 @dataclass(frozen=True)
 class RadioConfig:
     """Loss probability per (message, receiver); latency in ticks plus a uniform jitter in 0..jitter;
     `phase`: boards on free-running clocks (random phase, rates off by up to `drift`), whose layer
-    waits `window` of a tick for neighbours."""
+    waits `window` of a tick for neighbours; `channel`: one shared channel of that preset
+    (spec/channel.py, hil_sim/channel.py) carrying frames of `wire_bytes` (layer 0, layer 1)."""
 
     loss: float = 0.0
     latency: int = 0
@@ -43,8 +57,11 @@ class RadioConfig:
     phase: bool = False
     drift: float = 0.02
     window: float = 0.25
+    channel: str = "ideal"
+    wire_bytes: tuple[int, int] = DESIGN_WIRE_BYTES
 
     def __post_init__(self):
+        _preset(self.channel)  # a ValueError naming the presets
         if not 0.0 <= self.loss <= 1.0:
             raise ValueError(f"radio loss {self.loss} is not a probability in [0, 1]")
         if self.latency < 0 or self.jitter < 0:
@@ -54,17 +71,24 @@ class RadioConfig:
 
     @property
     def ideal(self) -> bool:
-        return self.loss == 0 and self.latency == 0 and self.jitter == 0 and not self.phase
+        return (self.loss == 0 and self.latency == 0 and self.jitter == 0 and not self.phase
+                and not self.shared)
+
+    @property
+    def shared(self) -> bool:
+        """Whether a shared channel carries the frames (a preset other than "ideal")."""
+        return self.channel != "ideal"
 
     @property
     def max_delay(self) -> int:
-        return self.latency + self.jitter + int(self.phase)
+        return max(self.latency + self.jitter, int(self.shared)) + int(self.phase)
 
     def label(self) -> str:
         parts = [f"loss {self.loss:g}"] if self.loss else []
         parts += [f"latency {self.latency}"] if self.latency else []
         parts += [f"jitter 0-{self.jitter}"] if self.jitter else []
         parts += ["free clocks"] if self.phase else []
+        parts += [f"channel {self.channel}"] if self.shared else []
         return " + ".join(parts) or "clean"
 
 
@@ -101,6 +125,42 @@ def draws(cfg: RadioConfig, n: int, seed: int, episode: int, tick: int) -> tuple
     return lost, delay
 
 
+def channel_backoff(cfg: RadioConfig, n: int, seed: int, episode: int, tick: int) -> np.ndarray:
+    """(2, N) each board's backoff slots (0..CWmin) for its layer-0 and layer-1 frames of `tick`."""
+    rng = np.random.default_rng([seed, episode, tick + (1 << 20), _CHANNEL_KEY])
+    return rng.integers(0, _preset(cfg.channel).cw_min + 1, (2, n))
+
+
+def shared_channel(cfgs: list[RadioConfig], n: int, seed: int, episodes: list[int], tick: int,
+                   pos: np.ndarray, r_comm: float, lost: list, delay: list) -> list[dict]:
+    """Episodes on a shared channel (one preset and frame size each; pos (E, N, 2) true positions):
+    their layer-0/1 `lost` and `delay` tables ([layer, sender, receiver]) take the channel's losses and
+    late frames, in place.  Returns each episode's channel counts."""
+    out: list[dict] = [{} for _ in cfgs]
+    groups: dict[tuple, list[int]] = {}
+    for k, cfg in enumerate(cfgs):
+        if cfg.shared:
+            groups.setdefault((cfg.channel, cfg.wire_bytes), []).append(k)
+    for (name, wire), ks in groups.items():
+        p = np.asarray(pos)[ks]
+        backoff = np.stack([channel_backoff(cfgs[k], n, seed, episodes[k], tick) for k in ks])
+        own = np.stack([lost[k][:2] for k in ks])
+        kept = _channel.kept_neighbours(p, r_comm)
+        res = _channel.simulate(_preset(name), backoff, in_range(p, r_comm), kept, own, wire)
+        for m, k in enumerate(ks):
+            lost[k][:2] |= res.lost[m]
+            delay[k][:2] = np.where(res.late[m], np.maximum(delay[k][:2], 1), delay[k][:2])
+            out[k] = {"busy_us": float(res.busy_us[m]), "collided": int(res.collided[m]),
+                      "unsent": int(res.unsent[m]), "queue_dropped": int(res.queue_dropped[m]),
+                      "late": int((res.late[m] & in_range(p[m], r_comm)[None]).sum()), "ticks": 1}
+    return out
+
+
+def add_counts(total: dict, more: dict) -> None:
+    for key, v in more.items():
+        total[key] = total.get(key, 0) + v
+
+
 def handshake_lost(cfg: RadioConfig, n: int, seed: int, episode: int, k: int) -> np.ndarray:
     """(N, N) [sender, receiver] bool: lost, of every board's k-th HANDSHAKE transmission (each chunk
     is one) in episode `episode` of `seed`: the draws of tick -1 - k, layer 2.  The one radio of
@@ -118,12 +178,15 @@ class Radio:
     def __init__(self, cfg: RadioConfig, n: int, seed: int, episode: int, r_comm: float):
         self.cfg, self.n, self.seed, self.episode, self.r_comm = cfg, n, seed, episode, r_comm
         self.in_range = np.zeros((n, n), dtype=bool)
+        self.pos = np.zeros((n, 2))
         self.tick = 0
         self._draws: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self.channel: dict = {}  # the shared channel's counts (shared_channel), summed over ticks
 
     def begin(self, tick: int, pos: np.ndarray) -> None:
         """The radio at `tick` with robots at `pos` (N, 2) (true positions: noise is a sensor's)."""
         self.in_range = in_range(pos, self.r_comm)
+        self.pos = np.asarray(pos, dtype=np.float64)
         # a tick's draws are kept through its substeps (hil_sim.server); handshake draws (ticks < 0)
         # live until the episode's first tick
         if tick >= 0 and tick != self.tick:
@@ -132,7 +195,12 @@ class Radio:
 
     def _draw(self, tick: int) -> tuple[np.ndarray, np.ndarray]:
         if tick not in self._draws:
-            self._draws[tick] = draws(self.cfg, self.n, self.seed, self.episode, tick)
+            lost, delay = draws(self.cfg, self.n, self.seed, self.episode, tick)
+            if self.cfg.shared and tick >= 0:  # the handshake's transmissions (tick < 0) have no channel
+                (counts,) = shared_channel([self.cfg], self.n, self.seed, [self.episode], tick,
+                                           self.pos[None], self.r_comm, [lost], [delay])
+                add_counts(self.channel, counts)
+            self._draws[tick] = (lost, delay)
         return self._draws[tick]
 
     def route(self, sender: int, layer: int, tick: int | None = None) -> list[tuple[int, int]]:
@@ -177,6 +245,7 @@ class BatchedRadio:
         self.arriving = np.full((self.ring, e, 2, n, n), NEVER, dtype=np.int64)
         self.tick = -1
         self.counts = {"delivered": 0, "late": 0, "lost": 0}
+        self.channel: list[dict] = [{} for _ in self.cfgs]  # per episode: the shared channel's counts
         #: this tick's layer-2 draws per episode, (lost, delay) (N, N) [sender, receiver], None for
         #: a clean radio: what a SHAPE relay of the tick meets (trainer/shape_flood.py)
         self.layer2: list[tuple[np.ndarray, np.ndarray] | None] = [None] * e
@@ -194,6 +263,16 @@ class BatchedRadio:
         #: in late up to now, none of this tick's own broadcasts (a board's stage a reads these)
         self.held_before = self.newest[:, 0].copy()
         hear = in_range(np.asarray(pos), self.r_comm)  # (E, N, N), symmetric
+        tables = [None if cfg.ideal else draws(cfg, self.n, self.seed, self.episode0 + k, tick)
+                  for k, cfg in enumerate(self.cfgs)]
+        if any(cfg.shared for cfg in self.cfgs):
+            lost_all = [t[0] if t is not None else None for t in tables]
+            delay_all = [t[1] if t is not None else None for t in tables]
+            episodes = [self.episode0 + k for k in range(len(self.cfgs))]
+            counts = shared_channel(self.cfgs, self.n, self.seed, episodes, tick, np.asarray(pos),
+                                    self.r_comm, lost_all, delay_all)
+            for k, more in enumerate(counts):
+                add_counts(self.channel[k], more)
         for k, cfg in enumerate(self.cfgs):
             if cfg.ideal:
                 self.layer2[k] = None
@@ -201,7 +280,7 @@ class BatchedRadio:
                 self.newest[k] = np.where(now, tick, self.newest[k])
                 self.counts["delivered"] += 2 * int(hear[k].sum())
                 continue
-            lost, delay = draws(cfg, self.n, self.seed, self.episode0 + k, tick)
+            lost, delay = tables[k]
             self.layer2[k] = (lost[2], delay[2])
             # draws are [layer, sender, receiver]; the state is [layer, receiver, sender]
             got = hear[k][None] & ~lost[:2].transpose(0, 2, 1)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from swarmform.hil_sim.options import add_channel_argument
 from swarmform.spec.errors import InputError
 from swarmform.spec.link_timing import CLOCK_SYNC, FREE_SUBSTEPS
 
@@ -22,6 +23,28 @@ def _model_for(backend: str, model: str) -> Path:
         raise InputError(f"{model}: --backend {backend} runs an exported policy; export it first "
                          f"(swarmform export --model {model} --quant f32 --out DIR) and pass DIR")
     return p
+
+
+def _wire_bytes(backend: str, model: Path) -> tuple[int, int]:
+    """The two NEIGHBOUR_MSG frames' wire bytes the run's boards send: a native board an export's
+    messages (Q16 for int8), a torch or onnx board float ones (its stages are the host's)."""
+    from swarmform.spec.link_timing import message_wire_bytes
+
+    if backend == "torch" and model.is_file():
+        from swarmform.trainer.checkpoint import load_model
+
+        hidden, elem = load_model(model)[0].hidden, 4
+    else:
+        import json
+
+        try:
+            m = json.loads((model / "manifest.json").read_text())
+            hidden = int(m["dims"]["hidden"])
+            m0 = m["messages"]["m0"]
+            elem = int(m0["bytes"]) // int(m0["len"]) if backend == "native" else 4
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise InputError(f"{model / 'manifest.json'}: no message sizes for --channel ({exc})") from None
+    return message_wire_bytes(0, hidden, elem), message_wire_bytes(1, hidden, elem)
 
 
 def _noise(values):
@@ -54,10 +77,16 @@ def spec_from_args(args):
         templates = [start]
     else:
         templates = resolve(args.shape, args.boards)
+    channel = getattr(args, "channel", "ideal")
     try:
-        radio = RadioConfig(args.loss, args.latency, args.jitter)
+        radio = RadioConfig(args.loss, args.latency, args.jitter, channel=channel,
+                            **({"wire_bytes": _wire_bytes(args.backend, Path(args.model))}
+                               if channel != "ideal" else {}))
     except ValueError as exc:
         raise InputError(str(exc)) from None
+    if channel != "ideal" and _mode(args) != "lockstep":
+        raise InputError(f"--channel {channel}: the shared channel is modelled for lockstep runs (every "
+                         "board ticks at once); drop --realtime / --clock free, or use --channel ideal")
     external = tuple(board_ids(args.external, "--external")) if args.external else ()
     mode = _mode(args)
     # RunSpec checks every limit (runtime/run.py check_limits) before anything starts
@@ -139,10 +168,24 @@ def _faults(spec, sensing: str, slots: list, died: list, eps: list) -> str:
     repaired = (f" ({revised} claims revised by the handshake, {provisional} left provisional)"
                 if revised or provisional else "")
     return (f"radio loss {spec.radio.loss}, latency {spec.radio.latency}, jitter {spec.radio.jitter}; "
-            f"{sensing}; "
+            + _channel(spec, eps) + f"{sensing}; "
             + (f"slot handshake correct in {sum(slots)}/{len(slots)} episodes{repaired}" if slots
                else "no slot handshake ran")
             + (f"; boards lost mid-episode {died}" if died else ""))
+
+
+def _channel(spec, eps: list) -> str:
+    """The shared channel's part of the summary: its utilisation and what it did to the frames."""
+    if not spec.radio.shared:
+        return "channel ideal; "
+    from swarmform.hil_sim.benchmark import channel_summary
+
+    c = channel_summary([e.get("channel") or {} for e in eps], spec.n)
+    if c is None:
+        return f"channel {spec.radio.channel} (no tick ran); "
+    return (f"channel {spec.radio.channel}: utilisation {c['utilisation']:.1f} %, per robot and tick "
+            f"{c['collided']:.3f} frames collided, {c['unsent']:.3f} never sent, {c['late']:.3f} late, "
+            f"{c['queue_dropped']:.3f} dropped at a full queue; ")
 
 
 def _free_summary(spec, rr, n_rejected, by_code, ignored, sensing, slots, died) -> str:
@@ -295,6 +338,7 @@ def add_run_arguments(p) -> None:
     p.add_argument("--loss", type=float, default=0.0, help="radio loss probability per message and receiver")
     p.add_argument("--latency", type=int, default=0, help="radio latency, ticks")
     p.add_argument("--jitter", type=int, default=0, help="extra latency uniform in 0..JITTER ticks")
+    add_channel_argument(p)
     p.add_argument("--noise", type=float, nargs="+", default=None, metavar="SIGMA",
                    help="sensing noise: range std (m), or range, bearing, heading std")
     p.add_argument("--episodes", type=int, default=1, help="per shape")

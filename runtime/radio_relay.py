@@ -88,8 +88,11 @@ class TickRouter:
         self._tab = None
 
     def counts(self) -> dict[str, int]:
-        """The radio's message counts of the episode so far (a run's summary reports them)."""
-        return {"delivered": self.delivered, "late": self.late, "lost": self.lost, "stale": self.stale}
+        """The radio's message counts of the episode so far (a run's summary reports them), and the
+        shared channel's (hil_sim/radio.shared_channel) when there is one."""
+        channel = dict(self.server.radio.channel)
+        return {"delivered": self.delivered, "late": self.late, "lost": self.lost, "stale": self.stale,
+                **({"channel": channel} if channel else {})}
 
     def begin(self, tick: int) -> list[tuple[np.ndarray, bytes]]:
         """Start a tick; returns the delayed deliveries now due."""

@@ -6,8 +6,11 @@ from __future__ import annotations
 
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 
+from swarmform.hil_sim.options import add_channel_argument
+from swarmform.spec.errors import InputError
 from swarmform.spec.features import A_MAX
 
 
@@ -27,6 +30,7 @@ def add_robustness_arguments(p) -> None:
                    help="free: every case with the boards on their own crystals (swarmform eval --clock "
                         "free); the cases with the radio's modelled clocks, latency or jitter are then "
                         "left out")
+    add_channel_argument(p)
     p.add_argument("--json", default=None, help="write every row (and per-shape metrics) as JSON")
     p.add_argument("--runtime", default=None, metavar="EXPORT_DIR",
                    help="also run every case through `swarmform run` with native boards of this export")
@@ -38,7 +42,7 @@ def cmd_robustness(args) -> int:
     """The BENCHMARK protocol under every case of hil_sim.robustness, for one model or several."""
     # torch loads here, not at import: `swarmform` reads this module's options on every call
     from swarmform.hil_sim.benchmark import EvalSpec, run_protocol
-    from swarmform.hil_sim.robustness import BY_NAME, CASES, format_rows
+    from swarmform.hil_sim.robustness import BY_NAME, CASES, Case, format_rows
     from swarmform.hil_sim.scoring import mean_row
     from swarmform.trainer.checkpoint import load_model
     from swarmform.trainer.commands import resolve_many
@@ -53,6 +57,12 @@ def cmd_robustness(args) -> int:
     if clock == "free":  # the boards' own crystals already are the free clocks; the batched free
         # world has no radio latency (trainer/free_time.py)
         cases = [c for c in cases if not c.radio.phase and not c.radio.latency and not c.radio.jitter]
+    channel = getattr(args, "channel", "ideal")
+    if channel != "ideal":  # every case on that channel; the modelled clock phases need boards apart
+        if clock == "free":
+            raise InputError(f"--channel {channel}: the shared channel is modelled for boards that tick "
+                             "together; --clock free puts them on their own clocks")
+        cases = [Case(c.name, replace(c.radio, channel=channel), c.noise) for c in cases if not c.radio.phase]
     names = [Path(p).stem if k == 0 else f"{Path(p).stem}#{k}" for k, p in enumerate(paths)]
     policies = [(name, actor, A_MAX) for name, (actor, _) in zip(names, loaded, strict=True)]
     if args.refuse_late:  # the same first model under the rule before contract v2
@@ -78,7 +88,8 @@ def cmd_robustness(args) -> int:
     if rows:
         note = (f"{spec.seeds} seeds x {spec.episodes} episodes x {len(templates)} shapes "
                 f"({', '.join(t.name for t in templates)}), horizon {spec.horizon}; batched world, "
-                "hil_sim.radio" + ("; boards on free-running clocks" if clock == "free" else ""))
+                "hil_sim.radio" + ("; boards on free-running clocks" if clock == "free" else "")
+                + (f"; every case on the shared channel {channel}" if channel != "ideal" else ""))
         print(format_rows(rows, n, note))
     if args.runtime:
         print(_runtime_rows(args, cases, templates, n, doc))
@@ -87,11 +98,22 @@ def cmd_robustness(args) -> int:
     return 0
 
 
+def _runtime_radio(r, export: Path):
+    """A case's radio for `swarmform run`'s native boards: the frames on a shared channel are the
+    export's own."""
+    from swarmform.hil_sim.radio import RadioConfig
+    from swarmform.runtime.commands import _wire_bytes
+
+    if not r.shared:
+        return RadioConfig(r.loss, r.latency, r.jitter)
+    wire = _wire_bytes("native", export)
+    return RadioConfig(r.loss, r.latency, r.jitter, channel=r.channel, wire_bytes=wire)
+
+
 def _runtime_rows(args, cases, templates, n: int, doc: dict) -> str:
     """The same cases through `swarmform run`: native boards (the compiled C, board.c's cache) over
     Zenoh, episodes 0..K-1 of seed 0 per shape; lockstep, or `--clock free` for the free-clock cases
     (every board on its own drifting clock, the world on its own)."""
-    from swarmform.hil_sim.radio import RadioConfig
     from swarmform.hil_sim.robustness import format_rows
     from swarmform.hil_sim.scoring import mean_row
     from swarmform.runtime.run import RunSpec, run
@@ -100,7 +122,7 @@ def _runtime_rows(args, cases, templates, n: int, doc: dict) -> str:
     for case in cases:
         r = case.radio
         spec = RunSpec(n=n, templates=templates, model=Path(args.runtime), backend="native",
-                       mode="free" if r.phase else "lockstep", radio=RadioConfig(r.loss, r.latency, r.jitter),
+                       mode="free" if r.phase else "lockstep", radio=_runtime_radio(r, Path(args.runtime)),
                        noise=case.noise, episodes=args.runtime_episodes, horizon=args.horizon, status=False)
         rr = run(spec)
         mean = mean_row([res.metrics for res in rr.results])

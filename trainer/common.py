@@ -38,11 +38,15 @@ VALID_RANDOM_SHAPES = 4  # random achiral shapes validation adds when a run trai
 
 def validate(actor: Actor, templates: list[Template], n: int, episodes: int,
              horizon: int | None = None, robust: bool = False, safety: bool = False,
-             random_shapes: float = 0.0) -> tuple[dict[str, float], str]:
+             random_shapes: float = 0.0, channel: str = "ideal") -> tuple[dict[str, float], str]:
     """Mean metrics over every shape on the validation seeds; `robust`: the mean of the clean row and
     the robustness table's combined row (radio loss + latency + sensing noise); `safety`: the
     policy's actions through the safety layer; `random_shapes` > 0: VALID_RANDOM_SHAPES random
-    achiral shapes of the validation seed join the templates."""
+    achiral shapes of the validation seed join the templates; `channel`: every row on that shared
+    channel (spec/channel.py)."""
+    from dataclasses import replace
+
+    from swarmform.hil_sim.radio import RadioConfig
     from swarmform.hil_sim.robustness import BY_NAME
     from swarmform.hil_sim.templates import random_shapes as random_set
 
@@ -55,8 +59,11 @@ def validate(actor: Actor, templates: list[Template], n: int, episodes: int,
     rows, tables = [], []
     actor.eval()
     for case in cases:
+        radio = case and case.radio
+        if channel != "ideal":
+            radio = replace(radio, channel=channel) if radio else RadioConfig(channel=channel)
         spec = EvalSpec(n, seeds=1, episodes=episodes, horizon=horizon, seed_base=VALID_SEED_BASE,
-                        noise=case and case.noise, radio=case and case.radio)
+                        noise=case and case.noise, radio=radio)
         policy = SafePolicy(ActorPolicy(actor)) if safety else ActorPolicy(actor)
         results = run_protocol(policy, templates, spec, progress=False)
         rows.append(mean_row([r.metrics for r in results]))
@@ -68,14 +75,14 @@ def validate(actor: Actor, templates: list[Template], n: int, episodes: int,
 def log_and_keep_best(stage: str, actor: Actor, it: int, iterations: int, eval_every: int,
                       eval_episodes: int, templates: list[Template], n: int, best: float, msg: str,
                       rec: dict, log: RunLog, wall: float, meta: dict, robust: bool = False,
-                      safety: bool = False, random_shapes: float = 0.0) -> float:
+                      safety: bool = False, random_shapes: float = 0.0, channel: str = "ideal") -> float:
     """The end of a training iteration, shared by BC and PPO: every `eval_every` iterations (and the
     last) validate deterministically, keep `<stage>_best.pt` when it beats `best`; log either way."""
     from .checkpoint import save_model
 
     if (it + 1) % eval_every == 0 or it + 1 == iterations:
         metrics, table = validate(actor, templates, n, eval_episodes, robust=robust, safety=safety,
-                                  random_shapes=random_shapes)
+                                  random_shapes=random_shapes, channel=channel)
         score = selection_score(metrics)
         rec.update(metrics)
         log.text(f"{msg} score {score:.4f}\n{table}")

@@ -19,12 +19,13 @@ A run folder holds bc_last.pt (resume point, written atomically every iteration)
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import torch
 
 from swarmform.hil_sim.progress import progress
+from swarmform.hil_sim.radio import RadioConfig
 from swarmform.hil_sim.switching import lead_for
 from swarmform.hil_sim.templates import Template, random_shapes
 from swarmform.hil_sim.world import World
@@ -63,6 +64,7 @@ class BCConfig:
     random_shapes: float = 0.0  # fraction of each rollout's episodes on fresh random achiral shapes
     switch: bool = False  # every episode switches to another shape halfway (formation switching)
     safety: bool = False  # the boards' safety layer filters every action the world executes
+    channel: str = "ideal"  # rollouts and validation on this shared channel (spec/channel.py)
 
 
 def beta_at(it: int, cfg: BCConfig) -> float:
@@ -90,6 +92,9 @@ def collect(actor: Actor, world: World, templates: list[Template], cfg: BCConfig
     horizon = cfg.horizon or horizon_for(world.n)
     seed = TRAIN_SEED_BASE + it
     radios = sample_radios(cfg.envs, seed) if cfg.radio == "random" else None
+    if cfg.channel != "ideal":  # every episode's radio on the shared channel
+        radios = ([replace(r, channel=cfg.channel) for r in radios] if radios
+                  else [RadioConfig(channel=cfg.channel)] * cfg.envs)
     world.noise = rollout_noise(it) if cfg.radio == "random" else None
     world.reset(episode_shapes(templates, world.n, cfg.envs, cfg.random_shapes, seed), seed=seed,
                 episodes=cfg.envs, radio=radios)
@@ -219,7 +224,7 @@ def run_bc(out: Path, n: int, templates: list[Template], cfg: BCConfig, resume: 
     world = World(n)
     meta = {**(meta or {}), "n_train": n, "shapes": [t.name for t in templates], "teacher": cfg.teacher,
             "radio": cfg.radio, "init": cfg.init, "init_from": lineage, "random_shapes": cfg.random_shapes,
-            "switch": cfg.switch, "safety": cfg.safety}
+            "switch": cfg.switch, "safety": cfg.safety, "channel": cfg.channel}
     for it in progress(range(start, cfg.iterations), desc="train bc", unit="iteration", initial=start,
                        total=cfg.iterations):
         beta = beta_at(it, cfg)
@@ -233,7 +238,7 @@ def run_bc(out: Path, n: int, templates: list[Template], cfg: BCConfig, resume: 
         best = log_and_keep_best("bc", actor, it, cfg.iterations, cfg.eval_every, cfg.eval_episodes,
                                  templates, n, best, f"bc iteration {it}: beta {beta:.2f} loss {loss:.4f}",
                                  rec, log, wall, meta, robust=cfg.radio == "random", safety=cfg.safety,
-                                 random_shapes=cfg.random_shapes)
+                                 random_shapes=cfg.random_shapes, channel=cfg.channel)
         atomic_save({"actor": actor.state_dict(), "opt": opt.state_dict(), "gen": gen.get_state(),
                      "iteration": it, "best": best, "wall": wall, "config": asdict(cfg)}, last)
     return out / "bc_best.pt"

@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from swarmform.hil_sim.options import add_protocol_arguments, add_radio_arguments
+from swarmform.spec.channel import PRESETS
 from swarmform.spec.flags import add_fields, flag
 
 
@@ -38,6 +39,10 @@ class TrainOptions:
         None, choices=["off", "random"], sets={"bc": "radio"},
         help="BC rollouts: every message fresh (off, default), or each episode its own radio "
              "(loss, latency, jitter, clock phases) and every other rollout noisy sensing")
+    channel: str | None = flag(
+        None, choices=list(PRESETS), sets={"bc": "channel"},
+        help="BC rollouts and validation on one shared radio channel (spec/channel.py: airtime, "
+             "collisions, layer windows); ideal (default): none")
     init: str | None = flag(None, help="BC starts from this model file (fine-tuning)", sets={"bc": "init"})
     random_shapes: float | None = flag(
         None, metavar="FRACTION", sets={"bc": "random_shapes"},
