@@ -6,10 +6,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_radio import R, _line
+from test_radio import R, _line, per_broadcast
 
 from swarmform.hil_sim import channel as C
-from swarmform.hil_sim.radio import DESIGN_WIRE_BYTES, NEVER, BatchedRadio, Radio, RadioConfig, in_range
+from swarmform.hil_sim.radio import DESIGN_WIRE_BYTES, BatchedRadio, RadioConfig, in_range
 from swarmform.spec import channel as S
 
 ONE_M = S.CHANNELS["espnow-1m"]
@@ -101,22 +101,10 @@ def test_both_radio_forms_take_the_channel_from_the_same_draws():
     want = [batched.step(t, pos[t]).copy() for t in range(ticks)]
     late = 0
     for e in range(episodes):
-        radio = Radio(cfg, n, seed, e, R)
-        newest = np.full((2, n, n), NEVER)
-        pending: dict[int, list] = {}
+        radio, got, k = per_broadcast(cfg, n, seed, e, pos)
+        late += k
         for t in range(ticks):
-            radio.begin(t, pos[t, e])
-            for layer, i, j, sent in pending.pop(t, []):
-                newest[layer, i, j] = max(newest[layer, i, j], sent)
-            for layer in (0, 1):
-                for j in range(n):
-                    for i, delay in radio.route(j, layer):
-                        if delay == 0:
-                            newest[layer, i, j] = max(newest[layer, i, j], t)
-                        else:
-                            pending.setdefault(t + delay, []).append((layer, i, j, t))
-                            late += 1
-            assert np.array_equal(want[t][e], newest), (e, t)
+            assert np.array_equal(want[t][e], got[t]), (e, t)
         assert radio.channel == batched.channel[e]
     assert late > 0 and batched.counts["late"] == late
     assert sum(c["collided"] for c in batched.channel) > 0

@@ -69,9 +69,32 @@ def test_ticks_go_one_at_a_time():
         radio.step(2, _line(3, 0.05))
 
 
+def per_broadcast(cfg, n: int, seed: int, e: int, pos: np.ndarray):
+    """Episode e routed one broadcast at a time (the runtime's Radio, a board's keep-the-newest rule
+    written out): its radio, the newest copies after each tick, and the copies that came late."""
+    radio = Radio(cfg, n, seed, e, R)
+    newest = np.full((2, n, n), NEVER)
+    pending: dict[int, list] = {}
+    out, late = [], 0
+    for t in range(len(pos)):
+        radio.begin(t, pos[t, e])
+        for layer, i, j, sent in pending.pop(t, []):
+            newest[layer, i, j] = max(newest[layer, i, j], sent)
+        for layer in (0, 1):
+            for j in range(n):
+                for i, delay in radio.route(j, layer):
+                    if delay == 0:
+                        newest[layer, i, j] = max(newest[layer, i, j], t)
+                    else:
+                        pending.setdefault(t + delay, []).append((layer, i, j, t))
+                        late += 1
+        out.append(newest.copy())
+    return radio, out, late
+
+
 def test_batched_and_per_broadcast_radio_agree():
-    """The same (seed, episode, tick) draws, routed one broadcast at a time (the runtime's Radio,
-    with a board's keep-the-newest rule written out) and a tick at a time (BatchedRadio)."""
+    """The same (seed, episode, tick) draws, routed one broadcast at a time (the runtime's Radio)
+    and a tick at a time (BatchedRadio)."""
     cfg = RadioConfig(loss=0.3, latency=1, jitter=2, phase=True)
     n, seed, episodes, ticks = 6, 11, 3, 30
     pos = np.random.default_rng(0).uniform(0, 0.2, (ticks, episodes, n, 2))
@@ -79,22 +102,10 @@ def test_batched_and_per_broadcast_radio_agree():
     want = [batched.step(t, pos[t]).copy() for t in range(ticks)]
     late = 0
     for e in range(episodes):
-        radio = Radio(cfg, n, seed, e, R)
-        newest = np.full((2, n, n), NEVER)
-        pending: dict[int, list] = {}
+        _, got, k = per_broadcast(cfg, n, seed, e, pos)
+        late += k
         for t in range(ticks):
-            radio.begin(t, pos[t, e])
-            for layer, i, j, sent in pending.pop(t, []):
-                newest[layer, i, j] = max(newest[layer, i, j], sent)
-            for layer in (0, 1):
-                for j in range(n):
-                    for i, delay in radio.route(j, layer):
-                        if delay == 0:
-                            newest[layer, i, j] = max(newest[layer, i, j], t)
-                        else:
-                            pending.setdefault(t + delay, []).append((layer, i, j, t))
-                            late += 1
-            assert np.array_equal(want[t][e], newest), (e, t)
+            assert np.array_equal(want[t][e], got[t]), (e, t)
     assert late > 0 and batched.counts["late"] == late
 
 
