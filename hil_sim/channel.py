@@ -40,7 +40,7 @@ from swarmform.spec.features import K_MAX
 
 QUEUE = 8  # frames a receiver's radio queue holds while its loop is busy
 TICK_US = L.TICK_MS * 1000.0
-STAGE_US = C.STAGE_US
+STAGE_US = float(C.STAGE)  # one policy stage, whole microseconds as the boards count it
 
 
 @dataclass

@@ -24,10 +24,10 @@ def outputs() -> dict[Path, str]:
     from swarmform import cli_doc
     from swarmform.export import nn_header
     from swarmform.firmware import ROOT as FIRMWARE
-    from swarmform.spec import link_timing, protocol_header
+    from swarmform.spec import channel, link_timing, protocol_header
 
     out: dict[Path, str] = {}
-    for render in (protocol_header.outputs, link_timing.outputs, nn_header.outputs):
+    for render in (protocol_header.outputs, link_timing.outputs, channel.outputs, nn_header.outputs):
         out.update(render(FIRMWARE))
     if cli_doc.DOC.parent.is_dir():  # docs/ is a checkout's, not an installed package's
         out.update(cli_doc.outputs())

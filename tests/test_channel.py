@@ -155,3 +155,32 @@ def test_a_run_on_a_channel_carries_the_export_frames(n10_export):
     assert _wire_bytes("native", n10_export("int8")) == q16
     assert _wire_bytes("onnx", n10_export("int8")) == f32  # its boards' stages are the host's, in float
     assert _wire_bytes("torch", Path("models/n10.pt")) == f32
+
+
+@pytest.mark.parametrize("preset,elem", [("espnow-1m", 2), ("espnow-6m", 2), ("espnow-24m", 4)])
+def test_the_ports_turns_are_the_models(tmp_path, preset, elem):
+    """ports/common/channel_turns.c (what the esp32 port waits and holds) equals spec/channel.py (what
+    hil_sim/channel.py simulates), for every team size and id, at the export's frame size."""
+    import ctypes
+
+    from tools import require
+
+    from swarmform.firmware import ROOT as FIRMWARE
+    from swarmform.spec.link_timing import message_wire_bytes
+    from swarmform.toolchain.host import compile_shared
+
+    require("gcc")
+    (tmp_path / "policy_model.h").write_text(f"#define POLICY_MSG_ELEM_BYTES {elem}\n")
+    tag = preset.upper().replace("-", "_")
+    lib = ctypes.CDLL(str(compile_shared([FIRMWARE / "ports" / "common" / "channel_turns.c"],
+                                         [tmp_path, FIRMWARE / "ports" / "common"], f"turns_{tag}_{elem}",
+                                         (f"-DSWARMFORM_CHANNEL_{tag}",))))
+    for fn in ("channel_window_us", "channel_hold_us", "channel_layer1_round_us"):
+        getattr(lib, fn).restype = ctypes.c_uint32
+    ch, wire = S.CHANNELS[preset], (message_wire_bytes(0, 32, elem), message_wire_bytes(1, 32, elem))
+    for n in (3, 10, 21, 28, 50, 100, 254):
+        assert [lib.channel_window_us(layer, n) for layer in (0, 1)] == list(S.windows_us(ch, n, wire))
+        assert lib.channel_layer1_round_us(n) == S.layer1_round_us(ch, n, wire)
+        offsets = S.offsets_us(ch, n, wire)
+        for layer in (0, 1):
+            assert [lib.channel_hold_us(layer, n, i) for i in range(n)] == offsets[layer], (n, layer)

@@ -138,6 +138,28 @@ def test_only_a_valid_neighbour_message_is_taken_from_the_air(lib):
     assert ok(bytes(bad)) == 0
 
 
+def test_a_radio_callback_queues_only_the_senders_its_sense_listed(lib):
+    """route_radio_wanted: on a shared channel a board hears the room; its queue takes a neighbour
+    message only from an id of its last SENSE list, and every SHAPE and HANDSHAKE; nothing that is
+    not a frame (hil_sim/channel.py's receive queue counts only those)."""
+    listen = (ctypes.c_uint8 * ((P.TEAM_MAX + 7) // 8))()
+    ids = (ctypes.c_uint8 * 3)(2, 9, 200)
+    lib.route_listen_set(listen, ids, 3)
+
+    def wanted(w: bytes) -> int:
+        return lib.route_radio_wanted(listen, w, ctypes.c_size_t(len(w)))
+
+    assert wanted(msg(0, sender=2)) == 1 and wanted(msg(1, sender=200)) == 1
+    assert wanted(msg(0, sender=9)[:-1]) == 1  # delimiter optional
+    assert wanted(msg(0, sender=3)) == 0 and wanted(msg(1, sender=201)) == 0
+    chunk = P.encode("HANDSHAKE", dict(round=1, sender=77, team_size=100, flags=0, claim=P.NO_CLAIM, first=0,
+                                       code=[]))
+    assert wanted(SHAPE) == 1 and wanted(chunk) == 1
+    assert wanted(b"") == 0 and wanted(b"\x00") == 0 and wanted(b"\x03\x01") == 0
+    lib.route_listen_set(listen, ids, 0)
+    assert wanted(msg(0, sender=2)) == 0
+
+
 # ---- the board ports' includes: core/common headers, their own, or a known SDK header ----------
 SDK_HEADERS = {
     "pico": {"pico/stdlib.h", "pico/multicore.h", "pico/stdio.h", "pico/stdio_usb.h", "hardware/pwm.h",

@@ -36,10 +36,10 @@ def _tool(name: str) -> str:
     return path
 
 
-def _extract(tarball: Path) -> Path:
-    """The SDK folder of a tarball, extracted once into the build cache (keyed by its bytes)."""
+def extract_once(tarball: Path, kind: str) -> Path:
+    """A tarball's contents, extracted once into the build cache under `kind` (keyed by its bytes)."""
     key = hashlib.sha256(tarball.read_bytes()).hexdigest()[:16]
-    dest = build_root() / "pico-sdk" / key
+    dest = build_root() / kind / key
     done = dest / ".extracted"
     if not done.is_file():
         tmp = dest.with_name(dest.name + ".tmp")
@@ -53,6 +53,12 @@ def _extract(tarball: Path) -> Path:
         shutil.rmtree(dest, ignore_errors=True)
         os.replace(tmp, dest)
         done.write_text(str(tarball) + "\n")
+    return dest
+
+
+def _extract(tarball: Path) -> Path:
+    """The SDK folder of a tarball, extracted once into the build cache."""
+    dest = extract_once(tarball, "pico-sdk")
     found = [p.parent.parent for p in dest.glob("*/external/pico_sdk_import.cmake")]
     if len(found) != 1:
         raise InputError(f"{tarball}: holds no single Pico SDK folder (external/pico_sdk_import.cmake)")

@@ -3,6 +3,8 @@
 
 #include <string.h>
 
+#include "cobs.h"
+
 static void flush(const route_out_t *r, const uint8_t *from, const uint8_t *to)
 {
     if (to > from) {
@@ -88,4 +90,55 @@ int route_radio_check(const uint8_t *wire, size_t len)
     }
     return proto_decode(wire, len, &f, &st) == PROTO_E_OK &&
            (f.type == PROTO_T_NEIGHBOUR_MSG || f.type == PROTO_T_SHAPE || f.type == PROTO_T_HANDSHAKE);
+}
+
+void route_listen_set(route_listen_t *l, const uint8_t *ids, int n)
+{
+    int i;
+    memset(l->listed, 0, sizeof l->listed);
+    for (i = 0; i < n; ++i) {
+        l->listed[ids[i] >> 3] |= (uint8_t)(1u << (ids[i] & 7u));
+    }
+}
+
+/* a radio frame's body (COBS undone, delimiter optional), at least its header: its length, or 0 */
+static size_t peek(const uint8_t *wire, size_t len, uint8_t body[PROTO_ESPNOW_MAX])
+{
+    size_t n = 0;
+    if (len > 0 && wire[len - 1] == 0x00) {
+        --len; /* the delimiter */
+    }
+    if (len == 0 || len > PROTO_ESPNOW_MAX || cobs_decode(wire, len, body, PROTO_ESPNOW_MAX, &n) != 0 ||
+        n < PROTO_HEADER_LEN) {
+        return 0;
+    }
+    return n;
+}
+
+int route_radio_wanted(const route_listen_t *l, const uint8_t *wire, size_t len)
+{
+    uint8_t body[PROTO_ESPNOW_MAX];
+    const size_t n = peek(wire, len, body);
+    uint8_t sender;
+    if (n == 0) {
+        return 0;
+    }
+    if (body[1] == PROTO_T_SHAPE || body[1] == PROTO_T_HANDSHAKE) {
+        return 1;
+    }
+    if (body[1] != PROTO_T_NEIGHBOUR_MSG || n <= PROTO_HEADER_LEN + PROTO_NEIGHBOUR_MSG_SENDER_OFF) {
+        return 0;
+    }
+    sender = body[PROTO_HEADER_LEN + PROTO_NEIGHBOUR_MSG_SENDER_OFF];
+    return (l->listed[sender >> 3] >> (sender & 7u)) & 1u;
+}
+
+int route_message_layer(const uint8_t *wire, size_t len)
+{
+    uint8_t body[PROTO_ESPNOW_MAX];
+    const size_t n = peek(wire, len, body);
+    if (n == 0 || body[1] != PROTO_T_NEIGHBOUR_MSG || n <= PROTO_HEADER_LEN + PROTO_NEIGHBOUR_MSG_LAYER_OFF) {
+        return -1;
+    }
+    return body[PROTO_HEADER_LEN + PROTO_NEIGHBOUR_MSG_LAYER_OFF] ? 1 : 0;
 }

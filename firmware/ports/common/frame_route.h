@@ -60,4 +60,24 @@ size_t route_rxq_pop(route_rxq_t *q, uint8_t *out, size_t cap);
  * from the air). */
 int route_radio_check(const uint8_t *wire, size_t len);
 
+/* Robots a board listens to by air: the ids its last SENSE listed (bit id of listed[id / 8]).  On a
+ * shared channel a board hears the whole room, and its receive queue (ROUTE_RXQ_SLOTS) would fill
+ * with frames it discards anyway while its loop computes; a radio callback keeps only what
+ * route_radio_wanted() passes (hil_sim/channel.py models the queue so). */
+typedef struct {
+    uint8_t listed[(PROTO_TEAM_MAX + 7) / 8];
+} route_listen_t;
+
+/* The SENSE list's ids (n of them) become the ones listened to. */
+void route_listen_set(route_listen_t *l, const uint8_t *ids, int n);
+
+/* 1 when a radio frame should be queued: a NEIGHBOUR_MSG from a listed sender, or any SHAPE or
+ * HANDSHAKE (a relay or the slot handshake: from anyone); 0 otherwise (not a frame, or a sender
+ * not listed).  Decodes only the COBS framing, not the CRC (the loop checks that). */
+int route_radio_wanted(const route_listen_t *l, const uint8_t *wire, size_t len);
+
+/* The layer (0 or 1) of a NEIGHBOUR_MSG wire frame, -1 for any other frame (its turn on a shared
+ * channel is the layer's: ports/common/channel_turns.h). */
+int route_message_layer(const uint8_t *wire, size_t len);
+
 #endif /* FRAME_ROUTE_H */

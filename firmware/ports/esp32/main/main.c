@@ -6,6 +6,12 @@
  * chunks: the board claims its slot over ESP-NOW alone) go out whole (COBS + 0x00, at most 250
  * bytes) as one broadcast each, and frames heard are queued and handed to the board by the loop
  * (ports/common/frame_route.h does the routing and the queue).
+ *
+ * On the one shared channel (spec/channel.py, menuconfig's "radio channel preset"): the broadcast
+ * goes out at that preset's PHY rate; each layer's NEIGHBOUR_MSG waits for the board's turn in the
+ * team's round (ports/common/channel_turns.h: id x a frame's slot), sent from an esp_timer; the
+ * layer timeout is the preset's window for the team's size; and the receive callback queues only
+ * neighbour messages from the robots the last SENSE listed (the room's others would fill the queue).
  */
 #include <string.h>
 
@@ -19,6 +25,8 @@
 #include "freertos/task.h"
 #include "frame_route.h"
 #include "drive.h"
+#include "channel.h" /* the preset's PHY (spec/channel.py) */
+#include "channel_turns.h"
 #include "link_timing.h" /* UART0's baud, the receive buffer (spec/link_timing.py) */
 #include "port_loop.h"
 #include "sdkconfig.h"
@@ -47,6 +55,16 @@ static route_rxq_t radio_q;
 static portMUX_TYPE radio_mux = portMUX_INITIALIZER_UNLOCKED; /* the recv cb runs in the Wi-Fi task */
 static const uint8_t BROADCAST[ESP_NOW_ETH_ALEN] = {0xFF, 0xFF, 0xFF, 0xFF, 0xFF, 0xFF};
 static uint32_t radio_send_failed;
+static route_listen_t listen;  /* the last SENSE's ids: the Wi-Fi task reads it, the loop writes it */
+static uint32_t listen_tick = 0xFFFFFFFFu;
+/* a layer's frame waiting for its turn, sent by its timer */
+typedef struct {
+    uint8_t buf[PROTO_ESPNOW_MAX];
+    size_t len;
+    esp_timer_handle_t timer;
+} held_t;
+static held_t held[2];
+static int64_t round0_us; /* when this tick's layer-0 frame was handed over: its round's start */
 #endif
 
 static uint32_t now_ms(void *ctx)
@@ -124,25 +142,80 @@ static void link_write(void *ctx, const uint8_t *buf, size_t len)
 {
     (void)ctx;
     route_write(&route, buf, len);
+#ifdef CONFIG_SWARMFORM_ESPNOW
+    if (board.ticked && board.tick != listen_tick) { /* a SENSE ran: listen to the robots it listed */
+        uint8_t ids[PROTO_SENSE_MAX_COUNT];
+        int i;
+        for (i = 0; i < board.n_nbr; ++i) {
+            ids[i] = board.nbr[i].id;
+        }
+        taskENTER_CRITICAL(&radio_mux);
+        route_listen_set(&listen, ids, board.n_nbr);
+        taskEXIT_CRITICAL(&radio_mux);
+        listen_tick = board.tick;
+    }
+#endif
 }
 
 #ifdef CONFIG_SWARMFORM_ESPNOW
-static void radio_send(void *ctx, const uint8_t *buf, size_t len)
+static void send_now(const uint8_t *buf, size_t len)
 {
-    (void)ctx;
     if (esp_now_send(BROADCAST, buf, len) != ESP_OK) {
         radio_send_failed++; /* the neighbours drop us from this layer at their deadline */
     }
 }
 
+static void held_due(void *arg) /* esp_timer task: the layer's turn has come */
+{
+    held_t *h = (held_t *)arg;
+    send_now(h->buf, h->len);
+}
+
+/* A frame for the air: a neighbour message waits for the board's turn in its layer's round, the
+ * rest (a SHAPE relay, a handshake chunk) goes now. */
+static void radio_send(void *ctx, const uint8_t *buf, size_t len)
+{
+    const int layer = route_message_layer(buf, len);
+    const unsigned n = board.episode.team_size, id = board.episode.id;
+    const int64_t now = esp_timer_get_time();
+    int64_t due;
+    held_t *h;
+    (void)ctx;
+    if (layer < 0 || n == 0 || len > sizeof held[0].buf) {
+        send_now(buf, len);
+        return;
+    }
+    if (layer == 0) {
+        uint32_t w0 = channel_window_us(0, n), w1 = channel_window_us(1, n);
+        round0_us = now;
+        board.layer_timeout_ms = ((w0 > w1 ? w0 : w1) + 999u) / 1000u; /* the preset's window for n */
+        due = now + channel_hold_us(0, n, id);
+    } else {
+        due = round0_us + channel_layer1_round_us(n) + channel_hold_us(1, n, id);
+    }
+    h = &held[layer];
+    esp_timer_stop(h->timer); /* a frame still held from the last tick is replaced */
+    memcpy(h->buf, buf, len);
+    h->len = len;
+    if (due <= now) {
+        send_now(h->buf, h->len);
+    } else if (esp_timer_start_once(h->timer, (uint64_t)(due - now)) != ESP_OK) {
+        send_now(h->buf, h->len);
+    }
+}
+
 static void radio_recv(const esp_now_recv_info_t *info, const uint8_t *data, int len)
 {
+    int wanted;
     (void)info;
     if (len <= 0) {
         return;
     }
     taskENTER_CRITICAL(&radio_mux);
-    route_rxq_push(&radio_q, data, (size_t)len); /* copies; full or oversize: dropped, counted */
+    wanted = route_radio_wanted(&listen, data, (size_t)len); /* a room's others are not queued */
+    if (wanted) {
+        route_rxq_push(&radio_q, data, (size_t)len); /* copies; full or oversize: dropped, counted */
+    }
     taskEXIT_CRITICAL(&radio_mux);
 }
 
@@ -189,6 +262,22 @@ static void radio_init(void)
     peer.ifidx = WIFI_IF_STA;
     peer.encrypt = false; /* broadcast frames cannot be encrypted */
     ESP_ERROR_CHECK(esp_now_add_peer(&peer));
+    {
+        esp_now_rate_config_t rate;
+        esp_timer_create_args_t t;
+        int layer;
+        memset(&rate, 0, sizeof rate);
+        rate.phymode = CHANNEL_PHY_MODE; /* the preset's PHY (ports/common/channel.h) */
+        rate.rate = CHANNEL_PHY_RATE;
+        ESP_ERROR_CHECK(esp_now_set_peer_rate_config(BROADCAST, &rate));
+        memset(&t, 0, sizeof t);
+        t.callback = held_due;
+        t.name = "swarmform turn";
+        for (layer = 0; layer < 2; ++layer) {
+            t.arg = &held[layer];
+            ESP_ERROR_CHECK(esp_timer_create(&t, &held[layer].timer));
+        }
+    }
 }
 #endif
 

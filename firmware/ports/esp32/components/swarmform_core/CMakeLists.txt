@@ -18,6 +18,13 @@ idf_component_register(
   SRCS ${FW}/core/board.c ${FW}/core/obs.c ${FW}/core/placement.c ${FW}/core/shape.c ${FW}/core/handshake.c ${FW}/core/safety.c ${FW}/core/protocol.c ${FW}/core/cobs.c ${FW}/core/crc16.c
        ${FW}/core/policy_io.c ${FW}/core/policy.c ${FW}/core/mixer.c ${NN_SRC} ${SWARMFORM_POLICY}/policy_model.c
        ${FW}/ports/common/port_loop.c ${FW}/ports/common/frame_route.c ${FW}/ports/common/drive.c
+       ${FW}/ports/common/channel_turns.c
   INCLUDE_DIRS ${FW}/core ${FW}/ports/common ${SWARMFORM_POLICY})
+# the radio channel preset (menuconfig) picks channel.h's figures, for channel_turns.c and main.c alike
+if(CONFIG_SWARMFORM_CHANNEL_ESPNOW_6M)
+  target_compile_definitions(${COMPONENT_LIB} PUBLIC SWARMFORM_CHANNEL_ESPNOW_6M)
+elseif(CONFIG_SWARMFORM_CHANNEL_ESPNOW_24M)
+  target_compile_definitions(${COMPONENT_LIB} PUBLIC SWARMFORM_CHANNEL_ESPNOW_24M)
+endif()
 # no fused multiply-add (the LX6 has madd.s): float features give the same bits as on the host (obs.c)
 target_compile_options(${COMPONENT_LIB} PRIVATE -ffp-contract=off)
