@@ -184,3 +184,16 @@ def test_the_ports_turns_are_the_models(tmp_path, preset, elem):
         offsets = S.offsets_us(ch, n, wire)
         for layer in (0, 1):
             assert [lib.channel_hold_us(layer, n, i) for i in range(n)] == offsets[layer], (n, layer)
+
+
+def test_the_channel_bench_prints_a_row_per_preset_and_size(capsys):
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("bench_channel", Path("bench/channel.py"))
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    assert bench.main(["--n", "10", "--episodes", "1", "--ticks", "2"]) == 0
+    rows = [line.split() for line in capsys.readouterr().out.splitlines() if line.startswith("espnow")]
+    assert [r[0] for r in rows] == list(S.CHANNELS) and all(r[1] == "10" for r in rows)
+    assert all(0 < float(r[2]) < 100 and 0 <= float(r[-1]) <= 1 for r in rows)
