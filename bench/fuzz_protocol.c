@@ -103,7 +103,7 @@ static int make_seeds(seed_t *s)
         for (i = 1; i <= 5; ++i) {
             memset(&m, 0, sizeof m);
 #if POLICY_SCHEME == POLICY_SCHEME_INT8
-            m.encoding = PROTO_MSG_ENC_B8;
+            m.encoding = PROTO_MSG_ENC_Q16;
             m.frac = (uint8_t)(layer == 0 ? POLICY_Q_MSG0 : POLICY_Q_MSG1);
 #else
             m.encoding = PROTO_MSG_ENC_F32;

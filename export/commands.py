@@ -129,7 +129,7 @@ def export(model: str | Path, scheme: str, out: str | Path, target: str = "host"
     src = Path(model)
     if src.resolve() != (out / "model.pt").resolve():
         shutil.copyfile(src, out / "model.pt")
-    elem = 1 if scheme == "int8" else 4  # B8 or f32 on the wire
+    elem = 2 if scheme == "int8" else 4
     manifest = {
         "scheme": scheme,
         "target": target,

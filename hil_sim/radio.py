@@ -40,7 +40,7 @@ LAYERS = 3  # layer 0, layer 1, slot handshake
 NEVER = -(1 << 40)  # "no copy yet": its age is larger than any A_MAX
 _PHASE_KEY = 1 << 21  # SeedSequence key of an episode's clock phases (ticks are keyed by tick + 2**20)
 _CHANNEL_KEY = 1 << 22  # ... and of a tick's channel backoffs
-#: the design point's frames (hidden 32, B8 messages): what a channel preset puts on the air
+#: the design point's frames (hidden 32, Q16 messages): what a channel preset puts on the air
 DESIGN_WIRE_BYTES = (_link.message_wire_bytes(0), _link.message_wire_bytes(1))
 
 

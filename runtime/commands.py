@@ -27,7 +27,7 @@ def _model_for(backend: str, model: str) -> Path:
 
 def _wire_bytes(backend: str, model: Path) -> tuple[int, int]:
     """The two NEIGHBOUR_MSG frames' wire bytes the run's boards send: a native board an export's
-    messages (B8 for int8), a torch or onnx board float ones (its stages are the host's)."""
+    messages (Q16 for int8), a torch or onnx board float ones (its stages are the host's)."""
     from swarmform.spec.link_timing import message_wire_bytes
 
     if backend == "torch" and model.is_file():

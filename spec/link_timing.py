@@ -48,7 +48,7 @@ a message that misses it is not lost, the board uses it at its next tick with ag
 board.c keeps each neighbour's newest message up to A_MAX ticks).
 
 The design point is the shipped models' hidden size, 32 (`spec.features.HIDDEN`), in both message
-encodings: 1 byte an element (B8: the int8 scheme, the RP2040's and the ESP32-C3's) and 4 (f32:
+encodings: 2 bytes an element (Q16: the int8 scheme, the RP2040's and the ESP32-C3's) and 4 (f32:
 the f32 and w8a32 schemes).  The header picks by the export's POLICY_MSG_ELEM_BYTES.
 """
 
@@ -65,7 +65,7 @@ from .world import DEFAULT
 
 TICK_MS = DEFAULT.dt * 1000.0  # the control period, 100 ms
 MARGIN = 1.5  # every layer timeout is at least this x its layer's time on the link
-ELEM_BYTES = (1, 4)  # message element sizes: B8 (int8 scheme), f32 (f32, w8a32)
+ELEM_BYTES = (2, 4)  # message element sizes: Q16 (int8 scheme), f32 (f32, w8a32)
 
 UART0_BAUD = 921600
 UART_BITS_PER_BYTE = 10  # 8N1: start bit, 8 data bits, stop bit
@@ -119,7 +119,7 @@ def _wire(fixed_and_records: int) -> int:
     return P.wire_len_max(P.HEADER_LEN + fixed_and_records + P.CRC_LEN)
 
 
-def message_wire_bytes(layer: int, hidden: int = HIDDEN, elem_bytes: int = 1) -> int:
+def message_wire_bytes(layer: int, hidden: int = HIDDEN, elem_bytes: int = 2) -> int:
     """Wire bytes of one layer-`layer` NEIGHBOUR_MSG: COBS(body) + 0x00, at most (COBS's worst case)."""
     return _wire(P.BY_NAME["NEIGHBOUR_MSG"].fixed_len + message_payload_bytes(layer, hidden, elem_bytes))
 
@@ -201,7 +201,7 @@ def compute_ms() -> float:
     return MARGIN * BOARD_TICK_CYCLES_K16 * 1000.0 / CLK_SYS_HZ
 
 
-def timing(link: Link, elem_bytes: int = 1, hidden: int = HIDDEN, k: int | None = None) -> Timing:
+def timing(link: Link, elem_bytes: int = 2, hidden: int = HIDDEN, k: int | None = None) -> Timing:
     k = K_MAX if k is None else k
     frames = link.frames_per_layer(k)
     layer = tuple(link.latency_ms + frames * link.frame_ms(message_wire_bytes(ly, hidden, elem_bytes))
@@ -251,13 +251,13 @@ def header() -> str:
          _d("LINK_UART0_BAUD", f"{UART0_BAUD}u", "UART0 of the pico and esp32 ports, 8N1"),
          _d("LINK_USB_CDC_BYTES_PER_S", f"{USB_CDC_BYTES_PER_S}u", "assumed full-speed CDC throughput"),
          *[_d(f"LINK_RX_BUFFER_BYTES_E{e}", f"{rx_buffer_bytes(e)}u",
-              f"a tick's host-link input at most ({'B8' if e == 1 else 'f32'} messages), a power of two")
+              f"a tick's host-link input at most ({'Q16' if e == 2 else 'f32'} messages), a power of two")
            for e in ELEM_BYTES], ""]
     for link in LINKS:
         for e in ELEM_BYTES:
             t = timing(link, e)
             tag = f"LINK_{link.macro}"
-            enc = "B8" if e == 1 else "f32"
+            enc = "Q16" if e == 2 else "f32"
             L += [f"/* {link.doc}, {enc} messages: layer 0 {t.layer_ms[0]:.2f} ms, layer 1 "
                   f"{t.layer_ms[1]:.2f} ms; tick {t.tick_ms:.1f} ms; margin {t.margin:.2f} */",
                   _d(f"{tag}_LAYER_US_E{e}", f"{round(t.layer_ms[0] * 1000)}u", "layer 0 on the link"),
@@ -269,8 +269,8 @@ def header() -> str:
           "#if defined(POLICY_MSG_ELEM_BYTES) && POLICY_MSG_ELEM_BYTES == 4"]
     pick = lambda e: [_d(f"LINK_{x.macro}_LAYER_TIMEOUT_MS", f"LINK_{x.macro}_LAYER_TIMEOUT_MS_E{e}")
                       for x in LINKS]
-    L += [*pick(4), _d("LINK_RX_BUFFER_BYTES", "LINK_RX_BUFFER_BYTES_E4"), "#else", *pick(1),
-          _d("LINK_RX_BUFFER_BYTES", "LINK_RX_BUFFER_BYTES_E1")]
+    L += [*pick(4), _d("LINK_RX_BUFFER_BYTES", "LINK_RX_BUFFER_BYTES_E4"), "#else", *pick(2),
+          _d("LINK_RX_BUFFER_BYTES", "LINK_RX_BUFFER_BYTES_E2")]
     L += ["#endif", "", "#endif /* LINK_TIMING_H */", ""]
     return "\n".join(L)
 
@@ -281,9 +281,9 @@ KCONFIG_END = "    # end generated: link_timing"
 
 def kconfig_block() -> list[str]:
     """SWARMFORM_LAYER_TIMEOUT_MS's defaults: ESP-NOW's figure with ESP-NOW on, else the host link's.
-    Kconfig cannot see the export, so these are the B8 (int8: the ESP32-C3's) figures; the help
+    Kconfig cannot see the export, so these are the Q16 (int8: the ESP32-C3's) figures; the help
     names the f32 ones (a classic ESP32 with an f32 or w8a32 export)."""
-    e2 = {link.name: timing(link, 1) for link in LINKS}
+    e2 = {link.name: timing(link, 2) for link in LINKS}
     e4 = {link.name: timing(link, 4) for link in LINKS}
     return [KCONFIG_BEGIN,
             f"    default {e2['espnow'].timeout_ms} if SWARMFORM_ESPNOW",
@@ -319,7 +319,7 @@ def table() -> str:
     for link in LINKS:
         for e in ELEM_BYTES:
             t = timing(link, e)
-            rows.append(f"| {link.doc} | {'B8' if e == 1 else 'f32'} hidden {t.hidden} | "
+            rows.append(f"| {link.doc} | {'Q16' if e == 2 else 'f32'} hidden {t.hidden} | "
                         f"{t.layer_ms[0]:.2f} | {t.layer_ms[1]:.2f} | {t.timeout_ms} | {t.margin:.2f} | "
                         f"{t.tick_ms:.1f} | "
                         f"{'yes' if t.fits else 'no'} |")

@@ -29,9 +29,7 @@ from swarmform.spec.limits import LATENT_DIM, SENSE_MAX, TEAM_MAX
 # 5: HANDSHAKE (the slot handshake on the board, firmware/core/handshake.h); EPISODE names the robot
 # by `id`, its number in the team, and with the HANDSHAKE flag the board claims its slot itself;
 # ERROR TABLE
-# 6: a message's vector in 8 bits with one shared exponent (MSG_ENC_B8, the int8 scheme; int16 Q16
-# messages are gone): 64 B less a robot and tick at hidden 32
-VERSION = 6
+VERSION = 5
 ESPNOW_MAX = 250  # one ESP-NOW frame
 MSG_MAX_ELEMS = 44  # message vector length limit: keeps a whole layer-0 frame under ESPNOW_MAX
 MODEL_HASH_BYTES = 8  # the first 16 hex digits of the model hash
@@ -174,13 +172,10 @@ BY_NAME = {f.name: f for f in FRAMES}
 BY_CODE = {f.code: f for f in FRAMES}
 
 # Layout of a NEIGHBOUR_MSG payload (the same bytes the runtime carries over Zenoh).
-# float32, or int8 with one shared power of two, x = q / 2^frac (the int8 scheme: its int16 Q-format
-# message, shifted right by the fewest bits that bring every element into int8, rounded half away
-# from zero; firmware/core/policy_io.c).  2 was protocol v3-v5's int16 Q16.
-MSG_ENC_F32, MSG_ENC_B8 = 1, 3
+MSG_ENC_F32, MSG_ENC_Q16 = 1, 2  # float32, or int16 fixed point x = q / 2^frac (int8 scheme)
 MSG_HEAD: tuple[Field, ...] = (
-    Field("encoding", "B", doc="MSG_ENC_F32 or MSG_ENC_B8"),
-    Field("frac", "B", doc="B8: the message's fraction bits, x = q / 2^frac (0 for f32)"),
+    Field("encoding", "B", doc="MSG_ENC_F32 or MSG_ENC_Q16"),
+    Field("frac", "B", doc="fraction bits for Q16 (0 for f32)"),
     Field("count", "B", doc=f"message length (hidden size), <= {MSG_MAX_ELEMS}"),
 )
 MSG0_EXTRA: tuple[Field, ...] = (  # after the vector, layer 0 only
@@ -535,47 +530,24 @@ def _not_an_action(body: bytes):
     raise ProtocolError("TYPE", name, "type", "not an ACTION frame")
 
 
-# ---- B8: an int8 board's message vector on the wire (firmware/core/policy_io.c) ------------------
-def _shift_round(v: int, s: int) -> int:
-    half = (1 << (s - 1)) if s > 0 else 0
-    return (v + half) >> s if v >= 0 else -((-v + half) >> s)
-
-
-def b8_encode(m, frac: int) -> tuple[list[int], int]:
-    """An int16 Q`frac` vector -> (int8 q, wire frac): shifted right by the fewest bits (at most frac)
-    that bring every element into +-127, rounded half away from zero."""
-    m = [int(v) for v in m]
-    most, s = max((abs(v) for v in m), default=0), 0
-    while s < frac and _shift_round(most, s) > 127:
-        s += 1
-    return [max(-127, min(127, _shift_round(v, s))) for v in m], frac - s
-
-
-def b8_decode(q, wire_frac: int, frac: int) -> list[int]:
-    """B8 (q, wire frac) -> the int16 Q`frac` vector a receiving int8 board computes with."""
-    s = frac - wire_frac
-    return [max(-32768, min(32767, int(v) << s)) for v in q]
-
-
 # ---- NEIGHBOUR_MSG payloads -----------------------------------------------------------------------
 def decode_message(layer: int, payload: bytes) -> dict:
     """One layer message's payload (a board's C builds them, protocol.c; the tests' too,
-    tests/wire_messages.py) -> {"m", "frac"} (frac None for f32; B8's m are the int8 q, x = q / 2^frac)
-    and, on layer 0, the extra fields."""
+    tests/wire_messages.py) -> {"m", "frac"} and, on layer 0, the extra fields."""
     name = f"MSG{layer}"
     if len(payload) < MSG_HEAD_LEN:
         raise ProtocolError("SHORT", name, "length", f"{len(payload)} bytes < header {MSG_HEAD_LEN}")
     head, off = _unpack(MSG_HEAD, payload, 0)
-    if head["encoding"] not in (MSG_ENC_F32, MSG_ENC_B8):
-        raise ProtocolError("RANGE", name, "encoding", f"{head['encoding']} is not 1 (f32) or 3 (b8)")
+    if head["encoding"] not in (MSG_ENC_F32, MSG_ENC_Q16):
+        raise ProtocolError("RANGE", name, "encoding", f"{head['encoding']} is not 1 (f32) or 2 (q16)")
     if head["count"] > MSG_MAX_ELEMS:
         raise ProtocolError("RANGE", name, "count", f"{head['count']} > {MSG_MAX_ELEMS}")
-    elem = 4 if head["encoding"] == MSG_ENC_F32 else 1
+    elem = 4 if head["encoding"] == MSG_ENC_F32 else 2
     need = MSG_HEAD_LEN + elem * head["count"] + (MSG0_EXTRA_LEN if layer == 0 else 0)
     if len(payload) != need:
         raise ProtocolError("LENGTH", name, "length", f"{len(payload)} bytes, layout needs {need}")
-    m = list(struct.unpack_from(f"<{head['count']}{'f' if elem == 4 else 'b'}", payload, off))
-    out = {"m": m, "frac": head["frac"] if elem == 1 else None}
+    m = list(struct.unpack_from(f"<{head['count']}{'f' if elem == 4 else 'h'}", payload, off))
+    out = {"m": m, "frac": head["frac"] if elem == 2 else None}
     if layer == 0:
         extra, _ = _unpack(MSG0_EXTRA, payload, off + elem * head["count"])
         out.update(extra)

@@ -87,7 +87,7 @@ def header() -> str:
             names += [f"{f.record_name}.{x.name}" for x in f.record]
         L.append(_d(f"{p}_FIELD_NAMES", ", ".join(f'"{n}"' for n in names)))
     L += ["", "/* NEIGHBOUR_MSG payload: head, count elements (f32 or int16), then (layer 0) the extra */",
-          _d("PROTO_MSG_ENC_F32", P.MSG_ENC_F32), _d("PROTO_MSG_ENC_B8", P.MSG_ENC_B8),
+          _d("PROTO_MSG_ENC_F32", P.MSG_ENC_F32), _d("PROTO_MSG_ENC_Q16", P.MSG_ENC_Q16),
           _d("PROTO_MSG_HEAD_LEN", P.MSG_HEAD_LEN)]
     L += _fields("PROTO_MSG", P.MSG_HEAD)
     L += [_d("PROTO_MSG0_EXTRA_LEN", P.MSG0_EXTRA_LEN)]
@@ -138,17 +138,16 @@ def _frames() -> list[str]:
 def _message() -> list[str]:
     after_m = lambda o: f"{P.MSG_HEAD_LEN} + e count + {o}"
     rows = [r[1:] for r in _field_rows(P.MSG_HEAD)]
-    rows.append(("`m`", "f32[count] or i8[count]", P.MSG_HEAD_LEN,
-                 "the layer's message m0 / m1 (B8: x = q / 2^frac)"))
+    rows.append(("`m`", "f32[count] or i16[count]", P.MSG_HEAD_LEN, "the layer's message m0 / m1"))
     rows += [(n, t, o, "layer 0 only: " + d) for _, n, t, o, d in _field_rows(P.MSG0_EXTRA, 0, after_m)]
     size = lambda layer, elem, n: P.MSG_HEAD_LEN + elem * n + (P.MSG0_EXTRA_LEN if layer == 0 else 0)
     frame = lambda n: P.wire_len_max(P.HEADER_LEN + P.BY_NAME["NEIGHBOUR_MSG"].fixed_len + size(0, 4, n)
                                      + P.CRC_LEN)
     counts = (16, 32, P.MSG_MAX_ELEMS)  # example hidden sizes, and the largest
     return [*_table(("field", "type", "offset", "meaning"), rows), "",
-            "(e = 4 for f32, 1 for B8.)  Sizes in bytes, f32 / B8:", "",
+            "(e = 4 for f32, 2 for int16.)  Sizes in bytes, f32 / int16:", "",
             *_table(("payload", *(f"count {n}" for n in counts)), [
-                *((f"layer {layer}", *(f"{size(layer, 4, n)} / {size(layer, 1, n)}" for n in counts))
+                *((f"layer {layer}", *(f"{size(layer, 4, n)} / {size(layer, 2, n)}" for n in counts))
                   for layer in (0, 1)),
                 ("a whole layer-0 NEIGHBOUR_MSG frame on the wire, f32, at most", *map(frame, counts))])]
 

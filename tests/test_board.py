@@ -95,33 +95,18 @@ def _sense(r, tick):
 
 
 def _msg(tick, layer, sender, m, r=None, j=None, q=None):
-    """A neighbour's message; q: the int8 formats (m is then int16, sent as B8: spec.protocol.b8_encode)."""
+    """A neighbour's message; q: the int8 formats (m is then int16, sent as Q16)."""
     extra = {} if layer else {"z": r["msg_z"][j].tolist(), "v_body": r["msg_v"][j].tolist(), "slot": sender,
                               "q": r["msg_q"][j].tolist()}
-    frac = None
-    m = m.tolist()
-    if q is not None:
-        m, frac = P.b8_encode(m, q[f"msg{layer}"])
+    frac = None if q is None else q[f"msg{layer}"]
     return {"tick": tick, "layer": layer, "sender": sender,
-            "payload": encode_message(layer, m, frac=frac, **extra)}
+            "payload": encode_message(layer, m.tolist(), frac=frac, **extra)}
 
 
-def _received(m, layer, q):
-    """What a board computes with of a neighbour's vector m: int8 boards the B8 round trip."""
-    if q is None:
-        return m
-    f = q[f"msg{layer}"]
-    return np.array([P.b8_decode(*P.b8_encode(row, f), f) for row in m], dtype=m.dtype)
-
-
-def _payload(frame, layer, q=None):
-    """The vector of a board's message: int8 boards' B8 back in their int16 Q format."""
+def _payload(frame, layer):
     name, v = frame
     assert name == "NEIGHBOUR_MSG" and v["layer"] == layer
-    got = P.decode_message(layer, bytes(v["payload"]))
-    if q is None:
-        return np.array(got["m"])
-    return np.array(P.b8_decode(got["m"], got["frac"], q[f"msg{layer}"]))
+    return np.array(P.decode_message(layer, bytes(v["payload"]))["m"])
 
 
 def _same(got, want, q):
@@ -147,7 +132,7 @@ def test_one_tick_equals_the_policy_on_the_contracts_features(built, seed, n):
     keep = np.flatnonzero(kept)
     m0 = policy.stage_a(node[None])[0]
     assert len(out) == 1 and out[0][1]["tick"] == 7 and out[0][1]["sender"] == r["slot"]
-    _same(_payload(out[0], 0, q), _received(m0[None], 0, q)[0], q)
+    _same(_payload(out[0], 0), m0, q)
 
     if q is None:
         m0_nbr, m1_nbr = (rng.normal(0, 1, (n, H)).astype(np.float32) for _ in range(2))
@@ -164,10 +149,10 @@ def test_one_tick_equals_the_policy_on_the_contracts_features(built, seed, n):
     e = np.zeros((K, edge.shape[1]), policy.edge_dtype)
     e[:len(keep)] = edge[keep]
     nb0 = np.zeros((K, H), dt)
-    nb0[:len(keep)] = _received(m0_nbr[keep], 0, q)
+    nb0[:len(keep)] = m0_nbr[keep]
     m1 = policy.stage_b(m0[None], nb0[None], e[None], mask[None])[0]
     assert len(out) == 1
-    _same(_payload(out[0], 1, q), _received(m1[None], 1, q)[0], q)
+    _same(_payload(out[0], 1), m1, q)
 
     out = []
     for j in order:
@@ -181,7 +166,7 @@ def test_one_tick_equals_the_policy_on_the_contracts_features(built, seed, n):
     if late_row is not None:
         mask1[late_row] = 0
     nb1 = np.zeros((K, H), dt)
-    nb1[:len(keep)] = _received(m1_nbr[keep], 1, q)
+    nb1[:len(keep)] = m1_nbr[keep]
     act, _ = policy.stage_c(m1[None], nb1[None], e[None], mask1[None], np.zeros((1, H), dt))
     if q is not None:
         act = act.astype(np.float32) / np.float32(32768)  # Q15 -> the ACTION frame's float

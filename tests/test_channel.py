@@ -29,11 +29,9 @@ def test_airtime_matches_the_standards_figures():
     six = S.CHANNELS["espnow-6m"]
     assert six.airtime_us(100) == pytest.approx(20 + 4 * np.ceil((16 + 8 * 143 + 6) / 24) + 6)
     assert ONE_M.difs_us == 50 and six.difs_us == 28 and (ONE_M.cw_min, six.cw_min) == (31, 15)
-    # 3.49 ms a robot and tick at 1 Mbit/s for protocol v5's two frames (132 B, 80 B; mean access),
-    # 2.98 ms for v6's B8 ones
-    per_robot = lambda frames: sum(ONE_M.mean_access_us() + ONE_M.airtime_us(b) for b in frames)  # noqa: E731
-    assert per_robot((132, 80)) == pytest.approx(3490, abs=10)
-    assert DESIGN_WIRE_BYTES == (100, 48) and per_robot(DESIGN_WIRE_BYTES) == pytest.approx(2978, abs=10)
+    # the issue's figures: 3.49 ms a robot and tick at 1 Mbit/s for today's two frames (mean access)
+    per_robot = sum(ONE_M.mean_access_us() + ONE_M.airtime_us(b) for b in DESIGN_WIRE_BYTES)
+    assert per_robot == pytest.approx(3490, abs=10)
     with pytest.raises(ValueError, match="espnow-1m"):
         S.channel("wifi")
 
@@ -152,14 +150,14 @@ def test_a_run_on_a_channel_carries_the_export_frames(n10_export):
     from swarmform.runtime.commands import _wire_bytes
     from swarmform.spec.link_timing import message_wire_bytes
 
-    b8 = (message_wire_bytes(0, 32, 1), message_wire_bytes(1, 32, 1))
+    q16 = (message_wire_bytes(0, 32, 2), message_wire_bytes(1, 32, 2))
     f32 = (message_wire_bytes(0, 32, 4), message_wire_bytes(1, 32, 4))
-    assert _wire_bytes("native", n10_export("int8")) == b8
+    assert _wire_bytes("native", n10_export("int8")) == q16
     assert _wire_bytes("onnx", n10_export("int8")) == f32  # its boards' stages are the host's, in float
     assert _wire_bytes("torch", Path("models/n10.pt")) == f32
 
 
-@pytest.mark.parametrize("preset,elem", [("espnow-1m", 1), ("espnow-6m", 1), ("espnow-24m", 4)])
+@pytest.mark.parametrize("preset,elem", [("espnow-1m", 2), ("espnow-6m", 2), ("espnow-24m", 4)])
 def test_the_ports_turns_are_the_models(tmp_path, preset, elem):
     """ports/common/channel_turns.c (what the esp32 port waits and holds) equals spec/channel.py (what
     hil_sim/channel.py simulates), for every team size and id, at the export's frame size."""

@@ -253,7 +253,7 @@ def _bad_inputs():
         sense,  # the tick is running
         msg(tick=8),  # a sender whose clock runs ahead: cached (replaces the first copy)
         msg(sender=9),  # not sensed: cached too (it may be kept next tick)
-        msg(payload=encode_message(0, list(range(H)), frac=8, z=z, v_body=[0, 0], slot=1)),  # B8
+        msg(payload=encode_message(0, list(range(H)), frac=8, z=z, v_body=[0, 0], slot=1)),  # Q16
         msg(payload=encode_message(0, [0.5] * 8, z=z, v_body=[0, 0], slot=1)),  # wrong count
         msg(payload=encode_message(1, [0.5] * H)),  # layer-1 layout on layer 0
         msg(payload=bytes([7, 0, H]) + b"\x00" * (4 * H + 25)),  # unknown encoding

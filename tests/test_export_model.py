@@ -87,7 +87,7 @@ def test_export_writes_every_artefact(model, exports):
         assert man["macs_per_tick"] == footprint.macs_per_tick(actor.hidden)
         assert man["dims"]["k_max"] == features.K_MAX
         assert man["sizes"]["weight_bytes"] == sum(a["bytes"] for a in man["arrays"].values())
-        assert man["messages"]["m0"]["bytes"] == 32 * (1 if scheme == "int8" else 4)  # B8 or f32
+        assert man["messages"]["m0"]["bytes"] == 32 * (2 if scheme == "int8" else 4)
     man = json.loads((exports["int8"] / "manifest.json").read_text())
     assert man["quant"]["calib"]["episodes"] == 1 and set(man["quant"]["ranges"]) >= {"node", "mu"}
     assert man["sizes"]["flash_budget"] == 1024 * 1024  # rp2040: half of 2 MB

@@ -33,14 +33,13 @@ def test_a_stale_kconfig_block_is_caught_and_the_rest_kept():
 @pytest.mark.parametrize("layer", [0, 1])
 def test_a_message_takes_the_wire_bytes_the_timing_assumes(layer, elem):
     h = HIDDEN
-    m = [123] * h if elem == 1 else [0.5] * h
+    m = [12345] * h if elem == 2 else [0.5] * h
     extra = {"z": [0.1, -0.2, 0.3, -0.4], "v_body": [0.01, 0.0], "slot": 3} if layer == 0 else {}
-    payload = encode_message(layer, m, frac=10 if elem == 1 else None, **extra)
+    payload = encode_message(layer, m, frac=10 if elem == 2 else None, **extra)
     assert len(payload) == L.message_payload_bytes(layer, h, elem)
     wire = P.encode("NEIGHBOUR_MSG", {"tick": 7, "layer": layer, "sender": 2, "payload": list(payload)})
     assert len(wire) == L.message_wire_bytes(layer, h, elem)  # under 254 bytes COBS adds one byte
-    # B8 (protocol v6): 100 B and 48 B at hidden 32, 148 B a robot and tick (Q16 under v5: 132 and 80)
-    assert (L.message_wire_bytes(0, 32, 1), L.message_wire_bytes(1, 32, 1)) == (100, 48)
+    assert (L.message_wire_bytes(0, 32, 2), L.message_wire_bytes(1, 32, 2)) == (132, 80)
 
 
 def test_sense_and_action_take_at_most_the_bytes_the_timing_assumes():
@@ -52,20 +51,21 @@ def test_sense_and_action_take_at_most_the_bytes_the_timing_assumes():
 
 # ---- the links ----------------------------------------------------------------------------------------
 def test_uart0_at_921600_carries_a_layer_of_k_max_messages_in_the_tick():
-    """Protocol v6's B8 messages (32 bytes less each at hidden 32) give layer 0 the full 1.5x again
-    (v3-v5's Q16 layer 0 got 1.40x); the tick fits its 100 ms."""
-    t = L.timing(L.UART0, 1)
+    """Contract v3's layer-0 message carries the placement (25 bytes more) and protocol v3's the shape
+    epoch and the blocked flag (2 more): at 16 neighbours the layer timeout covers layer 0 with 1.40x
+    instead of 1.5x; the tick still fits its 100 ms."""
+    t = L.timing(L.UART0, 2)
     assert t.k == K_MAX == 16
     wire_ms = K_MAX * L.message_wire_bytes(0) * L.UART_BITS_PER_BYTE / L.UART0_BAUD * 1000
     assert t.layer_ms[0] == pytest.approx(L.UART0.latency_ms + wire_ms)
-    assert 17.3 < wire_ms < 17.4  # 16 x 100 bytes x 10 bits at 921600
-    assert t.timeout_ms >= L.MARGIN * max(t.layer_ms) and t.fits
+    assert 22.9 < wire_ms < 23.0  # 16 x 132 bytes x 10 bits at 921600
+    assert t.timeout_ms >= 1.39 * max(t.layer_ms) and t.margin >= 1.39
     assert t.sense_ms + 2 * t.timeout_ms + t.compute_ms + t.action_ms == pytest.approx(t.tick_ms)
     assert t.tick_ms <= L.TICK_MS
     # the old 115200: one layer alone takes longer than the tick
     slow = L.Link("slow", "SLOW", "UART0 115200", 11520.0, L.UART0.latency_ms)
     assert slow.frames_per_layer(K_MAX) * slow.frame_ms(L.message_wire_bytes(0)) > L.TICK_MS
-    assert not L.timing(slow, 1).fits
+    assert not L.timing(slow, 2).fits
 
 
 def test_921600_is_made_within_one_percent_by_both_chips():
@@ -74,8 +74,8 @@ def test_921600_is_made_within_one_percent_by_both_chips():
 
 
 def test_usb_cdc_and_espnow_figures():
-    usb = L.timing(L.USB_CDC, 1)
-    assert usb.fits and usb.timeout_ms < L.timing(L.UART0, 1).timeout_ms
+    usb = L.timing(L.USB_CDC, 2)
+    assert usb.fits and usb.timeout_ms < L.timing(L.UART0, 2).timeout_ms
     for e in L.ELEM_BYTES:  # ESP-NOW at 1 Mbit/s: its timeout is cut to what the tick leaves
         t = L.timing(L.ESPNOW, e)
         assert t.tick_ms <= L.TICK_MS and not t.fits and t.margin < L.MARGIN
@@ -91,12 +91,12 @@ def test_every_timeout_leaves_two_layers_inside_the_tick():
             assert 1 <= t.timeout_ms and t.tick_ms <= L.TICK_MS, (link.name, e, t)
 
 
-@pytest.mark.parametrize("elem", [1, 4])
+@pytest.mark.parametrize("elem", [2, 4])
 def test_the_receive_buffer_holds_a_tick_of_input(elem):
     n = L.rx_buffer_bytes(elem)
     need = L.sense_wire_bytes() + K_MAX * sum(L.message_wire_bytes(layer, 32, elem) for layer in (0, 1))
     assert n >= need and n & (n - 1) == 0 and n < 2 * need
-    assert L.rx_buffer_bytes(1) == 4096  # the int8 image's ring: the RP2040 16 KB static budget
+    assert L.rx_buffer_bytes(2) == 4096  # the int8 image's ring: the RP2040 16 KB static budget
 
 
 def test_the_free_running_layer_timeout_is_the_batched_worlds_window():

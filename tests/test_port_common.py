@@ -42,12 +42,12 @@ def lib():
     return lib
 
 
-def msg(layer: int, tick: int = 7, sender: int = 2, hidden: int = 32, b8: bool = False) -> bytes:
+def msg(layer: int, tick: int = 7, sender: int = 2, hidden: int = 32, q16: bool = False) -> bytes:
     rng = np.random.default_rng(layer * 100 + sender)
-    m = (rng.integers(-128, 128, hidden).tolist() if b8
+    m = (rng.integers(-2000, 2000, hidden).tolist() if q16
          else rng.normal(size=hidden).astype(np.float32).tolist())
     extra = dict(z=[0.1, 0.2, 0.3, 0.4], v_body=[0.05, 0.0], slot=sender) if layer == 0 else {}
-    payload = encode_message(layer, m, frac=10 if b8 else None, **extra)
+    payload = encode_message(layer, m, frac=10 if q16 else None, **extra)
     return P.encode("NEIGHBOUR_MSG", dict(tick=tick, layer=layer, sender=sender, payload=list(payload)))
 
 
@@ -71,7 +71,7 @@ def route(lib, wire: bytes, radio: bool = True, action: bool = True):
 
 
 def test_messages_go_to_the_radio_the_rest_to_serial(lib):
-    m0, m1 = msg(0), msg(1, b8=True)
+    m0, m1 = msg(0), msg(1, q16=True)
     wire = HELLO + SHAPE + m0 + m1 + ACTION + ERROR
     serial, air, (n_serial, n_radio, n_action, sent, dropped, tick) = route(lib, wire)
     assert serial == HELLO + ACTION + ERROR  # order kept, byte for byte
@@ -128,7 +128,7 @@ def test_only_a_valid_neighbour_message_is_taken_from_the_air(lib):
     def ok(w: bytes) -> int:
         return lib.host_radio_check(w, ctypes.c_size_t(len(w)))
 
-    assert ok(msg(0)) == 1 and ok(msg(1, b8=True)) == 1 and ok(msg(1)[:-1]) == 1  # delimiter optional
+    assert ok(msg(0)) == 1 and ok(msg(1, q16=True)) == 1 and ok(msg(1)[:-1]) == 1  # delimiter optional
     assert ok(SHAPE) == 1  # a formation switch's relay
     for w in (SENSE, P.encode("EPISODE", dict(team_size=2, id=0, z=[0.0] * 4, q=[0.0, 0.5])),
               ACTION, HELLO, b"", b"\x00"):

@@ -277,9 +277,9 @@ def test_c_codec_matches_python_byte_for_byte(clib, frame):
 
 @FAST
 @given(st.integers(0, 1), st.integers(0, P.MSG_MAX_ELEMS), st.booleans(), st.data())
-def test_message_payloads_match(clib, layer, count, b8, data):
-    if b8:
-        m = data.draw(st.lists(st.integers(-128, 127), min_size=count, max_size=count))
+def test_message_payloads_match(clib, layer, count, q16, data):
+    if q16:
+        m = data.draw(st.lists(st.integers(-32768, 32767), min_size=count, max_size=count))
         frac = data.draw(st.integers(0, 15))
     else:
         m, frac = data.draw(st.lists(F32, min_size=count, max_size=count)), None
@@ -464,18 +464,3 @@ def test_decode_action_agrees_with_decode(tick, u, w, at, flip):
         assert name != "ACTION" or P.decode_action(bytes(bad)) == (v["tick"], v["u"], v["w"])
     with pytest.raises(P.ProtocolError, match="not an ACTION"):
         P.decode_action(P.encode("ERROR", {"code": 1, "about": 5, "detail": 0, "count": 3}))
-
-
-@FAST
-@given(st.lists(st.integers(-32768, 32767), min_size=1, max_size=P.MSG_MAX_ELEMS), st.integers(0, 12))
-def test_b8_keeps_a_message_to_half_a_step_of_its_largest_element(m, frac):
-    """spec.protocol.b8_encode (the int8 board's wire form, policy_io.c): int8 q, the fewest shifts,
-    and back within half a step, except where a shift past frac would be needed (clipped to +-127)."""
-    q, wire = P.b8_encode(m, frac)
-    s = frac - wire
-    assert 0 <= wire <= frac and all(-127 <= v <= 127 for v in q)
-    back = P.b8_decode(q, wire, frac)
-    if s < frac or max(abs(v) for v in m) <= 127 << s:
-        assert all(abs(b - v) <= (1 << s) // 2 for b, v in zip(back, m, strict=True)), (m, q, s)
-    if s > 0:  # one shift fewer would not have fitted
-        assert any(abs(P._shift_round(v, s - 1)) > 127 for v in m)

@@ -12,20 +12,19 @@ from swarmform.spec.protocol import _pack  # the field packer with its range che
 
 def encode_message(layer: int, m, *, frac: int | None = None, z=None, v_body=None, slot=None, q=(0.0, 0.0),
                    placement=(0.0, 0.0, 1.0, 0.0), prop=P.NO_PROPOSAL, blocked=0, shape=0) -> bytes:
-    """Payload bytes of one layer message: m as float32, or as B8 (int8 q, x = q / 2^frac) when frac is
-    given (spec.protocol.b8_encode makes them from an int8 board's int16 vector)."""
+    """Payload bytes of one layer message: m as float32, or as int16 Q`frac` when frac is given."""
     m = list(m)
     name = f"MSG{layer}"
     if layer not in (0, 1):
         raise P.ProtocolError("RANGE", name, "layer", f"{layer} is not 0 or 1")
     if len(m) > P.MSG_MAX_ELEMS:
         raise P.ProtocolError("OVERSIZE", name, "count", f"{len(m)} > MSG_MAX_ELEMS {P.MSG_MAX_ELEMS}")
-    enc = P.MSG_ENC_F32 if frac is None else P.MSG_ENC_B8
+    enc = P.MSG_ENC_F32 if frac is None else P.MSG_ENC_Q16
     out = _pack(name, P.MSG_HEAD, {"encoding": enc, "frac": frac or 0, "count": len(m)})
-    if enc == P.MSG_ENC_B8:
-        if not all(isinstance(q, int) and -128 <= q <= 127 for q in m):
-            raise P.ProtocolError("RANGE", name, "m", "B8 messages take int8 values")
-        out += struct.pack(f"<{len(m)}b", *m)
+    if enc == P.MSG_ENC_Q16:
+        if not all(isinstance(q, int) and -32768 <= q <= 32767 for q in m):
+            raise P.ProtocolError("RANGE", name, "m", "Q16 messages take int16 values")
+        out += struct.pack(f"<{len(m)}h", *m)
     else:
         out += struct.pack(f"<{len(m)}f", *m)
     if layer == 0:

@@ -68,8 +68,8 @@ void policy_stage_c(const policy_msg_t m1_own[POLICY_MSG1_LEN],
 
 /* ---- the scheme-free door board.c calls (policy_io.c): only policy.c and policy_io.c know the
  * scheme.  Features arrive as float (obs.c), the action leaves as float in [-1, 1], and messages
- * cross to and from the wire's proto_msg_t in the encoding the scheme sends (f32, or B8: int8 with
- * one shared power of two, from and back to the layer's POLICY_Q_MSG* format). */
+ * cross to and from the wire's proto_msg_t in the encoding the scheme sends (f32, or Q16 at the
+ * layer's POLICY_Q_MSG* format). */
 void policy_node_in(const float x[POLICY_NODE_DIM], policy_feat_t node[POLICY_NODE_DIM]);
 /* One edge row, row by row so the float features need no table of their own (board_t holds only the
  * policy's form: 1,280 B less static RAM at K_MAX 16). */

@@ -562,7 +562,7 @@ int proto_rx_push(proto_rx_t *rx, uint8_t byte)
 
 static size_t msg_len(int layer, int encoding, int count)
 {
-    size_t elem = encoding == PROTO_MSG_ENC_F32 ? 4u : 1u;
+    size_t elem = encoding == PROTO_MSG_ENC_F32 ? 4u : 2u;
     return PROTO_MSG_HEAD_LEN + elem * (size_t)count + (layer == 0 ? PROTO_MSG0_EXTRA_LEN : 0u);
 }
 
@@ -574,7 +574,7 @@ size_t proto_msg_encode(int layer, const proto_msg_t *msg, uint8_t *out, size_t 
         fail(st, PROTO_E_RANGE, MSG_FRAME, PROTO_NEIGHBOUR_MSG_LAYER_F);
         return 0;
     }
-    if (msg->encoding != PROTO_MSG_ENC_F32 && msg->encoding != PROTO_MSG_ENC_B8) {
+    if (msg->encoding != PROTO_MSG_ENC_F32 && msg->encoding != PROTO_MSG_ENC_Q16) {
         fail(st, PROTO_E_RANGE, MSG_FRAME, MSG_PAYLOAD_F);
         return 0;
     }
@@ -588,21 +588,18 @@ size_t proto_msg_encode(int layer, const proto_msg_t *msg, uint8_t *out, size_t 
         return 0;
     }
     out[PROTO_MSG_ENCODING_OFF] = msg->encoding;
-    out[PROTO_MSG_FRAC_OFF] = msg->encoding == PROTO_MSG_ENC_B8 ? msg->frac : 0;
+    out[PROTO_MSG_FRAC_OFF] = msg->encoding == PROTO_MSG_ENC_Q16 ? msg->frac : 0;
     out[PROTO_MSG_COUNT_OFF] = msg->count;
     x = out + PROTO_MSG_HEAD_LEN;
     for (k = 0; k < msg->count; ++k) {
         if (msg->encoding == PROTO_MSG_ENC_F32) {
             put_f32(x + 4 * k, msg->m.f[k]);
-        } else if (msg->m.q[k] < -128 || msg->m.q[k] > 127) {
-            fail(st, PROTO_E_RANGE, MSG_FRAME, MSG_PAYLOAD_F); /* a B8 element is an int8 */
-            return 0;
         } else {
-            x[k] = (uint8_t)(int8_t)msg->m.q[k];
+            put_u16(x + 2 * k, (uint16_t)msg->m.q[k]);
         }
     }
     if (layer == 0) {
-        x += (msg->encoding == PROTO_MSG_ENC_F32 ? 4u : 1u) * msg->count;
+        x += (msg->encoding == PROTO_MSG_ENC_F32 ? 4u : 2u) * msg->count;
         for (k = 0; k < PROTO_LATENT_DIM; ++k) {
             put_f32(x + PROTO_MSG0_Z_OFF + 4 * k, msg->z[k]);
         }
@@ -636,7 +633,7 @@ int proto_msg_decode(int layer, const uint8_t *payload, size_t len, proto_msg_t 
     msg->encoding = payload[PROTO_MSG_ENCODING_OFF];
     msg->frac = payload[PROTO_MSG_FRAC_OFF];
     msg->count = payload[PROTO_MSG_COUNT_OFF];
-    if (msg->encoding != PROTO_MSG_ENC_F32 && msg->encoding != PROTO_MSG_ENC_B8) {
+    if (msg->encoding != PROTO_MSG_ENC_F32 && msg->encoding != PROTO_MSG_ENC_Q16) {
         return fail(st, PROTO_E_RANGE, MSG_FRAME, MSG_PAYLOAD_F);
     }
     if (msg->count > PROTO_MSG_MAX_ELEMS) {
@@ -650,11 +647,11 @@ int proto_msg_decode(int layer, const uint8_t *payload, size_t len, proto_msg_t 
         if (msg->encoding == PROTO_MSG_ENC_F32) {
             msg->m.f[k] = get_f32(x + 4 * k);
         } else {
-            msg->m.q[k] = (int16_t)(int8_t)x[k];
+            msg->m.q[k] = (int16_t)get_u16(x + 2 * k);
         }
     }
     if (layer == 0) {
-        x += (msg->encoding == PROTO_MSG_ENC_F32 ? 4u : 1u) * msg->count;
+        x += (msg->encoding == PROTO_MSG_ENC_F32 ? 4u : 2u) * msg->count;
         for (k = 0; k < PROTO_LATENT_DIM; ++k) {
             msg->z[k] = get_f32(x + PROTO_MSG0_Z_OFF + 4 * k);
         }

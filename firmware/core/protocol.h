@@ -137,9 +137,8 @@ const char *proto_error_name(int code);
 const char *proto_frame_name(int type);
 const char *proto_field_name(int type, int field);
 
-/* A NEIGHBOUR_MSG payload.  m holds floats (PROTO_MSG_ENC_F32) or int8 values in int16 storage
- * (PROTO_MSG_ENC_B8, x = q / 2^frac, one frac a message: policy_io.c); z, v_body, slot, q,
- * placement, prop, blocked and shape only on layer 0. */
+/* A NEIGHBOUR_MSG payload.  m holds floats (PROTO_MSG_ENC_F32) or int16 (PROTO_MSG_ENC_Q16, x =
+ * q / 2^frac); z, v_body, slot, q, placement, prop, blocked and shape only on layer 0. */
 typedef struct {
     uint8_t encoding;
     uint8_t frac;

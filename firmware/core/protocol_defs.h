@@ -9,7 +9,7 @@
 
 #define PROTO_HEADER_LEN 2
 #define PROTO_CRC_LEN 2
-#define PROTO_VERSION 6  /* protocol version: a frame of another version is rejected (VERSION) */
+#define PROTO_VERSION 5  /* protocol version: a frame of another version is rejected (VERSION) */
 #define PROTO_BODY_MAX 433  /* largest body in bytes: version, type, the largest payload, CRC */
 #define PROTO_WIRE_MAX 436  /* largest frame on the wire, COBS overhead and delimiter included */
 #define PROTO_TEAM_MAX 254  /* largest team: an EPISODE's team_size (ids and slots are u8) */
@@ -36,7 +36,7 @@
 #define PROTO_E_OVERSIZE 2  /* more than PROTO_WIRE_MAX wire bytes, or a payload longer than its type's largest */
 #define PROTO_E_SHORT 3  /* a body shorter than version + type + CRC, or a payload shorter than its fixed part */
 #define PROTO_E_CRC 4  /* CRC mismatch (checked before version and type, so noise never reads as a bad type) */
-#define PROTO_E_VERSION 5  /* a protocol version this codec does not speak (not 6) */
+#define PROTO_E_VERSION 5  /* a protocol version this codec does not speak (not 5) */
 #define PROTO_E_TYPE 6  /* unknown frame type */
 #define PROTO_E_LENGTH 7  /* the payload length is not fixed part + count x record (field: the count) */
 #define PROTO_E_RANGE 8  /* a count above its maximum; EPISODE team_size 0 or above 254 (or above what a board holds, with the handshake flag), id >= team_size, an undefined flag; SHAPE off its chunk grid or of another length; HANDSHAKE of another team size, off its chunk grid, sender or claim outside the team; NEIGHBOUR_MSG layer > 1; ERROR code unknown */
@@ -200,11 +200,11 @@
 
 /* NEIGHBOUR_MSG payload: head, count elements (f32 or int16), then (layer 0) the extra */
 #define PROTO_MSG_ENC_F32 1
-#define PROTO_MSG_ENC_B8 3
+#define PROTO_MSG_ENC_Q16 2
 #define PROTO_MSG_HEAD_LEN 3
-#define PROTO_MSG_ENCODING_OFF 0  /* Bx1: MSG_ENC_F32 or MSG_ENC_B8 */
+#define PROTO_MSG_ENCODING_OFF 0  /* Bx1: MSG_ENC_F32 or MSG_ENC_Q16 */
 #define PROTO_MSG_ENCODING_F 0
-#define PROTO_MSG_FRAC_OFF 1  /* Bx1: B8: the message's fraction bits, x = q / 2^frac (0 for f32) */
+#define PROTO_MSG_FRAC_OFF 1  /* Bx1: fraction bits for Q16 (0 for f32) */
 #define PROTO_MSG_FRAC_F 1
 #define PROTO_MSG_COUNT_OFF 2  /* Bx1: message length (hidden size), <= 44 */
 #define PROTO_MSG_COUNT_F 2

@@ -15,29 +15,29 @@
 #define LINK_MARGIN_PERCENT 150u /* layer timeout / layer time, at least */
 #define LINK_UART0_BAUD 921600u /* UART0 of the pico and esp32 ports, 8N1 */
 #define LINK_USB_CDC_BYTES_PER_S 512000u /* assumed full-speed CDC throughput */
-#define LINK_RX_BUFFER_BYTES_E1 4096u /* a tick's host-link input at most (B8 messages), a power of two */
+#define LINK_RX_BUFFER_BYTES_E2 4096u /* a tick's host-link input at most (Q16 messages), a power of two */
 #define LINK_RX_BUFFER_BYTES_E4 8192u /* a tick's host-link input at most (f32 messages), a power of two */
 
-/* UART0, 921600 8N1, B8 messages: layer 0 22.36 ms, layer 1 13.33 ms; tick 88.0 ms; margin 1.52 */
-#define LINK_UART0_LAYER_US_E1 22361u /* layer 0 on the link */
-#define LINK_UART0_LAYER_TIMEOUT_MS_E1 34u
-#define LINK_UART0_TICK_FITS_E1 1 /* two layers at the margin + compute fit the tick */
+/* UART0, 921600 8N1, Q16 messages: layer 0 27.92 ms, layer 1 18.89 ms; tick 98.0 ms; margin 1.40 */
+#define LINK_UART0_LAYER_US_E2 27917u /* layer 0 on the link */
+#define LINK_UART0_LAYER_TIMEOUT_MS_E2 39u
+#define LINK_UART0_TICK_FITS_E2 0 /* does not fit at the margin: the timeout is cut to what fits */
 /* UART0, 921600 8N1, f32 messages: layer 0 39.03 ms, layer 1 30.00 ms; tick 98.0 ms; margin 1.00 */
 #define LINK_UART0_LAYER_US_E4 39028u /* layer 0 on the link */
 #define LINK_UART0_LAYER_TIMEOUT_MS_E4 39u
 #define LINK_UART0_TICK_FITS_E4 0 /* does not fit at the margin: the timeout is cut to what fits */
-/* USB CDC, full speed, B8 messages: layer 0 8.12 ms, layer 1 6.50 ms; tick 42.0 ms; margin 1.60 */
-#define LINK_USB_CDC_LAYER_US_E1 8125u /* layer 0 on the link */
-#define LINK_USB_CDC_LAYER_TIMEOUT_MS_E1 13u
-#define LINK_USB_CDC_TICK_FITS_E1 1 /* two layers at the margin + compute fit the tick */
+/* USB CDC, full speed, Q16 messages: layer 0 9.12 ms, layer 1 7.50 ms; tick 44.0 ms; margin 1.53 */
+#define LINK_USB_CDC_LAYER_US_E2 9125u /* layer 0 on the link */
+#define LINK_USB_CDC_LAYER_TIMEOUT_MS_E2 14u
+#define LINK_USB_CDC_TICK_FITS_E2 1 /* two layers at the margin + compute fit the tick */
 /* USB CDC, full speed, f32 messages: layer 0 11.12 ms, layer 1 9.50 ms; tick 50.0 ms; margin 1.53 */
 #define LINK_USB_CDC_LAYER_US_E4 11125u /* layer 0 on the link */
 #define LINK_USB_CDC_LAYER_TIMEOUT_MS_E4 17u
 #define LINK_USB_CDC_TICK_FITS_E4 1 /* two layers at the margin + compute fit the tick */
-/* ESP-NOW broadcast, 1 Mbit/s, B8 messages: layer 0 29.83 ms, layer 1 22.76 ms; tick 98.0 ms; margin 1.31 */
-#define LINK_ESPNOW_LAYER_US_E1 29832u /* layer 0 on the link */
-#define LINK_ESPNOW_LAYER_TIMEOUT_MS_E1 39u
-#define LINK_ESPNOW_TICK_FITS_E1 0 /* does not fit at the margin: the timeout is cut to what fits */
+/* ESP-NOW broadcast, 1 Mbit/s, Q16 messages: layer 0 34.18 ms, layer 1 27.11 ms; tick 98.0 ms; margin 1.14 */
+#define LINK_ESPNOW_LAYER_US_E2 34184u /* layer 0 on the link */
+#define LINK_ESPNOW_LAYER_TIMEOUT_MS_E2 39u
+#define LINK_ESPNOW_TICK_FITS_E2 0 /* does not fit at the margin: the timeout is cut to what fits */
 /* ESP-NOW broadcast, 1 Mbit/s, f32 messages: layer 0 42.89 ms, layer 1 35.82 ms; tick 98.0 ms; margin 0.91 */
 #define LINK_ESPNOW_LAYER_US_E4 42888u /* layer 0 on the link */
 #define LINK_ESPNOW_LAYER_TIMEOUT_MS_E4 39u
@@ -50,10 +50,10 @@
 #define LINK_ESPNOW_LAYER_TIMEOUT_MS LINK_ESPNOW_LAYER_TIMEOUT_MS_E4
 #define LINK_RX_BUFFER_BYTES LINK_RX_BUFFER_BYTES_E4
 #else
-#define LINK_UART0_LAYER_TIMEOUT_MS LINK_UART0_LAYER_TIMEOUT_MS_E1
-#define LINK_USB_CDC_LAYER_TIMEOUT_MS LINK_USB_CDC_LAYER_TIMEOUT_MS_E1
-#define LINK_ESPNOW_LAYER_TIMEOUT_MS LINK_ESPNOW_LAYER_TIMEOUT_MS_E1
-#define LINK_RX_BUFFER_BYTES LINK_RX_BUFFER_BYTES_E1
+#define LINK_UART0_LAYER_TIMEOUT_MS LINK_UART0_LAYER_TIMEOUT_MS_E2
+#define LINK_USB_CDC_LAYER_TIMEOUT_MS LINK_USB_CDC_LAYER_TIMEOUT_MS_E2
+#define LINK_ESPNOW_LAYER_TIMEOUT_MS LINK_ESPNOW_LAYER_TIMEOUT_MS_E2
+#define LINK_RX_BUFFER_BYTES LINK_RX_BUFFER_BYTES_E2
 #endif
 
 #endif /* LINK_TIMING_H */
