@@ -8,7 +8,7 @@ from here by `python -m swarmform.generated`).
 
 Presets (`--channel` on run, eval, robustness and train):
   ideal       no channel: every broadcast reaches every robot in range in its tick (the benchmark's
-              default, and every figure before protocol v6).
+              default, and every figure measured before the shared channel).
   espnow-1m   802.11b DSSS at 1 Mbit/s, ESP-NOW's default rate.  IEEE Std 802.11-2020 clause 15
               (DSSS PHY characteristics): slot 20 us, SIFS 10 us, CWmin 31, long PLCP preamble
               144 us + PLCP header 48 us = 192 us (ESP-IDF sends 1 Mbit/s with the long preamble:
