@@ -145,14 +145,14 @@ def shared_channel(cfgs: list[RadioConfig], n: int, seed: int, episodes: list[in
         p = np.asarray(pos)[ks]
         backoff = np.stack([channel_backoff(cfgs[k], n, seed, episodes[k], tick) for k in ks])
         own = np.stack([lost[k][:2] for k in ks])
-        kept = _channel.kept_neighbours(p, r_comm)
-        res = _channel.simulate(_preset(name), backoff, in_range(p, r_comm), kept, own, wire)
+        hear, kept = in_range(p, r_comm), _channel.kept_neighbours(p, r_comm)
+        res = _channel.simulate(_preset(name), backoff, hear, kept, own, wire)
         for m, k in enumerate(ks):
             lost[k][:2] |= res.lost[m]
             delay[k][:2] = np.where(res.late[m], np.maximum(delay[k][:2], 1), delay[k][:2])
             out[k] = {"busy_us": float(res.busy_us[m]), "collided": int(res.collided[m]),
                       "unsent": int(res.unsent[m]), "queue_dropped": int(res.queue_dropped[m]),
-                      "late": int((res.late[m] & in_range(p[m], r_comm)[None]).sum()), "ticks": 1}
+                      "late": int((res.late[m] & hear[m][None]).sum()), "ticks": 1}
     return out
 
 

@@ -25,7 +25,7 @@ def _model_for(backend: str, model: str) -> Path:
     return p
 
 
-def _wire_bytes(backend: str, model: Path) -> tuple[int, int]:
+def frame_bytes(backend: str, model: Path) -> tuple[int, int]:
     """The two NEIGHBOUR_MSG frames' wire bytes the run's boards send: a native board an export's
     messages (Q16 for int8), a torch or onnx board float ones (its stages are the host's)."""
     from swarmform.spec.link_timing import message_wire_bytes
@@ -80,7 +80,7 @@ def spec_from_args(args):
     channel = getattr(args, "channel", "ideal")
     try:
         radio = RadioConfig(args.loss, args.latency, args.jitter, channel=channel,
-                            **({"wire_bytes": _wire_bytes(args.backend, Path(args.model))}
+                            **({"wire_bytes": frame_bytes(args.backend, Path(args.model))}
                                if channel != "ideal" else {}))
     except ValueError as exc:
         raise InputError(str(exc)) from None

@@ -102,11 +102,11 @@ def _runtime_radio(r, export: Path):
     """A case's radio for `swarmform run`'s native boards: the frames on a shared channel are the
     export's own."""
     from swarmform.hil_sim.radio import RadioConfig
-    from swarmform.runtime.commands import _wire_bytes
+    from swarmform.runtime.commands import frame_bytes
 
     if not r.shared:
         return RadioConfig(r.loss, r.latency, r.jitter)
-    wire = _wire_bytes("native", export)
+    wire = frame_bytes("native", export)
     return RadioConfig(r.loss, r.latency, r.jitter, channel=r.channel, wire_bytes=wire)
 
 

@@ -6,10 +6,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_radio import R, _line, per_broadcast
+from test_radio import R, _line, forms_agree
 
 from swarmform.hil_sim import channel as C
-from swarmform.hil_sim.radio import DESIGN_WIRE_BYTES, BatchedRadio, RadioConfig, in_range
+from swarmform.hil_sim.radio import DESIGN_WIRE_BYTES, RadioConfig, in_range
 from swarmform.spec import channel as S
 
 ONE_M = S.CHANNELS["espnow-1m"]
@@ -95,18 +95,8 @@ def test_both_radio_forms_take_the_channel_from_the_same_draws():
     """BatchedRadio (E episodes a tick) and Radio (one broadcast at a time, the runtime's) deliver the
     same copies on a shared channel, late ones included, and count the same channel figures."""
     cfg = RadioConfig(loss=0.1, channel="espnow-1m", wire_bytes=(200, 160))
-    n, seed, episodes, ticks = 30, 5, 2, 6
-    pos = np.random.default_rng(0).uniform(0, 0.25, (ticks, episodes, n, 2))
-    batched = BatchedRadio([cfg] * episodes, n, seed, 0, R)
-    want = [batched.step(t, pos[t]).copy() for t in range(ticks)]
-    late = 0
-    for e in range(episodes):
-        radio, got, k = per_broadcast(cfg, n, seed, e, pos)
-        late += k
-        for t in range(ticks):
-            assert np.array_equal(want[t][e], got[t]), (e, t)
-        assert radio.channel == batched.channel[e]
-    assert late > 0 and batched.counts["late"] == late
+    batched, radios = forms_agree(cfg, 30, 5, np.random.default_rng(0).uniform(0, 0.25, (6, 2, 30, 2)))
+    assert [radio.channel for radio in radios] == batched.channel
     assert sum(c["collided"] for c in batched.channel) > 0
 
 
@@ -147,14 +137,14 @@ def test_run_refuses_a_channel_off_lockstep(capsys):
 def test_a_run_on_a_channel_carries_the_export_frames(n10_export):
     from pathlib import Path
 
-    from swarmform.runtime.commands import _wire_bytes
+    from swarmform.runtime.commands import frame_bytes
     from swarmform.spec.link_timing import message_wire_bytes
 
     q16 = (message_wire_bytes(0, 32, 2), message_wire_bytes(1, 32, 2))
     f32 = (message_wire_bytes(0, 32, 4), message_wire_bytes(1, 32, 4))
-    assert _wire_bytes("native", n10_export("int8")) == q16
-    assert _wire_bytes("onnx", n10_export("int8")) == f32  # its boards' stages are the host's, in float
-    assert _wire_bytes("torch", Path("models/n10.pt")) == f32
+    assert frame_bytes("native", n10_export("int8")) == q16
+    assert frame_bytes("onnx", n10_export("int8")) == f32  # its boards' stages are the host's, in float
+    assert frame_bytes("torch", Path("models/n10.pt")) == f32
 
 
 @pytest.mark.parametrize("preset,elem", [("espnow-1m", 2), ("espnow-6m", 2), ("espnow-24m", 4)])

@@ -92,21 +92,28 @@ def per_broadcast(cfg, n: int, seed: int, e: int, pos: np.ndarray):
     return radio, out, late
 
 
-def test_batched_and_per_broadcast_radio_agree():
-    """The same (seed, episode, tick) draws, routed one broadcast at a time (the runtime's Radio)
-    and a tick at a time (BatchedRadio)."""
-    cfg = RadioConfig(loss=0.3, latency=1, jitter=2, phase=True)
-    n, seed, episodes, ticks = 6, 11, 3, 30
-    pos = np.random.default_rng(0).uniform(0, 0.2, (ticks, episodes, n, 2))
+def forms_agree(cfg, n: int, seed: int, pos: np.ndarray):
+    """Both forms on positions pos (ticks, E, N, 2): every tick's newest copies equal, episode by
+    episode; returns the batched radio and each episode's per-broadcast one."""
+    ticks, episodes = pos.shape[:2]
     batched = BatchedRadio([cfg] * episodes, n, seed, 0, R)
     want = [batched.step(t, pos[t]).copy() for t in range(ticks)]
-    late = 0
+    radios, late = [], 0
     for e in range(episodes):
-        _, got, k = per_broadcast(cfg, n, seed, e, pos)
+        radio, got, k = per_broadcast(cfg, n, seed, e, pos)
+        radios.append(radio)
         late += k
         for t in range(ticks):
             assert np.array_equal(want[t][e], got[t]), (e, t)
     assert late > 0 and batched.counts["late"] == late
+    return batched, radios
+
+
+def test_batched_and_per_broadcast_radio_agree():
+    """The same (seed, episode, tick) draws, routed one broadcast at a time (the runtime's Radio)
+    and a tick at a time (BatchedRadio)."""
+    cfg = RadioConfig(loss=0.3, latency=1, jitter=2, phase=True)
+    forms_agree(cfg, 6, 11, np.random.default_rng(0).uniform(0, 0.2, (30, 3, 6, 2)))
 
 
 def test_phase_delay_is_per_link_and_drifts():
